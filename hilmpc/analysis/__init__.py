@@ -1,0 +1,1 @@
+"""Modes, stick-slip metrics, reduction error reports and plots."""

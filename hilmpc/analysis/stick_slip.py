@@ -1,0 +1,83 @@
+"""Stick-slip features of a bit-speed time series.
+
+* severity = (w_max - w_min) / (2 w_mean) of the bit speed over the analysis window;
+* stick-time fraction = share of the window in which the bit stands still;
+* period = mean interval between successive rises of the speed through its mean
+  (with hysteresis, so one stick-slip cycle counts once);
+* limit cycle reached: a sustained cycle, at least three full cycles in the window
+  whose last three periods and peak speeds vary by less than ``tolerance`` (10 %);
+  ``periodic`` additionally asks for less than 2 % (a strictly periodic cycle).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SEVERITY_STEADY = 0.05  # below this the bit turns steadily: no torsional cycle
+
+
+def _cycle_starts(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """Instants where the speed rises through its mean after having dropped below
+    mean - amplitude / 2 (hysteresis: the chatter of a bit that re-sticks for a few
+    milliseconds while it comes to rest does not start a new cycle)."""
+    mean = omega.mean()
+    low = mean - 0.25 * (omega.max() - omega.min())
+    starts = []
+    armed = False
+    for i in range(1, len(omega)):
+        if omega[i] < low:
+            armed = True
+        elif armed and omega[i - 1] < mean <= omega[i]:
+            frac = (mean - omega[i - 1]) / (omega[i] - omega[i - 1])
+            starts.append(t[i - 1] + frac * (t[i] - t[i - 1]))
+            armed = False
+    return np.array(starts)
+
+
+def stick_slip_metrics(t: np.ndarray, omega_bit: np.ndarray, torque_bit: np.ndarray,
+                       stick: np.ndarray | None = None, start: float = 0.0,
+                       tolerance: float = 0.10) -> dict:
+    """Stick-slip features over t >= start (units: s, rad/s, N*m)."""
+    win = t >= start
+    tw, w, tq = t[win], omega_bit[win], torque_bit[win]
+    sw = stick[win] if stick is not None else None
+    mean = float(np.mean(w))
+    severity = float((w.max() - w.min()) / (2 * mean)) if mean != 0 else float("inf")
+    out = {
+        "window_start_s": float(start),
+        "window_end_s": float(tw[-1]),
+        "omega_bit_mean_rad_s": mean,
+        "omega_bit_max_rad_s": float(w.max()),
+        "omega_bit_min_rad_s": float(w.min()),
+        "severity": severity,
+        "stick_time_fraction": float(np.mean(sw > 0.5)) if sw is not None else 0.0,
+        "torque_bit_mean_Nm": float(np.mean(tq)),
+        "torque_bit_peak_Nm": float(np.max(np.abs(tq))),
+        "period_s": None,
+        "period_spread": None,
+        "peak_spread": None,
+        "cycles": 0,
+        "limit_cycle": False,
+        "periodic": False,
+        "state": "steady" if severity < SEVERITY_STEADY else "oscillating",
+    }
+    if severity < SEVERITY_STEADY:
+        return out
+    starts = _cycle_starts(tw, w)
+    if len(starts) < 2:
+        return out
+    periods = np.diff(starts)
+    peaks = np.array([w[(tw >= a) & (tw < b)].max() for a, b in zip(starts[:-1], starts[1:],
+                                                                   strict=True)])
+    out["period_s"] = float(periods.mean())
+    out["cycles"] = int(len(periods))
+    last = slice(-3, None)
+    spread_p = float(np.ptp(periods[last]) / periods[last].mean())
+    spread_w = float(np.ptp(peaks[last]) / peaks[last].mean())
+    out["period_spread"] = spread_p
+    out["peak_spread"] = spread_w
+    enough = len(periods) >= 3
+    out["limit_cycle"] = bool(enough and spread_p < tolerance and spread_w < tolerance)
+    out["periodic"] = bool(enough and spread_p < 0.02 and spread_w < 0.02)
+    out["state"] = "stick-slip" if out["stick_time_fraction"] > 0 else "torsional oscillation"
+    return out

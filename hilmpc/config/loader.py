@@ -1,0 +1,249 @@
+"""Read TOML description and scenario files into validated schema objects.
+
+Every problem becomes an :class:`hilmpc.errors.InputError` naming the file, the key
+and what is wrong, so that the CLI can print one line and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+
+from hilmpc.config.schema import ModelDescription, Scenario
+from hilmpc.errors import InputError
+
+_UNION_TAGS = {"drill_pipe", "heavy_weight_pipe", "collar", "shaft", "pipe", "spring"}
+_KEY_IN_MESSAGE = re.compile(r"^([A-Za-z_][\w\[\]\.]*): (.+)$")
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file; malformed TOML or a missing file is an InputError."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(str(path), None, "file not found")
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(str(path), None, f"malformed TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise InputError(str(path), None, "not a UTF-8 text file") from None
+
+
+def _loc_to_key(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in _UNION_TAGS or str(part).startswith("function-"):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _fields_at(schema: type[BaseModel], loc: tuple) -> list[str]:
+    """Field names of the schema object that contains the last element of ``loc``."""
+    current: Any = schema
+    for part in loc[:-1]:
+        if isinstance(part, int) or part in _UNION_TAGS:
+            if part in _UNION_TAGS:
+                from hilmpc.config.schema import PipeSection, SpringSection
+
+                current = SpringSection if part == "spring" else PipeSection
+            continue
+        fields = getattr(current, "model_fields", {})
+        if part not in fields:
+            return []
+        ann = fields[part].annotation
+        current = _model_in_annotation(ann)
+        if current is None:
+            return []
+    return list(getattr(current, "model_fields", {}))
+
+
+def _model_in_annotation(ann: Any) -> type[BaseModel] | None:
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        return ann
+    for arg in getattr(ann, "__args__", ()) or ():
+        found = _model_in_annotation(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _describe(error: dict, schema: type[BaseModel]) -> tuple[str, str]:
+    loc = tuple(error["loc"])
+    key = _loc_to_key(loc)
+    kind = error["type"]
+    msg = str(error["msg"])
+    if kind == "extra_forbidden":
+        allowed = _fields_at(schema, loc)
+        close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        return key, f"unknown key{hint}"
+    if kind == "missing":
+        return key, "required value is missing"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        limit = next(iter(error.get("ctx", {}).values()), "")
+        word = {"greater_than": "> ", "greater_than_equal": ">= ",
+                "less_than": "< ", "less_than_equal": "<= "}[kind]
+        return key, f"must be {word}{limit} (got {error.get('input')!r})"
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    if msg.startswith("Assertion failed, "):
+        msg = msg[len("Assertion failed, "):]
+    m = _KEY_IN_MESSAGE.match(msg)
+    if m:
+        inner = m.group(1)
+        key = f"{key}.{inner}" if key else inner
+        msg = m.group(2)
+    if kind.endswith("_type") or kind.endswith("_parsing") or kind == "literal_error":
+        msg = f"{msg} (got {error.get('input')!r})"
+    return key, msg
+
+
+def validation_to_input_error(
+    exc: ValidationError, schema: type[BaseModel], file: str, model_file: str | None = None
+) -> InputError:
+    """First validation error as a one-line InputError; model keys name the model file."""
+    err = exc.errors()[0]
+    key, problem = _describe(err, schema)
+    if model_file is not None and (key == "model" or key.startswith("model.")
+                                   or key.startswith("model[")):
+        inner = key[len("model"):].lstrip(".")
+        return InputError(model_file, inner or None, problem)
+    return InputError(file, key or None, problem)
+
+
+# ------------------------------------------------------------------------------ overrides
+
+_PATH_PART = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
+
+
+def _split_path(path: str) -> list[str | int]:
+    parts: list[str | int] = []
+    for name, index in _PATH_PART.findall(path):
+        if index:
+            parts.append(int(index))
+        elif name.isdigit():
+            parts.append(int(name))
+        else:
+            parts.append(name)
+    return parts
+
+
+def parse_set_value(text: str) -> Any:
+    """A ``--set`` value: any TOML value (``2.5``, ``"80 rpm"``, ``[1, 2]``) or a bare word."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(doc: dict, overrides: dict[str, Any], file: str) -> dict:
+    """Return a copy of ``doc`` with dotted-path keys set (``a.b[0].c`` or ``a.b.0.c``)."""
+    out = copy.deepcopy(doc)
+    for path, value in overrides.items():
+        parts = _split_path(path)
+        if not parts:
+            raise InputError(file, path, "empty key in --set")
+        node: Any = out
+        for i, part in enumerate(parts[:-1]):
+            nxt = parts[i + 1]
+            if isinstance(part, int):
+                if not isinstance(node, list) or part >= len(node):
+                    raise InputError(file, path, f"index {part} does not exist")
+                node = node[part]
+            else:
+                if not isinstance(node, dict):
+                    raise InputError(file, path, f"{part!r} is not a table")
+                if part not in node:
+                    node[part] = [] if isinstance(nxt, int) else {}
+                node = node[part]
+        last = parts[-1]
+        if isinstance(last, int):
+            if not isinstance(node, list) or last >= len(node):
+                raise InputError(file, path, f"index {last} does not exist")
+            node[last] = value
+        else:
+            if not isinstance(node, dict):
+                raise InputError(file, path, "parent is not a table")
+            node[last] = value
+    return out
+
+
+# --------------------------------------------------------------------------- entry points
+
+
+def load_model(path: str | Path, overrides: dict[str, Any] | None = None) -> ModelDescription:
+    """Load and validate a model description file."""
+    doc = read_toml(path)
+    if overrides:
+        doc = apply_overrides(doc, overrides, str(path))
+    try:
+        return ModelDescription.model_validate(doc)
+    except ValidationError as exc:
+        raise validation_to_input_error(exc, ModelDescription, str(path)) from None
+
+
+def resolve_model_reference(doc: dict, scenario_path: Path) -> tuple[dict, str | None]:
+    """Replace a ``model = "file.toml"`` reference by the file's content."""
+    ref = doc.get("model")
+    if ref is None:
+        raise InputError(str(scenario_path), "model", "required value is missing")
+    if isinstance(ref, dict):
+        return doc, None
+    if not isinstance(ref, str):
+        raise InputError(str(scenario_path), "model",
+                         "must be a path to a model file or an inline table")
+    model_path = (scenario_path.parent / ref).resolve()
+    if not model_path.is_file():
+        raise InputError(str(scenario_path), "model", f"model file not found: {ref}")
+    out = dict(doc)
+    out["model"] = read_toml(model_path)
+    return out, str(model_path)
+
+
+def load_scenario_document(
+    path: str | Path, overrides: dict[str, Any] | None = None
+) -> tuple[dict, str | None]:
+    """The raw scenario document with the model inlined and overrides applied."""
+    p = Path(path)
+    doc, model_file = resolve_model_reference(read_toml(p), p)
+    if overrides:
+        doc = apply_overrides(doc, overrides, str(p))
+    return doc, model_file
+
+
+def validate_scenario(doc: dict, file: str, model_file: str | None = None) -> Scenario:
+    try:
+        return Scenario.model_validate(doc)
+    except ValidationError as exc:
+        raise validation_to_input_error(exc, Scenario, file, model_file) from None
+
+
+def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Load and validate a scenario file (with its model) and apply ``--set`` overrides."""
+    doc, model_file = load_scenario_document(path, overrides)
+    return validate_scenario(doc, str(path), model_file)
+
+
+def _strip_none(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _strip_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, (list, tuple)):
+        return [_strip_none(v) for v in value if v is not None]
+    return value
+
+
+def resolved_document(scenario: Scenario, version: str) -> dict:
+    """The fully resolved scenario (SI values, defaults filled, model inline)."""
+    doc = _strip_none(scenario.model_dump(mode="json"))
+    return {"hilmpc_version": version, **doc}

@@ -1,0 +1,371 @@
+"""Schemas of the description files (``models/*.toml``) and scenario files.
+
+All values are converted to SI on load (see :mod:`hilmpc.units`). Unknown keys are
+rejected so that a misspelt key never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from hilmpc.config.quantities import (
+    AngularVelocity,
+    Density,
+    NonNegDamping,
+    NonNegDimensionless,
+    NonNegForce,
+    NonNegInertia,
+    NonNegLength,
+    NonNegMass,
+    NonNegStiffness,
+    NonNegTime,
+    NonNegTorsionalDamping,
+    NonNegTorsionalStiffness,
+    NonNegVelocity,
+    PositiveAngularVelocity,
+    PositiveDimensionless,
+    PositiveForce,
+    PositiveFrequency,
+    PositiveLength,
+    PositiveTime,
+    Pressure,
+    Torque,
+    quantity,
+)
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=False)
+
+
+# --------------------------------------------------------------------------- model files
+
+
+class Material(Strict):
+    youngs_modulus: Pressure
+    shear_modulus: Pressure
+    density: Density
+
+
+STEEL = Material(youngs_modulus=210e9, shear_modulus=79.3e9, density=7850.0)
+
+
+class PipeSection(Strict):
+    """A uniform tubular section (drill pipe, heavy-weight pipe, collar, shaft)."""
+
+    kind: Literal["drill_pipe", "heavy_weight_pipe", "collar", "shaft", "pipe"]
+    name: str = ""
+    length: PositiveLength
+    outer_diameter: PositiveLength
+    inner_diameter: NonNegLength = 0.0
+    material: str | Material = "steel"
+    bha: bool = False
+    tool_joint_mass: NonNegMass = 0.0
+    tool_joint_spacing: PositiveLength = 9.144
+    tool_joint_outer_diameter: NonNegLength = 0.0
+
+    @model_validator(mode="after")
+    def _check_geometry(self) -> PipeSection:
+        if self.inner_diameter >= self.outer_diameter:
+            raise ValueError(
+                f"inner_diameter ({self.inner_diameter:g} m) must be smaller than "
+                f"outer_diameter ({self.outer_diameter:g} m)"
+            )
+        return self
+
+
+class SpringSection(Strict):
+    """A massless spring (and damper) in series with the string: lab demonstrators."""
+
+    kind: Literal["spring"]
+    name: str = ""
+    length: PositiveLength
+    torsional_stiffness: quantity("torsional_stiffness", gt=0)
+    axial_stiffness: quantity("stiffness", gt=0) = 1e12
+    torsional_damping: NonNegTorsionalDamping = 0.0
+    axial_damping: NonNegDamping = 0.0
+    bha: bool = False
+
+
+Section = Annotated[PipeSection | SpringSection, Field(discriminator="kind")]
+
+
+class Lumped(Strict):
+    """Lumped inertia, mass, and springs / dampers to ground at a position from the rig."""
+
+    name: str = ""
+    at: NonNegLength
+    inertia: NonNegInertia = 0.0
+    mass: NonNegMass = 0.0
+    torsional_stiffness_to_ground: NonNegTorsionalStiffness = 0.0
+    axial_stiffness_to_ground: NonNegStiffness = 0.0
+    torsional_damping_to_ground: NonNegTorsionalDamping = 0.0
+    axial_damping_to_ground: NonNegDamping = 0.0
+
+    @model_validator(mode="after")
+    def _not_empty(self) -> Lumped:
+        values = (self.inertia, self.mass, self.torsional_stiffness_to_ground,
+                  self.axial_stiffness_to_ground, self.torsional_damping_to_ground,
+                  self.axial_damping_to_ground)
+        if not any(v > 0 for v in values):
+            raise ValueError("a lumped element needs at least one non-zero value")
+        return self
+
+
+class Stabiliser(Strict):
+    """A stabiliser on the BHA: its mass and inertia are added at its position."""
+
+    at: NonNegLength
+    blade_diameter: PositiveLength
+    mass: NonNegMass = 0.0
+    inertia: NonNegInertia = 0.0
+
+
+class FallingFriction(Strict):
+    """mu(w) = mu_c + (mu_s - mu_c) exp(-decay |w| / reference_speed) (DESIGN.md §3)."""
+
+    static_friction: PositiveDimensionless
+    kinetic_friction: PositiveDimensionless
+    decay: PositiveDimensionless = 0.9
+    reference_speed: PositiveAngularVelocity = 1.0
+
+    @model_validator(mode="after")
+    def _falling(self) -> FallingFriction:
+        if self.kinetic_friction > self.static_friction:
+            raise ValueError(
+                f"kinetic_friction ({self.kinetic_friction:g}) must not exceed "
+                f"static_friction ({self.static_friction:g})"
+            )
+        return self
+
+
+class Bit(Strict):
+    diameter: PositiveLength
+    mass: NonNegMass = 0.0
+    inertia: NonNegInertia = 0.0
+    friction: FallingFriction
+    rock_stiffness: quantity("stiffness", gt=0) = 5e8
+    rock_damping: NonNegDamping = 2e5
+
+
+class TopDrive(Strict):
+    """Rig drive. ``pi_speed``: T = kp (W_ref - w) + ki * integral(W_ref - w)."""
+
+    kind: Literal["constant_speed", "constant_torque", "pi_speed"] = "constant_speed"
+    inertia: NonNegInertia = 0.0
+    kp: NonNegTorsionalDamping = 0.0
+    ki: NonNegTorsionalStiffness = 0.0
+    torque: Torque = 0.0
+
+    @model_validator(mode="after")
+    def _needs(self) -> TopDrive:
+        if self.kind != "constant_speed" and self.inertia <= 0:
+            raise ValueError(f"inertia must be > 0 for a {self.kind} top drive")
+        if self.kind == "pi_speed" and self.kp <= 0:
+            raise ValueError("kp must be > 0 for a pi_speed top drive")
+        return self
+
+
+class Damping(Strict):
+    """Rayleigh damping C = a M + b K (ratio at two frequencies) plus viscous drag."""
+
+    rayleigh_ratio: NonNegDimensionless = 0.0
+    rayleigh_frequencies: tuple[PositiveFrequency, PositiveFrequency] = (0.5, 50.0)
+    torsional_viscous: quantity("torsional_damping_per_length", ge=0) = 0.0
+    axial_viscous: quantity("damping_per_length", ge=0) = 0.0
+
+    @model_validator(mode="after")
+    def _order(self) -> Damping:
+        f1, f2 = self.rayleigh_frequencies
+        if f1 >= f2:
+            raise ValueError("rayleigh_frequencies must be two increasing frequencies")
+        return self
+
+
+class Mesh(Strict):
+    """Largest element length; ``consistent`` or ``lumped`` (diagonal) mass matrices."""
+
+    element_length: PositiveLength = 5.0
+    mass: Literal["consistent", "lumped"] = "consistent"
+
+
+class Boundary(Strict):
+    """Boundary conditions used by the modal analysis (``hilmpc modes``)."""
+
+    top: Literal["clamped", "free"] = "clamped"
+    bottom: Literal["clamped", "free"] = "free"
+
+
+class ModelDescription(Strict):
+    name: str
+    description: str = ""
+    materials: dict[str, Material] = Field(default_factory=dict)
+    sections: list[Section] = Field(min_length=1)
+    lumped: list[Lumped] = Field(default_factory=list)
+    stabilisers: list[Stabiliser] = Field(default_factory=list)
+    bit: Bit
+    top_drive: TopDrive = Field(default_factory=TopDrive)
+    damping: Damping = Field(default_factory=Damping)
+    mesh: Mesh = Field(default_factory=Mesh)
+    boundary: Boundary = Field(default_factory=Boundary)
+    cut_position: NonNegLength | None = None
+    gravity: quantity("acceleration", ge=0) = 9.81
+    mud_density: quantity("density", ge=0) = 0.0
+
+    @property
+    def total_length(self) -> float:
+        return float(sum(s.length for s in self.sections))
+
+    def material_of(self, section: PipeSection) -> Material:
+        if isinstance(section.material, Material):
+            return section.material
+        if section.material in self.materials:
+            return self.materials[section.material]
+        return STEEL
+
+    @property
+    def cut(self) -> float:
+        """Position of the cut (actuator) from the rig [m]: top of the first BHA section."""
+        if self.cut_position is not None:
+            return self.cut_position
+        pos = 0.0
+        for s in self.sections:
+            if s.bha:
+                return pos
+            pos += s.length
+        return pos
+
+    @model_validator(mode="after")
+    def _check(self) -> ModelDescription:
+        total = self.total_length
+        for i, s in enumerate(self.sections):
+            if isinstance(s, PipeSection) and isinstance(s.material, str):
+                if s.material not in self.materials and s.material != "steel":
+                    raise ValueError(
+                        f"sections[{i}].material: unknown material {s.material!r} "
+                        f"(define it under [materials.{s.material}])"
+                    )
+        for i, lp in enumerate(self.lumped):
+            if lp.at > total + 1e-9:
+                raise ValueError(f"lumped[{i}].at: {lp.at:g} m is beyond the bit ({total:g} m)")
+        for i, st in enumerate(self.stabilisers):
+            if st.at > total + 1e-9:
+                raise ValueError(
+                    f"stabilisers[{i}].at: {st.at:g} m is beyond the bit ({total:g} m)")
+        if self.cut_position is not None and not 0 < self.cut_position < total:
+            raise ValueError(
+                f"cut_position: {self.cut_position:g} m must lie inside the string "
+                f"(0, {total:g}) m")
+        return self
+
+
+# ------------------------------------------------------------------------ scenario files
+
+Dof = Literal["torsion", "axial"]
+
+
+class Operation(Strict):
+    rig_speed: AngularVelocity = 2 * math.pi
+    weight_on_bit: PositiveForce = 100e3
+    rate_of_penetration: NonNegVelocity = 10.0 / 3600.0
+    wob_mode: Literal["constant", "axial"] = "constant"
+
+
+class Simulation(Strict):
+    duration: PositiveTime = 60.0
+    time_step: PositiveTime = 1e-3
+    model: Literal["m0", "m1"] = "m0"
+    dofs: list[Dof] = Field(default_factory=lambda: ["torsion", "axial"], min_length=1)
+    element_length: PositiveLength | None = None
+    reduction_cutoff: PositiveFrequency = 50.0
+    analysis_start: NonNegTime | None = None
+    jit: bool = False  # compile the step function to C first (pays off on long runs)
+
+    @model_validator(mode="after")
+    def _check(self) -> Simulation:
+        if len(set(self.dofs)) != len(self.dofs):
+            raise ValueError("dofs: each degree of freedom may be listed once")
+        if "torsion" not in self.dofs:
+            raise ValueError("dofs: torsion is required for a drilling simulation")
+        if self.time_step > self.duration:
+            raise ValueError("time_step must be smaller than duration")
+        if self.analysis_start is not None and self.analysis_start >= self.duration:
+            raise ValueError("analysis_start must be before the end of the run (duration)")
+        return self
+
+
+class Outputs(Strict):
+    plots: bool = True
+    animation: bool = False
+    animation_frames: int = Field(default=40, ge=2, le=400)
+    field_interval: PositiveTime = 0.02
+
+
+class SweepParameter(Strict):
+    key: str
+    values: list[float | str | int] | None = None
+    start: float | None = None
+    stop: float | None = None
+    count: int | None = Field(default=None, ge=1)
+
+    @model_validator(mode="after")
+    def _one_form(self) -> SweepParameter:
+        ranged = (self.start, self.stop, self.count)
+        if self.values is None and any(v is None for v in ranged):
+            raise ValueError("give either values = [...] or start, stop and count")
+        if self.values is not None and any(v is not None for v in ranged):
+            raise ValueError("give either values = [...] or start, stop and count, not both")
+        if self.values is not None and not self.values:
+            raise ValueError("values must not be empty")
+        return self
+
+    def points(self) -> list:
+        if self.values is not None:
+            return list(self.values)
+        if self.count == 1:
+            return [self.start]
+        step = (self.stop - self.start) / (self.count - 1)
+        return [self.start + i * step for i in range(self.count)]
+
+
+class Sweep(Strict):
+    parameters: list[SweepParameter] = Field(min_length=1)
+    overlay: str | None = "omega_bit"
+
+
+class FrequencyStudy(Strict):
+    """First natural frequencies against the length of one section (log-log plot)."""
+
+    section: int = Field(default=0, ge=0)
+    lengths: list[PositiveLength] = Field(min_length=2)
+    specimen: str | None = None
+    count: int = Field(default=3, ge=1, le=20)
+
+
+class Scenario(Strict):
+    hilmpc_version: str | None = None
+    name: str
+    description: str = ""
+    kind: Literal["simulation", "frequency_vs_length"] = "simulation"
+    model: ModelDescription
+    operation: Operation = Field(default_factory=Operation)
+    simulation: Simulation = Field(default_factory=Simulation)
+    outputs: Outputs = Field(default_factory=Outputs)
+    sweep: Sweep | None = None
+    study: FrequencyStudy | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> Scenario:
+        if self.operation.wob_mode == "axial" and "axial" not in self.simulation.dofs:
+            raise ValueError(
+                "operation.wob_mode: 'axial' needs 'axial' in simulation.dofs")
+        if self.kind == "frequency_vs_length":
+            if self.study is None:
+                raise ValueError("study: a frequency_vs_length scenario needs a [study] table")
+            if self.study.section >= len(self.model.sections):
+                raise ValueError(
+                    f"study.section: the model has {len(self.model.sections)} sections")
+        return self

@@ -1,0 +1,22 @@
+"""Errors that the command line reports as one line with exit code 2."""
+
+from __future__ import annotations
+
+
+class InputError(Exception):
+    """Bad user input: names the file, the key and what is wrong.
+
+    ``str(err)`` is the one-line message printed by the CLI, e.g.
+    ``models/x.toml: sections[0].inner_diameter: must be smaller than outer_diameter``.
+    """
+
+    def __init__(self, file: str | None, key: str | None, problem: str) -> None:
+        self.file = file
+        self.key = key
+        self.problem = problem
+        parts = [p for p in (file, key) if p]
+        super().__init__(": ".join([*parts, problem]))
+
+
+class NumericalFailure(RuntimeError):
+    """A simulation or solver produced a non-finite or diverging result."""

@@ -1,0 +1,1 @@
+"""Drill-string physics: sections, finite elements (M0), bit-rock interaction."""

@@ -1,0 +1,351 @@
+"""M0: finite-element assembly of the drill string (one path for every DOF set).
+
+Coordinates are *relative to the reference motion*: the rig turns at the rig speed W
+and the hook descends at the rate of penetration, so a node's absolute angle is
+``theta_abs = W t + theta`` and its absolute axial position ``ROP t + u`` (u positive
+downwards). Structural stiffness annihilates the rigid-body reference motion
+(K 1 = 0), so the equations of motion in these coordinates are
+
+    M q'' + C q' + K q = f0 + B_bit [T_bit, F_bit] (+ drive torque),
+
+with ``f0`` holding gravity, constant loads and the drag ``-C_abs r'`` of dampers that
+act on absolute velocity (see :mod:`hilmpc.sim.loads`).
+
+DOF families are parameters of one assembly: each family names its per-node DOFs and
+its two-node element matrices. Torsion and axial are bars:
+
+    K_e = k/h [[1, -1], [-1, 1]],  M_e = m h / 6 [[2, 1], [1, 2]]  (consistent)
+
+with k = G J_p, m = rho J_p (torsion) and k = E A, m = rho A (axial).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from hilmpc.config.schema import ModelDescription, PipeSection, SpringSection
+from hilmpc.errors import InputError
+from hilmpc.physics.sections import pipe_properties
+
+# Per-node DOF names of each family, in the order they appear in the global vector.
+DOF_FAMILIES: dict[str, tuple[str, ...]] = {"torsion": ("theta",), "axial": ("u",)}
+
+
+@dataclass(frozen=True)
+class Element:
+    section: int
+    node: int  # upper node; the lower node is node + 1
+    length: float
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """Nodes from rig (index 0, x = 0) to bit (last index), x positive downwards [m]."""
+
+    x: np.ndarray
+    elements: tuple[Element, ...]
+    cut_node: int
+
+    @property
+    def bit_node(self) -> int:
+        return len(self.x) - 1
+
+    def node_at(self, position: float) -> int:
+        return int(np.argmin(np.abs(self.x - position)))
+
+
+def build_mesh(model: ModelDescription, element_length: float | None = None) -> Mesh:
+    """Split sections into elements no longer than ``element_length``.
+
+    Nodes are forced at section boundaries, the cut, lumped elements and stabilisers.
+    A spring section is always one (massless) element.
+    """
+    h_max = element_length or model.mesh.element_length
+    breaks = {0.0, model.total_length, model.cut}
+    breaks.update(lp.at for lp in model.lumped)
+    breaks.update(st.at for st in model.stabilisers)
+    edges = np.cumsum([0.0] + [s.length for s in model.sections])
+    breaks.update(edges.tolist())
+    points = np.array(sorted(breaks))
+    # merge points closer than a micrometre
+    keep = np.concatenate(([True], np.diff(points) > 1e-6))
+    points = points[keep]
+
+    xs: list[float] = [0.0]
+    elements: list[Element] = []
+    for a, b in zip(points[:-1], points[1:], strict=True):
+        mid = 0.5 * (a + b)
+        sec = int(np.searchsorted(edges, mid) - 1)
+        section = model.sections[sec]
+        n = 1 if isinstance(section, SpringSection) else max(1, math.ceil((b - a) / h_max - 1e-9))
+        if isinstance(section, SpringSection) and (a > edges[sec] + 1e-6 or
+                                                   b < edges[sec + 1] - 1e-6):
+            raise InputError(None, f"sections[{sec}]",
+                             "a spring section cannot have nodes (lumped elements, "
+                             "stabilisers or the cut) inside it")
+        for k in range(n):
+            x1 = a + (b - a) * (k + 1) / n
+            elements.append(Element(sec, len(xs) - 1, x1 - xs[-1]))
+            xs.append(x1)
+    x = np.array(xs)
+    return Mesh(x=x, elements=tuple(elements), cut_node=int(np.argmin(np.abs(x - model.cut))))
+
+
+@dataclass
+class Parts:
+    """Sparse M, C, K of one component over all mesh DOFs."""
+
+    M: sp.csr_matrix
+    C: sp.csr_matrix
+    K: sp.csr_matrix
+
+
+@dataclass
+class FESystem:
+    """Assembled M0 over its free DOFs.
+
+    ``components`` splits the matrices into the string above the cut (``string``), the
+    BHA below it (``bha``) and elements attached to the reference frame (``reference``:
+    drive spring/damper, rock contact, springs to ground). ``labels[i] = (node, name)``.
+    """
+
+    mesh: Mesh
+    dofs: tuple[str, ...]
+    labels: list[tuple[int, str]]
+    M: sp.csr_matrix
+    C: sp.csr_matrix
+    K: sp.csr_matrix
+    components: dict[str, Parts]
+    model: ModelDescription
+    constrained: list[tuple[int, str]] = field(default_factory=list)
+    full_components: dict[str, Parts] = field(default_factory=dict)
+    all_labels: list[tuple[int, str]] = field(default_factory=list)
+    selection: sp.csr_matrix | None = None  # free DOFs = selection @ all DOFs
+
+    @property
+    def n(self) -> int:
+        return len(self.labels)
+
+    def index(self, node: int, name: str) -> int | None:
+        """Free-DOF index of (node, name), or None if constrained or absent."""
+        return self._lookup.get((node, name))
+
+    def __post_init__(self) -> None:
+        self._lookup = {lab: i for i, lab in enumerate(self.labels)}
+
+    def point_node(self, point: str) -> int:
+        return {"rig": 0, "cut": self.mesh.cut_node, "bit": self.mesh.bit_node}[point]
+
+
+class _Builder:
+    """Triplet accumulator for one component's M, C, K over the full DOF set."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.rows: dict[str, list] = {"M": [], "C": [], "K": []}
+        self.cols: dict[str, list] = {"M": [], "C": [], "K": []}
+        self.vals: dict[str, list] = {"M": [], "C": [], "K": []}
+
+    def add(self, which: str, idx: Sequence[int], block: np.ndarray) -> None:
+        for a, ia in enumerate(idx):
+            for b, ib in enumerate(idx):
+                if block[a, b] != 0.0:
+                    self.rows[which].append(ia)
+                    self.cols[which].append(ib)
+                    self.vals[which].append(block[a, b])
+
+    def parts(self) -> Parts:
+        def mat(w: str) -> sp.csr_matrix:
+            return sp.csr_matrix((self.vals[w], (self.rows[w], self.cols[w])),
+                                 shape=(self.n, self.n))
+        return Parts(mat("M"), mat("C"), mat("K"))
+
+
+def _bar(k: float, m: float, h: float, lumped: bool) -> tuple[np.ndarray, np.ndarray]:
+    K = (k / h) * np.array([[1.0, -1.0], [-1.0, 1.0]])
+    if lumped:
+        M = (m * h / 2.0) * np.eye(2)
+    else:
+        M = (m * h / 6.0) * np.array([[2.0, 1.0], [1.0, 2.0]])
+    return K, M
+
+
+# family -> (element matrices for a pipe element, for a spring element)
+ElementFn = Callable[[PipeSection | SpringSection, ModelDescription, float, bool],
+                     tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _torsion_element(sec, model, h, lumped):
+    if isinstance(sec, SpringSection):
+        return (sec.torsional_stiffness * np.array([[1.0, -1.0], [-1.0, 1.0]]),
+                np.zeros((2, 2)),
+                sec.torsional_damping * np.array([[1.0, -1.0], [-1.0, 1.0]]))
+    p = pipe_properties(sec, model)
+    K, M = _bar(p.torsional_stiffness, p.rotary_inertia_per_length, h, lumped)
+    return K, M, np.zeros((2, 2))
+
+
+def _axial_element(sec, model, h, lumped):
+    if isinstance(sec, SpringSection):
+        return (sec.axial_stiffness * np.array([[1.0, -1.0], [-1.0, 1.0]]),
+                np.zeros((2, 2)),
+                sec.axial_damping * np.array([[1.0, -1.0], [-1.0, 1.0]]))
+    p = pipe_properties(sec, model)
+    K, M = _bar(p.axial_stiffness, p.mass_per_length, h, lumped)
+    return K, M, np.zeros((2, 2))
+
+
+ELEMENTS: dict[str, ElementFn] = {"torsion": _torsion_element, "axial": _axial_element}
+
+
+def rayleigh_coefficients(ratio: float, f1: float, f2: float) -> tuple[float, float]:
+    """(a, b) with zeta(w) = a / (2 w) + b w / 2 equal to ``ratio`` at f1 and f2 [Hz]."""
+    w1, w2 = 2 * math.pi * f1, 2 * math.pi * f2
+    return 2 * ratio * w1 * w2 / (w1 + w2), 2 * ratio / (w1 + w2)
+
+
+def assemble(
+    model: ModelDescription,
+    dofs: Sequence[str] = ("torsion", "axial"),
+    element_length: float | None = None,
+    top: str = "drive",
+    bottom: str = "free",
+    rock_contact: bool = False,
+) -> FESystem:
+    """Assemble M0 for a DOF set.
+
+    top: ``drive`` (the model's top drive: constant speed constrains the rig angle, the
+    others add drive inertia and, for ``pi_speed``, the PI law as spring ki and damper kp
+    to the reference), ``clamped`` or ``free`` (modal analysis). The hook (axial DOF at the
+    rig) follows the rate of penetration unless ``top == "free"``.
+    bottom: ``free`` or ``clamped``; ``rock_contact`` adds the bit-rock axial contact
+    spring and damper (WOB from axial dynamics).
+    """
+    dofs = tuple(dofs)
+    for d in dofs:
+        if d not in DOF_FAMILIES:
+            raise InputError(None, "dofs", f"unknown DOF family {d!r}")
+    mesh = build_mesh(model, element_length)
+    names = [n for fam in dofs for n in DOF_FAMILIES[fam]]
+    per_node = len(names)
+    n_all = per_node * len(mesh.x)
+
+    def gidx(node: int, name: str) -> int:
+        return node * per_node + names.index(name)
+
+    string, bha, ref = _Builder(n_all), _Builder(n_all), _Builder(n_all)
+
+    def comp(node: int) -> _Builder:
+        return string if node < mesh.cut_node else bha
+
+    lumped_mass = model.mesh.mass == "lumped"
+    for el in mesh.elements:
+        sec = model.sections[el.section]
+        target = string if el.node < mesh.cut_node else bha
+        for fam in dofs:
+            K, M, C = ELEMENTS[fam](sec, model, el.length, lumped_mass)
+            for local, name in enumerate(DOF_FAMILIES[fam]):
+                del local
+                idx = [gidx(el.node, name), gidx(el.node + 1, name)]
+                target.add("K", idx, K)
+                target.add("M", idx, M)
+                target.add("C", idx, C)
+
+    def point(node: int, name: str, which: str, value: float, builder: _Builder) -> None:
+        if name in names and value:
+            builder.add(which, [gidx(node, name)], np.array([[value]]))
+
+    for lp in model.lumped:
+        node = mesh.node_at(lp.at)
+        point(node, "theta", "M", lp.inertia, comp(node))
+        point(node, "u", "M", lp.mass, comp(node))
+        point(node, "theta", "C", lp.torsional_damping_to_ground, comp(node))
+        point(node, "u", "C", lp.axial_damping_to_ground, comp(node))
+        point(node, "theta", "K", lp.torsional_stiffness_to_ground, ref)
+        point(node, "u", "K", lp.axial_stiffness_to_ground, ref)
+    for st in model.stabilisers:
+        node = mesh.node_at(st.at)
+        point(node, "theta", "M", st.inertia, comp(node))
+        point(node, "u", "M", st.mass, comp(node))
+    bit = mesh.bit_node
+    point(bit, "theta", "M", model.bit.inertia, bha)
+    point(bit, "u", "M", model.bit.mass, bha)
+
+    td = model.top_drive
+    constrained: set[tuple[int, str]] = set()
+    if top == "drive":
+        if td.kind == "constant_speed":
+            constrained.add((0, "theta"))
+        else:
+            point(0, "theta", "M", td.inertia, string if mesh.cut_node > 0 else bha)
+            if td.kind == "pi_speed":
+                point(0, "theta", "C", td.kp, ref)
+                point(0, "theta", "K", td.ki, ref)
+        constrained.add((0, "u"))
+    elif top == "clamped":
+        constrained.update((0, n) for n in names)
+    elif top == "free":
+        if td.kind != "constant_speed":
+            point(0, "theta", "M", td.inertia, string if mesh.cut_node > 0 else bha)
+    else:
+        raise ValueError(f"unknown top boundary {top!r}")
+    if bottom == "clamped":
+        constrained.update((bit, n) for n in names)
+    elif bottom != "free":
+        raise ValueError(f"unknown bottom boundary {bottom!r}")
+    if rock_contact:
+        point(bit, "u", "K", model.bit.rock_stiffness, ref)
+        point(bit, "u", "C", model.bit.rock_damping, ref)
+
+    components = {"string": string.parts(), "bha": bha.parts(), "reference": ref.parts()}
+    a, b = rayleigh_coefficients(model.damping.rayleigh_ratio, *model.damping.rayleigh_frequencies)
+    for key in ("string", "bha"):
+        c = components[key]
+        c.C = (c.C + a * c.M + b * c.K).tocsr()
+    _add_viscous(model, mesh, names, gidx, components)
+
+    all_labels = [(node, nm) for node in range(len(mesh.x)) for nm in names]
+    free = [i for i, lab in enumerate(all_labels) if lab not in constrained]
+    sel = sp.csr_matrix((np.ones(len(free)), (np.arange(len(free)), free)),
+                        shape=(len(free), n_all))
+
+    def restrict(A: sp.csr_matrix) -> sp.csr_matrix:
+        return (sel @ A @ sel.T).tocsr()
+
+    comps_free = {k: Parts(restrict(p.M), restrict(p.C), restrict(p.K))
+                  for k, p in components.items()}
+    M = sum((p.M for p in comps_free.values()), sp.csr_matrix((len(free), len(free))))
+    C = sum((p.C for p in comps_free.values()), sp.csr_matrix((len(free), len(free))))
+    K = sum((p.K for p in comps_free.values()), sp.csr_matrix((len(free), len(free))))
+    labels = [all_labels[i] for i in free]
+    massless = [labels[i] for i in np.flatnonzero(M.diagonal() <= 0.0)]
+    if massless:
+        node, name = massless[0]
+        raise InputError(None, "lumped",
+                         f"the node at {mesh.x[node]:g} m has no {name} inertia/mass: "
+                         "add a lumped inertia or mass there")
+    return FESystem(mesh=mesh, dofs=dofs, labels=labels, M=M.tocsr(), C=C.tocsr(),
+                    K=K.tocsr(), components=comps_free, model=model,
+                    constrained=sorted(constrained), full_components=components,
+                    all_labels=all_labels, selection=sel)
+
+
+def _add_viscous(model, mesh, names, gidx, components) -> None:
+    """Distributed viscous drag (mud) on absolute velocity, lumped to the nodes."""
+    dmp = model.damping
+    n = components["string"].C.shape[0]
+    diag = {"string": np.zeros(n), "bha": np.zeros(n)}
+    for el in mesh.elements:
+        key = "string" if el.node < mesh.cut_node else "bha"
+        for name, c in (("theta", dmp.torsional_viscous), ("u", dmp.axial_viscous)):
+            if name in names and c > 0:
+                for node in (el.node, el.node + 1):
+                    diag[key][gidx(node, name)] += 0.5 * c * el.length
+    for key, d in diag.items():
+        if d.any():
+            components[key].C = (components[key].C + sp.diags(d)).tocsr()

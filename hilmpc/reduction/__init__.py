@@ -1,0 +1,1 @@
+"""M0 -> M1 model reduction (component-mode synthesis)."""

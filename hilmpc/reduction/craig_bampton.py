@@ -1,0 +1,70 @@
+"""Craig-Bampton reduction of M0 with the rig, cut and bit kept as physical DOFs.
+
+Partition the free DOFs into boundary B (every DOF at the rig node if it is free, at the
+cut node and at the bit node) and interior I. With the boundary fixed, the interior
+splits into the string above the cut and the BHA below it, so one global reduction is
+exactly the component-wise Craig-Bampton synthesis of the two components:
+
+    x = T [x_B; eta],   T = [[I, 0], [Psi, Phi]],
+    Psi = -K_II^{-1} K_IB        (static constraint modes)
+    K_II Phi = M_II Phi Omega^2  (fixed-interface modes with f < cutoff)
+
+and M1 = T^T M0 T (mass, damping, stiffness). Craig & Bampton, AIAA J. 6 (1968).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from hilmpc.physics.fe import FESystem
+from hilmpc.physics.structure import StructuralModel
+
+
+def boundary_dofs(fe: FESystem) -> list[int]:
+    """Free DOF indices at the rig, the cut and the bit (kept physical in M1)."""
+    nodes = sorted({0, fe.mesh.cut_node, fe.mesh.bit_node})
+    return [i for i, (node, _) in enumerate(fe.labels) if node in nodes]
+
+
+def craig_bampton(fe: FESystem, cutoff_hz: float) -> StructuralModel:
+    """Reduce ``fe`` keeping fixed-interface modes below ``cutoff_hz`` [Hz]."""
+    n = fe.n
+    B = boundary_dofs(fe)
+    I = [i for i in range(n) if i not in set(B)]
+    K, M = fe.K.tocsr(), fe.M.tocsr()
+    K_II = K[I][:, I].tocsc()
+    K_IB = K[I][:, B]
+    M_II = M[I][:, I]
+    lu = spla.splu(K_II)
+    Psi = -lu.solve(K_IB.toarray())
+    w_max = (2.0 * np.pi * cutoff_hz) ** 2
+    if len(I) <= 3000:
+        evals, Phi = sla.eigh(K_II.toarray(), M_II.toarray(), subset_by_value=(0.0, w_max))
+    else:  # large meshes: shift-invert Lanczos on the lowest modes
+        k = min(len(I) - 2, 200)
+        evals, Phi = spla.eigsh(K_II, k=k, M=M_II, sigma=0.0)
+        keep = evals <= w_max
+        evals, Phi = evals[keep], Phi[:, keep]
+    nb, nm = len(B), Phi.shape[1]
+    T = np.zeros((n, nb + nm))
+    T[B, :nb] = np.eye(nb)
+    T[np.ix_(I, range(nb))] = Psi
+    T[np.ix_(I, range(nb, nb + nm))] = Phi
+    Ts = sp.csr_matrix(T)
+
+    def proj(A: sp.spmatrix) -> sp.csr_matrix:
+        return sp.csr_matrix(Ts.T @ A @ Ts)
+
+    info = {
+        "method": "craig-bampton",
+        "cutoff_hz": cutoff_hz,
+        "boundary_dofs": [f"{fe.labels[i][1]}@{fe.mesh.x[fe.labels[i][0]]:g}m" for i in B],
+        "interior_modes": int(nm),
+        "order": int(nb + nm),
+        "m0_order": int(n),
+        "highest_interior_mode_hz": float(np.sqrt(evals.max()) / 2 / np.pi) if nm else 0.0,
+    }
+    return StructuralModel("m1", fe, Ts, proj(fe.M), proj(fe.C), proj(fe.K), info)

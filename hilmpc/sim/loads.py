@@ -1,0 +1,97 @@
+"""Constant loads of an operating point and the initial (pre-contact) state.
+
+In coordinates relative to the reference motion r(t) (rig speed W on every angle, rate
+of penetration on every axial position), the load vector is
+
+    f0 = -C_abs r'  +  b g M_u 1_u  -  WOB e_bit,u (constant WOB)  +  k_r s0 e_bit,u (rock)
+         + T_motor e_rig,theta (constant-torque drive),
+
+where C_abs are the dampers acting on absolute velocity (Rayleigh, mud drag, bearings),
+b = 1 - rho_mud / rho_steel the buoyancy factor, and s0 the rock-surface offset that
+makes the static contact force equal the target WOB.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from hilmpc.config.schema import Operation, PipeSection
+from hilmpc.physics.fe import FESystem
+
+
+@dataclass
+class OperatingLoads:
+    f0: np.ndarray  # physical free-DOF load vector
+    r_dot_full: np.ndarray  # reference velocity on all mesh DOFs
+    rock_offset: float  # s0 [m] (0 without rock contact)
+    q0: np.ndarray  # physical initial displacement (static, pre-contact twist)
+
+
+def reference_velocity(fe: FESystem, op: Operation) -> np.ndarray:
+    """r' on all mesh DOFs: rig speed on angles [rad/s], ROP on axial positions [m/s]."""
+    r = np.zeros(len(fe.all_labels))
+    for i, (_, name) in enumerate(fe.all_labels):
+        if name == "theta":
+            r[i] = op.rig_speed
+        elif name == "u":
+            r[i] = op.rate_of_penetration
+    return r
+
+
+def _buoyancy(fe: FESystem) -> float:
+    rho = next((fe.model.material_of(s).density for s in fe.model.sections
+                if isinstance(s, PipeSection)), 7850.0)
+    return 1.0 - fe.model.mud_density / rho
+
+
+def operating_loads(fe: FESystem, op: Operation) -> OperatingLoads:
+    sel = fe.selection
+    r_dot = reference_velocity(fe, op)
+    c_abs = fe.full_components["string"].C + fe.full_components["bha"].C
+    f0 = -(sel @ (c_abs @ r_dot))
+    bit = fe.index(fe.mesh.bit_node, "u")
+    if "axial" in fe.dofs:
+        m_full = fe.full_components["string"].M + fe.full_components["bha"].M
+        ones_u = np.array([1.0 if nm == "u" else 0.0 for _, nm in fe.all_labels])
+        f0 = f0 + _buoyancy(fe) * fe.model.gravity * (sel @ (m_full @ ones_u))
+    top = fe.index(0, "theta")
+    if fe.model.top_drive.kind == "constant_torque" and top is not None:
+        f0[top] += fe.model.top_drive.torque
+    rock = fe.components["reference"].K[bit, bit] if bit is not None else 0.0
+    s0 = 0.0
+    if bit is not None and rock > 0:
+        # contact force k_r (u_bit - s0) must equal WOB at static equilibrium
+        lu = spla.splu(fe.K.tocsc())
+        a = lu.solve(f0)[bit]
+        e = np.zeros(fe.n)
+        e[bit] = rock
+        b = lu.solve(e)[bit]
+        s0 = (op.weight_on_bit / rock - a) / (b - 1.0)
+        f0[bit] += rock * s0
+    elif bit is not None:
+        f0[bit] -= op.weight_on_bit
+    elif "axial" not in fe.dofs:
+        pass
+    q0 = _static_state(fe, f0)
+    return OperatingLoads(f0=f0, r_dot_full=r_dot, rock_offset=s0, q0=q0)
+
+
+def _static_state(fe: FESystem, f0: np.ndarray) -> np.ndarray:
+    """Static solution K q = f0 (steady off-bottom state); axial only if K is singular."""
+    try:
+        lu = spla.splu(fe.K.tocsc())
+        q = lu.solve(f0)
+        if np.all(np.isfinite(q)):
+            return q
+    except RuntimeError:
+        pass
+    q = np.zeros(fe.n)
+    ax = [i for i, (_, nm) in enumerate(fe.labels) if nm == "u"]
+    if ax:
+        K_uu = fe.K[ax][:, ax]
+        q[ax] = spla.spsolve(sp.csc_matrix(K_uu), f0[ax])
+    return q

@@ -1,0 +1,100 @@
+"""Run the step function over a scenario's duration, in chunks evaluated by CasADi."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from tqdm import tqdm
+
+from hilmpc.config.schema import Scenario
+from hilmpc.errors import NumericalFailure
+from hilmpc.physics.fe import FESystem, assemble
+from hilmpc.physics.structure import StructuralModel
+from hilmpc.reduction.craig_bampton import craig_bampton
+from hilmpc.sim.loads import operating_loads
+from hilmpc.sim.newmark import StepFunction, build_step
+
+
+@dataclass
+class SimulationResult:
+    t: np.ndarray  # [s]
+    signals: dict[str, np.ndarray]  # SI units, see hilmpc.sim.newmark.SIGNALS
+    field_t: np.ndarray  # times of the field snapshots [s]
+    twist: np.ndarray  # angle relative to the rig along the string [rad], (snapshots, nodes)
+    node_x: np.ndarray  # node positions from the rig [m]
+    model_info: dict = field(default_factory=dict)
+
+
+def build_model(scenario: Scenario, which: str | None = None) -> StructuralModel:
+    """M0 or M1 of a scenario (``which`` overrides ``simulation.model``)."""
+    sim = scenario.simulation
+    fe: FESystem = assemble(scenario.model, dofs=sim.dofs, element_length=sim.element_length,
+                            top="drive", bottom="free",
+                            rock_contact=scenario.operation.wob_mode == "axial")
+    if (which or sim.model) == "m1":
+        return craig_bampton(fe, sim.reduction_cutoff)
+    return StructuralModel.full(fe)
+
+
+def chunked(step: StepFunction, steps: int, every: int, jit: bool = False) -> ca.Function:
+    """x0 -> (state every ``every`` steps, outputs of every step) over ``steps`` steps."""
+    fn = step.fn
+    if jit:
+        x = ca.SX.sym("x", step.nx)
+        fn = ca.Function("drillstring_step_jit", [x], list(step.fn(x)),
+                         {"jit": True, "compiler": "shell",
+                          "jit_options": {"flags": ["-O2"], "verbose": False}})
+    acc = fn.mapaccum("chunk", steps)
+    x0 = ca.MX.sym("x0", step.nx)
+    X, Y = acc(x0)
+    return ca.Function("chunk_sampled", [x0], [X[:, every - 1::every], Y])
+
+
+def simulate(scenario: Scenario, model: StructuralModel | None = None,
+             progress: bool = True) -> SimulationResult:
+    """Simulate the scenario; raises NumericalFailure on a non-finite state."""
+    sim, out = scenario.simulation, scenario.outputs
+    model = model or build_model(scenario)
+    loads = operating_loads(model.fe, scenario.operation)
+    step = build_step(model, loads, scenario.operation, sim.time_step)
+    n_steps = int(round(sim.duration / sim.time_step))
+    every = max(1, int(round(out.field_interval / sim.time_step)))
+    chunk = every * max(1, 1000 // every)
+    n_chunks = -(-n_steps // chunk)
+    fn = chunked(step, chunk, every, jit=sim.jit)
+    x = step.x0.copy()
+    reader = _theta_rows(model) @ step.q_rows
+    ys, snaps = [], [reader @ x[:-1]]
+    for _ in tqdm(range(n_chunks), desc=scenario.name, unit="s" if chunk == 1000 else "chunk",
+                  disable=not progress, leave=False, mininterval=0.5):
+        Xs, Y = fn(x)
+        Xs = np.asarray(Xs)
+        x = Xs[:, -1].copy()
+        if not np.all(np.isfinite(x)):
+            raise NumericalFailure("simulation state became non-finite")
+        ys.append(np.asarray(Y))
+        snaps.append((reader @ Xs[:-1, :]).T)
+    Y = np.concatenate(ys, axis=1)[:, :n_steps]
+    t = sim.time_step * np.arange(1, n_steps + 1)
+    signals = {name: Y[i] for i, name in enumerate(step.signals)}
+    twist = np.vstack([snaps[0][None, :], *snaps[1:]])
+    field_t = sim.time_step * every * np.arange(len(twist))
+    keep = field_t <= t[-1] + 1e-12
+    info = dict(model.info)
+    info.update(name=model.name, states=int(step.nx))
+    return SimulationResult(t=t, signals=signals, field_t=field_t[keep], twist=twist[keep],
+                            node_x=model.fe.mesh.x.copy(), model_info=info)
+
+
+def _theta_rows(model: StructuralModel) -> np.ndarray:
+    """Map generalised q to the angle of every mesh node (constrained nodes are 0)."""
+    fe = model.fe
+    rows = np.zeros((len(fe.mesh.x), model.n))
+    Td = model.T.toarray() if model.n < 4000 else None
+    for node in range(len(fe.mesh.x)):
+        i = fe.index(node, "theta")
+        if i is not None:
+            rows[node] = Td[i] if Td is not None else model.T[i].toarray().ravel()
+    return rows
