@@ -1,0 +1,80 @@
+"""Natural frequencies and mode shapes of M0 (or of a reduced model).
+
+Undamped generalised eigenproblem K phi = w^2 M phi. Each mode is labelled by the DOF
+family holding most of its kinetic energy (phi_f^T M_ff phi_f); torsion and axial are
+uncoupled in the current element set, so the labels are exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse.linalg as spla
+
+from hilmpc.physics.fe import DOF_FAMILIES, FESystem
+
+DENSE_LIMIT = 1500
+
+
+@dataclass
+class Modes:
+    frequency_hz: np.ndarray
+    family: list[str]
+    shapes: np.ndarray  # (free DOFs, modes), mass-normalised
+    labels: list[tuple[int, str]]
+    node_x: np.ndarray
+
+    def of_family(self, family: str, count: int | None = None) -> np.ndarray:
+        f = np.array([fr for fr, fam in zip(self.frequency_hz, self.family, strict=True)
+                      if fam == family])
+        return f[:count] if count is not None else f
+
+
+def _eig(K, M, k: int) -> tuple[np.ndarray, np.ndarray]:
+    n = K.shape[0]
+    if n <= DENSE_LIMIT or k >= n - 1:
+        w2, V = sla.eigh(K.toarray(), M.toarray())
+        return w2[:k], V[:, :k]
+    # shift below zero so that a rigid-body mode (free top) does not break the factorisation
+    w2, V = spla.eigsh(K.tocsc(), k=k, M=M.tocsc(), sigma=-1.0, which="LM")
+    order = np.argsort(w2)
+    return w2[order], V[:, order]
+
+
+def natural_modes(fe: FESystem, count: int = 5) -> Modes:
+    """The lowest ``count`` modes of each DOF family of ``fe``."""
+    k = min(fe.n, count * len(fe.dofs) + 4)
+    w2, V = _eig(fe.K, fe.M, k)
+    while True:
+        fams = _families(fe, V)
+        if all(fams.count(f) >= count for f in fe.dofs) or k >= fe.n:
+            break
+        k = min(fe.n, 2 * k)
+        w2, V = _eig(fe.K, fe.M, k)
+    freq = np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi)
+    keep = []
+    seen = {f: 0 for f in fe.dofs}
+    for i, fam in enumerate(fams):
+        if seen[fam] < count:
+            keep.append(i)
+            seen[fam] += 1
+    return Modes(freq[keep], [fams[i] for i in keep], V[:, keep], fe.labels, fe.mesh.x)
+
+
+def _families(fe: FESystem, V: np.ndarray) -> list[str]:
+    name_to_family = {n: fam for fam in fe.dofs for n in DOF_FAMILIES[fam]}
+    fam_of_dof = np.array([name_to_family[name] for _, name in fe.labels])
+    out = []
+    Mv = fe.M @ V
+    for j in range(V.shape[1]):
+        energy = {f: float(V[fam_of_dof == f, j] @ Mv[fam_of_dof == f, j]) for f in fe.dofs}
+        out.append(max(energy, key=energy.get))
+    return out
+
+
+def reduced_frequencies(M: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """All natural frequencies [Hz] of a small dense model (e.g. M1)."""
+    w2 = sla.eigh(K, M, eigvals_only=True)
+    return np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi)

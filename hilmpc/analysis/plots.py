@@ -1,0 +1,141 @@
+"""Figures written by ``hilmpc run`` and ``hilmpc sweep`` (matplotlib, Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+RPM = 60.0 / (2.0 * np.pi)
+
+
+def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
+                          window: tuple[float, float] | None = None) -> None:
+    """Angular speed at rig, cut (top of BHA) and bit; torque at bit and at the cut."""
+    fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
+    sel = slice(None) if window is None else (t >= window[0]) & (t <= window[1])
+    ax = axes[0]
+    for key, label in (("omega_rig", "rig"), ("omega_cut", "cut / top of BHA (2)"),
+                       ("omega_bit", "bit (1)")):
+        ax.plot(t[sel], signals[key][sel] * RPM, label=label, lw=1.0)
+    stick = signals["stick"][sel] > 0.5
+    if stick.any():
+        ax.fill_between(t[sel], 0, 1, where=stick, transform=ax.get_xaxis_transform(),
+                        color="tab:red", alpha=0.12, label="bit sticks")
+    ax.set_ylabel("angular speed [rpm]")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title(title)
+    ax = axes[1]
+    ax.plot(t[sel], signals["torque_bit"][sel] / 1e3, label="bit", lw=1.0)
+    ax.plot(t[sel], signals["torque_cut"][sel] / 1e3, label="cut", lw=1.0)
+    ax.set_ylabel("torque [kN m]")
+    ax.set_xlabel("time [s]")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def reduction_admittance(omega, y0, y1, path: Path, title: str) -> None:
+    f = omega / (2 * np.pi)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    axes[0].loglog(f, np.abs(y0), label="M0", lw=2)
+    axes[0].loglog(f, np.abs(y1), "--", label="M1", lw=1.2)
+    axes[0].set_ylabel("|w_cut / T_cut| [rad/(N m s)]")
+    axes[0].legend()
+    axes[0].grid(alpha=0.3, which="both")
+    axes[0].set_title(title)
+    axes[1].semilogx(f, np.abs(y1 - y0) / np.abs(y0).max())
+    axes[1].set_ylabel("|Y1 - Y0| / max|Y0|")
+    axes[1].set_xlabel("frequency [Hz]")
+    axes[1].grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def frequency_vs_length(lengths, freqs, path: Path, specimen_hz: float | None,
+                        title: str) -> None:
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    freqs = np.asarray(freqs)
+    for k in range(freqs.shape[1]):
+        ax.loglog(lengths, freqs[:, k], "o-", label=f"torsional mode {k + 1}")
+    if specimen_hz is not None:
+        ax.axhline(specimen_hz, color="tab:red", ls="--",
+                   label=f"BHA specimen, 1st torsional: {specimen_hz:.1f} Hz")
+    ax.set_xlabel("drill-string length [m]")
+    ax.set_ylabel("natural frequency [Hz]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> None:
+    xs = [row[key] for row in table]
+    fig, axes = plt.subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True)
+    axes = np.atleast_1d(axes)
+    for ax, m in zip(axes, metrics, strict=True):
+        ax.plot(xs, [row.get(m, np.nan) if row.get(m) is not None else np.nan for row in table],
+                "o-")
+        ax.set_ylabel(m, fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel(key)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def sweep_overlay(series: list[tuple[str, np.ndarray, np.ndarray]], path: Path,
+                  ylabel: str) -> None:
+    fig, axes = plt.subplots(len(series), 1, figsize=(10, 1.6 * len(series) + 0.8),
+                             sharex=True, squeeze=False)
+    for ax, (label, t, y) in zip(axes[:, 0], series, strict=True):
+        ax.plot(t, y, lw=0.9)
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_title(ylabel)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> None:
+    xs = sorted({row[kx] for row in table})
+    ys = sorted({row[ky] for row in table})
+    Z = np.full((len(ys), len(xs)), np.nan)
+    for row in table:
+        v = row.get(metric)
+        if v is not None:
+            Z[ys.index(row[ky]), xs.index(row[kx])] = v
+    fig, ax = plt.subplots(figsize=(7.5, 5.5))
+    mesh = ax.pcolormesh(_edges(xs), _edges(ys), Z, shading="flat", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label=metric)
+    for i, y in enumerate(ys):
+        for j, x in enumerate(xs):
+            if np.isfinite(Z[i, j]):
+                ax.text(x, y, f"{Z[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                        color="w")
+    ax.set_xlabel(kx)
+    ax.set_ylabel(ky)
+    ax.set_title(f"{metric} map")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _edges(v):
+    v = np.asarray(v, dtype=float)
+    if len(v) == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5])
+    mid = 0.5 * (v[1:] + v[:-1])
+    return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])

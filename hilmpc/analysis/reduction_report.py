@@ -1,0 +1,99 @@
+"""How far M1 is from M0: natural frequencies and the interface transfer function.
+
+The interface transfer function is the driving-point admittance at the cut,
+Y(jw) = w_cut / T_cut = jw e^T (K - w^2 M + jw C)^-1 e, the quantity the HIL actuator
+has to reproduce. M1 is evaluated as a python-control ``StateSpace``; M0 (hundreds of
+DOFs) by sparse solves at each frequency, wrapped as a ``FrequencyResponseData``.
+"""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from hilmpc.analysis.modes import natural_modes, reduced_frequencies
+from hilmpc.physics.structure import StructuralModel
+
+
+def state_space(model: StructuralModel, input_row: np.ndarray,
+                output_row: np.ndarray) -> control.StateSpace:
+    """x' = A x + B T, y = speed: A = [[0, I], [-M^-1 K, -M^-1 C]] of a (small) model."""
+    M, C, K = (model.M.toarray(), model.C.toarray(), model.K.toarray())
+    n = M.shape[0]
+    Minv = np.linalg.inv(M)
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ K, -Minv @ C]])
+    B = np.concatenate([np.zeros(n), Minv @ input_row])[:, None]
+    Cm = np.concatenate([np.zeros(n), output_row])[None, :]
+    return control.ss(A, B, Cm, np.zeros((1, 1)))
+
+
+def frd_sparse(model: StructuralModel, row: np.ndarray, omega: np.ndarray
+               ) -> control.FrequencyResponseData:
+    M, C, K = (sp.csc_matrix(X) for X in (model.M, model.C, model.K))
+    resp = np.empty(len(omega), dtype=complex)
+    for i, w in enumerate(omega):
+        Z = (K - w * w * M + 1j * w * C).tocsc()
+        resp[i] = 1j * w * (row @ spla.spsolve(Z, row.astype(complex)))
+    return control.frd(resp, omega)
+
+
+def interface_admittance(m0: StructuralModel, m1: StructuralModel, f_min: float,
+                         f_max: float, points: int = 300):
+    omega = 2 * np.pi * np.logspace(np.log10(f_min), np.log10(f_max), points)
+    r0, r1 = m0.row("cut", "theta"), m1.row("cut", "theta")
+    y0 = frd_sparse(m0, r0, omega)
+    sys1 = state_space(m1, r1, r1)
+    y1 = control.frd(sys1, omega)
+    return omega, y0, y1
+
+
+def reduction_error(m0: StructuralModel, m1: StructuralModel, count: int = 5,
+                    f_min: float = 0.05, f_max: float | None = None) -> dict:
+    """Frequencies of both models and the admittance error at the cut.
+
+    admittance error: ||Y1 - Y0||_2 / ||Y0||_2 over log-spaced frequencies in
+    [f_min, f_max] (default: up to half the cut-off), and the largest pointwise
+    |Y1 - Y0| / max |Y0|.
+    """
+    modes0 = natural_modes(m0.fe, count)
+    f1_all = reduced_frequencies(m1.M.toarray(), m1.K.toarray())
+    report: dict = {"model": m1.info, "frequencies": {}}
+    fam_of = _families_reduced(m1)
+    for fam in m0.fe.dofs:
+        f0 = modes0.of_family(fam, count)
+        f1 = np.array([f for f, fm in zip(f1_all, fam_of, strict=True) if fm == fam])[:count]
+        k = min(len(f0), len(f1))
+        rel = (f1[:k] - f0[:k]) / f0[:k]
+        report["frequencies"][fam] = {
+            "m0_hz": f0[:k].tolist(), "m1_hz": f1[:k].tolist(),
+            "relative_error": rel.tolist(), "max_abs_relative_error": float(np.abs(rel).max()),
+        }
+    f_max = f_max or 0.5 * m1.info.get("cutoff_hz", 50.0)
+    omega, y0, y1 = interface_admittance(m0, m1, f_min, f_max)
+    a0, a1 = y0.complex.ravel(), y1.complex.ravel()
+    report["interface_admittance"] = {
+        "f_min_hz": f_min, "f_max_hz": f_max, "points": len(omega),
+        "relative_l2_error": float(np.linalg.norm(a1 - a0) / np.linalg.norm(a0)),
+        "max_error_over_peak": float(np.abs(a1 - a0).max() / np.abs(a0).max()),
+    }
+    report["_frd"] = (omega, a0, a1)
+    return report
+
+
+def _families_reduced(m1: StructuralModel) -> list[str]:
+    """Family of each M1 mode from the physical kinetic energy of T phi."""
+    import scipy.linalg as sla
+
+    w2, V = sla.eigh(m1.K.toarray(), m1.M.toarray())
+    phys = m1.T @ V
+    fe = m1.fe
+    names = np.array([name for _, name in fe.labels])
+    Mp = fe.M @ phys
+    out = []
+    for j in range(V.shape[1]):
+        e_t = float(phys[names == "theta", j] @ Mp[names == "theta", j])
+        e_u = float(phys[names == "u", j] @ Mp[names == "u", j]) if "u" in names else 0.0
+        out.append("torsion" if e_t >= e_u else "axial")
+    return out

@@ -1,0 +1,203 @@
+"""The ``hilmpc`` command.
+
+    hilmpc run SCENARIO.toml [--out DIR] [--set key=value ...] [--model m0|m1]
+    hilmpc sweep SCENARIO.toml [--param key=start:stop:count ...] [--jobs N] [--scheduler ADDR]
+    hilmpc modes MODEL.toml [--json] [--count N] [--shapes FILE] [--top ...] [--bottom ...]
+    hilmpc reduce SCENARIO.toml [--json]
+
+Bad input exits with code 2 and one line naming the file, the key and the problem;
+a numerical failure exits with code 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from hilmpc import __version__
+from hilmpc.errors import InputError, NumericalFailure
+
+
+def _overrides(items: list[str] | None) -> dict:
+    from hilmpc.config.loader import parse_set_value
+
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise InputError(None, "--set", f"expected key=value, got {item!r}")
+        key, value = item.split("=", 1)
+        out[key.strip()] = parse_set_value(value.strip())
+    return out
+
+
+def cmd_run(args) -> int:
+    from hilmpc.runner import run
+
+    m = run(args.scenario, args.out, _overrides(args.set), args.model,
+            progress=not args.quiet)
+    out = m["_out"]
+    if "stick_slip" in m:
+        ss, perf = m["stick_slip"], m["performance"]
+        period = f"{ss['period_s']:.3f} s" if ss["period_s"] else "-"
+        print(f"{m['scenario']}: {ss['state']}, severity {ss['severity']:.3f}, "
+              f"stick fraction {ss['stick_time_fraction']:.3f}, period {period}, "
+              f"limit cycle {ss['limit_cycle']}; "
+              f"{m['model']['name'].upper()} ({m['model']['states']} states) ran "
+              f"{perf['real_time_factor']:.1f}x real time")
+    else:
+        print(f"{m['scenario']}: frequencies of {len(m['lengths'])} lengths")
+    print(f"results in {out}/ (metrics.json, plots *.png, time series)")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from hilmpc.sweep import run_sweep
+
+    s = run_sweep(args.scenario, args.out, args.param, _overrides(args.set), args.model,
+                  jobs=args.jobs, scheduler=args.scheduler, progress=not args.quiet)
+    print(f"{s['scenario']}: {s['points']} points over {', '.join(s['parameters'])} in "
+          f"{s['wall_time_s']:.1f} s ({s['executor']})")
+    print(f"results in {s['_out']}/ (table.csv, sweep.json, plots *.png)")
+    return 0
+
+
+def cmd_modes(args) -> int:
+    import numpy as np
+
+    from hilmpc.analysis.modes import natural_modes
+    from hilmpc.config.loader import load_model
+    from hilmpc.physics.fe import assemble
+
+    model = load_model(args.model)
+    dofs = [d.strip() for d in args.dofs.split(",")]
+    for d in dofs:
+        if d not in ("torsion", "axial"):
+            raise InputError(None, "--dofs", f"unknown DOF family {d!r} (torsion, axial)")
+    top = args.top or model.boundary.top
+    bottom = args.bottom or model.boundary.bottom
+    fe = assemble(model, dofs, element_length=args.element_length, top=top, bottom=bottom)
+    modes = natural_modes(fe, args.count)
+    result = {"model": model.name, "file": str(args.model), "top": top, "bottom": bottom,
+              "nodes": len(fe.mesh.x), "dofs": fe.n,
+              "element_length_m": args.element_length or model.mesh.element_length}
+    for fam in dofs:
+        result[f"{fam}_hz"] = modes.of_family(fam, args.count).tolist()
+    if args.shapes:
+        path = Path(args.shapes)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        names = [f"{name}@{fe.mesh.x[node]:.6g}m" for node, name in fe.labels]
+        header = "dof," + ",".join(f"{fam}_{k + 1}_{f:.6g}Hz" for k, (f, fam) in
+                                   enumerate(zip(modes.frequency_hz, modes.family,
+                                                 strict=True)))
+        rows = [f"{n}," + ",".join(f"{v:.9g}" for v in modes.shapes[i])
+                for i, n in enumerate(names)]
+        path.write_text(header + "\n" + "\n".join(rows) + "\n")
+        result["shapes_file"] = str(path)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(f"{model.name}: {result['nodes']} nodes, {fe.n} DOFs, top {top}, bottom {bottom}")
+    for fam in dofs:
+        f = np.array(result[f"{fam}_hz"])
+        print(f"  {fam:8s} " + "  ".join(f"{v:10.4f}" for v in f) + "  Hz")
+    if args.shapes:
+        print(f"mode shapes written to {args.shapes}")
+    return 0
+
+
+def cmd_reduce(args) -> int:
+    from hilmpc.analysis.reduction_report import reduction_error
+    from hilmpc.physics.structure import StructuralModel
+    from hilmpc.runner import load
+    from hilmpc.sim.simulate import build_model
+
+    scenario, _ = load(args.scenario, _overrides(args.set), "m1")
+    m1 = build_model(scenario)
+    rep = reduction_error(StructuralModel.full(m1.fe), m1, count=args.count)
+    rep.pop("_frd")
+    if args.json:
+        print(json.dumps(rep, indent=2))
+        return 0
+    info = rep["model"]
+    print(f"M1: {info['order']} coordinates from {info['m0_order']} M0 DOFs "
+          f"(cut-off {info['cutoff_hz']:g} Hz, boundary {', '.join(info['boundary_dofs'])})")
+    for fam, r in rep["frequencies"].items():
+        print(f"  {fam}: M0 " + " ".join(f"{v:.4f}" for v in r["m0_hz"]) + " Hz")
+        print(f"  {' ' * len(fam)}  M1 " + " ".join(f"{v:.4f}" for v in r["m1_hz"])
+              + f" Hz  (max error {100 * r['max_abs_relative_error']:.4f} %)")
+    ia = rep["interface_admittance"]
+    print(f"  interface admittance at the cut, {ia['f_min_hz']:g}-{ia['f_max_hz']:g} Hz: "
+          f"relative L2 error {100 * ia['relative_l2_error']:.4f} %")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hilmpc", description=__doc__.split("\n\n")[0])
+    p.add_argument("--version", action="version", version=f"hilmpc {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run a scenario and write its result directory")
+    r.add_argument("scenario")
+    r.add_argument("--out", help="result directory (default results/<scenario name>)")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a scenario value, e.g. operation.rig_speed='80 rpm' or "
+                        "model.sections[0].length=2000")
+    r.add_argument("--model", choices=["m0", "m1"], help="drill-string model to simulate")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("sweep", help="run a parameter sweep of a scenario")
+    s.add_argument("scenario")
+    s.add_argument("--out")
+    s.add_argument("--param", action="append", metavar="KEY=START:STOP:COUNT",
+                   help="sweep parameter (repeat for a grid); replaces the file's [sweep]")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE")
+    s.add_argument("--model", choices=["m0", "m1"])
+    s.add_argument("--jobs", type=int, default=1, help="local worker processes")
+    s.add_argument("--scheduler", help="address of a running Dask scheduler")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_sweep)
+
+    m = sub.add_parser("modes", help="natural frequencies of a model description")
+    m.add_argument("model")
+    m.add_argument("--json", action="store_true")
+    m.add_argument("--count", type=int, default=5)
+    m.add_argument("--shapes", metavar="FILE", help="write mode shapes (CSV)")
+    m.add_argument("--top", choices=["clamped", "free"])
+    m.add_argument("--bottom", choices=["clamped", "free"])
+    m.add_argument("--dofs", default="torsion,axial")
+    m.add_argument("--element-length", type=float, help="largest element length [m]")
+    m.set_defaults(func=cmd_modes)
+
+    d = sub.add_parser("reduce", help="M1 reduction error against M0 for a scenario")
+    d.add_argument("scenario")
+    d.add_argument("--json", action="store_true")
+    d.add_argument("--count", type=int, default=5)
+    d.add_argument("--set", action="append", metavar="KEY=VALUE")
+    d.set_defaults(func=cmd_reduce)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "count", 1) is not None and getattr(args, "count", 1) < 1:
+        print("hilmpc: error: --count: must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        return args.func(args)
+    except InputError as exc:
+        print(f"hilmpc: error: {exc}", file=sys.stderr)
+        return 2
+    except NumericalFailure as exc:
+        print(f"hilmpc: numerical failure: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("hilmpc: interrupted; no result directory was completed", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

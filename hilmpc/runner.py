@@ -1,0 +1,159 @@
+"""``hilmpc run``: a scenario file in, a complete result directory out."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.io
+
+from hilmpc import __version__
+from hilmpc.analysis import plots
+from hilmpc.analysis.animation import twist_animation
+from hilmpc.analysis.modes import natural_modes
+from hilmpc.analysis.reduction_report import reduction_error
+from hilmpc.analysis.stick_slip import stick_slip_metrics
+from hilmpc.config.loader import (
+    apply_overrides,
+    load_model,
+    load_scenario_document,
+    resolved_document,
+    validate_scenario,
+)
+from hilmpc.config.schema import Scenario
+from hilmpc.errors import InputError
+from hilmpc.physics.fe import assemble
+from hilmpc.physics.structure import StructuralModel
+from hilmpc.results import atomic_directory, write_csv, write_json, write_toml
+from hilmpc.sim.simulate import SimulationResult, build_model, simulate
+
+
+def load(path: str | Path, overrides: dict | None = None,
+         model: str | None = None) -> tuple[Scenario, Path]:
+    """Validated scenario with ``--set`` overrides and an optional ``--model`` choice."""
+    overrides = dict(overrides or {})
+    if model is not None:
+        overrides["simulation.model"] = model
+    doc, model_file = load_scenario_document(path, overrides)
+    return validate_scenario(doc, str(path), model_file), Path(path)
+
+
+def run(path: str | Path, out: str | Path | None = None, overrides: dict | None = None,
+        model: str | None = None, progress: bool = True) -> dict:
+    """Run a scenario file and write its result directory; returns the metrics."""
+    scenario, spath = load(path, overrides, model)
+    out_dir = Path(out) if out else Path("results") / scenario.name
+    with atomic_directory(out_dir) as tmp:
+        if scenario.kind == "frequency_vs_length":
+            metrics = frequency_study(scenario, spath, tmp)
+        else:
+            metrics = simulation_run(scenario, tmp, progress=progress)
+        write_toml(tmp / "scenario.resolved.toml", resolved_document(scenario, __version__))
+        write_json(tmp / "metrics.json", metrics)
+    metrics["_out"] = str(out_dir)
+    return metrics
+
+
+def simulation_run(scenario: Scenario, out: Path, progress: bool = True,
+                   plots_enabled: bool | None = None) -> dict:
+    sim = scenario.simulation
+    t_wall = time.perf_counter()
+    model = build_model(scenario)
+    result = simulate(scenario, model, progress=progress)
+    wall = time.perf_counter() - t_wall
+    start = sim.analysis_start if sim.analysis_start is not None else 0.5 * sim.duration
+    s = result.signals
+    metrics = {
+        "scenario": scenario.name,
+        "hilmpc_version": __version__,
+        "model": result.model_info,
+        "stick_slip": stick_slip_metrics(result.t, s["omega_bit"], s["torque_bit"],
+                                         s["stick"], start),
+        "performance": {"wall_time_s": wall, "simulated_s": sim.duration,
+                        "real_time_factor": sim.duration / wall},
+    }
+    write_timeseries(result, out)
+    if model.name == "m1":
+        m0 = StructuralModel.full(model.fe)
+        rep = reduction_error(m0, model)
+        omega, y0, y1 = rep.pop("_frd")
+        metrics["reduction"] = rep
+        if plots_enabled if plots_enabled is not None else scenario.outputs.plots:
+            plots.reduction_admittance(omega, y0, y1, out / "reduction_admittance.png",
+                                       f"{scenario.name}: interface admittance, M0 vs M1")
+    if plots_enabled if plots_enabled is not None else scenario.outputs.plots:
+        write_plots(scenario, result, metrics, out)
+    return metrics
+
+
+def write_timeseries(result: SimulationResult, out: Path) -> None:
+    cols = {"t_s": result.t}
+    units = {"omega_rig": "rad_s", "omega_cut": "rad_s", "omega_bit": "rad_s",
+             "torque_bit": "Nm", "torque_cut": "Nm", "wob": "N", "stick": "1",
+             "u_bit": "m", "v_bit": "m_s"}
+    for k, v in result.signals.items():
+        cols[f"{k}_{units.get(k, 'SI')}"] = v
+    write_csv(out / "timeseries.csv", cols)
+    mat = {k: np.asarray(v) for k, v in cols.items()}
+    mat.update(field_t_s=result.field_t, twist_rad=result.twist, node_x_m=result.node_x)
+    scipy.io.savemat(out / "timeseries.mat", mat, do_compression=True)
+
+
+def write_plots(scenario: Scenario, result: SimulationResult, metrics: dict, out: Path) -> None:
+    s, t = result.signals, result.t
+    plots.stick_slip_timeseries(t, s, out / "stick_slip.png",
+                                f"{scenario.name} ({result.model_info['name'].upper()})")
+    ss = metrics["stick_slip"]
+    period = ss.get("period_s")
+    if period:
+        t1 = t[-1]
+        plots.stick_slip_timeseries(t, s, out / "stick_slip_zoom.png",
+                                    f"{scenario.name}: last cycles",
+                                    window=(max(0.0, t1 - 4 * period), t1))
+    if scenario.outputs.animation:
+        if period:
+            t1 = result.field_t[-1]
+            t0 = t1 - period
+        else:
+            t0, t1 = result.field_t[0], result.field_t[-1]
+        n = twist_animation(result.field_t, result.twist, result.node_x, t0, t1,
+                            scenario.outputs.animation_frames, out / "twist.gif",
+                            f"{scenario.name}: twist through one cycle")
+        metrics["animation"] = {"file": "twist.gif", "frames": n, "t_start_s": t0,
+                                "t_end_s": t1}
+
+
+def frequency_study(scenario: Scenario, spath: Path, out: Path) -> dict:
+    """First torsional frequencies against the length of one section (rig clamped, bit free)."""
+    st = scenario.study
+    base = scenario.model.model_dump(mode="json")
+    rows, freqs = [], []
+    for L in st.lengths:
+        doc = apply_overrides(base, {f"sections[{st.section}].length": L}, str(spath))
+        doc.pop("cut_position", None)
+        from hilmpc.config.schema import ModelDescription
+
+        model = ModelDescription.model_validate(doc)
+        fe = assemble(model, ("torsion",), top="clamped", bottom="free")
+        f = natural_modes(fe, st.count).of_family("torsion", st.count)
+        freqs.append(f)
+        rows.append({"length_m": L, **{f"f{k + 1}_hz": float(v) for k, v in enumerate(f)}})
+    specimen_hz = None
+    if st.specimen:
+        spec_path = (spath.parent / st.specimen).resolve()
+        if not spec_path.is_file():
+            raise InputError(str(spath), "study.specimen", f"model file not found: {st.specimen}")
+        spec = load_model(spec_path)
+        fe = assemble(spec, ("torsion",), top=spec.boundary.top, bottom=spec.boundary.bottom)
+        specimen_hz = float(natural_modes(fe, 1).of_family("torsion", 1)[0])
+    from hilmpc.results import write_table
+
+    write_table(out / "frequencies.csv", rows)
+    plots.frequency_vs_length(np.array(st.lengths), np.array(freqs),
+                              out / "frequency_vs_length.png", specimen_hz,
+                              f"{scenario.name}: first torsional frequencies")
+    ratio = specimen_hz / freqs[0][0] if specimen_hz else None
+    return {"scenario": scenario.name, "hilmpc_version": __version__, "lengths": rows,
+            "specimen_first_torsional_hz": specimen_hz,
+            "specimen_over_shortest_string_first_hz": ratio}

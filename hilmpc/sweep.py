@@ -1,0 +1,148 @@
+"""``hilmpc sweep``: a grid of scenario variants, run in parallel, collected in one table.
+
+Points run in local processes (``--jobs N``) or on an existing Dask cluster
+(``--scheduler ADDRESS``, optional extra ``hilmpc[dask]``). Each point writes its own
+complete result directory under ``points/``; the sweep directory appears only when every
+point has finished (see :func:`hilmpc.results.atomic_directory`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hilmpc import __version__
+from hilmpc.analysis import plots
+from hilmpc.config.loader import (
+    apply_overrides,
+    load_scenario_document,
+    parse_set_value,
+    resolved_document,
+    validate_scenario,
+)
+from hilmpc.config.schema import SweepParameter
+from hilmpc.errors import InputError
+from hilmpc.results import atomic_directory, write_json, write_table, write_toml
+
+TABLE_METRICS = ("severity", "stick_time_fraction", "period_s", "torque_bit_mean_Nm",
+                 "torque_bit_peak_Nm", "omega_bit_max_rad_s", "limit_cycle")
+
+
+def parse_param(text: str) -> SweepParameter:
+    """``key=start:stop:count`` or ``key=v1,v2,...`` (each a TOML value)."""
+    if "=" not in text:
+        raise InputError(None, "--param", f"expected key=start:stop:count, got {text!r}")
+    key, spec = text.split("=", 1)
+    try:
+        if ":" in spec:
+            a, b, n = spec.split(":")
+            return SweepParameter(key=key, start=float(a), stop=float(b), count=int(n))
+        return SweepParameter(key=key, values=[parse_set_value(v) for v in spec.split(",")])
+    except (ValueError, TypeError) as exc:
+        raise InputError(None, f"--param {key}", f"cannot read {spec!r}: {exc}") from None
+
+
+def _run_point(doc: dict, file: str, model_file: str | None, out: str) -> dict:
+    """Worker: validate and run one point (top-level so that it pickles)."""
+    from hilmpc.runner import simulation_run
+
+    scenario = validate_scenario(doc, file, model_file)
+    with atomic_directory(Path(out)) as tmp:
+        metrics = simulation_run(scenario, tmp, progress=False, plots_enabled=False)
+        write_toml(tmp / "scenario.resolved.toml", resolved_document(scenario, __version__))
+        write_json(tmp / "metrics.json", metrics)
+    data = np.loadtxt(Path(out) / "timeseries.csv", delimiter=",", skiprows=1)
+    header = (Path(out) / "timeseries.csv").read_text().splitlines()[0].split(",")
+    return {"metrics": metrics, "t": data[::10, 0],
+            "omega_bit": data[::10, header.index("omega_bit_rad_s")]}
+
+
+def run_sweep(path: str | Path, out: str | Path | None = None,
+              params: list[str] | None = None, overrides: dict | None = None,
+              model: str | None = None, jobs: int = 1, scheduler: str | None = None,
+              progress: bool = True) -> dict:
+    overrides = dict(overrides or {})
+    if model is not None:
+        overrides["simulation.model"] = model
+    doc, model_file = load_scenario_document(path, overrides)
+    base = validate_scenario(doc, str(path), model_file)
+    sweep_params = [parse_param(p) for p in params] if params else (
+        base.sweep.parameters if base.sweep else [])
+    if not sweep_params:
+        raise InputError(str(path), "sweep", "no sweep parameters: add [[sweep.parameters]] "
+                         "to the scenario or give --param key=start:stop:count")
+    keys = [p.key for p in sweep_params]
+    grid = list(itertools.product(*[p.points() for p in sweep_params]))
+    point_docs = []
+    for values in grid:
+        d = apply_overrides(doc, dict(zip(keys, values, strict=True)), str(path))
+        d.pop("sweep", None)
+        validate_scenario(d, str(path), model_file)  # every point is checked before any runs
+        point_docs.append(d)
+    out_dir = Path(out) if out else Path("results") / f"{base.name}_sweep"
+    t0 = time.perf_counter()
+    with atomic_directory(out_dir) as tmp:
+        (tmp / "points").mkdir()
+        outs = [str(tmp / "points" / f"{i:03d}") for i in range(len(grid))]
+        args = [(d, str(path), model_file, o) for d, o in zip(point_docs, outs, strict=True)]
+        results = _execute(args, jobs, scheduler, progress)
+        table = []
+        for i, (values, res) in enumerate(zip(grid, results, strict=True)):
+            row: dict[str, Any] = {"point": i}
+            row.update({k: _number(v) for k, v in zip(keys, values, strict=True)})
+            ss = res["metrics"]["stick_slip"]
+            row.update({m: ss.get(m) for m in TABLE_METRICS})
+            row["real_time_factor"] = res["metrics"]["performance"]["real_time_factor"]
+            table.append(row)
+        write_table(tmp / "table.csv", table)
+        _sweep_plots(table, keys, results, tmp, base.sweep.overlay if base.sweep else None)
+        summary = {"scenario": base.name, "hilmpc_version": __version__, "parameters": keys,
+                   "points": len(grid), "wall_time_s": time.perf_counter() - t0,
+                   "executor": f"dask:{scheduler}" if scheduler else f"processes:{jobs}",
+                   "table": table}
+        write_json(tmp / "sweep.json", summary)
+    summary["_out"] = str(out_dir)
+    return summary
+
+
+def _number(v):
+    if isinstance(v, str):
+        return v
+    return float(v)
+
+
+def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool) -> list:
+    from tqdm import tqdm
+
+    if scheduler:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise InputError(None, "--scheduler",
+                             "dask is not installed (pip install 'hilmpc[dask]')") from None
+        with Client(scheduler) as client:
+            futures = client.map(_run_point, *zip(*args, strict=True), pure=False)
+            return client.gather(futures)
+    if jobs <= 1:
+        return [_run_point(*a) for a in tqdm(args, disable=not progress, desc="sweep")]
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(_run_point, *a) for a in args]
+        return [f.result() for f in tqdm(futures, disable=not progress, desc="sweep")]
+
+
+def _sweep_plots(table, keys, results, out: Path, overlay: str | None) -> None:
+    numeric = ("severity", "stick_time_fraction", "period_s", "torque_bit_peak_Nm")
+    if len(keys) == 1:
+        plots.sweep_lines(table, keys[0], list(numeric), out / "sweep_metrics.png")
+        if overlay:
+            series = [(f"{keys[0].split('.')[-1]}={row[keys[0]]:g}", r["t"], r["omega_bit"])
+                      for row, r in zip(table, results, strict=True)]
+            plots.sweep_overlay(series, out / "sweep_omega_bit.png", "bit speed [rad/s]")
+    elif len(keys) == 2:
+        for m in ("severity", "stick_time_fraction"):
+            plots.sweep_map(table, keys[0], keys[1], m, out / f"map_{m}.png")
