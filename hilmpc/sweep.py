@@ -19,6 +19,7 @@ import numpy as np
 from hilmpc import __version__
 from hilmpc.analysis import plots
 from hilmpc.config.loader import (
+    _split_path,
     apply_overrides,
     load_scenario_document,
     parse_set_value,
@@ -78,11 +79,13 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
                          "to the scenario or give --param key=start:stop:count")
     keys = [p.key for p in sweep_params]
     grid = list(itertools.product(*[p.points() for p in sweep_params]))
-    point_docs = []
+    point_docs, si_values = [], []
     for values in grid:
         d = apply_overrides(doc, dict(zip(keys, values, strict=True)), str(path))
         d.pop("sweep", None)
-        validate_scenario(d, str(path), model_file)  # every point is checked before any runs
+        # every point is validated before any runs; the table shows the SI values
+        resolved = validate_scenario(d, str(path), model_file).model_dump(mode="json")
+        si_values.append([lookup(resolved, k) for k in keys])
         point_docs.append(d)
     out_dir = Path(out) if out else Path("results") / f"{base.name}_sweep"
     t0 = time.perf_counter()
@@ -92,7 +95,7 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
         args = [(d, str(path), model_file, o) for d, o in zip(point_docs, outs, strict=True)]
         results = _execute(args, jobs, scheduler, progress)
         table = []
-        for i, (values, res) in enumerate(zip(grid, results, strict=True)):
+        for i, (values, res) in enumerate(zip(si_values, results, strict=True)):
             row: dict[str, Any] = {"point": i}
             row.update({k: _number(v) for k, v in zip(keys, values, strict=True)})
             ss = res["metrics"]["stick_slip"]
@@ -111,9 +114,15 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
 
 
 def _number(v):
-    if isinstance(v, str):
-        return v
-    return float(v)
+    return v if isinstance(v, str) else float(v)
+
+
+def lookup(doc: dict, key: str):
+    """Value at a dotted key (``a.b[0].c``) of a nested document."""
+    node = doc
+    for part in _split_path(key):
+        node = node[part]
+    return node
 
 
 def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool) -> list:

@@ -17,11 +17,11 @@ SEVERITY_STEADY = 0.05  # below this the bit turns steadily: no torsional cycle
 
 
 def _cycle_starts(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """Instants where the speed rises through its mean after having dropped below
-    mean - amplitude / 2 (hysteresis: the chatter of a bit that re-sticks for a few
-    milliseconds while it comes to rest does not start a new cycle)."""
+    """Instants where the speed rises through its mean after having dropped below the
+    point halfway between its minimum and its mean (hysteresis: the chatter of a bit that
+    re-sticks for a few milliseconds while it comes to rest does not start a new cycle)."""
     mean = omega.mean()
-    low = mean - 0.25 * (omega.max() - omega.min())
+    low = 0.5 * (omega.min() + mean)
     starts = []
     armed = False
     for i in range(1, len(omega)):

@@ -113,7 +113,9 @@ def validation_to_input_error(
     exc: ValidationError, schema: type[BaseModel], file: str, model_file: str | None = None
 ) -> InputError:
     """First validation error as a one-line InputError; model keys name the model file."""
-    err = exc.errors()[0]
+    errors = exc.errors()
+    # a misspelt key shows up as "unknown" and as "missing": name the misspelling
+    err = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     key, problem = _describe(err, schema)
     if model_file is not None and (key == "model" or key.startswith("model.")
                                    or key.startswith("model[")):

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 
 from hilmpc.config.quantities import (
     AngularVelocity,
@@ -62,7 +62,7 @@ class PipeSection(Strict):
     outer_diameter: PositiveLength
     inner_diameter: NonNegLength = 0.0
     material: str | Material = "steel"
-    bha: bool = False
+    bha: StrictBool = False
     tool_joint_mass: NonNegMass = 0.0
     tool_joint_spacing: PositiveLength = 9.144
     tool_joint_outer_diameter: NonNegLength = 0.0
@@ -87,7 +87,7 @@ class SpringSection(Strict):
     axial_stiffness: quantity("stiffness", gt=0) = 1e12
     torsional_damping: NonNegTorsionalDamping = 0.0
     axial_damping: NonNegDamping = 0.0
-    bha: bool = False
+    bha: StrictBool = False
 
 
 Section = Annotated[PipeSection | SpringSection, Field(discriminator="kind")]
@@ -282,7 +282,7 @@ class Simulation(Strict):
     element_length: PositiveLength | None = None
     reduction_cutoff: PositiveFrequency = 50.0
     analysis_start: NonNegTime | None = None
-    jit: bool = False  # compile the step function to C first (pays off on long runs)
+    jit: StrictBool = False  # compile the step function to C first (pays off on long runs)
 
     @model_validator(mode="after")
     def _check(self) -> Simulation:
@@ -298,8 +298,8 @@ class Simulation(Strict):
 
 
 class Outputs(Strict):
-    plots: bool = True
-    animation: bool = False
+    plots: StrictBool = True
+    animation: StrictBool = False
     animation_frames: int = Field(default=40, ge=2, le=400)
     field_interval: PositiveTime = 0.02
 

@@ -1,18 +1,27 @@
-"""The linear part of one trapezoidal (Newmark average-acceleration) step.
+"""The linear part of one step: trapezoidal rule with boundary forces as impulses.
+
+For M q'' + C q' + K q = f0 + F, with F (bit torque, contact force) held constant over
+the step (zero-order hold, an impulse h F) and the linear dynamics by the trapezoidal
+rule, the step from (q, v) to (q+, v+) is
+
+    S v+ = (M - h/2 C - h^2/4 K) v - h K q + h (f0 + F),   S = M + h/2 C + h^2/4 K,
+    q+   = q + h/2 (v + v+),
+
+and it satisfies exactly the discrete momentum balance at the midpoint
+M (v+ - v)/h + C (v + v+)/2 + K (q + q+)/2 = f0 + F, from which interface forces are read.
+No force is remembered from one step to the next, so a sticking bit's holding torque does
+not ring (the period-2 oscillation that a trapezoidal force average produces).
 
 Two exactly equivalent representations, chosen by the structure's density:
 
-* ``SparseNewmark`` (M0): state (q, v, a); S = M + h/2 C + h^2/4 K is factorised once
-  and its solve emitted as sparse triangular substitutions, O(nnz(LU)) per step.
-* ``DenseTransition`` (M1): the same scheme written on z = (q, v) with the boundary
-  forces of the previous step kept in the state,
-      z+ = (I - h/2 A)^-1 [(I + h/2 A) z + h/2 B (f_n + f_n+1)],
-  and diagonalised into real 2x2 blocks (modal coordinates of the transition matrix),
-  O(n) per step.
+* ``SparseTrapezoid`` (M0): state (q, v); S is factorised once and its solve emitted as
+  sparse triangular substitutions, O(nnz(LU)) per step.
+* ``DenseTransition`` (M1): the step as a matrix map on z = (q, v), diagonalised into real
+  2x2 blocks (modal coordinates of the transition matrix), O(n) per step.
 
-Both expose the same interface to the non-smooth boundary logic in
-:mod:`hilmpc.sim.newmark`: a free step, the state increment per unit end-of-step force
-at a physical DOF, and rows that read speeds, displacements and accelerations.
+Both expose one interface to the non-smooth boundary logic in :mod:`hilmpc.sim.newmark`:
+a free step, the state increment per unit force at a physical DOF, and rows reading
+displacements and speeds.
 """
 
 from __future__ import annotations
@@ -52,120 +61,111 @@ def _sx_sparse_solve(lu, rhs: ca.SX) -> ca.SX:
     return ca.vertcat(*[z[pc[i]] for i in range(n)])
 
 
-class SparseNewmark:
-    """State xi = (q, v, a); forces at the end of the step enter through S^-1."""
+class _Common:
+    n: int
+    nxi: int
+
+    def _unit_qv(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(dq+, dv+) per unit force along force row k."""
+        dv = self.h * self._solve(self.force_rows[k])
+        return 0.5 * self.h * dv, dv
+
+
+class SparseTrapezoid(_Common):
+    """State xi = (q, v)."""
 
     def __init__(self, M, C, K, f0: np.ndarray, h: float, force_rows: list[np.ndarray]):
         self.n, self.h = M.shape[0], h
-        self.M, self.C, self.K = (sp.csc_matrix(A) for A in (M, C, K))
-        self.f0 = f0
-        S = (self.M + (h / 2) * self.C + (h * h / 4) * self.K).tocsc()
+        M, C, K = (sp.csc_matrix(A) for A in (M, C, K))
+        self.K = K
+        S = (M + (h / 2) * C + (h * h / 4) * K).tocsc()
+        self.B = (M - (h / 2) * C - (h * h / 4) * K).tocsc()
         self.lu = spla.splu(S, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                            options={"SymmetricMode": True})
+        self.hf0 = h * f0
         self.force_rows = force_rows
-        self.nxi = 3 * self.n
+        self.nxi = 2 * self.n
+
+    def _solve(self, b: np.ndarray) -> np.ndarray:
+        return self.lu.solve(np.asarray(b, dtype=float))
 
     def free(self, xi: ca.SX) -> ca.SX:
         n, h = self.n, self.h
-        q, v, a = xi[:n], xi[n:2 * n], xi[2 * n:]
-        qt, vt = q + h * v + (h * h / 4) * a, v + (h / 2) * a
-        rhs = ca.DM(self.f0) - ca.mtimes(ca.DM(self.C), vt) - ca.mtimes(ca.DM(self.K), qt)
-        a1 = _sx_sparse_solve(self.lu, rhs)
-        return ca.vertcat(qt + (h * h / 4) * a1, vt + (h / 2) * a1, a1)
+        q, v = xi[:n], xi[n:]
+        rhs = (ca.mtimes(ca.DM(self.B), v) - h * ca.mtimes(ca.DM(self.K), q)
+               + ca.DM(self.hf0))
+        v1 = _sx_sparse_solve(self.lu, rhs)
+        return ca.vertcat(q + (h / 2) * (v + v1), v1)
 
     def delta(self, k: int) -> np.ndarray:
-        g = self.lu.solve(self.force_rows[k])
-        h = self.h
-        return np.concatenate([(h * h / 4) * g, (h / 2) * g, g])
+        return np.concatenate(self._unit_qv(k))
 
     def rows(self, r: np.ndarray, what: str) -> np.ndarray:
-        """Row on xi that reads r.q ("q"), r.v ("v") or r.a ("a")."""
         z = np.zeros(self.nxi)
-        k = {"q": 0, "v": 1, "a": 2}[what]
+        k = {"q": 0, "v": 1}[what]
         z[k * self.n:(k + 1) * self.n] = r
         return z
 
-    def accel_constant(self, r: np.ndarray) -> float:
-        return 0.0
-
     def initial(self, q0: np.ndarray) -> np.ndarray:
-        a0 = spla.spsolve(self.M, self.f0 - self.K @ q0)
-        return np.concatenate([q0, np.zeros(self.n), np.atleast_1d(a0)])
+        return np.concatenate([q0, np.zeros(self.n)])
 
 
-class DenseTransition:
-    """State xi = W^-1 [q; v; F_1..F_m] with W the real block-modal basis of the map."""
+class DenseTransition(_Common):
+    """State xi = W^-1 [q; v] with W the real block-modal basis of the transition map."""
 
     def __init__(self, M, C, K, f0: np.ndarray, h: float, force_rows: list[np.ndarray],
                  diagonalise: bool = True):
         M, C, K = (np.asarray(sp.csr_matrix(X).toarray()) for X in (M, C, K))
-        n, m = M.shape[0], len(force_rows)
-        self.n, self.m, self.h = n, m, h
-        Minv = np.linalg.inv(M)
-        A = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ K, -Minv @ C]])
-        Bf = np.vstack([np.zeros((n, n)), Minv])  # maps a generalised force to z'
-        Lhs = np.eye(2 * n) - (h / 2) * A
-        P = np.linalg.solve(Lhs, np.eye(2 * n) + (h / 2) * A)
-        G = np.linalg.solve(Lhs, h * Bf)  # z+ gets h/2 (f_n + f_n+1): here for 2 f0
-        Fr = np.column_stack(force_rows) if m else np.zeros((n, 0))
-        gam = np.linalg.solve(Lhs, (h / 2) * (Bf @ Fr))  # per unit force, each end
-        # full map on s = [z; F]: z+ = P z + G f0 + gam F_prev + gam F_new ; F slots reset
-        N = 2 * n + m
-        Phi = np.zeros((N, N))
-        Phi[:2 * n, :2 * n] = P
-        Phi[:2 * n, 2 * n:] = gam
-        c = np.concatenate([G @ f0, np.zeros(m)])
-        self._M, self._C, self._K, self._Minv, self._f0, self._Fr = M, C, K, Minv, f0, Fr
-        W = np.eye(N)
-        if diagonalise:
-            W = _real_block_basis(P, N, 2 * n)
+        n = M.shape[0]
+        self.n, self.h = n, h
+        S = M + (h / 2) * C + (h * h / 4) * K
+        self._S_lu = sla.lu_factor(S)
+        Bv = M - (h / 2) * C - (h * h / 4) * K
+        # v+ = S^-1 (Bv v - h K q + h f0); q+ = q + h/2 (v + v+)
+        Vv = sla.lu_solve(self._S_lu, Bv)
+        Vq = sla.lu_solve(self._S_lu, -h * K)
+        cv = sla.lu_solve(self._S_lu, h * f0)
+        P = np.block([[np.eye(n) + (h / 2) * Vq, (h / 2) * (np.eye(n) + Vv)], [Vq, Vv]])
+        c = np.concatenate([(h / 2) * cv, cv])
+        self.force_rows = force_rows
+        W = _real_block_basis(P) if diagonalise else np.eye(2 * n)
         self.W, self.Winv = W, np.linalg.inv(W)
-        self.Phi_t = self.Winv @ Phi @ W
-        self.Phi_t[np.abs(self.Phi_t) < 1e-13 * np.abs(self.Phi_t).max()] = 0.0
-        self.c_t = self.Winv @ c
-        self._gam = gam
-        self.nxi = N
+        Pt = self.Winv @ P @ W
+        Pt[np.abs(Pt) < 1e-14 * np.abs(Pt).max()] = 0.0
+        self.P_t, self.c_t = Pt, self.Winv @ c
+        self.nxi = 2 * n
+
+    def _solve(self, b: np.ndarray) -> np.ndarray:
+        return sla.lu_solve(self._S_lu, np.asarray(b, dtype=float))
 
     def free(self, xi: ca.SX) -> ca.SX:
-        return ca.mtimes(ca.DM(sp.csc_matrix(self.Phi_t)), xi) + ca.DM(self.c_t)
+        return ca.mtimes(ca.DM(sp.csc_matrix(self.P_t)), xi) + ca.DM(self.c_t)
 
     def delta(self, k: int) -> np.ndarray:
-        d = np.concatenate([self._gam[:, k], np.eye(self.m)[k]])
-        return self.Winv @ d
+        return self.Winv @ np.concatenate(self._unit_qv(k))
 
     def rows(self, r: np.ndarray, what: str) -> np.ndarray:
-        n = self.n
         s = np.zeros(self.nxi)
-        if what == "q":
-            s[:n] = r
-        elif what == "v":
-            s[n:2 * n] = r
-        elif what == "a":  # a = M^-1 (f0 + Fr F - C v - K q): the constant part separately
-            s[:n] = -r @ self._Minv @ self._K
-            s[n:2 * n] = -r @ self._Minv @ self._C
-            s[2 * n:] = r @ self._Minv @ self._Fr
+        k = {"q": 0, "v": 1}[what]
+        s[k * self.n:(k + 1) * self.n] = r
         return s @ self.W
 
-    def accel_constant(self, r: np.ndarray) -> float:
-        return float(r @ self._Minv @ self._f0)
-
     def initial(self, q0: np.ndarray) -> np.ndarray:
-        s = np.concatenate([q0, np.zeros(self.n), np.zeros(self.m)])
-        return self.Winv @ s
+        return self.Winv @ np.concatenate([q0, np.zeros(self.n)])
 
 
-def _real_block_basis(P: np.ndarray, N: int, nz: int) -> np.ndarray:
-    """Real basis in which P is block diagonal (1x1 and 2x2 blocks); identity on F slots.
+def _real_block_basis(P: np.ndarray) -> np.ndarray:
+    """Real basis in which P is block diagonal (1x1 and 2x2 blocks).
 
     Falls back to the identity (no transform) if the eigenvector basis is ill conditioned.
     """
+    N = P.shape[0]
     w, V = sla.eig(P)
     try:
         _, Vr = sla.cdf2rdf(w, V)
     except ValueError:
         return np.eye(N)
+    Vr = np.real(Vr)
     if not np.all(np.isfinite(Vr)) or np.linalg.cond(Vr) > 1e8:
         return np.eye(N)
-    W = np.eye(N)
-    W[:nz, :nz] = Vr.real
-    return W
+    return Vr

@@ -80,18 +80,27 @@ def operating_loads(fe: FESystem, op: Operation) -> OperatingLoads:
     return OperatingLoads(f0=f0, r_dot_full=r_dot, rock_offset=s0, q0=q0)
 
 
+def solve_static(K: sp.spmatrix, f: np.ndarray) -> np.ndarray | None:
+    """q with K q = f, or None if K is singular (e.g. a free rigid-body rotation)."""
+    try:
+        q = spla.splu(sp.csc_matrix(K)).solve(f)
+    except RuntimeError:
+        return None
+    scale = max(float(np.abs(f).max()), 1e-300)
+    if not np.all(np.isfinite(q)) or np.abs(K @ q - f).max() > 1e-8 * scale:
+        return None
+    return q
+
+
 def _static_state(fe: FESystem, f0: np.ndarray) -> np.ndarray:
     """Static solution K q = f0 (steady off-bottom state); axial only if K is singular."""
-    try:
-        lu = spla.splu(fe.K.tocsc())
-        q = lu.solve(f0)
-        if np.all(np.isfinite(q)):
-            return q
-    except RuntimeError:
-        pass
+    q = solve_static(fe.K, f0)
+    if q is not None:
+        return q
     q = np.zeros(fe.n)
     ax = [i for i, (_, nm) in enumerate(fe.labels) if nm == "u"]
     if ax:
-        K_uu = fe.K[ax][:, ax]
-        q[ax] = spla.spsolve(sp.csc_matrix(K_uu), f0[ax])
+        q_ax = solve_static(fe.K[ax][:, ax], f0[ax])
+        if q_ax is not None:
+            q[ax] = q_ax
     return q

@@ -1,9 +1,10 @@
 """One time step of the drill string with exact sticking at the bit, as a CasADi function.
 
-Integrator: Newmark average acceleration (trapezoidal rule), state (q, v, a):
+Integrator: trapezoidal rule on (q, v) with boundary forces as impulses (see
+:mod:`hilmpc.sim.linear_step`):
 
-    q+ = q + h v + h^2/4 (a + a+),   v+ = v + h/2 (a + a+),
-    S a+ = f0 + B F+ - C (v + h/2 a) - K (q + h v + h^2/4 a),   S = M + h/2 C + h^2/4 K.
+    S v+ = (M - h/2 C - h^2/4 K) v - h K q + h (f0 + F),   q+ = q + h/2 (v + v+),
+    S = M + h/2 C + h^2/4 K.
 
 Why this scheme (measured, see ``benchmarks/bench_simulation.py``): the FE system is
 stiff (highest axial mode of 5 m elements ~ 600 Hz, rock contact stiffer still), so an
@@ -12,14 +13,18 @@ order, adds no numerical damping and its period error (w h)^2 / 12 is below 1e-5
 the stick-slip modes at h = 1 ms. S is constant, so it is factorised once and the solve
 is emitted as sparse triangular substitutions (O(nnz) per step).
 
-Non-smooth bit (Karnopp, discrete form): the linear step is taken without the bit
+Non-smooth bit (set-valued friction, implicit): the linear step is taken without the bit
 torque, giving the "free" bit speed w_f; the bit torque T enters the end-of-step speed
-linearly, w+ = w_f + d T with d = h/2 e^T S^-1 e > 0. The torque that stops the bit,
-T_s = -w_f / d, is applied if |T_s| is within the friction limit (static limit
-WOB R mu_s while stuck, kinetic WOB R mu(|w|) while slipping): the bit then stands
-exactly still. Otherwise the friction torque -sign(w_f) * limit is applied.
+linearly, w+ = w_f + d T with d = h/2 e^T S^-1 e > 0. The torque that holds the bit
+still, T_s = -w_f / d, is applied if |T_s| <= WOB R mu_s: the bit then stands exactly
+still (Karnopp-type sticking, no velocity band). Otherwise the bit slips and the friction
+is evaluated at the end-of-step speed, w+ = w_f - sign(w_f) d WOB R mu(|w+|) (backward
+Euler in the friction). For a falling law the map w -> w_f - d T(w) is increasing, so
+fixed-point iteration from w_f decreases monotonically to the largest root, the slipping
+branch, whatever the steepness of the law: an explicit evaluation at the start-of-step
+speed is unstable once d |dT/dw| > 2 and makes the bit chatter at breakaway.
 Unilateral rock contact (axial WOB) is handled the same way: a tensile contact force is
-cancelled by an impulse-consistent correction (the bit lifts off).
+cancelled by a consistent correction (the bit lifts off).
 """
 
 from __future__ import annotations
@@ -32,8 +37,10 @@ import numpy as np
 from hilmpc.config.schema import Operation
 from hilmpc.physics.bitrock import friction_torque_magnitude
 from hilmpc.physics.structure import StructuralModel
-from hilmpc.sim.linear_step import DenseTransition, SparseNewmark
-from hilmpc.sim.loads import OperatingLoads
+from hilmpc.sim.linear_step import DenseTransition, SparseTrapezoid
+from hilmpc.sim.loads import OperatingLoads, solve_static
+
+FRICTION_ITERATIONS = 12  # contraction d |dT/dw| < 0.5 on the reference: error < 1e-4
 
 SIGNALS = ("omega_rig", "omega_cut", "omega_bit", "torque_bit", "torque_cut", "wob",
            "stick", "u_bit", "v_bit")
@@ -56,7 +63,7 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
                dt: float, linear: str = "auto") -> StepFunction:
     """The Newmark + Karnopp step of ``model`` at the operating point ``op``.
 
-    ``linear``: ``sparse`` (Newmark on (q, v, a), for M0), ``dense`` (diagonalised
+    ``linear``: ``sparse`` (sparse trapezoid on (q, v), for M0), ``dense`` (diagonalised
     transition map, for M1) or ``auto`` (dense below 200 coordinates).
     """
     fe = model.fe
@@ -68,7 +75,7 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     forces = [e_t] + ([e_u] if e_u is not None else [])
     if linear == "auto":
         linear = "dense" if model.n < 200 else "sparse"
-    lin = (DenseTransition if linear == "dense" else SparseNewmark)(
+    lin = (DenseTransition if linear == "dense" else SparseTrapezoid)(
         model.M, model.C, model.K, f0, dt, forces)
 
     xi = ca.SX.sym("x", lin.nxi + 1)
@@ -98,31 +105,43 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     else:
         wob = ca.SX(op.weight_on_bit)
 
-    # --- bit torque: discrete Karnopp
+    # --- bit torque: stick if the holding torque is within the static limit, else
+    # implicit slip friction on the slipping branch (monotone fixed-point iteration)
     W = op.rig_speed
-    w_start = W + read(e_t, "v", xi[:lin.nxi])
     w_free = W + read(e_t, "v", state)
     d = sensitivity(e_t, "v", 0)
     t_stop = -w_free / d
-    limit = ca.if_else(stuck > 0.5,
-                       friction_torque_magnitude(0.0, wob, bit),
-                       friction_torque_magnitude(w_start, wob, bit))
-    stick_now = ca.fabs(t_stop) <= limit
-    t_bit = ca.if_else(stick_now, t_stop, -ca.sign(w_free) * limit)
+    stick_now = ca.fabs(t_stop) <= friction_torque_magnitude(0.0, wob, bit)
+    speed_free = ca.fabs(w_free)
+    speed = speed_free
+    for _ in range(FRICTION_ITERATIONS):
+        speed = ca.fmax(speed_free - d * friction_torque_magnitude(speed, wob, bit), 0.0)
+    t_bit = ca.if_else(stick_now, t_stop,
+                       -ca.sign(w_free) * friction_torque_magnitude(speed, wob, bit))
     state = apply(state, t_bit, 0)
+    del stuck
 
     # --- outputs
     def speed(point: str) -> ca.SX:
         return W + read(model.row(point, "theta"), "v", state)
 
-    torque_cut = _interface_torque(model, loads, lin, state)
+    torque_cut = _interface_torque(model, loads, lin, xi[:lin.nxi], state)
     stick = ca.if_else(stick_now, 1.0, 0.0)
     y = ca.vertcat(speed("rig"), speed("cut"), speed("bit"), -t_bit, torque_cut, wob, stick,
                    read(e_u, "q", state), read(e_u, "v", state))
     fn = ca.Function("drillstring_step", [xi], [ca.vertcat(state, stick), y],
                      ["x"], ["x_next", "y"])
-    x0 = np.concatenate([lin.initial(model.from_physical(loads.q0)), [0.0]])
+    x0 = np.concatenate([lin.initial(static_state(model, f0, loads.q0)), [0.0]])
     return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=_q_reader(lin, model.n))
+
+
+def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) -> np.ndarray:
+    """Initial displacement: the model's own static solution K q = f0 (steady rotation
+    off bottom, hanging under gravity and WOB); if K is singular (free rigid-body rotation
+    of a constant-torque drive) the M-projection of the physical state of
+    :func:`hilmpc.sim.loads.operating_loads`."""
+    q = solve_static(model.K, f0)
+    return q if q is not None else model.from_physical(q0_phys)
 
 
 def _q_reader(lin, n: int) -> np.ndarray:
@@ -130,9 +149,10 @@ def _q_reader(lin, n: int) -> np.ndarray:
     return np.array([lin.rows(np.eye(n)[i], "q") for i in range(n)])
 
 
-def _interface_torque(model: StructuralModel, loads: OperatingLoads, lin, state) -> ca.SX:
-    """Torque transmitted down through the cut [N*m]:
-    T_cut = -(M_s a + C_s (v + r') + K_s x)_cut over the string component above the cut."""
+def _interface_torque(model: StructuralModel, loads: OperatingLoads, lin, old, new) -> ca.SX:
+    """Torque transmitted down through the cut [N*m], from the discrete momentum balance
+    of the string component above the cut over the step:
+    T_cut = -(M_s (v+ - v)/h + C_s ((v + v+)/2 + r') + K_s (q + q+)/2)_cut."""
     fe = model.fe
     cut = fe.index(fe.mesh.cut_node, "theta")
     if cut is None or fe.mesh.cut_node == 0:
@@ -143,6 +163,7 @@ def _interface_torque(model: StructuralModel, loads: OperatingLoads, lin, state)
     rC = np.asarray((parts.C[cut, :] @ T).todense()).ravel()
     rK = np.asarray((parts.K[cut, :] @ T).todense()).ravel()
     drag = float((fe.selection @ (fe.full_components["string"].C @ loads.r_dot_full))[cut])
-    row = lin.rows(rM, "a") + lin.rows(rC, "v") + lin.rows(rK, "q")
-    const = drag + lin.accel_constant(rM)
-    return -(ca.dot(ca.DM(row), state) + const)
+    h = lin.h
+    row_new = lin.rows(rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
+    row_old = lin.rows(-rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
+    return -(ca.dot(ca.DM(row_new), new) + ca.dot(ca.DM(row_old), old) + drag)

@@ -1,0 +1,54 @@
+"""Shared helpers: small description and scenario files written into a temp directory."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+PIPE_MODEL = """
+name = "uniform-pipe"
+[[sections]]
+kind = "drill_pipe"
+length = "1000 m"
+outer_diameter = "127.0 mm"
+inner_diameter = "108.6 mm"
+{extra_section}
+[bit]
+diameter = "215.9 mm"
+mass = "{bit_mass}"
+inertia = "{bit_inertia}"
+[bit.friction]
+static_friction = 0.8
+kinetic_friction = 0.5
+[mesh]
+element_length = "{h}"
+{extra}
+"""
+
+
+def model_text(bit_mass: str = "0 kg", bit_inertia: str = "0 kg*m^2", h: str = "5 m",
+               extra_section: str = "", extra: str = "") -> str:
+    return PIPE_MODEL.format(bit_mass=bit_mass, bit_inertia=bit_inertia, h=h,
+                             extra_section=extra_section, extra=extra)
+
+
+@pytest.fixture
+def write(tmp_path):
+    """write(name, text) -> path of a file in the test's temporary directory."""
+
+    def _write(name: str, text: str) -> Path:
+        p = tmp_path / name
+        p.write_text(text)
+        return p
+
+    return _write
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hilmpc.cli", *args], capture_output=True,
+                          text=True, cwd=cwd or ROOT, timeout=600)

@@ -1,0 +1,130 @@
+"""Every bad-input case: one line naming the file, the key and the problem; exit code 2;
+no traceback; no result directory."""
+
+from pathlib import Path
+
+import pytest
+
+from hilmpc.cli import main
+from tests.conftest import ROOT, model_text, run_cli
+
+SCENARIO = """
+name = "bad"
+model = "{model}"
+[simulation]
+duration = "2 s"
+model = "m1"
+dofs = ["torsion"]
+analysis_start = "1 s"
+{extra}
+"""
+
+
+def scenario_text(model: str = "m.toml", extra: str = "") -> str:
+    return SCENARIO.format(model=model, extra=extra)
+
+
+def check_error(capsys, argv, file_fragment: str, key: str | None, problem: str) -> str:
+    code = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1, err
+    assert "Traceback" not in err
+    assert file_fragment in err, err
+    if key is not None:
+        assert key in err, err
+    assert problem in err, err
+    return err
+
+
+MODEL_CASES = [
+    # (description, replace-from, replace-to, key, problem)
+    ("misspelt key", 'outer_diameter = "127.0 mm"', 'outer_diamter = "127.0 mm"',
+     "sections[0].outer_diamter", "unknown key (did you mean 'outer_diameter'?)"),
+    ("wrong type", 'length = "1000 m"', "length = true", "sections[0].length", "boolean"),
+    ("wrong unit", 'length = "1000 m"', 'length = "1000 rpm"', "sections[0].length",
+     "expected a length"),
+    ("negative length", 'length = "1000 m"', 'length = "-5 m"', "sections[0].length",
+     "must be > 0"),
+    ("zero length", 'length = "1000 m"', "length = 0", "sections[0].length", "must be > 0"),
+    ("ID >= OD", 'inner_diameter = "108.6 mm"', 'inner_diameter = "130 mm"', "sections[0]",
+     "must be smaller than outer_diameter"),
+    ("missing unit-bearing value", 'diameter = "215.9 mm"\n', "\n", "bit.diameter",
+     "required value is missing"),
+    ("unknown section kind", 'kind = "drill_pipe"', 'kind = "drill_pipes"', "sections[0]",
+     "drill_pipe"),
+    ("kinetic above static", "kinetic_friction = 0.5", "kinetic_friction = 0.9",
+     "bit.friction", "must not exceed"),
+]
+
+
+@pytest.mark.parametrize("case", MODEL_CASES, ids=[c[0] for c in MODEL_CASES])
+def test_bad_model_file(case, write, capsys):
+    _, old, new, key, problem = case
+    text = model_text()
+    assert old in text
+    m = write("m.toml", text.replace(old, new, 1))
+    check_error(capsys, ["modes", str(m)], "m.toml", key, problem)
+    s = write("s.toml", scenario_text())
+    out = Path(s).parent / "out"
+    check_error(capsys, ["run", str(s), "--out", str(out)], "m.toml", key, problem)
+    assert not out.exists()
+
+
+def test_malformed_toml(write, capsys):
+    m = write("m.toml", model_text() + "\n[bit\n")
+    check_error(capsys, ["modes", str(m)], "m.toml", None, "malformed TOML")
+
+
+def test_missing_model_file(write, capsys):
+    s = write("s.toml", scenario_text(model="nowhere.toml"))
+    check_error(capsys, ["run", str(s)], "s.toml", "model", "model file not found: nowhere.toml")
+
+
+def test_missing_scenario_file(capsys, tmp_path):
+    check_error(capsys, ["run", str(tmp_path / "none.toml")], "none.toml", None, "file not found")
+
+
+@pytest.mark.parametrize("extra,key,problem", [
+    ("[operation]\nrig_speed = \"60 m\"", "operation.rig_speed", "expected a angular velocity"),
+    ("[operation]\nweight_on_bit = \"-10 kN\"", "operation.weight_on_bit", "must be > 0"),
+    ("[simulaton]\nduration = 1", "simulaton", "unknown key (did you mean 'simulation'?)"),
+    ("[outputs]\nanimation = \"yes\"", "outputs.animation", "valid boolean"),
+])
+def test_bad_scenario_values(write, capsys, extra, key, problem):
+    write("m.toml", model_text())
+    s = write("s.toml", scenario_text(extra=extra))
+    check_error(capsys, ["run", str(s)], "s.toml", key, problem)
+
+
+def test_bad_set_override(write, capsys):
+    write("m.toml", model_text())
+    s = write("s.toml", scenario_text())
+    check_error(capsys, ["run", str(s), "--set", "simulation.durration=3"], "s.toml",
+                "simulation.durration", "unknown key (did you mean 'duration'?)")
+    check_error(capsys, ["run", str(s), "--set", "model.sections[3].length=3"], "s.toml",
+                "model.sections[3].length", "index 3 does not exist")
+    check_error(capsys, ["run", str(s), "--set", "model.sections[0].length=-1"], "m.toml",
+                "sections[0].length", "must be > 0")
+
+
+def test_wob_mode_needs_axial_dofs(write, capsys):
+    write("m.toml", model_text())
+    s = write("s.toml", scenario_text(extra="[operation]\nwob_mode = \"axial\""))
+    check_error(capsys, ["run", str(s)], "s.toml", "operation.wob_mode", "needs 'axial'")
+
+
+def test_no_traceback_from_the_console_script(write):
+    """The real process: stderr is one line, exit code 2."""
+    m = write("m.toml", model_text().replace('length = "1000 m"', 'length = "-1 m"'))
+    proc = run_cli("modes", str(m))
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0
+    assert "Traceback" not in proc.stderr
+    assert "sections[0].length" in proc.stderr
+
+
+def test_shipped_files_are_valid(capsys):
+    for p in sorted((ROOT / "models").glob("*.toml")):
+        assert main(["modes", str(p), "--json", "--count", "1"]) == 0, p
+    capsys.readouterr()

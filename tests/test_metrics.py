@@ -1,0 +1,59 @@
+"""Stick-slip metrics on signals whose features are known by construction."""
+
+import numpy as np
+import pytest
+
+from hilmpc.analysis.stick_slip import stick_slip_metrics
+
+
+def synthetic(period=2.0, stick=0.5, peak=15.0, t_end=40.0, dt=1e-3, jitter=0.0):
+    """Bit speed: zero for ``stick`` s, then a half sine of ``peak`` for the rest of a cycle."""
+    t = np.arange(0, t_end, dt)
+    w = np.zeros_like(t)
+    rng = np.random.default_rng(0)
+    t0 = 0.0
+    while t0 < t_end:
+        p = period * (1 + jitter * rng.uniform(-1, 1))
+        slip = (t >= t0 + stick) & (t < t0 + p)
+        w[slip] = peak * np.sin(np.pi * (t[slip] - t0 - stick) / (p - stick))
+        t0 += p
+    return t, w, (w == 0).astype(float)
+
+
+def test_known_features():
+    t, w, s = synthetic()
+    m = stick_slip_metrics(t, w, 5000 + 0 * w, s, start=10.0)
+    assert m["period_s"] == pytest.approx(2.0, rel=1e-3)
+    assert m["stick_time_fraction"] == pytest.approx(0.25, abs=2e-3)
+    mean = 15.0 * 2 / np.pi * 0.75  # mean of the half sine over the slip share
+    assert m["omega_bit_mean_rad_s"] == pytest.approx(mean, rel=2e-3)
+    assert m["severity"] == pytest.approx(15.0 / (2 * mean), rel=2e-3)
+    assert m["limit_cycle"] and m["periodic"]
+    assert m["state"] == "stick-slip"
+
+
+def test_chatter_while_coming_to_rest_is_one_cycle():
+    t, w, s = synthetic()
+    # a 5 ms re-stick inside each stick phase (the bit rattles as it comes to rest)
+    for k in range(20):
+        i = (t > 2 * k + 0.1) & (t < 2 * k + 0.105)
+        w[i] = 0.3
+        s[i] = 0.0
+    m = stick_slip_metrics(t, w, w, s, start=10.0)
+    assert m["period_s"] == pytest.approx(2.0, rel=1e-3)
+
+
+def test_irregular_cycles_are_not_periodic():
+    t, w, s = synthetic(jitter=0.2)
+    m = stick_slip_metrics(t, w, w, s, start=10.0)
+    assert not m["periodic"]
+
+
+def test_steady_rotation():
+    t = np.arange(0, 10, 1e-3)
+    w = 6.0 + 0.01 * np.sin(3 * t)
+    m = stick_slip_metrics(t, w, w, np.zeros_like(t), start=2.0)
+    assert m["state"] == "steady"
+    assert not m["limit_cycle"]
+    assert m["period_s"] is None
+    assert m["severity"] == pytest.approx(0.01 / 6.0, rel=1e-2)
