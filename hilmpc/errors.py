@@ -18,5 +18,5 @@ class InputError(Exception):
         super().__init__(": ".join([*parts, problem]))
 
 
-class NumericalFailure(RuntimeError):
+class NumericalFailure(RuntimeError):  # noqa: N818 (a failure, not a bug)
     """A simulation or solver produced a non-finite or diverging result."""

@@ -50,7 +50,8 @@ _UNITS: dict[str, tuple[float, str]] = {
 # The SI unit of each dimension, for messages and documentation.
 SI_UNIT: dict[str, str] = {
     "length": "m", "mass": "kg", "time": "s", "frequency": "Hz", "angle": "rad",
-    "angular_velocity": "rad/s", "velocity": "m/s", "acceleration": "m/s^2", "force": "N", "torque": "N*m",
+    "angular_velocity": "rad/s", "velocity": "m/s", "acceleration": "m/s^2", "force": "N",
+    "torque": "N*m",
     "pressure": "Pa", "density": "kg/m^3", "mass_per_length": "kg/m", "inertia": "kg*m^2",
     "stiffness": "N/m", "torsional_stiffness": "N*m/rad", "damping": "N*s/m",
     "torsional_damping": "N*m*s/rad", "torsional_damping_per_length": "N*m*s/rad/m",

@@ -59,10 +59,11 @@ def stick_slip_metrics(t: np.ndarray, omega_bit: np.ndarray, torque_bit: np.ndar
         "cycles": 0,
         "limit_cycle": False,
         "periodic": False,
-        "state": "steady" if severity < SEVERITY_STEADY else "oscillating",
+        "state": "steady",
     }
     if severity < SEVERITY_STEADY:
         return out
+    out["state"] = "stick-slip" if out["stick_time_fraction"] > 0 else "torsional oscillation"
     starts = _cycle_starts(tw, w)
     if len(starts) < 2:
         return out
@@ -79,5 +80,4 @@ def stick_slip_metrics(t: np.ndarray, omega_bit: np.ndarray, torque_bit: np.ndar
     enough = len(periods) >= 3
     out["limit_cycle"] = bool(enough and spread_p < tolerance and spread_w < tolerance)
     out["periodic"] = bool(enough and spread_p < 0.02 and spread_w < 0.02)
-    out["state"] = "stick-slip" if out["stick_time_fraction"] > 0 else "torsional oscillation"
     return out

@@ -16,7 +16,6 @@ from hilmpc.config.quantities import (
     Density,
     NonNegDamping,
     NonNegDimensionless,
-    NonNegForce,
     NonNegInertia,
     NonNegLength,
     NonNegMass,
@@ -242,9 +241,9 @@ class ModelDescription(Strict):
     def _check(self) -> ModelDescription:
         total = self.total_length
         for i, s in enumerate(self.sections):
-            if isinstance(s, PipeSection) and isinstance(s.material, str):
-                if s.material not in self.materials and s.material != "steel":
-                    raise ValueError(
+            if (isinstance(s, PipeSection) and isinstance(s.material, str)
+                    and s.material not in self.materials and s.material != "steel"):
+                raise ValueError(
                         f"sections[{i}].material: unknown material {s.material!r} "
                         f"(define it under [materials.{s.material}])"
                     )

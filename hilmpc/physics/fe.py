@@ -168,11 +168,8 @@ class _Builder:
 
 def _bar(k: float, m: float, h: float, lumped: bool) -> tuple[np.ndarray, np.ndarray]:
     K = (k / h) * np.array([[1.0, -1.0], [-1.0, 1.0]])
-    if lumped:
-        M = (m * h / 2.0) * np.eye(2)
-    else:
-        M = (m * h / 6.0) * np.array([[2.0, 1.0], [1.0, 2.0]])
-    return K, M
+    consistent = (m * h / 6.0) * np.array([[2.0, 1.0], [1.0, 2.0]])
+    return K, (m * h / 2.0) * np.eye(2) if lumped else consistent
 
 
 # family -> (element matrices for a pipe element, for a spring element)

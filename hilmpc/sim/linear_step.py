@@ -131,7 +131,7 @@ class DenseTransition(_Common):
         W = _real_block_basis(P) if diagonalise else np.eye(2 * n)
         self.W, self.Winv = W, np.linalg.inv(W)
         Pt = self.Winv @ P @ W
-        Pt[np.abs(Pt) < 1e-14 * np.abs(Pt).max()] = 0.0
+        Pt[np.abs(Pt) < 1e-13 * np.abs(Pt).max()] = 0.0
         self.P_t, self.c_t = Pt, self.Winv @ c
         self.nxi = 2 * n
 

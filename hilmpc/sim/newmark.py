@@ -85,10 +85,10 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     def read(row: np.ndarray | None, what: str, s):
         if row is None:
             return ca.SX(0)
-        return ca.dot(ca.DM(lin.rows(row, what)), s)
+        return ca.mtimes(sparse_dm(lin.rows(row, what)).T, s)
 
     def apply(s, force, k: int):
-        return s + ca.DM(lin.delta(k)) * force
+        return s + sparse_dm(lin.delta(k)) * force
 
     def sensitivity(row: np.ndarray, what: str, k: int) -> float:
         return float(lin.rows(row, what) @ lin.delta(k))
@@ -144,6 +144,16 @@ def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) ->
     return q if q is not None else model.from_physical(q0_phys)
 
 
+def sparse_dm(vec: np.ndarray, rel: float = 1e-13) -> ca.DM:
+    """Column DM with the entries below ``rel`` of the largest dropped: in modal
+    coordinates torsional rows vanish on axial modes up to rounding, and CasADi would
+    otherwise multiply every one of those 1e-17 entries at each step."""
+    v = np.asarray(vec, dtype=float).ravel()
+    keep = np.abs(v) > rel * max(float(np.abs(v).max()), 1e-300)
+    idx = np.flatnonzero(keep)
+    return ca.DM(ca.Sparsity(v.size, 1, [0, idx.size], idx.tolist()), v[idx].tolist())
+
+
 def _q_reader(lin, n: int) -> np.ndarray:
     """Matrix that reads the generalised displacements q from the linear state."""
     return np.array([lin.rows(np.eye(n)[i], "q") for i in range(n)])
@@ -166,4 +176,5 @@ def _interface_torque(model: StructuralModel, loads: OperatingLoads, lin, old, n
     h = lin.h
     row_new = lin.rows(rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
     row_old = lin.rows(-rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
-    return -(ca.dot(ca.DM(row_new), new) + ca.dot(ca.DM(row_old), old) + drag)
+    return -(ca.mtimes(sparse_dm(row_new).T, new) + ca.mtimes(sparse_dm(row_old).T, old)
+             + drag)

@@ -1,0 +1,158 @@
+"""End-to-end: `hilmpc run`, `sweep` (processes and a local Dask cluster), `modes`, `reduce`."""
+
+import json
+
+import numpy as np
+import pytest
+import scipy.io
+
+from hilmpc.cli import main
+from hilmpc.errors import NumericalFailure
+from tests.conftest import ROOT, run_cli
+
+SHORT = ["--set", "simulation.duration=6", "--set", "simulation.analysis_start=3",
+         "--set", "outputs.field_interval=0.05"]
+
+
+def test_run_writes_a_complete_directory(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(ROOT / "scenarios/stick_slip.toml"), "--out", str(out),
+                 "--model", "m1", "--quiet", *SHORT]) == 0
+    assert "results in" in capsys.readouterr().out
+    for name in ("metrics.json", "timeseries.csv", "timeseries.mat", "scenario.resolved.toml",
+                 "stick_slip.png", "twist.gif", "reduction_admittance.png"):
+        assert (out / name).is_file(), name
+    m = json.loads((out / "metrics.json").read_text())
+    ss = m["stick_slip"]
+    for key in ("severity", "stick_time_fraction", "period_s", "torque_bit_mean_Nm",
+                "torque_bit_peak_Nm", "limit_cycle"):
+        assert key in ss
+    assert ss["state"] == "stick-slip"
+    assert m["reduction"]["frequencies"]["torsion"]["max_abs_relative_error"] < 0.01
+    csv = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
+    assert csv.shape == (6000, 10)
+    mat = scipy.io.loadmat(out / "timeseries.mat")
+    np.testing.assert_allclose(mat["omega_bit_rad_s"].ravel(), csv[:, 3])
+    assert mat["twist_rad"].shape[1] == mat["node_x_m"].size
+    assert not list(tmp_path.glob(".run.partial-*"))
+
+
+def test_resolved_scenario_reproduces_the_run(tmp_path):
+    """The written scenario.resolved.toml is self-contained and gives identical results."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["run", str(ROOT / "scenarios/stick_slip.toml"), "--out", str(a), "--quiet",
+                 "--model", "m1", *SHORT]) == 0
+    assert main(["run", str(a / "scenario.resolved.toml"), "--out", str(b), "--quiet"]) == 0
+    ta = np.loadtxt(a / "timeseries.csv", delimiter=",", skiprows=1)
+    tb = np.loadtxt(b / "timeseries.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(ta, tb)
+
+
+def test_failed_run_leaves_no_directory(tmp_path, monkeypatch):
+    import hilmpc.runner as runner
+
+    def boom(*args, **kwargs):
+        raise NumericalFailure("simulation state became non-finite")
+
+    monkeypatch.setattr(runner, "simulate", boom)
+    out = tmp_path / "run"
+    assert main(["run", str(ROOT / "scenarios/stick_slip.toml"), "--out", str(out),
+                 "--quiet", "--model", "m1", *SHORT]) == 3
+    assert not out.exists()
+    assert not list(tmp_path.iterdir())
+
+
+def test_rerun_replaces_an_old_directory(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "stale.txt").write_text("old")
+    assert main(["run", str(ROOT / "scenarios/stick_slip.toml"), "--out", str(out), "--quiet",
+                 "--model", "m1", *SHORT]) == 0
+    assert not (out / "stale.txt").exists()
+    assert (out / "metrics.json").exists()
+
+
+SWEEP = ["--set", "simulation.duration=6", "--set", "simulation.analysis_start=3",
+         "--param", "operation.weight_on_bit=60000:120000:2", "--quiet"]
+
+
+def test_sweep_local_processes(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(ROOT / "scenarios/stick_slip_length_sweep.toml"), "--out", str(out),
+                 "--jobs", "2", *SWEEP]) == 0
+    table = (out / "table.csv").read_text().splitlines()
+    assert len(table) == 3
+    assert table[0].startswith("point,operation.weight_on_bit,severity")
+    assert (out / "sweep_metrics.png").is_file() and (out / "sweep_omega_bit.png").is_file()
+    assert (out / "points/000/metrics.json").is_file()
+    summary = json.loads((out / "sweep.json").read_text())
+    assert [row["operation.weight_on_bit"] for row in summary["table"]] == [60000.0, 120000.0]
+    capsys.readouterr()
+
+
+def test_sweep_on_a_local_dask_cluster(tmp_path, capsys):
+    distributed = pytest.importorskip("distributed")
+    out_d, out_p = tmp_path / "dask", tmp_path / "proc"
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        assert main(["sweep", str(ROOT / "scenarios/stick_slip_length_sweep.toml"),
+                     "--out", str(out_d), "--scheduler", cluster.scheduler_address,
+                     *SWEEP]) == 0
+    assert main(["sweep", str(ROOT / "scenarios/stick_slip_length_sweep.toml"),
+                 "--out", str(out_p), *SWEEP]) == 0
+    d = json.loads((out_d / "sweep.json").read_text())
+    p = json.loads((out_p / "sweep.json").read_text())
+    assert d["executor"].startswith("dask:")
+    for row_d, row_p in zip(d["table"], p["table"], strict=True):
+        assert row_d["severity"] == row_p["severity"]  # deterministic across executors
+    capsys.readouterr()
+
+
+def test_two_parameter_sweep_map(tmp_path, capsys):
+    out = tmp_path / "map"
+    assert main(["sweep", str(ROOT / "scenarios/wob_speed_map.toml"), "--out", str(out),
+                 "--quiet", "--set", "simulation.duration=4", "--set",
+                 "simulation.analysis_start=2",
+                 "--param", "operation.weight_on_bit=50000,150000",
+                 "--param", "operation.rig_speed=3,12"]) == 0
+    assert (out / "map_severity.png").is_file()
+    assert len((out / "table.csv").read_text().splitlines()) == 5
+    capsys.readouterr()
+
+
+def test_sweep_without_parameters_is_an_input_error(tmp_path, capsys):
+    assert main(["sweep", str(ROOT / "scenarios/stick_slip.toml"), "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "sweep" in capsys.readouterr().err
+
+
+def test_modes_json_and_shapes(tmp_path, capsys):
+    shapes = tmp_path / "shapes.csv"
+    assert main(["modes", str(ROOT / "models/reference_string.toml"), "--json", "--count", "3",
+                 "--shapes", str(shapes)]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert len(data["torsion_hz"]) == 3 and len(data["axial_hz"]) == 3
+    assert data["torsion_hz"][0] == pytest.approx(0.659, abs=0.002)
+    lines = shapes.read_text().splitlines()
+    assert lines[0].startswith("dof,")
+    assert len(lines) == 1 + data["dofs"]
+
+
+def test_modes_boundary_override(capsys):
+    assert main(["modes", str(ROOT / "models/bha_specimen.toml"), "--json", "--count", "1",
+                 "--dofs", "torsion", "--bottom", "clamped", "--element-length", "0.5"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    # clamped-clamped 35 m collar: c / (2 L) = 45.4 Hz
+    assert data["torsion_hz"][0] == pytest.approx(3178.3 / 70.0, rel=5e-3)
+
+
+def test_reduce_report(capsys):
+    assert main(["reduce", str(ROOT / "scenarios/stick_slip.toml"), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["frequencies"]["torsion"]["max_abs_relative_error"] < 0.01
+    assert rep["interface_admittance"]["relative_l2_error"] < 0.01
+
+
+def test_console_script_entry_point():
+    proc = run_cli("--version")
+    assert proc.returncode == 0 and "hilmpc" in proc.stdout
