@@ -6,16 +6,18 @@ Integrator: trapezoidal rule on (q, v) with boundary forces as impulses (see
     S v+ = (M - h/2 C - h^2/4 K) v - h K q + h (f0 + F),   q+ = q + h/2 (v + v+),
     S = M + h/2 C + h^2/4 K.
 
-Why this scheme (measured, see ``benchmarks/bench_simulation.py``): the FE system is
-stiff (highest axial mode of 5 m elements ~ 600 Hz, rock contact stiffer still), so an
-explicit scheme needs h < 2/w_max (~0.1 ms); the trapezoidal rule is A-stable, second
-order, adds no numerical damping and its period error (w h)^2 / 12 is below 1e-5 for
-the stick-slip modes at h = 1 ms. S is constant, so it is factorised once and the solve
-is emitted as sparse triangular substitutions (O(nnz) per step).
+Why this scheme (measured by ``benchmarks/bench_simulation.py``): it is A-stable, so
+the step is set by the accuracy of the stick-slip features and not by the mesh: at
+h = 1 ms the stick-slip period is within 0.1 % of h = 0.25 ms. The highest mode of M0 at
+5 m elements is 570 Hz, so an explicit central-difference scheme would need h < 0.56 ms
+here, and that limit shrinks with the element length (as h_el for bars, as h_el^2 for the
+beams of the lateral DOFs); the rock contact spring stiffens it further. The implicit
+scheme also gives the exact linear sensitivity of the bit speed to the bit torque that
+the set-valued friction below needs. S is constant, so it is factorised once.
 
 Non-smooth bit (set-valued friction, implicit): the linear step is taken without the bit
 torque, giving the "free" bit speed w_f; the bit torque T enters the end-of-step speed
-linearly, w+ = w_f + d T with d = h/2 e^T S^-1 e > 0. The torque that holds the bit
+linearly, w+ = w_f + d T with d = h e^T S^-1 e > 0. The torque that holds the bit
 still, T_s = -w_f / d, is applied if |T_s| <= WOB R mu_s: the bit then stands exactly
 still (Karnopp-type sticking, no velocity band). Otherwise the bit slips and the friction
 is evaluated at the end-of-step speed, w+ = w_f - sign(w_f) d WOB R mu(|w+|) (backward
@@ -61,7 +63,7 @@ class StepFunction:
 
 def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
                dt: float, linear: str = "auto") -> StepFunction:
-    """The Newmark + Karnopp step of ``model`` at the operating point ``op``.
+    """The trapezoid + set-valued friction step of ``model`` at the operating point ``op``.
 
     ``linear``: ``sparse`` (sparse trapezoid on (q, v), for M0), ``dense`` (diagonalised
     transition map, for M1) or ``auto`` (dense below 200 coordinates).
@@ -78,9 +80,8 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     lin = (DenseTransition if linear == "dense" else SparseTrapezoid)(
         model.M, model.C, model.K, f0, dt, forces)
 
-    xi = ca.SX.sym("x", lin.nxi + 1)
-    stuck = xi[lin.nxi]
-    state = lin.free(xi[:lin.nxi])
+    xi = ca.SX.sym("x", lin.nxi)
+    state = lin.free(xi)
 
     def read(row: np.ndarray | None, what: str, s):
         if row is None:
@@ -119,19 +120,17 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     t_bit = ca.if_else(stick_now, t_stop,
                        -ca.sign(w_free) * friction_torque_magnitude(speed, wob, bit))
     state = apply(state, t_bit, 0)
-    del stuck
 
     # --- outputs
     def speed(point: str) -> ca.SX:
         return W + read(model.row(point, "theta"), "v", state)
 
-    torque_cut = _interface_torque(model, loads, lin, xi[:lin.nxi], state)
+    torque_cut = _interface_torque(model, loads, lin, xi, state)
     stick = ca.if_else(stick_now, 1.0, 0.0)
     y = ca.vertcat(speed("rig"), speed("cut"), speed("bit"), -t_bit, torque_cut, wob, stick,
                    read(e_u, "q", state), read(e_u, "v", state))
-    fn = ca.Function("drillstring_step", [xi], [ca.vertcat(state, stick), y],
-                     ["x"], ["x_next", "y"])
-    x0 = np.concatenate([lin.initial(static_state(model, f0, loads.q0)), [0.0]])
+    fn = ca.Function("drillstring_step", [xi], [state, y], ["x"], ["x_next", "y"])
+    x0 = lin.initial(static_state(model, f0, loads.q0))
     return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=_q_reader(lin, model.n))
 
 

@@ -38,18 +38,29 @@ def build_model(scenario: Scenario, which: str | None = None) -> StructuralModel
     return StructuralModel.full(fe)
 
 
+UNROLL = 5  # steps per CasADi call: halves the per-step call overhead (measured)
+
+
 def chunked(step: StepFunction, steps: int, every: int, jit: bool = False) -> ca.Function:
-    """x0 -> (state every ``every`` steps, outputs of every step) over ``steps`` steps."""
-    fn = step.fn
-    if jit:
-        x = ca.SX.sym("x", step.nx)
-        fn = ca.Function("drillstring_step_jit", [x], list(step.fn(x)),
-                         {"jit": True, "compiler": "shell",
-                          "jit_options": {"flags": ["-O2"], "verbose": False}})
-    acc = fn.mapaccum("chunk", steps)
+    """x0 -> (state every ``every`` steps, outputs of every step) over ``steps`` steps.
+
+    ``steps`` must be a multiple of ``every``; ``UNROLL`` steps are fused into one
+    function when it divides ``every``.
+    """
+    unroll = next(u for u in (UNROLL, 4, 2, 1) if every % u == 0 and steps % u == 0)
+    x = ca.SX.sym("x", step.nx)
+    xs, ys = x, []
+    for _ in range(unroll):
+        xs, y = step.fn(xs)
+        ys.append(y)
+    opts = ({"jit": True, "compiler": "shell",
+             "jit_options": {"flags": ["-O2"], "verbose": False}} if jit else {})
+    fused = ca.Function("drillstring_steps", [x], [xs, ca.horzcat(*ys)], opts)
+    acc = fused.mapaccum("chunk", steps // unroll)
     x0 = ca.MX.sym("x0", step.nx)
     X, Y = acc(x0)
-    return ca.Function("chunk_sampled", [x0], [X[:, every - 1::every], Y])
+    stride = every // unroll
+    return ca.Function("chunk_sampled", [x0], [X[:, stride - 1::stride], Y])
 
 
 def simulate(scenario: Scenario, model: StructuralModel | None = None,
@@ -66,7 +77,7 @@ def simulate(scenario: Scenario, model: StructuralModel | None = None,
     fn = chunked(step, chunk, every, jit=sim.jit)
     x = step.x0.copy()
     reader = _theta_rows(model) @ step.q_rows
-    ys, snaps = [], [reader @ x[:-1]]
+    ys, snaps = [], [reader @ x]
     for _ in tqdm(range(n_chunks), desc=scenario.name, unit="s" if chunk == 1000 else "chunk",
                   disable=not progress, leave=False, mininterval=0.5):
         Xs, Y = fn(x)
@@ -75,7 +86,7 @@ def simulate(scenario: Scenario, model: StructuralModel | None = None,
         if not np.all(np.isfinite(x)):
             raise NumericalFailure("simulation state became non-finite")
         ys.append(np.asarray(Y))
-        snaps.append((reader @ Xs[:-1, :]).T)
+        snaps.append((reader @ Xs).T)
     Y = np.concatenate(ys, axis=1)[:, :n_steps]
     t = sim.time_step * np.arange(1, n_steps + 1)
     signals = {name: Y[i] for i, name in enumerate(step.signals)}
