@@ -31,6 +31,7 @@ def twist_animation(field_t: np.ndarray, twist: np.ndarray, node_x: np.ndarray,
     label = ax.set_title(title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
+    fig.subplots_adjust(top=0.88)
 
     def update(k):
         line.set_xdata(rel[idx[k]])

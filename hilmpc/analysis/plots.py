@@ -12,6 +12,22 @@ import numpy as np  # noqa: E402
 
 RPM = 60.0 / (2.0 * np.pi)
 
+# how sweep parameters (SI in the tables) are shown on plot axes
+DISPLAY = {
+    "operation.rig_speed": ("rig speed [rpm]", RPM),
+    "operation.weight_on_bit": ("weight on bit [kN]", 1e-3),
+    "operation.rate_of_penetration": ("rate of penetration [m/h]", 3600.0),
+}
+
+
+def display(key: str) -> tuple[str, float]:
+    """Axis label and factor from SI for a sweep key."""
+    if key in DISPLAY:
+        return DISPLAY[key]
+    if key.endswith(".length"):
+        return (f"{key} [m]", 1.0)
+    return (key, 1.0)
+
 
 def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
                           window: tuple[float, float] | None = None) -> None:
@@ -80,7 +96,8 @@ def frequency_vs_length(lengths, freqs, path: Path, specimen_hz: float | None,
 
 
 def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> None:
-    xs = [row[key] for row in table]
+    label, factor = display(key)
+    xs = [row[key] * factor for row in table]
     fig, axes = plt.subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True)
     axes = np.atleast_1d(axes)
     for ax, m in zip(axes, metrics, strict=True):
@@ -88,7 +105,7 @@ def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> 
                 "o-")
         ax.set_ylabel(m, fontsize=8)
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel(key)
+    axes[-1].set_xlabel(label)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -110,6 +127,7 @@ def sweep_overlay(series: list[tuple[str, np.ndarray, np.ndarray]], path: Path,
 
 
 def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> None:
+    (lx, fx), (ly, fy) = display(kx), display(ky)
     xs = sorted({row[kx] for row in table})
     ys = sorted({row[ky] for row in table})
     Z = np.full((len(ys), len(xs)), np.nan)
@@ -118,15 +136,16 @@ def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> N
         if v is not None:
             Z[ys.index(row[ky]), xs.index(row[kx])] = v
     fig, ax = plt.subplots(figsize=(7.5, 5.5))
-    mesh = ax.pcolormesh(_edges(xs), _edges(ys), Z, shading="flat", cmap="viridis")
+    mesh = ax.pcolormesh(_edges(np.array(xs) * fx), _edges(np.array(ys) * fy), Z,
+                         shading="flat", cmap="viridis")
     fig.colorbar(mesh, ax=ax, label=metric)
     for i, y in enumerate(ys):
         for j, x in enumerate(xs):
             if np.isfinite(Z[i, j]):
-                ax.text(x, y, f"{Z[i, j]:.2f}", ha="center", va="center", fontsize=7,
-                        color="w")
-    ax.set_xlabel(kx)
-    ax.set_ylabel(ky)
+                ax.text(x * fx, y * fy, f"{Z[i, j]:.2f}", ha="center", va="center",
+                        fontsize=7, color="w")
+    ax.set_xlabel(lx)
+    ax.set_ylabel(ly)
     ax.set_title(f"{metric} map")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
