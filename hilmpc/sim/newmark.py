@@ -48,13 +48,30 @@ SIGNALS = ("omega_rig", "omega_cut", "omega_bit", "torque_bit", "torque_cut", "w
            "stick", "u_bit", "v_bit")
 
 
+@dataclass(frozen=True)
+class Port:
+    """An interface DOF with an external input each step.
+
+    ``torque``: the input is a torque [N*m] applied at the DOF (held over the step), the
+    output is the DOF's absolute speed at the end of the step. ``speed``: the input is the
+    absolute speed [rad/s] the DOF must have at the end of the step (a kinematic
+    constraint, solved exactly), the output is the constraint torque applied to the
+    structure there. Both are the two causalities of a HIL interface.
+    """
+
+    point: str  # rig, cut or bit
+    kind: str  # "torque" or "speed"
+    name: str = "theta"
+
+
 @dataclass
 class StepFunction:
-    fn: ca.Function  # x -> (x+, y)
+    fn: ca.Function  # (x[, u]) -> (x+, y)
     n: int  # generalised coordinates
     x0: np.ndarray
     q_rows: np.ndarray  # reads the generalised displacements q from the state
     signals: tuple[str, ...] = SIGNALS
+    ports: tuple[Port, ...] = ()
 
     @property
     def nx(self) -> int:
@@ -62,76 +79,131 @@ class StepFunction:
 
 
 def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
-               dt: float, linear: str = "auto") -> StepFunction:
+               dt: float, linear: str = "auto", ports: tuple[Port, ...] = (),
+               bit_friction: bool = True) -> StepFunction:
     """The trapezoid + set-valued friction step of ``model`` at the operating point ``op``.
 
     ``linear``: ``sparse`` (sparse trapezoid on (q, v), for M0), ``dense`` (diagonalised
-    transition map, for M1) or ``auto`` (dense below 200 coordinates).
+    transition map, for M1) or ``auto`` (dense below 200 coordinates). ``ports`` add
+    inputs ``u`` (one per port) and outputs (see :class:`Port`); ``bit_friction=False``
+    leaves the bit end free (a virtual string whose lower end is the cut).
     """
     fe = model.fe
     bit = fe.model.bit
     f0 = model.project_force(loads.f0)
     e_t, e_u = model.row("bit", "theta"), model.row("bit", "u")
-    if e_t is None:
+    if bit_friction and e_t is None:
         raise ValueError("the bit must have a free torsional DOF")
-    forces = [e_t] + ([e_u] if e_u is not None else [])
+    port_rows = []
+    for p in ports:
+        row = model.row(p.point, p.name)
+        if row is None:
+            raise ValueError(f"port {p.point}.{p.name} is a constrained DOF")
+        port_rows.append(row)
+    forces = [r for r in (e_t, e_u) if r is not None] + port_rows
+    k_t = 0 if e_t is not None else None
+    k_u = (1 if e_t is not None else 0) if e_u is not None else None
+    k_ports = list(range(len(forces) - len(ports), len(forces)))
     if linear == "auto":
         linear = "dense" if model.n < 200 else "sparse"
     lin = (DenseTransition if linear == "dense" else SparseTrapezoid)(
         model.M, model.C, model.K, f0, dt, forces)
 
     xi = ca.SX.sym("x", lin.nxi)
+    u = ca.SX.sym("u", len(ports))
     state = lin.free(xi)
+    W = op.rig_speed
 
     def read(row: np.ndarray | None, what: str, s):
         if row is None:
             return ca.SX(0)
         return ca.mtimes(sparse_dm(lin.rows(row, what)).T, s)
 
-    def apply(s, force, k: int):
-        return s + sparse_dm(lin.delta(k)) * force
+    # --- interface ports: applied torques, then exact speed constraints
+    speed_ports = [i for i, p in enumerate(ports) if p.kind == "speed"]
+    for i, p in enumerate(ports):
+        if p.kind == "torque":
+            state = state + sparse_dm(lin.delta(k_ports[i])) * u[i]
+        elif p.kind != "speed":
+            raise ValueError(f"unknown port kind {p.kind!r}")
+    Rc = np.array([lin.rows(port_rows[i], "v") for i in speed_ports]).reshape(-1, lin.nxi)
+    Dc = np.column_stack([lin.delta(k_ports[i]) for i in speed_ports]) if speed_ports \
+        else np.zeros((lin.nxi, 0))
+    Sc_inv = np.linalg.inv(Rc @ Dc) if speed_ports else np.zeros((0, 0))
+    lam = ca.SX.zeros(len(speed_ports))
+    if speed_ports:
+        target = ca.vertcat(*[u[i] - W for i in speed_ports])
+        lam = ca.mtimes(ca.DM(Sc_inv), target - ca.mtimes(ca.DM(Rc), state))
+        state = state + ca.mtimes(ca.DM(Dc), lam)
+
+    def effective(k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Delta of force k with the speed constraints kept, and the constraint-torque
+        change per unit force k (Schur complement)."""
+        d = lin.delta(k)
+        if not speed_ports:
+            return d, np.zeros(0)
+        g = -Sc_inv @ (Rc @ d)
+        return d + Dc @ g, g
+
+    def apply(s, lam_, force, k: int):
+        d, g = effective(k)
+        return s + sparse_dm(d) * force, lam_ + ca.DM(g) * force
 
     def sensitivity(row: np.ndarray, what: str, k: int) -> float:
-        return float(lin.rows(row, what) @ lin.delta(k))
+        return float(lin.rows(row, what) @ effective(k)[0])
 
     # --- weight on bit: constant, or unilateral rock contact
-    if loads.rock_offset != 0.0 and e_u is not None:
+    if loads.rock_offset != 0.0 and k_u is not None:
         k_r, c_r = bit.rock_stiffness, bit.rock_damping
         contact = (k_r * (read(e_u, "q", state) - loads.rock_offset)
                    + c_r * read(e_u, "v", state))
-        gain = k_r * sensitivity(e_u, "q", 1) + c_r * sensitivity(e_u, "v", 1)
+        gain = k_r * sensitivity(e_u, "q", k_u) + c_r * sensitivity(e_u, "v", k_u)
         correction = ca.if_else(contact < 0, contact / (1.0 - gain), 0.0)
-        state = apply(state, correction, 1)
+        state, lam = apply(state, lam, correction, k_u)
         wob = ca.fmax(contact, 0.0)
     else:
         wob = ca.SX(op.weight_on_bit)
 
     # --- bit torque: stick if the holding torque is within the static limit, else
     # implicit slip friction on the slipping branch (monotone fixed-point iteration)
-    W = op.rig_speed
-    w_free = W + read(e_t, "v", state)
-    d = sensitivity(e_t, "v", 0)
-    t_stop = -w_free / d
-    stick_now = ca.fabs(t_stop) <= friction_torque_magnitude(0.0, wob, bit)
-    speed_free = ca.fabs(w_free)
-    speed = speed_free
-    for _ in range(FRICTION_ITERATIONS):
-        speed = ca.fmax(speed_free - d * friction_torque_magnitude(speed, wob, bit), 0.0)
-    t_bit = ca.if_else(stick_now, t_stop,
-                       -ca.sign(w_free) * friction_torque_magnitude(speed, wob, bit))
-    state = apply(state, t_bit, 0)
+    if bit_friction:
+        w_free = W + read(e_t, "v", state)
+        d = sensitivity(e_t, "v", k_t)
+        t_stop = -w_free / d
+        stick_now = ca.fabs(t_stop) <= friction_torque_magnitude(0.0, wob, bit)
+        speed_free = ca.fabs(w_free)
+        slip_speed = speed_free
+        for _ in range(FRICTION_ITERATIONS):
+            slip_speed = ca.fmax(
+                speed_free - d * friction_torque_magnitude(slip_speed, wob, bit), 0.0)
+        t_bit = ca.if_else(stick_now, t_stop,
+                           -ca.sign(w_free) * friction_torque_magnitude(slip_speed, wob, bit))
+        state, lam = apply(state, lam, t_bit, k_t)
+        stick = ca.if_else(stick_now, 1.0, 0.0)
+    else:
+        t_bit, stick = ca.SX(0), ca.SX(0)
 
     # --- outputs
-    def speed(point: str) -> ca.SX:
+    def abs_speed(point: str) -> ca.SX:
         return W + read(model.row(point, "theta"), "v", state)
 
     torque_cut = _interface_torque(model, loads, lin, xi, state)
-    stick = ca.if_else(stick_now, 1.0, 0.0)
-    y = ca.vertcat(speed("rig"), speed("cut"), speed("bit"), -t_bit, torque_cut, wob, stick,
-                   read(e_u, "q", state), read(e_u, "v", state))
-    fn = ca.Function("drillstring_step", [xi], [state, y], ["x"], ["x_next", "y"])
+    y = [abs_speed("rig"), abs_speed("cut"), abs_speed("bit"), -t_bit, torque_cut, wob,
+         stick, read(e_u, "q", state), read(e_u, "v", state)]
+    names = list(SIGNALS)
+    for i, p in enumerate(ports):
+        if p.kind == "torque":
+            y.append(W + read(port_rows[i], "v", state))
+            names.append(f"port_{p.point}_speed")
+        else:
+            y.append(lam[speed_ports.index(i)])
+            names.append(f"port_{p.point}_torque")
+    inputs, in_names = ([xi, u], ["x", "u"]) if ports else ([xi], ["x"])
+    fn = ca.Function("drillstring_step", inputs, [state, ca.vertcat(*y)], in_names,
+                     ["x_next", "y"])
     x0 = lin.initial(static_state(model, f0, loads.q0))
-    return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=_q_reader(lin, model.n))
+    return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=_q_reader(lin, model.n),
+                        signals=tuple(names), ports=tuple(ports))
 
 
 def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) -> np.ndarray:
