@@ -35,8 +35,8 @@ def load(path: str | Path, overrides: dict | None = None,
     overrides = dict(overrides or {})
     if model is not None:
         overrides["simulation.model"] = model
-    doc, model_file = load_scenario_document(path, overrides)
-    return validate_scenario(doc, str(path), model_file), Path(path)
+    doc, origins = load_scenario_document(path, overrides)
+    return validate_scenario(doc, str(path), origins), Path(path)
 
 
 def run(path: str | Path, out: str | Path | None = None, overrides: dict | None = None,

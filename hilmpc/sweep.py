@@ -48,11 +48,11 @@ def parse_param(text: str) -> SweepParameter:
         raise InputError(None, f"--param {key}", f"cannot read {spec!r}: {exc}") from None
 
 
-def _run_point(doc: dict, file: str, model_file: str | None, out: str) -> dict:
+def _run_point(doc: dict, file: str, origins: dict, out: str) -> dict:
     """Worker: validate and run one point (top-level so that it pickles)."""
     from hilmpc.runner import simulation_run
 
-    scenario = validate_scenario(doc, file, model_file)
+    scenario = validate_scenario(doc, file, origins)
     with atomic_directory(Path(out)) as tmp:
         metrics = simulation_run(scenario, tmp, progress=False, plots_enabled=False)
         write_toml(tmp / "scenario.resolved.toml", resolved_document(scenario, __version__))
@@ -70,8 +70,8 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
     overrides = dict(overrides or {})
     if model is not None:
         overrides["simulation.model"] = model
-    doc, model_file = load_scenario_document(path, overrides)
-    base = validate_scenario(doc, str(path), model_file)
+    doc, origins = load_scenario_document(path, overrides)
+    base = validate_scenario(doc, str(path), origins)
     sweep_params = [parse_param(p) for p in params] if params else (
         base.sweep.parameters if base.sweep else [])
     if not sweep_params:
@@ -84,7 +84,7 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
         d = apply_overrides(doc, dict(zip(keys, values, strict=True)), str(path))
         d.pop("sweep", None)
         # every point is validated before any runs; the table shows the SI values
-        resolved = validate_scenario(d, str(path), model_file).model_dump(mode="json")
+        resolved = validate_scenario(d, str(path), origins).model_dump(mode="json")
         si_values.append([lookup(resolved, k) for k in keys])
         point_docs.append(d)
     out_dir = Path(out) if out else Path("results") / f"{base.name}_sweep"
@@ -92,7 +92,7 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
     with atomic_directory(out_dir) as tmp:
         (tmp / "points").mkdir()
         outs = [str(tmp / "points" / f"{i:03d}") for i in range(len(grid))]
-        args = [(d, str(path), model_file, o) for d, o in zip(point_docs, outs, strict=True)]
+        args = [(d, str(path), origins, o) for d, o in zip(point_docs, outs, strict=True)]
         results = _execute(args, jobs, scheduler, progress)
         table = []
         for i, (values, res) in enumerate(zip(si_values, results, strict=True)):

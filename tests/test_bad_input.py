@@ -128,3 +128,9 @@ def test_shipped_files_are_valid(capsys):
     for p in sorted((ROOT / "models").glob("*.toml")):
         assert main(["modes", str(p), "--json", "--count", "1"]) == 0, p
     capsys.readouterr()
+    from hilmpc.config.loader import load_scenario, load_stand
+
+    for p in sorted((ROOT / "models/stands").glob("*.toml")):
+        load_stand(p)
+    for p in sorted((ROOT / "scenarios").glob("*.toml")):
+        load_scenario(p)

@@ -15,7 +15,7 @@ from typing import Any
 import tomllib
 from pydantic import BaseModel, ValidationError
 
-from hilmpc.config.schema import ModelDescription, Scenario
+from hilmpc.config.schema import ModelDescription, Scenario, TestStand
 from hilmpc.errors import InputError
 
 _UNION_TAGS = {"drill_pipe", "heavy_weight_pipe", "collar", "shaft", "pipe", "spring"}
@@ -110,17 +110,24 @@ def _describe(error: dict, schema: type[BaseModel]) -> tuple[str, str]:
 
 
 def validation_to_input_error(
-    exc: ValidationError, schema: type[BaseModel], file: str, model_file: str | None = None
+    exc: ValidationError, schema: type[BaseModel], file: str,
+    origins: dict[str, str] | str | None = None,
 ) -> InputError:
-    """First validation error as a one-line InputError; model keys name the model file."""
+    """First validation error as a one-line InputError.
+
+    ``origins`` maps a key prefix (``model``, ``hil.stand``) to the file it was read from,
+    so that an error inside an included file names that file and the key within it.
+    """
     errors = exc.errors()
     # a misspelt key shows up as "unknown" and as "missing": name the misspelling
     err = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     key, problem = _describe(err, schema)
-    if model_file is not None and (key == "model" or key.startswith("model.")
-                                   or key.startswith("model[")):
-        inner = key[len("model"):].lstrip(".")
-        return InputError(model_file, inner or None, problem)
+    if isinstance(origins, str):
+        origins = {"model": origins}
+    for prefix, origin in sorted((origins or {}).items(), key=lambda kv: -len(kv[0])):
+        if key == prefix or key.startswith(prefix + ".") or key.startswith(prefix + "["):
+            inner = key[len(prefix):].lstrip(".")
+            return InputError(origin, inner or None, problem)
     return InputError(file, key or None, problem)
 
 
@@ -195,46 +202,76 @@ def load_model(path: str | Path, overrides: dict[str, Any] | None = None) -> Mod
         raise validation_to_input_error(exc, ModelDescription, str(path)) from None
 
 
-def resolve_model_reference(doc: dict, scenario_path: Path) -> tuple[dict, str | None]:
-    """Replace a ``model = "file.toml"`` reference by the file's content."""
-    ref = doc.get("model")
+def _include(doc: dict, path: list[str], scenario_path: Path, required: bool
+             ) -> tuple[dict, str | None]:
+    """Replace a file reference at ``path`` (e.g. ``model = "file.toml"``) by its content."""
+    node = doc
+    for part in path[:-1]:
+        node = node.get(part) if isinstance(node, dict) else None
+        if not isinstance(node, dict):
+            return doc, None
+    key = ".".join(path)
+    ref = node.get(path[-1])
     if ref is None:
-        raise InputError(str(scenario_path), "model", "required value is missing")
+        if required:
+            raise InputError(str(scenario_path), key, "required value is missing")
+        return doc, None
     if isinstance(ref, dict):
         return doc, None
     if not isinstance(ref, str):
-        raise InputError(str(scenario_path), "model",
-                         "must be a path to a model file or an inline table")
-    model_path = (scenario_path.parent / ref).resolve()
-    if not model_path.is_file():
-        raise InputError(str(scenario_path), "model", f"model file not found: {ref}")
-    out = dict(doc)
-    out["model"] = read_toml(model_path)
-    return out, str(model_path)
+        raise InputError(str(scenario_path), key, "must be a path to a file or an inline table")
+    ref_path = (scenario_path.parent / ref).resolve()
+    if not ref_path.is_file():
+        what = "model" if path == ["model"] else "file"
+        raise InputError(str(scenario_path), key, f"{what} file not found: {ref}")
+    node[path[-1]] = read_toml(ref_path)
+    return doc, str(ref_path)
+
+
+def load_stand(path: str | Path) -> TestStand:
+    """Load and validate a test-stand description file."""
+    doc = read_toml(path)
+    try:
+        return TestStand.model_validate(doc)
+    except ValidationError as exc:
+        raise validation_to_input_error(exc, TestStand, str(path)) from None
+
+
+def resolve_model_reference(doc: dict, scenario_path: Path) -> tuple[dict, dict[str, str]]:
+    """Inline the files a scenario references: ``model`` and ``hil.stand``."""
+    doc = copy.deepcopy(doc)
+    origins: dict[str, str] = {}
+    doc, model_file = _include(doc, ["model"], scenario_path, required=True)
+    if model_file:
+        origins["model"] = model_file
+    doc, stand_file = _include(doc, ["hil", "stand"], scenario_path, required=False)
+    if stand_file:
+        origins["hil.stand"] = stand_file
+    return doc, origins
 
 
 def load_scenario_document(
     path: str | Path, overrides: dict[str, Any] | None = None
-) -> tuple[dict, str | None]:
-    """The raw scenario document with the model inlined and overrides applied."""
+) -> tuple[dict, dict[str, str]]:
+    """The raw scenario document with included files inlined and overrides applied."""
     p = Path(path)
-    doc, model_file = resolve_model_reference(read_toml(p), p)
+    doc, origins = resolve_model_reference(read_toml(p), p)
     if overrides:
         doc = apply_overrides(doc, overrides, str(p))
-    return doc, model_file
+    return doc, origins
 
 
-def validate_scenario(doc: dict, file: str, model_file: str | None = None) -> Scenario:
+def validate_scenario(doc: dict, file: str, origins: dict[str, str] | None = None) -> Scenario:
     try:
         return Scenario.model_validate(doc)
     except ValidationError as exc:
-        raise validation_to_input_error(exc, Scenario, file, model_file) from None
+        raise validation_to_input_error(exc, Scenario, file, origins) from None
 
 
 def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
     """Load and validate a scenario file (with its model) and apply ``--set`` overrides."""
-    doc, model_file = load_scenario_document(path, overrides)
-    return validate_scenario(doc, str(path), model_file)
+    doc, origins = load_scenario_document(path, overrides)
+    return validate_scenario(doc, str(path), origins)
 
 
 def _strip_none(value: Any) -> Any:

@@ -261,6 +261,49 @@ class ModelDescription(Strict):
         return self
 
 
+# ---------------------------------------------------------------------- test-stand files
+
+
+class Actuator(Strict):
+    """M2's drive: inertia at the output shaft, inner loop as a first-order lag, limits."""
+
+    inertia: quantity("inertia", gt=0)
+    bandwidth: PositiveFrequency = 200.0
+    torque_limit: quantity("torque", gt=0) = 50e3
+    torque_rate_limit: quantity("torque_rate", gt=0) = 5e6
+    speed_kp: quantity("torsional_damping", gt=0) = 2000.0  # inner speed loop (speed command)
+    speed_ki: quantity("torsional_stiffness", ge=0) = 2e4
+
+
+class Coupling(Strict):
+    """M3: stand elasticity between actuator and specimen top."""
+
+    torsional_stiffness: quantity("torsional_stiffness", gt=0)
+    torsional_damping: NonNegTorsionalDamping = 0.0
+
+
+class Sensors(Strict):
+    torque_noise: quantity("torque", ge=0) = 0.0  # standard deviation
+    speed_noise: quantity("angular_velocity", ge=0) = 0.0
+    torque_resolution: quantity("torque", ge=0) = 0.0  # quantisation step (0: none)
+    speed_resolution: quantity("angular_velocity", ge=0) = 0.0
+
+
+class Delays(Strict):
+    sensor: NonNegTime = 0.0
+    actuator: NonNegTime = 0.0
+    jitter: NonNegTime = 0.0  # uniform extra sensor delay in [0, jitter]
+
+
+class TestStand(Strict):
+    name: str
+    description: str = ""
+    actuator: Actuator
+    coupling: Coupling
+    sensors: Sensors = Field(default_factory=Sensors)
+    delays: Delays = Field(default_factory=Delays)
+
+
 # ------------------------------------------------------------------------ scenario files
 
 Dof = Literal["torsion", "axial"]
@@ -344,23 +387,52 @@ class FrequencyStudy(Strict):
     count: int = Field(default=3, ge=1, le=20)
 
 
+class Mismatch(Strict):
+    """True hardware parameters relative to the controller's nominal ones (0.1 = +10 %)."""
+
+    actuator_inertia: float = Field(default=0.0, gt=-0.9)
+    coupling_stiffness: float = Field(default=0.0, gt=-0.9)
+    coupling_damping: float = Field(default=0.0, gt=-1.0)
+
+
+class Hil(Strict):
+    """Virtual HIL run: the string above the cut in software, the BHA on the emulated stand."""
+
+    stand: TestStand | None = None
+    mode: Literal["ideal", "naive", "predictive"] = "ideal"
+    causality: Literal["torque", "speed"] = "speed"
+    controller_rate: quantity("frequency", gt=0) = 1000.0
+    emulator_substeps: int = Field(default=4, ge=1, le=64)
+    compute_delay: NonNegTime = 0.0
+    seed: int = 0
+    mismatch: Mismatch = Field(default_factory=Mismatch)
+    divergence_speed: PositiveAngularVelocity = 100.0  # |w| above this: unstable, stop
+
+
 class Scenario(Strict):
     hilmpc_version: str | None = None
     name: str
     description: str = ""
-    kind: Literal["simulation", "frequency_vs_length"] = "simulation"
+    kind: Literal["simulation", "frequency_vs_length", "hil"] = "simulation"
     model: ModelDescription
     operation: Operation = Field(default_factory=Operation)
     simulation: Simulation = Field(default_factory=Simulation)
     outputs: Outputs = Field(default_factory=Outputs)
     sweep: Sweep | None = None
     study: FrequencyStudy | None = None
+    hil: Hil | None = None
 
     @model_validator(mode="after")
     def _check(self) -> Scenario:
         if self.operation.wob_mode == "axial" and "axial" not in self.simulation.dofs:
             raise ValueError(
                 "operation.wob_mode: 'axial' needs 'axial' in simulation.dofs")
+        if self.kind == "hil":
+            if self.hil is None or (self.hil.stand is None and self.hil.mode != "ideal"):
+                raise ValueError("hil.stand: a hil scenario needs a test stand (hil.stand = "
+                                 "\"file.toml\") unless hil.mode = \"ideal\"")
+            if not 0 < self.model.cut < self.model.total_length:
+                raise ValueError("model.cut_position: the cut must lie inside the string")
         if self.kind == "frequency_vs_length":
             if self.study is None:
                 raise ValueError("study: a frequency_vs_length scenario needs a [study] table")
