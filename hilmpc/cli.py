@@ -16,6 +16,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from hilmpc import __version__
 from hilmpc.errors import InputError, NumericalFailure
 
@@ -46,6 +48,13 @@ def cmd_run(args) -> int:
               f"limit cycle {ss['limit_cycle']}; "
               f"{m['model']['name'].upper()} ({m['model']['states']} states) ran "
               f"{perf['real_time_factor']:.1f}x real time")
+    elif "runs" in m:
+        for name, r in m["runs"].items():
+            g = r["global"]["bit_speed"]["J2"]
+            tr = r["tracking"]["interface_speed"]["J2"]
+            print(f"{m['scenario']} [{name}]: {r['mode']}, {r['causality']} command, "
+                  f"stable {r['stable']}, global J2 bit speed {g:.4f} "
+                  f"(0-{r['global']['window_s'][1]:.2f} s), tracking J2 cut speed {tr:.4f}")
     else:
         print(f"{m['scenario']}: frequencies of {len(m['lengths'])} lengths")
     print(f"results in {out}/ (metrics.json, plots *.png, time series)")
@@ -133,6 +142,43 @@ def cmd_reduce(args) -> int:
     return 0
 
 
+def cmd_stability(args) -> int:
+    from hilmpc.hil.stability import critical_delay, simulated_critical_delay
+    from hilmpc.runner import load
+
+    scenario, _ = load(args.scenario, _overrides(args.set))
+    if scenario.hil is None or scenario.hil.stand is None:
+        raise InputError(args.scenario, "hil.stand", "stability needs a [hil] table with a stand")
+    rows = []
+    for mode in ("ideal", "naive"):
+        for causality in ("torque", "speed"):
+            r = critical_delay(scenario, mode, causality)
+            if args.simulate and mode == "naive" and not r["unstable_for_any_delay"] \
+                    and r["critical_delay_s"] < 0.2:
+                tau = r["critical_delay_s"]
+                period = 1.0 / scenario.hil.controller_rate
+                grid = [max(0.0, tau * f - period) for f in (0.5, 0.7, 0.85, 1.0, 1.15, 1.3,
+                                                             1.6, 2.0)]
+                r["simulation"] = simulated_critical_delay(scenario, mode, causality, grid)
+            rows.append(r)
+    if args.json:
+        print(json.dumps(rows, indent=2, default=float))
+        return 0
+    print(f"{scenario.name}: critical total loop delay of the uncompensated coupling "
+          f"(bit linearised in slip, c_b = {rows[0]['bit_damping_Nms']:.1f} N m s/rad)")
+    for r in rows:
+        tau = r["critical_delay_s"]
+        text = ("unstable for any delay" if r["unstable_for_any_delay"]
+                else f"{1e3 * tau:8.2f} ms at {r['critical_frequency_hz']:.2f} Hz"
+                if np.isfinite(tau) else "stable for all delays")
+        line = f"  {r['mode']:6s} {r['causality']:6s} command: {text}"
+        sim = r.get("simulation")
+        if sim and sim["critical_total_delay_s"] is not None:
+            line += f"; simulation {1e3 * sim['critical_total_delay_s']:.2f} ms"
+        print(line)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hilmpc", description=__doc__.split("\n\n")[0])
     p.add_argument("--version", action="version", version=f"hilmpc {__version__}")
@@ -177,6 +223,13 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--count", type=int, default=5)
     d.add_argument("--set", action="append", metavar="KEY=VALUE")
     d.set_defaults(func=cmd_reduce)
+    st = sub.add_parser("stability", help="critical loop delay of the uncompensated coupling")
+    st.add_argument("scenario")
+    st.add_argument("--simulate", action="store_true",
+                    help="check the naive critical delays against HIL simulations")
+    st.add_argument("--json", action="store_true")
+    st.add_argument("--set", action="append", metavar="KEY=VALUE")
+    st.set_defaults(func=cmd_stability)
     return p
 
 

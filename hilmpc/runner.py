@@ -47,6 +47,10 @@ def run(path: str | Path, out: str | Path | None = None, overrides: dict | None 
     with atomic_directory(out_dir) as tmp:
         if scenario.kind == "frequency_vs_length":
             metrics = frequency_study(scenario, spath, tmp)
+        elif scenario.kind == "hil":
+            from hilmpc.hil.runner import hil_run
+
+            metrics = hil_run(scenario, tmp)
         else:
             metrics = simulation_run(scenario, tmp, progress=progress)
         write_toml(tmp / "scenario.resolved.toml", resolved_document(scenario, __version__))

@@ -256,8 +256,11 @@ def load_scenario_document(
     """The raw scenario document with included files inlined and overrides applied."""
     p = Path(path)
     doc, origins = resolve_model_reference(read_toml(p), p)
-    if overrides:
-        doc = apply_overrides(doc, overrides, str(p))
+    for key, value in (overrides or {}).items():
+        # one at a time, including again: an override may name a file (hil.stand=...)
+        # that a later override reaches into (hil.stand.delays.actuator=...)
+        doc, more = resolve_model_reference(apply_overrides(doc, {key: value}, str(p)), p)
+        origins.update(more)
     return doc, origins
 
 

@@ -395,6 +395,15 @@ class Mismatch(Strict):
     coupling_damping: float = Field(default=0.0, gt=-1.0)
 
 
+class HilPhase(Strict):
+    """One configuration of a phased HIL figure (DESIGN.md §1)."""
+
+    name: str
+    mode: Literal["ideal", "naive", "predictive"]
+    causality: Literal["torque", "speed"] | None = None
+    actuator_delay: NonNegTime | None = None
+
+
 class Hil(Strict):
     """Virtual HIL run: the string above the cut in software, the BHA on the emulated stand."""
 
@@ -407,6 +416,7 @@ class Hil(Strict):
     seed: int = 0
     mismatch: Mismatch = Field(default_factory=Mismatch)
     divergence_speed: PositiveAngularVelocity = 100.0  # |w| above this: unstable, stop
+    phases: list[HilPhase] = Field(default_factory=list)
 
 
 class Scenario(Strict):

@@ -23,16 +23,24 @@ from hilmpc.physics.fe import FESystem
 from hilmpc.physics.structure import StructuralModel
 
 
-def boundary_dofs(fe: FESystem) -> list[int]:
-    """Free DOF indices at the rig, the cut and the bit (kept physical in M1)."""
-    nodes = sorted({0, fe.mesh.cut_node, fe.mesh.bit_node})
+def boundary_dofs(fe: FESystem, physical_below_cut: bool = False) -> list[int]:
+    """Free DOF indices at the rig, the cut and the bit (kept physical in M1); with
+    ``physical_below_cut`` every DOF of the BHA below the cut as well."""
+    nodes = {0, fe.mesh.cut_node, fe.mesh.bit_node}
+    if physical_below_cut:
+        nodes.update(range(fe.mesh.cut_node, fe.mesh.bit_node + 1))
     return [i for i, (node, _) in enumerate(fe.labels) if node in nodes]
 
 
-def craig_bampton(fe: FESystem, cutoff_hz: float) -> StructuralModel:
-    """Reduce ``fe`` keeping fixed-interface modes below ``cutoff_hz`` [Hz]."""
+def craig_bampton(fe: FESystem, cutoff_hz: float,
+                  physical_below_cut: bool = False) -> StructuralModel:
+    """Reduce ``fe`` keeping fixed-interface modes below ``cutoff_hz`` [Hz].
+
+    ``physical_below_cut`` reduces only the string above the cut and keeps the BHA as it
+    is in M0: the HIL reference, "the virtual string coupled directly to the true BHA".
+    """
     n = fe.n
-    B = boundary_dofs(fe)
+    B = boundary_dofs(fe, physical_below_cut)
     I = [i for i in range(n) if i not in set(B)]
     K, M = fe.K.tocsr(), fe.M.tocsr()
     K_II = K[I][:, I].tocsc()

@@ -27,14 +27,16 @@ class SimulationResult:
     model_info: dict = field(default_factory=dict)
 
 
-def build_model(scenario: Scenario, which: str | None = None) -> StructuralModel:
-    """M0 or M1 of a scenario (``which`` overrides ``simulation.model``)."""
+def build_model(scenario: Scenario, which: str | None = None,
+                physical_bha: bool = False) -> StructuralModel:
+    """M0 or M1 of a scenario (``which`` overrides ``simulation.model``); ``physical_bha``
+    keeps the BHA below the cut unreduced in M1 (see :func:`craig_bampton`)."""
     sim = scenario.simulation
     fe: FESystem = assemble(scenario.model, dofs=sim.dofs, element_length=sim.element_length,
                             top="drive", bottom="free",
                             rock_contact=scenario.operation.wob_mode == "axial")
     if (which or sim.model) == "m1":
-        return craig_bampton(fe, sim.reduction_cutoff)
+        return craig_bampton(fe, sim.reduction_cutoff, physical_below_cut=physical_bha)
     return StructuralModel.full(fe)
 
 

@@ -1,0 +1,79 @@
+"""Fidelity of a HIL run (DESIGN.md §5).
+
+Tracking at the cut (real-time hybrid simulation benchmark, Silva et al. 2020): between
+the command the virtual side issues and what the stand does there, J1 = the lag that
+maximises their cross-correlation [s], J2 = RMS(error) / RMS(command), J3 = max|error| /
+max|command|. Global fidelity against the all-software reference: J2 / J3 of interface
+and bit speed and torque over the transient up to the end of the first stick-slip cycle
+of the reference, and the limit-cycle features (period, severity, peak torque) over the
+analysis window.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hilmpc.analysis.stick_slip import _cycle_starts, stick_slip_metrics
+
+
+def j_scores(reference: np.ndarray, actual: np.ndarray) -> dict:
+    err = actual - reference
+    rms_ref = float(np.sqrt(np.mean(reference**2)))
+    return {"J2": float(np.sqrt(np.mean(err**2)) / rms_ref) if rms_ref else None,
+            "J3": float(np.abs(err).max() / np.abs(reference).max())
+            if np.abs(reference).max() else None}
+
+
+def tracking_lag(t: np.ndarray, command: np.ndarray, measured: np.ndarray,
+                 max_lag: float = 0.2) -> float:
+    """J1: the lag [s] of ``measured`` behind ``command`` maximising their correlation."""
+    dt = t[1] - t[0]
+    a, b = command - command.mean(), measured - measured.mean()
+    n = int(max_lag / dt)
+    best, best_lag = -np.inf, 0
+    for k in range(0, min(n, len(a) - 2)):
+        c = float(np.dot(a[: len(a) - k], b[k:]))
+        if c > best:
+            best, best_lag = c, k
+    return best_lag * dt
+
+
+def first_cycle_end(t: np.ndarray, omega_bit: np.ndarray) -> float:
+    """End of the reference's first stick-slip cycle (start of its second)."""
+    starts = _cycle_starts(t, omega_bit)
+    return float(starts[1]) if len(starts) > 1 else float(t[-1])
+
+
+def fidelity(hil, ref, analysis_start: float) -> dict:
+    """All fidelity figures of one HIL run against its reference (SimulationResult)."""
+    n = len(hil.t)
+    s, r = hil.signals, {k: v[:n] for k, v in ref.signals.items()}
+    t = hil.t
+    out: dict = {"stable": bool(hil.stable), "stopped_at_s": hil.stopped_at}
+    out["tracking"] = {
+        "interface_speed": {"J1_s": tracking_lag(t, s["software_cut_speed"],
+                                                 s["interface_speed"]),
+                            **j_scores(s["software_cut_speed"], s["interface_speed"])},
+        "interface_torque": {"J1_s": tracking_lag(t, s["software_cut_torque"],
+                                                  s["interface_torque"]),
+                             **j_scores(s["software_cut_torque"], s["interface_torque"])},
+    }
+    t_end = first_cycle_end(ref.t, ref.signals["omega_bit"])
+    win = t <= t_end
+    out["global"] = {
+        "window_s": [0.0, min(t_end, float(t[-1]))],
+        "interface_speed": j_scores(r["omega_cut"][win], s["interface_speed"][win]),
+        "interface_torque": j_scores(r["torque_cut"][win], s["interface_torque"][win]),
+        "bit_speed": j_scores(r["omega_bit"][win], s["bit_speed"][win]),
+        "bit_torque": j_scores(r["torque_bit"][win], s["bit_torque"][win]),
+    }
+    if hil.stable and t[-1] > analysis_start:
+        f_h = stick_slip_metrics(t, s["bit_speed"], s["bit_torque"], s["stick"],
+                                 analysis_start)
+        f_r = stick_slip_metrics(ref.t, ref.signals["omega_bit"], ref.signals["torque_bit"],
+                                 ref.signals["stick"], analysis_start)
+        out["features"] = {"hil": f_h, "reference": f_r}
+        for key in ("period_s", "severity", "torque_bit_peak_Nm"):
+            a, b = f_h.get(key), f_r.get(key)
+            out["features"][f"{key}_relative_error"] = (a - b) / b if a and b else None
+    return out

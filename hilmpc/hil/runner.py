@@ -1,0 +1,81 @@
+"""``hilmpc run`` for ``kind = "hil"``: HIL runs against their reference, metrics, plots."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from hilmpc import __version__  # noqa: E402
+from hilmpc.config.schema import Scenario  # noqa: E402
+from hilmpc.hil.cosim import run_hil, run_reference  # noqa: E402
+from hilmpc.hil.fidelity import fidelity  # noqa: E402
+from hilmpc.results import write_csv  # noqa: E402
+
+
+def _phases(scenario: Scenario) -> list[tuple[str, Scenario]]:
+    hil = scenario.hil
+    if not hil.phases:
+        return [(hil.mode, scenario)]
+    out = []
+    for ph in hil.phases:
+        sc = scenario.model_copy(deep=True)
+        sc.hil.mode = ph.mode
+        if ph.causality:
+            sc.hil.causality = ph.causality
+        if ph.actuator_delay is not None and sc.hil.stand is not None:
+            sc.hil.stand.delays.actuator = ph.actuator_delay
+        out.append((ph.name, sc))
+    return out
+
+
+def hil_run(scenario: Scenario, out: Path) -> dict:
+    start = scenario.simulation.analysis_start or 0.5 * scenario.simulation.duration
+    ref = run_reference(scenario)
+    metrics: dict = {"scenario": scenario.name, "hilmpc_version": __version__, "runs": {}}
+    panels = []
+    for name, sc in _phases(scenario):
+        t0 = time.perf_counter()
+        res = run_hil(sc)
+        wall = time.perf_counter() - t0
+        fid = fidelity(res, ref, start)
+        fid.update(mode=sc.hil.mode, causality=sc.hil.causality, info=res.info,
+                   wall_time_s=wall)
+        metrics["runs"][name] = fid
+        panels.append((name, res))
+        cols = {"t_s": res.t, **{f"{k}": v for k, v in res.signals.items()}}
+        write_csv(out / f"timeseries_{name}.csv", cols)
+    write_csv(out / "timeseries_reference.csv",
+              {"t_s": ref.t, **{k: v for k, v in ref.signals.items()}})
+    _plot(panels, ref, out / "hil.png", scenario.name)
+    return metrics
+
+
+def _plot(panels, ref, path: Path, title: str) -> None:
+    fig, axes = plt.subplots(len(panels), 1, figsize=(11, 2.6 * len(panels) + 0.6),
+                             sharex=True, squeeze=False)
+    for ax, (name, res) in zip(axes[:, 0], panels, strict=True):
+        n = len(res.t)
+        ax.plot(ref.t, ref.signals["omega_bit"], color="0.6", lw=2.0, label="reference (bit)")
+        ax.plot(res.t, res.signals["bit_speed"], lw=1.0, label="HIL (bit)")
+        ax.plot(res.t, res.signals["interface_speed"], lw=0.8, alpha=0.8, label="HIL (cut)")
+        state = "stable" if res.stable else f"diverged, stopped at {res.stopped_at:.2f} s"
+        ax.set_title(f"{name}: {res.info['mode']}, {res.info['causality']} command, "
+                     f"actuator delay {1e3 * res.info['actuator_delay_s']:.0f} ms ({state})",
+                     fontsize=9)
+        lim = 1.5 * float(np.abs(ref.signals["omega_bit"]).max())
+        ax.set_ylim(-0.3 * lim, lim)
+        ax.set_ylabel("speed [rad/s]")
+        ax.grid(alpha=0.3)
+        del n
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

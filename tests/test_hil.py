@@ -1,0 +1,86 @@
+"""Virtual HIL: ideal coupling against the reference, the naive coupling's distortion and
+divergence, and the stability analysis against a closed form and against simulation."""
+
+import math
+
+import pytest
+
+from hilmpc.config.loader import load_scenario
+from hilmpc.hil import stability
+from hilmpc.hil.cosim import run_hil, run_reference
+from hilmpc.hil.fidelity import fidelity
+from hilmpc.physics.sections import polar_moment
+from tests.conftest import ROOT
+
+SHORT = {"simulation.duration": 4.0, "simulation.analysis_start": 2.0}
+
+
+def phases(**extra):
+    return load_scenario(ROOT / "scenarios/hil_phases.toml", {**SHORT, **extra})
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return run_reference(phases())
+
+
+@pytest.mark.parametrize("causality", ["torque", "speed"])
+def test_ideal_coupling_reproduces_the_reference(reference, causality):
+    """Issue [B]: ideal coupling (exact interface, no stand, no delay), J2 <= 1 % against
+    the reference, in both causalities."""
+    sc = phases(**{"hil.mode": "ideal", "hil.causality": causality})
+    f = fidelity(run_hil(sc), reference, 2.0)
+    assert f["stable"]
+    assert f["global"]["bit_speed"]["J2"] <= 0.01
+    assert f["global"]["interface_speed"]["J2"] <= 0.01
+    assert f["global"]["interface_torque"]["J2"] <= 0.01
+
+
+def test_stand_elasticity_distorts_and_delay_diverges(reference):
+    naive = fidelity(run_hil(phases(**{"hil.mode": "naive"})), reference, 2.0)
+    assert naive["stable"]
+    assert naive["global"]["bit_speed"]["J2"] > 0.03  # visibly distorted
+    sc = phases(**{"hil.mode": "naive", "hil.stand.delays.actuator": 0.06,
+                   "simulation.duration": 8.0})
+    r = run_hil(sc)
+    assert not r.stable and r.stopped_at < 8.0  # detected, then stopped
+
+
+def test_speed_command_needs_hardware_softer_than_software():
+    """|Z_hw| > |Z_sw| at high frequency (BHA inertia against the pipe): the uncompensated
+    speed command is unstable for any delay, as DESIGN.md §3 states."""
+    r = stability.critical_delay(phases(), "ideal", "speed", points=3000)
+    assert r["unstable_for_any_delay"]
+
+
+def test_critical_delay_closed_form():
+    """A (nearly) non-reflecting pipe on the specimen's inertia: tau_cr = pi J / (2 zeta)."""
+    sc = load_scenario(ROOT / "scenarios/hil_phases.toml", {
+        "model.sections[0].length": 20000.0, "model.mesh.element_length": 20.0,
+        "model.cut_position": 20000.0, "model.damping.rayleigh_ratio": 0.08,
+        "model.damping.rayleigh_frequencies": [0.5, 50.0], "hil.mode": "ideal",
+        "operation.weight_on_bit": 1.0})
+    r = stability.critical_delay(sc, "ideal", "torque", points=3000)
+    c = sc.model.sections[1]
+    J = 7850.0 * polar_moment(c.outer_diameter, c.inner_diameter) * c.length \
+        + sc.model.bit.inertia
+    zeta = 7850.0 * polar_moment(0.127, 0.1086) * math.sqrt(79.3e9 / 7850.0)
+    assert r["critical_delay_s"] == pytest.approx(math.pi * J / (2 * zeta), rel=0.05)
+
+
+def test_analysis_agrees_with_simulation():
+    """Issue [B]: the naive critical delay from analysis and from simulation within 20 %."""
+    sc = load_scenario(ROOT / "scenarios/hil_steady_slip.toml")
+    analysed = stability.critical_delay(sc, "naive", "torque")["critical_delay_s"]
+    sim = stability.simulated_critical_delay(sc, "naive", "torque",
+                                             [0.002, 0.003, 0.004, 0.005, 0.006, 0.008])
+    assert sim["critical_total_delay_s"] == pytest.approx(analysed, rel=0.20)
+
+
+def test_growth_rate_of_a_known_envelope():
+    import numpy as np
+
+    t = np.arange(0, 10, 1e-3)
+    x = np.exp(0.3 * t) * np.sin(2 * np.pi * 5 * t)
+    assert stability.growth_rate(t, x) == pytest.approx(0.3, rel=0.05)
+    assert stability.growth_rate(t, np.exp(-0.2 * t) * np.sin(30 * t)) < 0
