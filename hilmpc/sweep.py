@@ -54,13 +54,34 @@ def _run_point(doc: dict, file: str, origins: dict, out: str) -> dict:
 
     scenario = validate_scenario(doc, file, origins)
     with atomic_directory(Path(out)) as tmp:
-        metrics = simulation_run(scenario, tmp, progress=False, plots_enabled=False)
+        if scenario.kind == "hil":
+            from hilmpc.hil.runner import hil_run
+
+            metrics = hil_run(scenario, tmp)
+            series, column = next(Path(tmp).glob("timeseries_*.csv")).name, "bit_speed"
+        else:
+            metrics = simulation_run(scenario, tmp, progress=False, plots_enabled=False)
+            series, column = "timeseries.csv", "omega_bit_rad_s"
         write_toml(tmp / "scenario.resolved.toml", resolved_document(scenario, __version__))
         write_json(tmp / "metrics.json", metrics)
-    data = np.loadtxt(Path(out) / "timeseries.csv", delimiter=",", skiprows=1)
-    header = (Path(out) / "timeseries.csv").read_text().splitlines()[0].split(",")
-    return {"metrics": metrics, "t": data[::10, 0],
-            "omega_bit": data[::10, header.index("omega_bit_rad_s")]}
+    data = np.loadtxt(Path(out) / series, delimiter=",", skiprows=1, ndmin=2)
+    header = (Path(out) / series).read_text().splitlines()[0].split(",")
+    return {"metrics": metrics, "t": data[::10, 0], "omega_bit": data[::10, header.index(column)]}
+
+
+def row_metrics(metrics: dict) -> dict:
+    """The table columns of one point: stick-slip features, or HIL stability and fidelity."""
+    if "runs" in metrics:
+        r = next(iter(metrics["runs"].values()))
+        return {"stable": r["stable"], "stopped_at_s": r["stopped_at_s"],
+                "global_J2_bit_speed": r["global"]["bit_speed"]["J2"],
+                "global_J2_interface_torque": r["global"]["interface_torque"]["J2"],
+                "tracking_J2_interface_speed": r["tracking"]["interface_speed"]["J2"],
+                "tracking_J1_s": r["tracking"]["interface_speed"]["J1_s"]}
+    ss = metrics["stick_slip"]
+    row = {m: ss.get(m) for m in TABLE_METRICS}
+    row["real_time_factor"] = metrics["performance"]["real_time_factor"]
+    return row
 
 
 def run_sweep(path: str | Path, out: str | Path | None = None,
@@ -98,9 +119,7 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
         for i, (values, res) in enumerate(zip(si_values, results, strict=True)):
             row: dict[str, Any] = {"point": i}
             row.update({k: _number(v) for k, v in zip(keys, values, strict=True)})
-            ss = res["metrics"]["stick_slip"]
-            row.update({m: ss.get(m) for m in TABLE_METRICS})
-            row["real_time_factor"] = res["metrics"]["performance"]["real_time_factor"]
+            row.update(row_metrics(res["metrics"]))
             table.append(row)
         write_table(tmp / "table.csv", table)
         _sweep_plots(table, keys, results, tmp, base.sweep.overlay if base.sweep else None)
@@ -145,7 +164,9 @@ def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool
 
 
 def _sweep_plots(table, keys, results, out: Path, overlay: str | None) -> None:
-    numeric = ("severity", "stick_time_fraction", "period_s", "torque_bit_peak_Nm")
+    numeric = (("severity", "stick_time_fraction", "period_s", "torque_bit_peak_Nm")
+               if "severity" in table[0] else
+               ("global_J2_bit_speed", "tracking_J2_interface_speed", "stable"))
     if len(keys) == 1:
         plots.sweep_lines(table, keys[0], list(numeric), out / "sweep_metrics.png")
         if overlay:

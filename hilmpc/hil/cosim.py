@@ -83,15 +83,13 @@ def emulator(scenario: Scenario):
             ys.append(ca.vertcat(y, cmds[j]))
     else:
         act = actuator_step(hil.stand.actuator, h, hil.causality)
-        w_act = scenario.operation.rig_speed  # initial actuator speed: rotating with the frame
-        w_act_sym = ca.SX.sym("w0")
+        w_act_sym = ca.SX.sym("w0")  # actuator speed at the end of the previous block
         w_prev = w_act_sym
         for j in range(m):
             xas, torque = act(xas, cmds[j], w_prev)
             xs, y = step.fn(xs, torque)
             w_prev = y[sig["omega_rig"]]
             ys.append(ca.vertcat(y, torque))
-        del w_act
     names = [*step.signals, "applied"]
     inputs = [x, xa, cmds] + ([] if ideal else [w_act_sym])
     fn = ca.Function("emulator_block", inputs, [xs, xas, ca.horzcat(*ys)])
@@ -138,7 +136,6 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
     w_act = W
     cmd_line = np.full(n * m + j_act + m, W if speed_cmd else 0.0)
     hw_hist = np.zeros((len(names), n * m))
-    hw_t = h * np.arange(1, n * m + 1)
     sw_out = np.zeros((2, n))  # software cut speed, software torque on the specimen
     last_sample_time = -np.inf
     hw0 = None
@@ -203,7 +200,6 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
     info = {"mode": hil.mode, "causality": hil.causality, "emulator_step_s": h,
             "substeps": m, "sensor_delay_s": d_sensor, "actuator_delay_s": j_act * h,
             "software_states": int(sw.nx), "hardware_states": int(hw_step.nx)}
-    del hw_t
     return HilResult(t=t, signals=signals, stable=stable, stopped_at=stopped, info=info)
 
 

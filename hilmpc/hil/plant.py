@@ -13,7 +13,6 @@ from __future__ import annotations
 from hilmpc.config.schema import (
     Lumped,
     ModelDescription,
-    PipeSection,
     SpringSection,
     Stabiliser,
     TestStand,
@@ -83,7 +82,3 @@ def hardware_model(specimen: ModelDescription, stand: TestStand,
         "name": f"{specimen.name}-on-{stand.name}", "sections": [coupling, *shifted],
         "lumped": lumped, "stabilisers": stabs, "cut_position": COUPLING_LENGTH})
     return ModelDescription.model_validate(doc.model_dump())
-
-
-def is_pipe(section) -> bool:
-    return isinstance(section, PipeSection)

@@ -60,7 +60,6 @@ def _plot(panels, ref, path: Path, title: str) -> None:
     fig, axes = plt.subplots(len(panels), 1, figsize=(11, 2.6 * len(panels) + 0.6),
                              sharex=True, squeeze=False)
     for ax, (name, res) in zip(axes[:, 0], panels, strict=True):
-        n = len(res.t)
         ax.plot(ref.t, ref.signals["omega_bit"], color="0.6", lw=2.0, label="reference (bit)")
         ax.plot(res.t, res.signals["bit_speed"], lw=1.0, label="HIL (bit)")
         ax.plot(res.t, res.signals["interface_speed"], lw=0.8, alpha=0.8, label="HIL (cut)")
@@ -72,7 +71,6 @@ def _plot(panels, ref, path: Path, title: str) -> None:
         ax.set_ylim(-0.3 * lim, lim)
         ax.set_ylabel("speed [rad/s]")
         ax.grid(alpha=0.3)
-        del n
     axes[0, 0].legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(title)
