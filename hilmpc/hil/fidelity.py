@@ -49,7 +49,14 @@ def fidelity(hil, ref, analysis_start: float) -> dict:
     n = len(hil.t)
     s, r = hil.signals, {k: v[:n] for k, v in ref.signals.items()}
     t = hil.t
-    out: dict = {"stable": bool(hil.stable), "stopped_at_s": hil.stopped_at}
+    from hilmpc.hil.stability import growth_rate
+
+    out: dict = {"stable": bool(hil.stable), "stopped_at_s": hil.stopped_at,
+                 # envelope growth of the cut-speed tracking error over the second half
+                 # [1/s]: > 0 means a slowly diverging coupling not yet caught by the
+                 # divergence threshold
+                 "tracking_error_growth_rate_1_s": growth_rate(
+                     t, s["interface_speed"] - s["software_cut_speed"])}
     out["tracking"] = {
         "interface_speed": {"J1_s": tracking_lag(t, s["software_cut_speed"],
                                                  s["interface_speed"]),
