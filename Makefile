@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(BIN)/hilmpc run scenarios/stick_slip.toml --out results/stick_slip
 
 test: $(STAMP)
-	$(BIN)/ruff check hilmpc tests benchmarks
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -n 2 -q
 
 bench: $(STAMP)
