@@ -21,11 +21,11 @@ from hilmpc.config.loader import (
     resolved_document,
     validate_scenario,
 )
-from hilmpc.config.schema import Scenario
+from hilmpc.config.schema import ModelDescription, Scenario
 from hilmpc.errors import InputError
 from hilmpc.physics.fe import assemble
 from hilmpc.physics.structure import StructuralModel
-from hilmpc.results import atomic_directory, write_csv, write_json, write_toml
+from hilmpc.results import atomic_directory, write_csv, write_json, write_table, write_toml
 from hilmpc.sim.simulate import SimulationResult, build_model, simulate
 
 
@@ -136,8 +136,6 @@ def frequency_study(scenario: Scenario, spath: Path, out: Path) -> dict:
     for L in st.lengths:
         doc = apply_overrides(base, {f"sections[{st.section}].length": L}, str(spath))
         doc.pop("cut_position", None)
-        from hilmpc.config.schema import ModelDescription
-
         model = ModelDescription.model_validate(doc)
         fe = assemble(model, ("torsion",), top="clamped", bottom="free")
         f = natural_modes(fe, st.count).of_family("torsion", st.count)
@@ -151,8 +149,6 @@ def frequency_study(scenario: Scenario, spath: Path, out: Path) -> dict:
         spec = load_model(spec_path)
         fe = assemble(spec, ("torsion",), top=spec.boundary.top, bottom=spec.boundary.bottom)
         specimen_hz = float(natural_modes(fe, 1).of_family("torsion", 1)[0])
-    from hilmpc.results import write_table
-
     write_table(out / "frequencies.csv", rows)
     plots.frequency_vs_length(np.array(st.lengths), np.array(freqs),
                               out / "frequency_vs_length.png", specimen_hz,

@@ -74,8 +74,6 @@ def operating_loads(fe: FESystem, op: Operation) -> OperatingLoads:
         f0[bit] += rock * s0
     elif bit is not None:
         f0[bit] -= op.weight_on_bit
-    elif "axial" not in fe.dofs:
-        pass
     q0 = _static_state(fe, f0)
     return OperatingLoads(f0=f0, r_dot_full=r_dot, rock_offset=s0, q0=q0)
 
