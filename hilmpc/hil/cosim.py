@@ -60,14 +60,19 @@ def software_string(scenario: Scenario):
     return step, model
 
 
-def emulator(scenario: Scenario):
-    """The hardware's fused block of substeps: (x, xa, cmds[m]) -> (x+, xa+, Y[:, m])."""
+def emulator(scenario: Scenario, nominal: bool = False):
+    """The hardware's fused block of substeps: (x, xa, cmds[m][, w0]) -> (x+, xa+, Y[:, m]).
+
+    ``nominal``: the controller's own copy (nominal stand parameters, no mismatch), which
+    the predictive controller runs ahead of the rig.
+    """
     hil = scenario.hil
     _, specimen = split_at_cut(scenario.model)
     ideal = hil.mode == "ideal"
     m = 1 if ideal else hil.emulator_substeps
     h = 1.0 / hil.controller_rate / m
-    desc = specimen if ideal else hardware_model(specimen, hil.stand, hil.mismatch)
+    desc = specimen if ideal else hardware_model(specimen, hil.stand,
+                                                 None if nominal else hil.mismatch)
     model = _structure(desc, "m0", 0.0, "free")
     loads = operating_loads(model.fe, scenario.operation)
     port = Port("rig", "torque")
@@ -82,7 +87,8 @@ def emulator(scenario: Scenario):
             xs, y = step.fn(xs, cmds[j])
             ys.append(ca.vertcat(y, cmds[j]))
     else:
-        act = actuator_step(hil.stand.actuator, h, hil.causality)
+        act = actuator_step(hil.stand.actuator, h,
+                            "torque" if hil.mode == "predictive" else hil.causality)
         w_act_sym = ca.SX.sym("w0")  # actuator speed at the end of the previous block
         w_prev = w_act_sym
         for j in range(m):
@@ -93,6 +99,7 @@ def emulator(scenario: Scenario):
     names = [*step.signals, "applied"]
     inputs = [x, xa, cmds] + ([] if ideal else [w_act_sym])
     fn = ca.Function("emulator_block", inputs, [xs, xas, ca.horzcat(*ys)])
+    emulator.last_model = model  # the structure behind ``step`` (observer design)
     return fn, step, names, m, h
 
 
@@ -113,8 +120,12 @@ def _interface(mode: str, causality: str, names: list[str], Y: np.ndarray) -> di
 def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
     """One HIL run of ``scenario.hil.mode`` over ``simulation.duration``."""
     hil, sim = scenario.hil, scenario.simulation
-    if hil.mode == "predictive":
-        raise NotImplementedError("predictive compensation is not built yet (issue [B])")
+    predictive = hil.mode == "predictive"
+    if predictive and hil.causality != "torque":
+        from hilmpc.errors import InputError
+
+        raise InputError(None, "hil.causality",
+                         "the predictive mode commands actuator torque: use \"torque\"")
     Tc = 1.0 / hil.controller_rate
     n = int(round(sim.duration / Tc))
     sw, _ = software_string(scenario)
@@ -133,6 +144,11 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
 
     x_sw, x_hw, xa = sw.x0.copy(), hw_step.x0.copy(), np.zeros(2)
     command_prev = 0.0
+    controller = None
+    if predictive:
+        from hilmpc.hil.predictive import PredictiveController
+
+        controller = PredictiveController(scenario, sw, emulator)
     w_act = W
     cmd_line = np.full(n * m + j_act + m, W if speed_cmd else 0.0)
     hw_hist = np.zeros((len(names), n * m))
@@ -169,7 +185,11 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
                 stable, stopped, n = False, t_k + Tc, k + 1
                 break
             continue
-        if speed_cmd:
+        if controller is not None:
+            command, w_hat, t_des = controller.step(t_k, t_s, torque_m, speed_m)
+            sw_out[:, k] = (w_hat, t_des)
+            x_next = x_sw
+        elif speed_cmd:
             x_next, y = sw.fn(x_sw, -torque_m)
             command = float(y[-1])
             sw_out[:, k] = (command, torque_m)

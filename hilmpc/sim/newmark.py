@@ -72,6 +72,13 @@ class StepFunction:
     q_rows: np.ndarray  # reads the generalised displacements q from the state
     signals: tuple[str, ...] = SIGNALS
     ports: tuple[Port, ...] = ()
+    linear: object = None  # the linear part (rows(), delta()) for observers
+
+    def read_row(self, model: StructuralModel, point: str, what: str,
+                 name: str = "theta") -> np.ndarray:
+        """Row on the state that reads q ("q") or v ("v") of a physical DOF."""
+        row = model.row(point, name)
+        return np.zeros(self.nx) if row is None else self.linear.rows(row, what)
 
     @property
     def nx(self) -> int:
@@ -203,7 +210,7 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
                      ["x_next", "y"])
     x0 = lin.initial(static_state(model, f0, loads.q0))
     return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=_q_reader(lin, model.n),
-                        signals=tuple(names), ports=tuple(ports))
+                        signals=tuple(names), ports=tuple(ports), linear=lin)
 
 
 def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) -> np.ndarray:

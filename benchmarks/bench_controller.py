@@ -1,0 +1,60 @@
+"""Controller-step benchmark for issue [B]: one predictive controller step (O3 update,
+O1 prediction across the loop delay, virtual-string M1 step, O2 MPC) in Python/CasADi,
+timed inside a HIL run of `hil_phases` at 20 ms total loop delay.
+
+    python benchmarks/bench_controller.py [--duration 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+import hilmpc.hil.predictive as predictive
+from hilmpc.config.loader import load_scenario
+from hilmpc.hil.cosim import run_hil
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--out", default=str(ROOT / "results/bench_controller.json"))
+    args = ap.parse_args()
+    times: list[float] = []
+    original = predictive.PredictiveController.step
+
+    def timed(self, *a):
+        t0 = time.perf_counter()
+        out = original(self, *a)
+        times.append(time.perf_counter() - t0)
+        return out
+
+    predictive.PredictiveController.step = timed
+    sc = load_scenario(ROOT / "scenarios/hil_phases.toml", {
+        "simulation.duration": args.duration, "simulation.analysis_start": args.duration / 2,
+        "hil.phases": [], "hil.mode": "predictive", "hil.stand.delays.sensor": 0.01,
+        "hil.stand.delays.actuator": 0.009})
+    r = run_hil(sc)
+    t = np.array(times[10:]) * 1e6
+    report = {"steps": int(t.size), "mean_us": float(t.mean()),
+              "p50_us": float(np.percentile(t, 50)), "p99_us": float(np.percentile(t, 99)),
+              "max_us": float(t.max()), "control_period_us": 1e6 / sc.hil.controller_rate,
+              "stable": r.stable, "software_states": r.info["software_states"],
+              "hardware_model_states": r.info["hardware_states"]}
+    print(f"predictive controller step over {report['steps']} steps: mean "
+          f"{report['mean_us']:.0f} us, p50 {report['p50_us']:.0f} us, p99 "
+          f"{report['p99_us']:.0f} us, max {report['max_us']:.0f} us "
+          f"(period {report['control_period_us']:.0f} us; virtual string "
+          f"{report['software_states']} states, stand model {report['hardware_model_states']})")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

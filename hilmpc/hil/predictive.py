@@ -1,0 +1,183 @@
+"""Predictive compensation (torque command): O3 estimation, O1 prediction across the loop
+delay, O2 stand compensation, all on the controller's nominal copy of the hardware
+(M2 actuator + M3 coupling + specimen with the nominal bit law; the *same* FE model and
+step function as the emulator, with nominal parameters).
+
+Each control period k (time t_k = k T_c), with measurements of the coupling torque and
+the specimen-top speed sampled at t_s = t_k - tau_s (placed at their sample time):
+
+* O3 (estimation): the observer state, kept at the sample times, is advanced to t_s with
+  the commands that were acting then and corrected with the measurement,
+  x <- x + L (y - C x). L is the steady-state Kalman gain of the model linearised at
+  steady slip (CasADi Jacobian of the fused emulator block, discrete Riccati equation),
+  with the unknown bit torque as the process noise and the sensor noise as R: for a
+  linear model with Gaussian noise this is the moving-horizon estimator with an exact
+  arrival cost. The bit's non-smooth law stays in the propagation.
+* O1 (prediction): the estimate is propagated across the whole loop delay
+  tau_s + tau_a with the commands already sent, to the time t_k + tau_a at which the
+  command computed now lands. The virtual string (M1), its cut following the predicted
+  specimen-top speed, gives the torque T_des the specimen must feel then.
+* O2 (stand compensation): MPC over N control periods from the predicted state. The
+  coupling torque over the horizon is the nonlinear model's free response (command held
+  at T_prev) plus G du, G the impulse-response (Toeplitz) matrix of the linearised block
+  from command to coupling torque (CasADi Jacobians). It minimises
+      sum_i (T_c,i - T_des)^2 + r sum_i (u_i - u_{i-1})^2,  u_{-1} = T_prev,
+  in closed form (a fixed gain on the free-response error); the first move is applied,
+  clipped to the torque limit (the drive's rate limit is in the model). A one-step
+  inversion rings the actuator-coupling mode (50 Hz, ~8 % damping on the lab stand):
+  the horizon must span its period.
+
+A non-finite estimate or command is never sent: the controller holds the last finite
+command and counts the fault.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import scipy.linalg as sla
+
+from hilmpc.config.schema import Scenario
+
+
+class PredictiveController:
+    def __init__(self, scenario: Scenario, software_step, emulator_builder,
+                 horizon: int = 20, move_weight: float = 1e-3,
+                 bit_torque_noise: float = 2000.0):
+        hil = scenario.hil
+        self.Tc = 1.0 / hil.controller_rate
+        self.W = scenario.operation.rig_speed
+        block, step, names, m, h = emulator_builder(scenario, nominal=True)
+        model = emulator_builder.last_model
+        stand = hil.stand
+        self.i_tc, self.i_top = names.index("torque_cut"), names.index("omega_cut")
+        self.i_act = names.index("omega_rig")
+        x = ca.SX.sym("x", step.nx)
+        xa = ca.SX.sym("xa", 2)
+        cmd = ca.SX.sym("cmd")
+        w0 = ca.SX.sym("w0")
+        xs, xas, Y = block(x, xa, ca.repmat(cmd, m, 1), w0)
+        y_end = ca.vertcat(Y[self.i_tc, -1], Y[self.i_top, -1], Y[self.i_act, -1])
+        self.block = ca.Function("model_block", [x, xa, cmd, w0], [xs, xas, y_end])
+        # --- O3 gain: linearise the block at the initial steady state
+        x0 = step.x0.copy()
+        lin_fn = ca.Function("AB", [x, xa, cmd, w0],
+                             [ca.jacobian(xs, x), ca.jacobian(xs, xa), ca.jacobian(xas, xa),
+                              ca.jacobian(xs, cmd), ca.jacobian(xas, cmd),
+                              ca.jacobian(Y[self.i_tc, -1], ca.vertcat(x, xa, cmd))])
+        Axx, Axa, Aaa, Bx, Ba, Ctc = (np.asarray(v) for v in lin_fn(x0, np.zeros(2), 0.0,
+                                                                       self.W))
+        A = Axx
+        kc = stand.coupling.torsional_stiffness
+        cc = stand.coupling.torsional_damping
+        C = np.vstack([
+            kc * (step.read_row(model, "rig", "q") - step.read_row(model, "cut", "q"))
+            + cc * (step.read_row(model, "rig", "v") - step.read_row(model, "cut", "v")),
+            step.read_row(model, "cut", "v")])
+        e_bit = model.row("bit", "theta")
+        k_bit = 0  # the bit torque is the linear part's first force row
+        Bw = m * step.linear.delta(k_bit) if e_bit is not None else np.zeros(step.nx)
+        Q = np.outer(Bw, Bw) * bit_torque_noise**2 + 1e-12 * np.eye(step.nx)
+        sens = stand.sensors
+        R = np.diag([max(sens.torque_noise, 1.0) ** 2, max(sens.speed_noise, 1e-3) ** 2])
+        P = sla.solve_discrete_are(A.T, C.T, Q, R)
+        self.L = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+        self.C = C
+        # --- O2: impulse response of the coupling torque to command moves over N periods
+        nx = step.nx
+        Af = np.block([[Axx, Axa], [np.zeros((2, nx)), Aaa]])
+        Bf = np.concatenate([Bx.ravel(), Ba.ravel()])
+        c_state, d_cmd = Ctc[0, :nx + 2], float(Ctc[0, nx + 2])
+        N = horizon
+        h_imp = np.zeros(N)  # T_c at period i per unit step of the command from period 0
+        z = np.zeros(nx + 2)
+        for i in range(N):  # response to a unit step held from period 0
+            h_imp[i] = c_state @ z + d_cmd
+            z = Af @ z + Bf
+        G = np.zeros((N, N))
+        for i in range(N):
+            for j in range(i + 1):
+                G[i, j] = h_imp[i - j] - (h_imp[i - j - 1] if i - j - 1 >= 0 else 0.0)
+        D = np.eye(N) - np.eye(N, k=-1)
+        self.mpc_gain = np.linalg.solve(G.T @ G + move_weight * D.T @ D, G.T)[0]
+        self.horizon = N
+        # fused CasADi functions: free response over the horizon, prediction over the delay
+        xs_, xas_, w_ = x, xa, w0
+        free = []
+        for _ in range(N):
+            xs_, xas_, y_ = self.block(xs_, xas_, cmd, w_)
+            w_ = y_[2]
+            free.append(y_[0])
+        self.free_fn = ca.Function("free_response", [x, xa, cmd, w0], [ca.vertcat(*free)])
+        self._predict_fns: dict[int, ca.Function] = {}
+        # --- state: observer at the sample grid, command history
+        self.x_obs, self.xa_obs, self.w_obs = x0.copy(), np.zeros(2), self.W
+        self.j_obs = 0  # observer time = j_obs * Tc
+        self.sw, self.x_sw = software_step, software_step.x0.copy()
+        self.n_a = int(round((stand.delays.actuator + hil.compute_delay) / self.Tc))
+        self.limit = stand.actuator.torque_limit
+        self.commands: list[float] = []  # command issued at tick i lands at (i + n_a) Tc
+        self.T_prev = 0.0
+        self.faults = 0
+
+    def _applied(self, j: int) -> float:
+        """Command acting on the rig during period [j Tc, (j+1) Tc)."""
+        i = j - self.n_a
+        return self.commands[i] if 0 <= i < len(self.commands) else 0.0
+
+    def _predictor(self, n: int) -> ca.Function:
+        """(x, xa, w, cmds[n]) -> (x, xa, w, y) after n periods, one fused function."""
+        if n not in self._predict_fns:
+            x = ca.SX.sym("x", self.x_obs.size)
+            xa = ca.SX.sym("xa", 2)
+            w = ca.SX.sym("w")
+            cmds = ca.SX.sym("cmds", n)
+            xs, xas, ws, y = x, xa, w, ca.SX.zeros(3)
+            for i in range(n):
+                xs, xas, y = self.block(xs, xas, cmds[i], ws)
+                ws = y[2]
+            self._predict_fns[n] = ca.Function(f"predict_{n}", [x, xa, w, cmds],
+                                               [xs, xas, ws, y])
+        return self._predict_fns[n]
+
+    def _advance(self, x, xa, w, j0: int, j1: int):
+        if j1 <= j0:
+            return x, xa, w, None
+        cmds = np.array([self._applied(j) for j in range(j0, j1)])
+        xn, xan, wn, y = self._predictor(j1 - j0)(x, xa, w, cmds)
+        return (np.asarray(xn).ravel(), np.asarray(xan).ravel(), float(wn),
+                np.asarray(y).ravel())
+
+    def step(self, t_k: float, t_sample: float, torque_meas: float,
+             speed_meas: float) -> tuple[float, float, float]:
+        """(command torque, predicted cut speed, desired interface torque)."""
+        k = int(round(t_k / self.Tc))
+        j_s = max(0, int(math.floor(t_sample / self.Tc + 1e-9)))
+        # O3: advance the observer to the sample time and correct it
+        if j_s > self.j_obs:
+            self.x_obs, self.xa_obs, self.w_obs, _ = self._advance(
+                self.x_obs, self.xa_obs, self.w_obs, self.j_obs, j_s)
+            self.j_obs = j_s
+            innovation = np.array([torque_meas, speed_meas]) - self.C @ self.x_obs \
+                - np.array([0.0, self.W])
+            self.x_obs = self.x_obs + self.L @ innovation
+        # O1: predict to the landing time of the command computed now
+        xp, xap, wp, y = self._advance(self.x_obs, self.xa_obs, self.w_obs, self.j_obs,
+                                       k + self.n_a)
+        w_hat = float(y[1]) if y is not None else speed_meas
+        x_next, ys = self.sw.fn(self.x_sw, w_hat)
+        t_des = -float(ys[-1])
+        # O2: MPC over the horizon from the predicted state (free response + G du)
+        free = np.asarray(self.free_fn(xp, xap, self.T_prev, wp)).ravel()
+        cmd = self.T_prev + float(self.mpc_gain @ (t_des - free))
+        cmd = float(np.clip(cmd, -self.limit, self.limit))
+        if not (math.isfinite(cmd) and math.isfinite(w_hat) and np.all(np.isfinite(xp))):
+            self.faults += 1
+            self.commands.append(self.T_prev)
+            return self.T_prev, w_hat, t_des  # hold the last finite command
+        self.x_sw = np.asarray(x_next).ravel()
+        self.commands.append(cmd)
+        self.T_prev = cmd
+        return cmd, w_hat, t_des
