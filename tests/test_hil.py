@@ -84,3 +84,45 @@ def test_growth_rate_of_a_known_envelope():
     x = np.exp(0.3 * t) * np.sin(2 * np.pi * 5 * t)
     assert stability.growth_rate(t, x) == pytest.approx(0.3, rel=0.05)
     assert stability.growth_rate(t, np.exp(-0.2 * t) * np.sin(30 * t)) < 0
+
+
+@pytest.mark.parametrize("mismatch", [0.0, 0.2, -0.2])
+def test_predictive_restores_fidelity_at_20ms(reference, mismatch):
+    """Issue [B]: with the stand elasticity present and 20 ms total loop delay, the
+    predictive coupling is stable with J2 <= 5 % (here over 0-4 s; stand stiffness and
+    actuator inertia off by +-20 % from what the controller knows)."""
+    sc = phases(**{"hil.mode": "predictive", "hil.stand.delays.sensor": 0.01,
+                   "hil.stand.delays.actuator": 0.009,
+                   "hil.mismatch.coupling_stiffness": mismatch,
+                   "hil.mismatch.actuator_inertia": -mismatch})
+    f = fidelity(run_hil(sc), reference, 2.0)
+    assert f["stable"]
+    assert f["global"]["bit_speed"]["J2"] <= 0.05
+    assert f["global"]["interface_torque"]["J2"] <= 0.05
+    naive = fidelity(run_hil(phases(**{"hil.mode": "naive", "hil.stand.delays.sensor": 0.01,
+                                       "hil.stand.delays.actuator": 0.009})), reference, 2.0)
+    assert f["global"]["bit_speed"]["J2"] < 0.25 * naive["global"]["bit_speed"]["J2"]
+
+
+def test_predictive_holds_the_last_command_on_a_non_finite_measurement():
+    from hilmpc.hil.cosim import emulator, software_string
+    from hilmpc.hil.predictive import PredictiveController
+
+    sc = phases(**{"hil.mode": "predictive"})
+    sw, _ = software_string(sc)
+    ctl = PredictiveController(sc, sw, emulator)
+    good = [ctl.step(k * 1e-3, k * 1e-3, 0.0, sc.operation.rig_speed)[0] for k in range(5)]
+    cmd, _, _ = ctl.step(5e-3, 5e-3, float("nan"), float("nan"))
+    assert math.isfinite(cmd)
+    assert ctl.faults == 1
+    after = [ctl.step(k * 1e-3, k * 1e-3, 0.0, sc.operation.rig_speed)[0] for k in range(6, 12)]
+    assert all(math.isfinite(c) for c in after)  # the estimate was not poisoned
+    assert ctl.faults == 1
+    assert good
+
+
+def test_predictive_needs_torque_command():
+    from hilmpc.errors import InputError
+
+    with pytest.raises(InputError, match="hil.causality"):
+        run_hil(phases(**{"hil.mode": "predictive", "hil.causality": "speed"}))

@@ -27,8 +27,10 @@ the specimen-top speed sampled at t_s = t_k - tau_s (placed at their sample time
   inversion rings the actuator-coupling mode (50 Hz, ~8 % damping on the lab stand):
   the horizon must span its period.
 
-A non-finite estimate or command is never sent: the controller holds the last finite
-command and counts the fault.
+Faults are handled on the rig path, never passed to the actuator: a non-finite
+measurement is rejected (the model carries the estimate until the next good sample), and
+a non-finite prediction or command is never sent (the last finite command is held).
+Both are counted in ``faults``.
 """
 
 from __future__ import annotations
@@ -115,6 +117,7 @@ class PredictiveController:
         # --- state: observer at the sample grid, command history
         self.x_obs, self.xa_obs, self.w_obs = x0.copy(), np.zeros(2), self.W
         self.j_obs = 0  # observer time = j_obs * Tc
+        self.j_corrected = 0
         self.sw, self.x_sw = software_step, software_step.x0.copy()
         self.n_a = int(round((stand.delays.actuator + hil.compute_delay) / self.Tc))
         self.limit = stand.actuator.torque_limit
@@ -155,18 +158,25 @@ class PredictiveController:
         """(command torque, predicted cut speed, desired interface torque)."""
         k = int(round(t_k / self.Tc))
         j_s = max(0, int(math.floor(t_sample / self.Tc + 1e-9)))
-        # O3: advance the observer to the sample time and correct it
+        # O3: advance the observer to the sample time and correct it; a non-finite
+        # measurement is rejected (counted) and the model alone carries the estimate
+        valid = math.isfinite(torque_meas) and math.isfinite(speed_meas)
+        if not valid:
+            self.faults += 1
         if j_s > self.j_obs:
             self.x_obs, self.xa_obs, self.w_obs, _ = self._advance(
                 self.x_obs, self.xa_obs, self.w_obs, self.j_obs, j_s)
             self.j_obs = j_s
+        if valid and j_s == self.j_obs and j_s > self.j_corrected:
+            self.j_corrected = j_s  # each sample corrects the estimate once
             innovation = np.array([torque_meas, speed_meas]) - self.C @ self.x_obs \
                 - np.array([0.0, self.W])
             self.x_obs = self.x_obs + self.L @ innovation
         # O1: predict to the landing time of the command computed now
         xp, xap, wp, y = self._advance(self.x_obs, self.xa_obs, self.w_obs, self.j_obs,
                                        k + self.n_a)
-        w_hat = float(y[1]) if y is not None else speed_meas
+        # no delay to cross: the estimate itself (never the raw measurement)
+        w_hat = float(y[1]) if y is not None else float(self.C[1] @ xp) + self.W
         x_next, ys = self.sw.fn(self.x_sw, w_hat)
         t_des = -float(ys[-1])
         # O2: MPC over the horizon from the predicted state (free response + G du)
