@@ -402,6 +402,7 @@ class HilPhase(Strict):
     mode: Literal["ideal", "naive", "predictive"]
     causality: Literal["torque", "speed"] | None = None
     actuator_delay: NonNegTime | None = None
+    sensor_delay: NonNegTime | None = None
 
 
 class Hil(Strict):
@@ -416,6 +417,9 @@ class Hil(Strict):
     seed: int = 0
     mismatch: Mismatch = Field(default_factory=Mismatch)
     divergence_speed: PositiveAngularVelocity = 100.0  # |w| above this: unstable, stop
+    mpc_horizon: int = Field(default=20, ge=1, le=200)  # control periods
+    mpc_move_weight: float = Field(default=1e-2, ge=0.0)  # r on (u_i - u_{i-1})^2
+    observer_bit_torque_noise: quantity("torque", gt=0) = 2000.0  # O3 process noise
     phases: list[HilPhase] = Field(default_factory=list)
 
 

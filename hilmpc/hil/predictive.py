@@ -45,10 +45,10 @@ from hilmpc.config.schema import Scenario
 
 
 class PredictiveController:
-    def __init__(self, scenario: Scenario, software_step, emulator_builder,
-                 horizon: int = 20, move_weight: float = 1e-3,
-                 bit_torque_noise: float = 2000.0):
+    def __init__(self, scenario: Scenario, software_step, emulator_builder):
         hil = scenario.hil
+        horizon, move_weight = hil.mpc_horizon, hil.mpc_move_weight
+        bit_torque_noise = hil.observer_bit_torque_noise
         self.Tc = 1.0 / hil.controller_rate
         self.W = scenario.operation.rig_speed
         block, step, names, m, h = emulator_builder(scenario, nominal=True)

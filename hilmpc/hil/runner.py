@@ -28,8 +28,11 @@ def _phases(scenario: Scenario) -> list[tuple[str, Scenario]]:
         sc.hil.mode = ph.mode
         if ph.causality:
             sc.hil.causality = ph.causality
-        if ph.actuator_delay is not None and sc.hil.stand is not None:
-            sc.hil.stand.delays.actuator = ph.actuator_delay
+        if sc.hil.stand is not None:
+            if ph.actuator_delay is not None:
+                sc.hil.stand.delays.actuator = ph.actuator_delay
+            if ph.sensor_delay is not None:
+                sc.hil.stand.delays.sensor = ph.sensor_delay
         out.append((ph.name, sc))
     return out
 
@@ -65,8 +68,8 @@ def _plot(panels, ref, path: Path, title: str) -> None:
         ax.plot(res.t, res.signals["interface_speed"], lw=0.8, alpha=0.8, label="HIL (cut)")
         state = "stable" if res.stable else f"diverged, stopped at {res.stopped_at:.2f} s"
         ax.set_title(f"{name}: {res.info['mode']}, {res.info['causality']} command, "
-                     f"actuator delay {1e3 * res.info['actuator_delay_s']:.0f} ms ({state})",
-                     fontsize=9)
+                     f"delay sensor {1e3 * res.info['sensor_delay_s']:.0f} ms + actuator "
+                     f"{1e3 * res.info['actuator_delay_s']:.0f} ms ({state})", fontsize=9)
         lim = 1.5 * float(np.abs(ref.signals["omega_bit"]).max())
         ax.set_ylim(-0.3 * lim, lim)
         ax.set_ylabel("speed [rad/s]")
