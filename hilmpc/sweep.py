@@ -77,7 +77,10 @@ def row_metrics(metrics: dict) -> dict:
                 "global_J2_bit_speed": r["global"]["bit_speed"]["J2"],
                 "global_J2_interface_torque": r["global"]["interface_torque"]["J2"],
                 "tracking_J2_interface_speed": r["tracking"]["interface_speed"]["J2"],
-                "tracking_J1_s": r["tracking"]["interface_speed"]["J1_s"]}
+                "tracking_J1_s": r["tracking"]["interface_speed"]["J1_s"],
+                **{k: r.get("features", {}).get(k) for k in (
+                    "period_s_relative_error", "severity_relative_error",
+                    "torque_bit_peak_Nm_relative_error")}}
     ss = metrics["stick_slip"]
     row = {m: ss.get(m) for m in TABLE_METRICS}
     row["real_time_factor"] = metrics["performance"]["real_time_factor"]
@@ -99,7 +102,14 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
         raise InputError(str(path), "sweep", "no sweep parameters: add [[sweep.parameters]] "
                          "to the scenario or give --param key=start:stop:count")
     keys = [p.key for p in sweep_params]
-    grid = list(itertools.product(*[p.points() for p in sweep_params]))
+    if all(p.random for p in sweep_params):
+        if not (base.sweep and base.sweep.samples):
+            raise InputError(str(path), "sweep.samples", "a Monte-Carlo study needs samples")
+        rng = np.random.default_rng(base.sweep.seed)
+        grid = [tuple(float(rng.uniform(p.low, p.high)) for p in sweep_params)
+                for _ in range(base.sweep.samples)]
+    else:
+        grid = list(itertools.product(*[p.points() for p in sweep_params]))
     point_docs, si_values = [], []
     for values in grid:
         d = apply_overrides(doc, dict(zip(keys, values, strict=True)), str(path))
@@ -167,7 +177,9 @@ def _sweep_plots(table, keys, results, out: Path, overlay: str | None) -> None:
     numeric = (("severity", "stick_time_fraction", "period_s", "torque_bit_peak_Nm")
                if "severity" in table[0] else
                ("global_J2_bit_speed", "tracking_J2_interface_speed", "stable"))
-    if len(keys) == 1:
+    if len(table) > 1 and len({row[keys[0]] for row in table}) == len(table) and len(keys) > 1:
+        plots.sweep_scatter(table, keys, list(numeric), out / "sweep_scatter.png")
+    elif len(keys) == 1:
         plots.sweep_lines(table, keys[0], list(numeric), out / "sweep_metrics.png")
         if overlay:
             series = [(f"{keys[0].split('.')[-1]}={row[keys[0]]:g}", r["t"], r["omega_bit"])

@@ -156,3 +156,27 @@ def test_reduce_report(capsys):
 def test_console_script_entry_point():
     proc = run_cli("--version")
     assert proc.returncode == 0 and "hilmpc" in proc.stdout
+
+
+def test_monte_carlo_sweep_is_seeded_and_reproducible(tmp_path, capsys):
+    args = ["--set", "simulation.duration=3", "--set", "simulation.analysis_start=1.5",
+            "--set", "sweep.samples=2", "--quiet"]
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        assert main(["sweep", str(ROOT / "scenarios/hil_mismatch_sweep.toml"), "--out",
+                     str(out), "--jobs", "2", *args]) == 0
+    ta, tb = (json.loads((d / "sweep.json").read_text())["table"] for d in (a, b))
+    assert ta == tb
+    for row in ta:
+        for key in ("hil.mismatch.actuator_inertia", "hil.mismatch.coupling_stiffness"):
+            assert -0.2 <= row[key] <= 0.2
+        assert row["stable"] and row["global_J2_bit_speed"] <= 0.05
+    assert ta[0]["hil.mismatch.coupling_stiffness"] != ta[1]["hil.mismatch.coupling_stiffness"]
+    capsys.readouterr()
+
+
+def test_monte_carlo_cannot_mix_with_grid(tmp_path, capsys):
+    code = main(["sweep", str(ROOT / "scenarios/hil_mismatch_sweep.toml"), "--out",
+                 str(tmp_path / "x"), "--set", "sweep.parameters[0].values=[0.1]"])
+    assert code == 2
+    assert "sweep.parameters" in capsys.readouterr().err

@@ -111,6 +111,23 @@ def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> 
     plt.close(fig)
 
 
+def sweep_scatter(table: list[dict], keys: list[str], metrics: list[str], path: Path) -> None:
+    """Monte-Carlo study: each metric against each sampled parameter."""
+    fig, axes = plt.subplots(len(metrics), len(keys), figsize=(3.2 * len(keys),
+                             2.3 * len(metrics)), squeeze=False, sharey="row")
+    for i, m in enumerate(metrics):
+        ys = [float(row[m]) if row.get(m) is not None else np.nan for row in table]
+        for j, k in enumerate(keys):
+            axes[i, j].plot([row[k] for row in table], ys, "o", ms=4)
+            axes[i, j].grid(alpha=0.3)
+            if i == len(metrics) - 1:
+                axes[i, j].set_xlabel(k.split(".")[-1], fontsize=8)
+        axes[i, 0].set_ylabel(m, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def sweep_overlay(series: list[tuple[str, np.ndarray, np.ndarray]], path: Path,
                   ylabel: str) -> None:
     fig, axes = plt.subplots(len(series), 1, figsize=(10, 1.6 * len(series) + 0.8),

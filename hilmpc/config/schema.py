@@ -347,15 +347,30 @@ class Outputs(Strict):
 
 
 class SweepParameter(Strict):
+    """A grid axis (``values`` or ``start``/``stop``/``count``) or, for a Monte-Carlo
+    study, a uniformly distributed value in [``low``, ``high``]."""
+
     key: str
     values: list[float | str | int] | None = None
     start: float | None = None
     stop: float | None = None
     count: int | None = Field(default=None, ge=1)
+    low: float | None = None
+    high: float | None = None
+
+    @property
+    def random(self) -> bool:
+        return self.low is not None or self.high is not None
 
     @model_validator(mode="after")
     def _one_form(self) -> SweepParameter:
         ranged = (self.start, self.stop, self.count)
+        if self.random:
+            if self.low is None or self.high is None or self.low > self.high:
+                raise ValueError("a random parameter needs low <= high")
+            if self.values is not None or any(v is not None for v in ranged):
+                raise ValueError("give either low/high or a grid, not both")
+            return self
         if self.values is None and any(v is None for v in ranged):
             raise ValueError("give either values = [...] or start, stop and count")
         if self.values is not None and any(v is not None for v in ranged):
@@ -376,6 +391,18 @@ class SweepParameter(Strict):
 class Sweep(Strict):
     parameters: list[SweepParameter] = Field(min_length=1)
     overlay: str | None = "omega_bit"
+    samples: int | None = Field(default=None, ge=1)  # Monte-Carlo study: number of runs
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _monte_carlo(self) -> Sweep:
+        rnd = [p.random for p in self.parameters]
+        if any(rnd) and not all(rnd):
+            raise ValueError("parameters: a Monte-Carlo study samples every parameter "
+                             "(low/high); do not mix it with grid axes")
+        if any(rnd) and self.samples is None:
+            raise ValueError("samples: a Monte-Carlo study needs samples = N")
+        return self
 
 
 class FrequencyStudy(Strict):
