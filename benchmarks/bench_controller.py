@@ -16,7 +16,8 @@ import numpy as np
 
 import hilmpc.hil.predictive as predictive
 from hilmpc.config.loader import load_scenario
-from hilmpc.hil.cosim import run_hil
+from hilmpc.hil.cosim import run_hil, run_reference
+from hilmpc.hil.fidelity import fidelity
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,6 +27,13 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--out", default=str(ROOT / "results/bench_controller.json"))
     args = ap.parse_args()
+    reports = {solver: measure(solver, args.duration)
+               for solver in ("unconstrained", "qp-osqp", "qp-qrqp")}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(reports, indent=2) + "\n")
+
+
+def measure(solver: str, duration: float) -> dict:
     times: list[float] = []
     original = predictive.PredictiveController.step
 
@@ -37,23 +45,26 @@ def main() -> None:
 
     predictive.PredictiveController.step = timed
     sc = load_scenario(ROOT / "scenarios/hil_phases.toml", {
-        "simulation.duration": args.duration, "simulation.analysis_start": args.duration / 2,
+        "simulation.duration": duration, "simulation.analysis_start": duration / 2,
         "hil.phases": [], "hil.mode": "predictive", "hil.stand.delays.sensor": 0.01,
-        "hil.stand.delays.actuator": 0.009})
+        "hil.stand.delays.actuator": 0.009, "hil.mpc_solver": solver})
+    ref = run_reference(sc)
     r = run_hil(sc)
+    predictive.PredictiveController.step = original
+    j2 = fidelity(r, ref, duration / 2)["global"]["bit_speed"]["J2"]
     t = np.array(times[10:]) * 1e6
     report = {"steps": int(t.size), "mean_us": float(t.mean()),
               "p50_us": float(np.percentile(t, 50)), "p99_us": float(np.percentile(t, 99)),
               "max_us": float(t.max()), "control_period_us": 1e6 / sc.hil.controller_rate,
               "stable": r.stable, "software_states": r.info["software_states"],
-              "hardware_model_states": r.info["hardware_states"]}
-    print(f"predictive controller step over {report['steps']} steps: mean "
+              "hardware_model_states": r.info["hardware_states"], "global_J2_bit_speed": j2}
+    print(f"{solver:13s} controller step over {report['steps']} steps: mean "
           f"{report['mean_us']:.0f} us, p50 {report['p50_us']:.0f} us, p99 "
           f"{report['p99_us']:.0f} us, max {report['max_us']:.0f} us "
           f"(period {report['control_period_us']:.0f} us; virtual string "
-          f"{report['software_states']} states, stand model {report['hardware_model_states']})")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
+          f"{report['software_states']} states, stand model {report['hardware_model_states']}"
+          f"; J2 bit speed {j2:.4f})")
+    return report
 
 
 if __name__ == "__main__":

@@ -446,6 +446,10 @@ class Hil(Strict):
     divergence_speed: PositiveAngularVelocity = 100.0  # |w| above this: unstable, stop
     mpc_horizon: int = Field(default=20, ge=1, le=200)  # control periods
     mpc_move_weight: float = Field(default=1e-2, ge=0.0)  # r on (u_i - u_{i-1})^2
+    # "qp-osqp" / "qp-qrqp": torque and rate limits as constraints; "unconstrained":
+    # closed form, clipped. Measured (benchmarks/bench_controller.py, whole controller
+    # step, mean): unconstrained 484 us, OSQP 581 us, qrqp 797 us, same fidelity
+    mpc_solver: Literal["unconstrained", "qp-osqp", "qp-qrqp"] = "qp-osqp"
     observer_bit_torque_noise: quantity("torque", gt=0) = 2000.0  # O3 process noise
     phases: list[HilPhase] = Field(default_factory=list)
 

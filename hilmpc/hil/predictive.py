@@ -22,10 +22,12 @@ the specimen-top speed sampled at t_s = t_k - tau_s (placed at their sample time
   at T_prev) plus G du, G the impulse-response (Toeplitz) matrix of the linearised block
   from command to coupling torque (CasADi Jacobians). It minimises
       sum_i (T_c,i - T_des)^2 + r sum_i (u_i - u_{i-1})^2,  u_{-1} = T_prev,
-  in closed form (a fixed gain on the free-response error); the first move is applied,
-  clipped to the torque limit (the drive's rate limit is in the model). A one-step
-  inversion rings the actuator-coupling mode (50 Hz, ~8 % damping on the lab stand):
-  the horizon must span its period.
+  subject to |u_i| <= T_max and |u_i - u_{i-1}| <= (dT/dt)_max T_c: a dense QP in N
+  variables, warm-started (``qp-osqp``: OSQP; ``qp-qrqp``: CasADi's qrqp), or without
+  the constraints in closed form, clipped (``unconstrained``). A failed QP falls back to
+  the clipped closed form and counts a fault. A one-step inversion rings the
+  actuator-coupling mode (50 Hz, ~8 % damping on the lab stand): the horizon must span
+  its period.
 
 Faults are handled on the rig path, never passed to the actuator: a non-finite
 measurement is rejected (the model carries the estimate until the next good sample), and
@@ -105,6 +107,12 @@ class PredictiveController:
         D = np.eye(N) - np.eye(N, k=-1)
         self.mpc_gain = np.linalg.solve(G.T @ G + move_weight * D.T @ D, G.T)[0]
         self.horizon = N
+        self.G = G
+        self.H = 2.0 * (G.T @ G + move_weight * D.T @ D)
+        self.rate = stand.actuator.torque_rate_limit * self.Tc
+        self.A_qp = np.vstack([np.eye(N), D])
+        self.solver = hil.mpc_solver
+        self._setup_qp()
         # fused CasADi functions: free response over the horizon, prediction over the delay
         xs_, xas_, w_ = x, xa, w0
         free = []
@@ -124,6 +132,51 @@ class PredictiveController:
         self.commands: list[float] = []  # command issued at tick i lands at (i + n_a) Tc
         self.T_prev = 0.0
         self.faults = 0
+
+    def _setup_qp(self) -> None:
+        N = self.horizon
+        if self.solver == "qp-osqp":
+            import osqp
+            import scipy.sparse as sp
+
+            self.qp = osqp.OSQP()
+            self.qp.setup(P=sp.csc_matrix(np.triu(self.H)), q=np.zeros(N),
+                          A=sp.csc_matrix(self.A_qp), l=-np.ones(2 * N), u=np.ones(2 * N),
+                          verbose=False, warm_starting=True, polishing=False,
+                          eps_abs=1e-6, eps_rel=1e-6, max_iter=400)
+        elif self.solver == "qp-qrqp":
+            H, A = ca.DM(self.H), ca.DM(self.A_qp)
+            self.qp = ca.conic("o2", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
+                               {"print_iter": False, "print_header": False,
+                                "error_on_fail": False})
+            self._H, self._A = H, A
+        self.mpc_failures = 0
+        self._x_warm = np.zeros(N)
+
+    def _solve_mpc(self, error: np.ndarray) -> float:
+        """First command of the O2 MPC for the free-response error T_des - T_c,free."""
+        closed = float(np.clip(self.T_prev + self.mpc_gain @ error, -self.limit, self.limit))
+        if self.solver == "unconstrained":
+            return closed
+        N = self.horizon
+        q = -2.0 * self.G.T @ error
+        lo = np.concatenate([np.full(N, -self.limit - self.T_prev), np.full(N, -self.rate)])
+        hi = np.concatenate([np.full(N, self.limit - self.T_prev), np.full(N, self.rate)])
+        if self.solver == "qp-osqp":
+            self.qp.update(q=q, l=lo, u=hi)
+            res = self.qp.solve()
+            ok = res.info.status_val in (1, 2)  # solved, solved inaccurate
+            delta = res.x
+        else:
+            sol = self.qp(h=self._H, g=q, a=self._A, lba=lo, uba=hi, x0=self._x_warm)
+            ok = bool(self.qp.stats()["success"])
+            delta = np.asarray(sol["x"]).ravel()
+        if not ok or delta is None or not np.all(np.isfinite(delta)):
+            self.mpc_failures += 1
+            self.faults += 1
+            return closed
+        self._x_warm = np.concatenate([delta[1:], delta[-1:]])
+        return float(np.clip(self.T_prev + delta[0], -self.limit, self.limit))
 
     def _applied(self, j: int) -> float:
         """Command acting on the rig during period [j Tc, (j+1) Tc)."""
@@ -181,8 +234,7 @@ class PredictiveController:
         t_des = -float(ys[-1])
         # O2: MPC over the horizon from the predicted state (free response + G du)
         free = np.asarray(self.free_fn(xp, xap, self.T_prev, wp)).ravel()
-        cmd = self.T_prev + float(self.mpc_gain @ (t_des - free))
-        cmd = float(np.clip(cmd, -self.limit, self.limit))
+        cmd = self._solve_mpc(t_des - free)
         if not (math.isfinite(cmd) and math.isfinite(w_hat) and np.all(np.isfinite(xp))):
             self.faults += 1
             self.commands.append(self.T_prev)
