@@ -164,7 +164,7 @@ class PredictiveController:
         hi = np.concatenate([np.full(N, self.limit - self.T_prev), np.full(N, self.rate)])
         if self.solver == "qp-osqp":
             self.qp.update(q=q, l=lo, u=hi)
-            res = self.qp.solve()
+            res = self.qp.solve(raise_error=False)
             ok = res.info.status_val in (1, 2)  # solved, solved inaccurate
             delta = res.x
         else:
