@@ -27,13 +27,14 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--out", default=str(ROOT / "results/bench_controller.json"))
     args = ap.parse_args()
-    reports = {solver: measure(solver, args.duration)
-               for solver in ("unconstrained", "qp-osqp", "qp-qrqp")}
+    reports = {f"{est}+{solver}": measure(solver, args.duration, est)
+               for est, solver in (("kalman", "unconstrained"), ("kalman", "qp-osqp"),
+                                   ("mhe", "qp-osqp"), ("mhe", "qp-qrqp"))}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(reports, indent=2) + "\n")
 
 
-def measure(solver: str, duration: float) -> dict:
+def measure(solver: str, duration: float, estimator: str) -> dict:
     times: list[float] = []
     original = predictive.PredictiveController.step
 
@@ -47,7 +48,8 @@ def measure(solver: str, duration: float) -> dict:
     sc = load_scenario(ROOT / "scenarios/hil_phases.toml", {
         "simulation.duration": duration, "simulation.analysis_start": duration / 2,
         "hil.phases": [], "hil.mode": "predictive", "hil.stand.delays.sensor": 0.01,
-        "hil.stand.delays.actuator": 0.009, "hil.mpc_solver": solver})
+        "hil.stand.delays.actuator": 0.009, "hil.mpc_solver": solver,
+        "hil.estimator": estimator})
     ref = run_reference(sc)
     r = run_hil(sc)
     predictive.PredictiveController.step = original
@@ -58,7 +60,7 @@ def measure(solver: str, duration: float) -> dict:
               "max_us": float(t.max()), "control_period_us": 1e6 / sc.hil.controller_rate,
               "stable": r.stable, "software_states": r.info["software_states"],
               "hardware_model_states": r.info["hardware_states"], "global_J2_bit_speed": j2}
-    print(f"{solver:13s} controller step over {report['steps']} steps: mean "
+    print(f"{estimator:6s} + {solver:13s} controller step over {report['steps']} steps: mean "
           f"{report['mean_us']:.0f} us, p50 {report['p50_us']:.0f} us, p99 "
           f"{report['p99_us']:.0f} us, max {report['max_us']:.0f} us "
           f"(period {report['control_period_us']:.0f} us; virtual string "

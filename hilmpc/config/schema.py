@@ -451,6 +451,8 @@ class Hil(Strict):
     # step, mean): unconstrained 484 us, OSQP 581 us, qrqp 797 us, same fidelity
     mpc_solver: Literal["unconstrained", "qp-osqp", "qp-qrqp"] = "qp-osqp"
     observer_bit_torque_noise: quantity("torque", gt=0) = 2000.0  # O3 process noise
+    estimator: Literal["kalman", "mhe"] = "mhe"  # O3
+    mhe_horizon: int = Field(default=10, ge=1, le=100)  # measurement samples in the window
     phases: list[HilPhase] = Field(default_factory=list)
 
 

@@ -6,13 +6,15 @@ step function as the emulator, with nominal parameters).
 Each control period k (time t_k = k T_c), with measurements of the coupling torque and
 the specimen-top speed sampled at t_s = t_k - tau_s (placed at their sample time):
 
-* O3 (estimation): the observer state, kept at the sample times, is advanced to t_s with
-  the commands that were acting then and corrected with the measurement,
-  x <- x + L (y - C x). L is the steady-state Kalman gain of the model linearised at
-  steady slip (CasADi Jacobian of the fused emulator block, discrete Riccati equation),
-  with the unknown bit torque as the process noise and the sensor noise as R: for a
-  linear model with Gaussian noise this is the moving-horizon estimator with an exact
-  arrival cost. The bit's non-smooth law stays in the propagation.
+* O3 (estimation), on the model linearised at steady slip (CasADi Jacobian of the fused
+  emulator block) with the unknown bit torque as the process noise and the sensor noise
+  as R; the bit's non-smooth law stays in the (nonlinear) propagation. ``kalman``: the
+  observer, kept at the sample times, is advanced to t_s with the commands that were
+  acting then and corrected, x <- x + L (y - C x), L the steady-state Kalman gain.
+  ``mhe``: a moving-horizon estimator (:class:`hilmpc.control.estimation.
+  MovingHorizonEstimator`) over the last N_e samples, each placed at its sample time,
+  the bit-torque input bounded by the friction range, the arrival cost the Riccati
+  covariance, the window start moved on to the smoothed estimate (arrival update).
 * O1 (prediction): the estimate is propagated across the whole loop delay
   tau_s + tau_a with the commands already sent, to the time t_k + tau_a at which the
   command computed now lands. The virtual string (M1), its cut following the predicted
@@ -41,9 +43,9 @@ import math
 
 import casadi as ca
 import numpy as np
-import scipy.linalg as sla
 
 from hilmpc.config.schema import Scenario
+from hilmpc.control.estimation import MovingHorizonEstimator, steady_kalman
 
 
 class PredictiveController:
@@ -84,11 +86,23 @@ class PredictiveController:
         k_bit = 0  # the bit torque is the linear part's first force row
         Bw = m * step.linear.delta(k_bit) if e_bit is not None else np.zeros(step.nx)
         Q = np.outer(Bw, Bw) * bit_torque_noise**2 + 1e-12 * np.eye(step.nx)
+        self.Bw = Bw
         sens = stand.sensors
         R = np.diag([max(sens.torque_noise, 1.0) ** 2, max(sens.speed_noise, 1e-3) ** 2])
-        P = sla.solve_discrete_are(A.T, C.T, Q, R)
-        self.L = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+        self.L, P_prior, P_post = steady_kalman(A, C, Q, R)
         self.C = C
+        self.mhe = None
+        if hil.estimator == "mhe":
+            bit = scenario.model.bit
+            t_static = scenario.operation.weight_on_bit * 0.5 * bit.diameter * \
+                bit.friction.static_friction
+            Bw1 = Bw[:, None] if Bw.ndim == 1 else Bw
+            self.mhe = MovingHorizonEstimator(
+                A, Bw1, C, np.array([[bit_torque_noise**2]]), R,
+                P_post + 1e-9 * np.eye(step.nx), hil.mhe_horizon,
+                w_bounds=(-2 * t_static, 2 * t_static))
+            self.window: list[tuple[int, np.ndarray]] = []  # (sample index, y)
+            self.mhe_start = None  # (j, x, xa, w) at the window start
         # --- O2: impulse response of the coupling torque to command moves over N periods
         nx = step.nx
         Af = np.block([[Axx, Axa], [np.zeros((2, nx)), Aaa]])
@@ -105,7 +119,8 @@ class PredictiveController:
             for j in range(i + 1):
                 G[i, j] = h_imp[i - j] - (h_imp[i - j - 1] if i - j - 1 >= 0 else 0.0)
         D = np.eye(N) - np.eye(N, k=-1)
-        self.mpc_gain = np.linalg.solve(G.T @ G + move_weight * D.T @ D, G.T)[0]
+        self.mpc_gain_full = np.linalg.solve(G.T @ G + move_weight * D.T @ D, G.T)
+        self.mpc_gain = self.mpc_gain_full[0]
         self.horizon = N
         self.G = G
         self.H = 2.0 * (G.T @ G + move_weight * D.T @ D)
@@ -122,6 +137,7 @@ class PredictiveController:
             free.append(y_[0])
         self.free_fn = ca.Function("free_response", [x, xa, cmd, w0], [ca.vertcat(*free)])
         self._predict_fns: dict[int, ca.Function] = {}
+        self._traj_fns: dict[int, ca.Function] = {}
         # --- state: observer at the sample grid, command history
         self.x_obs, self.xa_obs, self.w_obs = x0.copy(), np.zeros(2), self.W
         self.j_obs = 0  # observer time = j_obs * Tc
@@ -132,6 +148,62 @@ class PredictiveController:
         self.commands: list[float] = []  # command issued at tick i lands at (i + n_a) Tc
         self.T_prev = 0.0
         self.faults = 0
+
+    def _trajectory(self, x, xa, w, j0: int, n: int):
+        """States after each of n periods from j0 (nonlinear model, applied commands),
+        one fused CasADi call."""
+        if n <= 0:
+            return []
+        if n not in self._traj_fns:
+            xs_ = ca.SX.sym("x", self.x_obs.size)
+            xa_ = ca.SX.sym("xa", 2)
+            w_ = ca.SX.sym("w")
+            cmds = ca.SX.sym("cmds", n)
+            X, XA, WW = [], [], []
+            xc, xac, wc = xs_, xa_, w_
+            for i in range(n):
+                xc, xac, y = self.block(xc, xac, cmds[i], wc)
+                wc = y[2]
+                X.append(xc)
+                XA.append(xac)
+                WW.append(wc)
+            self._traj_fns[n] = ca.Function(f"trajectory_{n}", [xs_, xa_, w_, cmds],
+                                            [ca.horzcat(*X), ca.horzcat(*XA),
+                                             ca.horzcat(*WW)])
+        cmds = np.array([self._applied(j) for j in range(j0, j0 + n)])
+        X, XA, WW = (np.asarray(v) for v in self._traj_fns[n](x, xa, w, cmds))
+        return [(X[:, i], XA[:, i], float(WW[0, i])) for i in range(n)]
+
+    def _mhe_update(self, j_s: int, y: np.ndarray) -> None:
+        """O3 by MHE: window of the last N samples (at their sample times)."""
+        N = self.mhe.N
+        self.window.append((j_s, y))
+        if self.mhe_start is None:
+            self.mhe_start = (j_s - 1, self.x_obs.copy(), self.xa_obs.copy(), self.w_obs)
+        self.x_obs = self.x_obs + self.L @ (y - self.C @ self.x_obs)  # filter until full
+        if len(self.window) < N:
+            return
+        self.window = self.window[-N:]
+        j0, x0, xa0, w0 = self.mhe_start
+        j_first = self.window[0][0]
+        if j_first - 1 > j0:  # move the start up to one period before the window
+            (x0, xa0, w0), = self._trajectory(x0, xa0, w0, j0, j_first - 1 - j0)[-1:]
+            j0 = j_first - 1
+        traj = self._trajectory(x0, xa0, w0, j0, j_s - j0)
+        index = {j0 + 1 + i: t for i, t in enumerate(traj)}
+        residuals = np.array([yy - self.C @ index[jj][0] for jj, yy in self.window])
+        if residuals.shape[0] != N:
+            return
+        # the window's model steps are its sample-to-sample steps (uniform grid here)
+        z, ok = self.mhe.solve(np.zeros(self.x_obs.size), residuals)
+        if not ok:
+            self.faults += 1
+        d_end = self.mhe.end_deviation(z)
+        self.x_obs = index[j_s][0] + d_end
+        self.xa_obs, self.w_obs = index[j_s][1], index[j_s][2]
+        d1 = self.mhe.end_deviation(z, 1)  # arrival update: smoothed state one step in
+        x1, xa1, w1 = index[j0 + 1]
+        self.mhe_start = (j0 + 1, x1 + d1, xa1, w1)
 
     def _setup_qp(self) -> None:
         N = self.horizon
@@ -151,6 +223,7 @@ class PredictiveController:
                                 "error_on_fail": False})
             self._H, self._A = H, A
         self.mpc_failures = 0
+        self.qp_calls = 0  # solves the constraints made necessary
         self._x_warm = np.zeros(N)
 
     def _solve_mpc(self, error: np.ndarray) -> float:
@@ -162,6 +235,13 @@ class PredictiveController:
         q = -2.0 * self.G.T @ error
         lo = np.concatenate([np.full(N, -self.limit - self.T_prev), np.full(N, -self.rate)])
         hi = np.concatenate([np.full(N, self.limit - self.T_prev), np.full(N, self.rate)])
+        # convex QP: the unconstrained minimiser, if feasible, is the optimum
+        delta_u = self.mpc_gain_full @ error
+        c = self.A_qp @ delta_u
+        if np.all(c >= lo) and np.all(c <= hi):
+            self._x_warm = np.concatenate([delta_u[1:], delta_u[-1:]])
+            return float(self.T_prev + delta_u[0])
+        self.qp_calls += 1
         if self.solver == "qp-osqp":
             self.qp.update(q=q, l=lo, u=hi)
             res = self.qp.solve(raise_error=False)
@@ -222,9 +302,11 @@ class PredictiveController:
             self.j_obs = j_s
         if valid and j_s == self.j_obs and j_s > self.j_corrected:
             self.j_corrected = j_s  # each sample corrects the estimate once
-            innovation = np.array([torque_meas, speed_meas]) - self.C @ self.x_obs \
-                - np.array([0.0, self.W])
-            self.x_obs = self.x_obs + self.L @ innovation
+            y = np.array([torque_meas, speed_meas - self.W])
+            if self.mhe is not None:
+                self._mhe_update(j_s, y)
+            else:
+                self.x_obs = self.x_obs + self.L @ (y - self.C @ self.x_obs)
         # O1: predict to the landing time of the command computed now
         xp, xap, wp, y = self._advance(self.x_obs, self.xa_obs, self.w_obs, self.j_obs,
                                        k + self.n_a)

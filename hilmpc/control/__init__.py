@@ -1,0 +1,1 @@
+"""Estimators and controllers that do not depend on the drill string (reusable cores)."""

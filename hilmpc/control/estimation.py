@@ -1,0 +1,92 @@
+"""State estimation on a linear(ised) model x+ = A x + B_w w, y = C x + v.
+
+* :func:`steady_kalman`: the steady-state Kalman gain and covariances (discrete Riccati).
+* :class:`MovingHorizonEstimator`: over a window of N measurement steps, with the state
+  deviation at the window start d0 and the process noise w_0..w_{N-1} as unknowns,
+
+      min  |d0 - d_prior|^2_{P^-1} + sum_j |w_j|^2_{Q^-1} + sum_{j=1..N} |y_j - C x_j|^2_{R^-1}
+      s.t. x_j = xbar_j + d_j,  d_{j+1} = A d_j + B_w w_j,  w_lo <= w_j <= w_hi,
+
+  condensed into one QP in (d0, w) and solved by OSQP (warm-started). ``xbar`` is the
+  nominal (e.g. nonlinear-model) trajectory; the arrival cost P is the filter's prior
+  covariance. For a linear model with the exact arrival cost (the Kalman prior at the
+  window start) and inactive bounds the MHE estimate of x_N equals the Kalman filter's;
+  the bounds are what the MHE adds (Rao, Rawlings & Mayne 2003).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import osqp
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+
+def steady_kalman(A, C, Q, R) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(L, P_prior, P_post): x_post = x_prior + L (y - C x_prior)."""
+    P = sla.solve_discrete_are(A.T, C.T, Q, R)
+    L = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+    return L, P, (np.eye(A.shape[0]) - L @ C) @ P
+
+
+class MovingHorizonEstimator:
+    def __init__(self, A, B_w, C, Q_w, R, P_arrival, horizon: int,
+                 w_bounds: tuple[float, float] | None = None):
+        A, C = np.asarray(A, float), np.asarray(C, float)
+        B_w = np.asarray(B_w, float).reshape(A.shape[0], -1)
+        self.A, self.B, self.C, self.N = A, B_w, C, horizon
+        nx, nw, ny = A.shape[0], B_w.shape[1], C.shape[0]
+        self.nx, self.nw, self.ny = nx, nw, ny
+        # d_j = Phi_j d0 + Gam_j w  (j = 0..N)
+        self.Phi = [np.eye(nx)]
+        self.Gam = [np.zeros((nx, nw * horizon))]
+        for j in range(horizon):
+            self.Phi.append(A @ self.Phi[-1])
+            g = A @ self.Gam[-1]
+            g[:, j * nw:(j + 1) * nw] += B_w
+            self.Gam.append(g)
+        M = np.vstack([np.hstack([C @ self.Phi[j], C @ self.Gam[j]])
+                       for j in range(1, horizon + 1)])  # stacked outputs from z
+        Pinv = np.linalg.inv(P_arrival)
+        Qinv = np.kron(np.eye(horizon), np.linalg.inv(np.atleast_2d(Q_w)))
+        Rinv = np.kron(np.eye(horizon), np.linalg.inv(R))
+        H = sla.block_diag(Pinv, Qinv) + M.T @ Rinv @ M
+        self.M, self.Rinv, self.Pinv = M, Rinv, Pinv
+        self.H = 0.5 * (H + H.T)
+        nz = nx + nw * horizon
+        lo = np.full(nz, -np.inf)
+        hi = np.full(nz, np.inf)
+        if w_bounds is not None:
+            lo[nx:], hi[nx:] = w_bounds
+        self.lo, self.hi = lo, hi
+        self._chol = sla.cho_factor(self.H)
+        self.qp_calls = 0
+        self.qp = osqp.OSQP()
+        self.qp.setup(P=sp.csc_matrix(np.triu(self.H)), q=np.zeros(nz),
+                      A=sp.identity(nz, format="csc"), l=np.maximum(lo, -1e30),
+                      u=np.minimum(hi, 1e30), verbose=False, warm_starting=True,
+                      polishing=True, eps_abs=1e-7, eps_rel=1e-7, max_iter=4000)
+        self.failures = 0
+
+    def solve(self, d_prior: np.ndarray, residuals: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Window solution z = (d0, w) for output residuals y_j - C xbar_j (j = 1..N)."""
+        r = np.asarray(residuals, float).reshape(-1)
+        g = -(self.Pinv @ d_prior)
+        g = np.concatenate([g, np.zeros(self.nw * self.N)]) - self.M.T @ self.Rinv @ r
+        z = sla.cho_solve(self._chol, -g)
+        # convex QP: an unconstrained minimiser inside the bounds is the optimum
+        if np.all(z >= self.lo) and np.all(z <= self.hi):
+            return z, True
+        self.qp_calls += 1
+        self.qp.update(q=g)
+        res = self.qp.solve(raise_error=False)
+        ok = res.info.status_val in (1, 2) and res.x is not None and np.all(np.isfinite(res.x))
+        if not ok:
+            self.failures += 1
+            return np.clip(z, self.lo, self.hi), False  # clipped unconstrained solution
+        return res.x, True
+
+    def end_deviation(self, z: np.ndarray, j: int | None = None) -> np.ndarray:
+        """d_j of a window solution (default: the window end, j = N)."""
+        j = self.N if j is None else j
+        return self.Phi[j] @ z[:self.nx] + self.Gam[j] @ z[self.nx:]

@@ -1,0 +1,72 @@
+"""The estimator cores against independent computations."""
+
+import numpy as np
+import pytest
+
+from hilmpc.control.estimation import MovingHorizonEstimator, steady_kalman
+
+
+def system(seed=0, nx=4):
+    rng = np.random.default_rng(seed)
+    A = sla_stable(rng, nx)
+    B = rng.normal(size=(nx, 1))
+    C = rng.normal(size=(2, nx))
+    return A, B, C, np.array([[0.5]]), np.diag([0.1, 0.2])
+
+
+def sla_stable(rng, n):
+    A = rng.normal(size=(n, n))
+    return 0.9 * A / max(abs(np.linalg.eigvals(A)))
+
+
+def test_steady_kalman_is_a_fixed_point_of_the_riccati_recursion():
+    A, B, C, Qw, R = system()
+    L, P, Pp = steady_kalman(A, C, B @ Qw @ B.T, R)
+    P_next = A @ Pp @ A.T + B @ Qw @ B.T
+    np.testing.assert_allclose(P_next, P, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("horizon", [1, 4, 8])
+def test_unconstrained_mhe_with_exact_arrival_cost_equals_the_kalman_filter(horizon):
+    """Linear, Gaussian, bounds inactive, arrival cost = the filter's prior at the window
+    start: the MHE's end estimate is the (time-varying) Kalman filter's, exactly."""
+    A, B, C, Qw, R = system(seed=horizon)
+    rng = np.random.default_rng(42)
+    nx, T = A.shape[0], 30
+    x = np.zeros(nx)
+    ys = []
+    for _ in range(T):
+        x = A @ x + B @ rng.normal(size=1) * np.sqrt(Qw[0, 0])
+        ys.append(C @ x + rng.normal(size=2) * np.sqrt(np.diag(R)))
+    # time-varying Kalman filter from x0 ~ N(0, P0), measurement y_t of the state after
+    # step t; record the filtered estimate before the window (the arrival) and at the end
+    P0 = np.eye(nx)
+    s = T - horizon  # the window holds the last `horizon` measurements
+    xp, Pp = A @ np.zeros(nx), A @ P0 @ A.T + B @ Qw @ B.T
+    x_f, P = np.zeros(nx), P0
+    x_start, P_start = x_f, P
+    for t, y in enumerate(ys):
+        if t == s:
+            x_start, P_start = x_f, P  # filtered estimate one step before the window
+        K = Pp @ C.T @ np.linalg.inv(C @ Pp @ C.T + R)
+        x_f = xp + K @ (y - C @ xp)
+        P = (np.eye(nx) - K @ C) @ Pp
+        xp, Pp = A @ x_f, A @ P @ A.T + B @ Qw @ B.T
+    # the MHE's arrival cost is on the state at the window start (before its first step)
+    mhe = MovingHorizonEstimator(A, B, C, Qw, R, P_start, horizon)
+    xbar = [x_start]
+    for _ in range(horizon):
+        xbar.append(A @ xbar[-1])
+    residuals = np.array([ys[s + j] - C @ xbar[j + 1] for j in range(horizon)])
+    z, ok = mhe.solve(np.zeros(nx), residuals)
+    assert ok
+    x_mhe = xbar[-1] + mhe.end_deviation(z)
+    np.testing.assert_allclose(x_mhe, x_f, rtol=1e-8, atol=1e-10)
+
+
+def test_bounds_are_honoured():
+    A, B, C, Qw, R = system(seed=3)
+    mhe = MovingHorizonEstimator(A, B, C, Qw, R, np.eye(4), 5, w_bounds=(-0.01, 0.01))
+    z, ok = mhe.solve(np.zeros(4), np.full((5, 2), 5.0))
+    assert ok
+    assert np.all(np.abs(z[4:]) <= 0.01 + 1e-6)
