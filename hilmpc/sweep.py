@@ -185,6 +185,10 @@ def _sweep_plots(table, keys, results, out: Path, overlay: str | None) -> None:
             series = [(f"{keys[0].split('.')[-1]}={row[keys[0]]:g}", r["t"], r["omega_bit"])
                       for row, r in zip(table, results, strict=True)]
             plots.sweep_overlay(series, out / "sweep_omega_bit.png", "bit speed [rad/s]")
+    elif len(keys) == 2 and any(isinstance(row[k], str) for row in table for k in keys):
+        cat = next(k for k in keys if isinstance(table[0][k], str))
+        num = next(k for k in keys if k != cat)
+        plots.sweep_lines_by(table, num, cat, list(numeric), out / "sweep_metrics.png")
     elif len(keys) == 2:
-        for m in ("severity", "stick_time_fraction"):
+        for m in numeric[:2]:
             plots.sweep_map(table, keys[0], keys[1], m, out / f"map_{m}.png")

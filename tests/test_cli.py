@@ -180,3 +180,18 @@ def test_monte_carlo_cannot_mix_with_grid(tmp_path, capsys):
                  str(tmp_path / "x"), "--set", "sweep.parameters[0].values=[0.1]"])
     assert code == 2
     assert "sweep.parameters" in capsys.readouterr().err
+
+
+def test_delay_study_over_modes(tmp_path, capsys):
+    """A mode x delay sweep: one line per mode; predictive beats naive at 20 ms."""
+    out = tmp_path / "delay"
+    assert main(["sweep", str(ROOT / "scenarios/hil_delay_sweep.toml"), "--out", str(out),
+                 "--jobs", "2", "--quiet", "--set", "simulation.duration=3",
+                 "--set", "simulation.analysis_start=1.5",
+                 "--param", "hil.mode=naive,predictive",
+                 "--param", "hil.stand.delays.sensor=0.02"]) == 0
+    assert (out / "sweep_metrics.png").is_file()
+    rows = {r["hil.mode"]: r for r in json.loads((out / "sweep.json").read_text())["table"]}
+    assert rows["predictive"]["global_J2_bit_speed"] < 0.05
+    assert rows["naive"]["global_J2_bit_speed"] > 2 * rows["predictive"]["global_J2_bit_speed"]
+    capsys.readouterr()

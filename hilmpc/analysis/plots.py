@@ -17,6 +17,8 @@ DISPLAY = {
     "operation.rig_speed": ("rig speed [rpm]", RPM),
     "operation.weight_on_bit": ("weight on bit [kN]", 1e-3),
     "operation.rate_of_penetration": ("rate of penetration [m/h]", 3600.0),
+    "hil.stand.delays.sensor": ("sensor delay [ms]", 1e3),
+    "hil.stand.delays.actuator": ("actuator delay [ms]", 1e3),
 }
 
 
@@ -105,6 +107,27 @@ def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> 
                 "o-")
         ax.set_ylabel(m, fontsize=8)
         ax.grid(alpha=0.3)
+    axes[-1].set_xlabel(label)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def sweep_lines_by(table: list[dict], key: str, group: str, metrics: list[str],
+                   path: Path) -> None:
+    """Metrics against a numeric parameter, one line per value of a categorical one."""
+    label, factor = display(key)
+    fig, axes = plt.subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True)
+    axes = np.atleast_1d(axes)
+    for g in sorted({row[group] for row in table}):
+        rows = sorted((r for r in table if r[group] == g), key=lambda r: r[key])
+        for ax, m in zip(axes, metrics, strict=True):
+            ax.plot([r[key] * factor for r in rows],
+                    [float(r[m]) if r.get(m) is not None else np.nan for r in rows],
+                    "o-", label=str(g))
+            ax.set_ylabel(m, fontsize=8)
+            ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, title=group.split(".")[-1])
     axes[-1].set_xlabel(label)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
