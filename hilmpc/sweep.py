@@ -102,7 +102,8 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
         raise InputError(str(path), "sweep", "no sweep parameters: add [[sweep.parameters]] "
                          "to the scenario or give --param key=start:stop:count")
     keys = [p.key for p in sweep_params]
-    if all(p.random for p in sweep_params):
+    monte_carlo = all(p.random for p in sweep_params)
+    if monte_carlo:
         if not (base.sweep and base.sweep.samples):
             raise InputError(str(path), "sweep.samples", "a Monte-Carlo study needs samples")
         rng = np.random.default_rng(base.sweep.seed)
@@ -132,7 +133,8 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
             row.update(row_metrics(res["metrics"]))
             table.append(row)
         write_table(tmp / "table.csv", table)
-        _sweep_plots(table, keys, results, tmp, base.sweep.overlay if base.sweep else None)
+        _sweep_plots(table, keys, results, tmp, base.sweep.overlay if base.sweep else None,
+                     monte_carlo)
         summary = {"scenario": base.name, "hilmpc_version": __version__, "parameters": keys,
                    "points": len(grid), "wall_time_s": time.perf_counter() - t0,
                    "executor": f"dask:{scheduler}" if scheduler else f"processes:{jobs}",
@@ -173,11 +175,12 @@ def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool
         return [f.result() for f in tqdm(futures, disable=not progress, desc="sweep")]
 
 
-def _sweep_plots(table, keys, results, out: Path, overlay: str | None) -> None:
+def _sweep_plots(table, keys, results, out: Path, overlay: str | None,
+                 monte_carlo: bool = False) -> None:
     numeric = (("severity", "stick_time_fraction", "period_s", "torque_bit_peak_Nm")
                if "severity" in table[0] else
                ("global_J2_bit_speed", "tracking_J2_interface_speed", "stable"))
-    if len(table) > 1 and len({row[keys[0]] for row in table}) == len(table) and len(keys) > 1:
+    if monte_carlo:
         plots.sweep_scatter(table, keys, list(numeric), out / "sweep_scatter.png")
     elif len(keys) == 1:
         plots.sweep_lines(table, keys[0], list(numeric), out / "sweep_metrics.png")
