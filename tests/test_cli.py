@@ -195,3 +195,25 @@ def test_delay_study_over_modes(tmp_path, capsys):
     assert rows["predictive"]["global_J2_bit_speed"] < 0.05
     assert rows["naive"]["global_J2_bit_speed"] > 2 * rows["predictive"]["global_J2_bit_speed"]
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("name", ["stick_slip", "stick_slip_axial", "lab_stick_slip",
+                                  "stick_slip_length_sweep", "wob_speed_map"])
+def test_every_shipped_simulation_scenario_runs(tmp_path, capsys, name):
+    out = tmp_path / name
+    assert main(["run", str(ROOT / f"scenarios/{name}.toml"), "--out", str(out), "--quiet",
+                 "--set", "simulation.duration=2", "--set", "simulation.analysis_start=1",
+                 "--set", "outputs.animation=false"]) == 0
+    assert json.loads((out / "metrics.json").read_text())["stick_slip"]["severity"] > 0
+    capsys.readouterr()
+
+
+def test_frequency_study_scenario(tmp_path, capsys):
+    out = tmp_path / "f"
+    assert main(["run", str(ROOT / "scenarios/frequency_vs_length.toml"), "--out", str(out),
+                 "--quiet"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    f1 = [row["f1_hz"] for row in m["lengths"]]
+    assert all(a > b for a, b in zip(f1, f1[1:], strict=False))  # longer is softer
+    assert m["specimen_first_torsional_hz"] > 20 * f1[3]  # specimen >> 1000 m string
+    capsys.readouterr()
