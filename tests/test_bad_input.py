@@ -134,3 +134,40 @@ def test_shipped_files_are_valid(capsys):
         load_stand(p)
     for p in sorted((ROOT / "scenarios").glob("*.toml")):
         load_scenario(p)
+
+
+HIL = """
+name = "badhil"
+kind = "hil"
+model = "m.toml"
+[simulation]
+duration = "2 s"
+model = "m1"
+dofs = ["torsion"]
+analysis_start = "1 s"
+[hil]
+{hil}
+"""
+
+
+@pytest.mark.parametrize("hil,file,key,problem", [
+    ('stand = "nowhere.toml"', "s.toml", "hil.stand", "file not found: nowhere.toml"),
+    ('stand = "stand.toml"\nmode = "predicitve"', "s.toml", "hil.mode", "predictive"),
+    ('stand = "stand.toml"\ncausality = "force"', "s.toml", "hil.causality", "torque"),
+    ('mode = "naive"', "s.toml", "hil.stand", "needs a test stand"),
+    ('stand = "stand.toml"\n[hil.mismatch]\ncoupling_stiffness = -0.95', "s.toml",
+     "hil.mismatch.coupling_stiffness", "must be >"),
+    ('stand = "stand.toml"\ncontroller_rate = "1 kHz"\nemulator_substeps = 0', "s.toml",
+     "hil.emulator_substeps", "must be >="),
+    ('stand = "badstand.toml"', "badstand.toml", "coupling.torsional_stiffness",
+     "required value is missing"),
+])
+def test_bad_hil_input(write, capsys, hil, file, key, problem):
+    write("m.toml", model_text())
+    write("stand.toml", (ROOT / "models/stands/lab_stand.toml").read_text())
+    write("badstand.toml", (ROOT / "models/stands/lab_stand.toml").read_text().replace(
+        'torsional_stiffness = "2e5 N*m/rad"', ""))
+    s = write("s.toml", HIL.format(hil=hil))
+    check_error(capsys, ["run", str(s), "--out", str(Path(s).parent / "out")], file, key,
+                problem)
+    assert not (Path(s).parent / "out").exists()

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -60,7 +61,16 @@ def software_string(scenario: Scenario):
     return step, model
 
 
-def emulator(scenario: Scenario, nominal: bool = False):
+class EmulatorBlock(NamedTuple):
+    fn: ca.Function  # (x, xa, cmds[m][, w0]) -> (x+, xa+, Y[:, m])
+    step: object  # the structure's StepFunction
+    names: list[str]  # rows of Y
+    substeps: int
+    h: float  # emulator step [s]
+    model: StructuralModel  # the structure behind ``step``
+
+
+def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     """The hardware's fused block of substeps: (x, xa, cmds[m][, w0]) -> (x+, xa+, Y[:, m]).
 
     ``nominal``: the controller's own copy (nominal stand parameters, no mismatch), which
@@ -99,8 +109,7 @@ def emulator(scenario: Scenario, nominal: bool = False):
     names = [*step.signals, "applied"]
     inputs = [x, xa, cmds] + ([] if ideal else [w_act_sym])
     fn = ca.Function("emulator_block", inputs, [xs, xas, ca.horzcat(*ys)])
-    emulator.last_model = model  # the structure behind ``step`` (observer design)
-    return fn, step, names, m, h
+    return EmulatorBlock(fn, step, names, m, h, model)
 
 
 _OMEGA_CUT = 1  # index of omega_cut in hilmpc.sim.newmark.SIGNALS
@@ -129,7 +138,7 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
     Tc = 1.0 / hil.controller_rate
     n = int(round(sim.duration / Tc))
     sw, _ = software_string(scenario)
-    block, hw_step, names, m, h = emulator(scenario)
+    block, hw_step, names, m, h, _ = emulator(scenario)
     ideal = hil.mode == "ideal"
     stand = hil.stand
     rng = np.random.default_rng(hil.seed)

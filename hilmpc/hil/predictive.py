@@ -55,8 +55,7 @@ class PredictiveController:
         bit_torque_noise = hil.observer_bit_torque_noise
         self.Tc = 1.0 / hil.controller_rate
         self.W = scenario.operation.rig_speed
-        block, step, names, m, h = emulator_builder(scenario, nominal=True)
-        model = emulator_builder.last_model
+        block, step, names, m, h, model = emulator_builder(scenario, nominal=True)
         stand = hil.stand
         self.i_tc, self.i_top = names.index("torque_cut"), names.index("omega_cut")
         self.i_act = names.index("omega_rig")
