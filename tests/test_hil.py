@@ -3,6 +3,7 @@ divergence, and the stability analysis against a closed form and against simulat
 
 import math
 
+import numpy as np
 import pytest
 
 from hilmpc.config.loader import load_scenario
@@ -126,3 +127,34 @@ def test_predictive_needs_torque_command():
 
     with pytest.raises(InputError, match="hil.causality"):
         run_hil(phases(**{"hil.mode": "predictive", "hil.causality": "speed"}))
+
+
+def test_estimator_divergence_ramps_to_a_safe_setpoint():
+    """Measurements that contradict the model (a broken torque sensor reading +5 kN m):
+    the innovation test trips, the controller leaves the loop and ramps the torque to
+    zero at the drive's rate limit, without a jump."""
+    from hilmpc.hil.cosim import emulator, software_string
+    from hilmpc.hil.predictive import NIS_WINDOW, PredictiveController
+
+    sc = phases(**{"hil.mode": "predictive"})
+    sw, _ = software_string(sc)
+    ctl = PredictiveController(sc, sw, emulator)
+    W = sc.operation.rig_speed
+    cmds, trip = [], None
+    for k in range(NIS_WINDOW + 400):
+        cmds.append(ctl.step(k * 1e-3, k * 1e-3, 5000.0, W)[0])
+        if trip is None and ctl.safe_mode:
+            trip = k
+    assert trip is not None and ctl.faults >= 1
+    rate = sc.hil.stand.actuator.torque_rate_limit * 1e-3
+    after = np.array(cmds[trip - 1:])
+    assert np.all(np.abs(np.diff(after)) <= rate + 1e-9)  # no jump
+    assert np.all(np.abs(np.diff(np.abs(after))) <= 1e-9 + rate) and after[-1] == 0.0
+    assert all(math.isfinite(c) for c in cmds)
+
+
+def test_consistent_measurements_do_not_trip_the_innovation_test(reference):
+    sc = phases(**{"hil.mode": "predictive", "hil.stand.delays.sensor": 0.01,
+                   "hil.stand.delays.actuator": 0.009})
+    r = run_hil(sc)
+    assert r.stable and r.info.get("safe_mode") is False

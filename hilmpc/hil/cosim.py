@@ -228,7 +228,9 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
     signals = {**hw, "software_cut_speed": sw_out[0, :n], "software_cut_torque": sw_out[1, :n]}
     info = {"mode": hil.mode, "causality": hil.causality, "emulator_step_s": h,
             "substeps": m, "sensor_delay_s": d_sensor, "actuator_delay_s": j_act * h,
-            "software_states": int(sw.nx), "hardware_states": int(hw_step.nx)}
+            "software_states": int(sw.nx), "hardware_states": int(hw_step.nx),
+            "safe_mode": controller.safe_mode if controller is not None else None,
+            "controller_faults": controller.faults if controller is not None else None}
     return HilResult(t=t, signals=signals, stable=stable, stopped_at=stopped, info=info)
 
 

@@ -34,7 +34,11 @@ the specimen-top speed sampled at t_s = t_k - tau_s (placed at their sample time
 Faults are handled on the rig path, never passed to the actuator: a non-finite
 measurement is rejected (the model carries the estimate until the next good sample), and
 a non-finite prediction or command is never sent (the last finite command is held).
-Both are counted in ``faults``.
+Both are counted in ``faults``. Estimator divergence is watched through the normalised
+innovation squared (NIS, chi-square with 2 degrees of freedom per sample for a consistent
+filter) averaged over ``NIS_WINDOW`` samples: above ``NIS_LIMIT`` the controller leaves
+the loop for good (``safe_mode``) and ramps the torque to zero at the drive's rate
+limit: no jump, no NaN.
 """
 
 from __future__ import annotations
@@ -46,6 +50,11 @@ import numpy as np
 
 from hilmpc.config.schema import Scenario
 from hilmpc.control.estimation import MovingHorizonEstimator, steady_kalman
+
+NIS_WINDOW = 200  # samples
+NIS_LIMIT = 5000.0  # measured on the lab stand, 200-sample means: healthy runs 60 (no
+# mismatch) to 380 (+-20 % stand mismatch); a torque sensor stuck at +5 kN m 7e5, a speed
+# sensor offset by +3 rad/s 2.7e4
 
 
 class PredictiveController:
@@ -145,8 +154,18 @@ class PredictiveController:
         self.n_a = int(round((stand.delays.actuator + hil.compute_delay) / self.Tc))
         self.limit = stand.actuator.torque_limit
         self.commands: list[float] = []  # command issued at tick i lands at (i + n_a) Tc
+        self.S_inv = np.linalg.inv(C @ P_prior @ C.T + R)  # innovation covariance^-1
+        self.nis: list[float] = []
+        self.safe_mode = False
         self.T_prev = 0.0
         self.faults = 0
+
+    def _ramp_down(self) -> float:
+        """Safe setpoint: the last command moved towards zero at the drive's rate limit."""
+        cmd = float(np.sign(self.T_prev) * max(abs(self.T_prev) - self.rate, 0.0))
+        self.T_prev = cmd
+        self.commands.append(cmd)
+        return cmd
 
     def _trajectory(self, x, xa, w, j0: int, n: int):
         """States after each of n periods from j0 (nonlinear model, applied commands),
@@ -299,9 +318,18 @@ class PredictiveController:
             self.x_obs, self.xa_obs, self.w_obs, _ = self._advance(
                 self.x_obs, self.xa_obs, self.w_obs, self.j_obs, j_s)
             self.j_obs = j_s
+        if self.safe_mode:
+            return self._ramp_down(), float("nan"), 0.0
         if valid and j_s == self.j_obs and j_s > self.j_corrected:
             self.j_corrected = j_s  # each sample corrects the estimate once
             y = np.array([torque_meas, speed_meas - self.W])
+            innovation = y - self.C @ self.x_obs
+            self.nis.append(float(innovation @ self.S_inv @ innovation))
+            if len(self.nis) >= NIS_WINDOW and \
+                    float(np.mean(self.nis[-NIS_WINDOW:])) > NIS_LIMIT:
+                self.safe_mode = True
+                self.faults += 1
+                return self._ramp_down(), float("nan"), 0.0
             if self.mhe is not None:
                 self._mhe_update(j_s, y)
             else:
