@@ -158,3 +158,16 @@ def test_consistent_measurements_do_not_trip_the_innovation_test(reference):
                    "hil.stand.delays.actuator": 0.009})
     r = run_hil(sc)
     assert r.stable and r.info.get("safe_mode") is False
+
+
+@pytest.mark.parametrize("estimator", ["mhe", "kalman"])
+def test_predictive_with_jitter_and_a_fractional_delay(reference, estimator):
+    """Samples between grid points (10.5 ms sensor delay plus 0-2 ms jitter) are placed at
+    their sample times: no false divergence alarm, fidelity kept."""
+    sc = phases(**{"hil.mode": "predictive", "hil.estimator": estimator,
+                   "hil.stand.delays.sensor": 0.0105, "hil.stand.delays.jitter": 0.002,
+                   "hil.stand.delays.actuator": 0.009})
+    r = run_hil(sc)
+    f = fidelity(r, reference, 2.0)
+    assert r.stable and r.info["safe_mode"] is False
+    assert f["global"]["bit_speed"]["J2"] <= 0.05

@@ -40,7 +40,11 @@ class MovingHorizonEstimator:
         # d_j = Phi_j d0 + Gam_j w  (j = 0..N)
         self.Phi = [np.eye(nx)]
         self.Gam = [np.zeros((nx, nw * horizon))]
-        for j in range(horizon):
+        for j in range(horizon + 1):  # one step past the window: fractional samples
+            if j == horizon:
+                self.Phi.append(A @ self.Phi[-1])
+                self.Gam.append(A @ self.Gam[-1])
+                break
             self.Phi.append(A @ self.Phi[-1])
             g = A @ self.Gam[-1]
             g[:, j * nw:(j + 1) * nw] += B_w
@@ -50,9 +54,13 @@ class MovingHorizonEstimator:
         Pinv = np.linalg.inv(P_arrival)
         Qinv = np.kron(np.eye(horizon), np.linalg.inv(np.atleast_2d(Q_w)))
         Rinv = np.kron(np.eye(horizon), np.linalg.inv(R))
-        H = sla.block_diag(Pinv, Qinv) + M.T @ Rinv @ M
         self.M, self.Rinv, self.Pinv = M, Rinv, Pinv
-        self.H = 0.5 * (H + H.T)
+        self.H_prior = sla.block_diag(Pinv, Qinv)
+        Rj = np.linalg.inv(R)
+        self._Rj = Rj
+        self._terms = [M[j * ny:(j + 1) * ny].T @ Rj @ M[j * ny:(j + 1) * ny]
+                       for j in range(horizon)]
+        self.H = self._hessian(np.ones(horizon, bool))
         nz = nx + nw * horizon
         lo = np.full(nz, -np.inf)
         hi = np.full(nz, np.inf)
@@ -60,19 +68,67 @@ class MovingHorizonEstimator:
             lo[nx:], hi[nx:] = w_bounds
         self.lo, self.hi = lo, hi
         self._chol = sla.cho_factor(self.H)
+        self._mask = np.ones(horizon, bool)
         self.qp_calls = 0
+        # the full upper triangle as the QP's pattern, so that masks can change values
+        rows, cols = np.triu_indices(nz)
+        pattern = sp.csc_matrix((np.ones(rows.size), (rows, cols)), shape=(nz, nz))
+        self._P_rows = pattern.indices.copy()
+        self._P_cols = np.repeat(np.arange(nz), np.diff(pattern.indptr))
+        P = sp.csc_matrix((self.H[self._P_rows, self._P_cols], pattern.indices,
+                           pattern.indptr), shape=(nz, nz))
         self.qp = osqp.OSQP()
-        self.qp.setup(P=sp.csc_matrix(np.triu(self.H)), q=np.zeros(nz),
+        self.qp.setup(P=P, q=np.zeros(nz),
                       A=sp.identity(nz, format="csc"), l=np.maximum(lo, -1e30),
                       u=np.minimum(hi, 1e30), verbose=False, warm_starting=True,
                       polishing=True, eps_abs=1e-7, eps_rel=1e-7, max_iter=4000)
         self.failures = 0
 
-    def solve(self, d_prior: np.ndarray, residuals: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Window solution z = (d0, w) for output residuals y_j - C xbar_j (j = 1..N)."""
-        r = np.asarray(residuals, float).reshape(-1)
-        g = -(self.Pinv @ d_prior)
-        g = np.concatenate([g, np.zeros(self.nw * self.N)]) - self.M.T @ self.Rinv @ r
+    def _hessian(self, mask: np.ndarray) -> np.ndarray:
+        H = self.H_prior + sum(t for t, m in zip(self._terms, mask, strict=True) if m)
+        return 0.5 * (H + H.T)
+
+    def _row(self, j: int, f: float) -> np.ndarray:
+        """Output map from z of a sample taken a fraction f of a step after step j
+        (outputs interpolated between steps j and j + 1)."""
+        C = self.C
+        a = np.hstack([C @ self.Phi[j], C @ self.Gam[j]])
+        if f == 0.0:
+            return a
+        b = np.hstack([C @ self.Phi[j + 1], C @ self.Gam[j + 1]])
+        return (1.0 - f) * a + f * b
+
+    def solve(self, d_prior: np.ndarray, residuals: np.ndarray,
+              mask: np.ndarray | None = None,
+              fractions: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+        """Window solution z = (d0, w) for output residuals y_j - yhat_j (j = 1..N).
+
+        ``mask[j]`` False: no measurement at step j (a sample missing from the grid, e.g.
+        under jitter); its residual carries no weight. ``fractions[j]``: the sample was
+        taken that fraction of a step after step j (placed at its sample time; the
+        residual must then be against the interpolated model output).
+        """
+        mask = np.ones(self.N, bool) if mask is None else np.asarray(mask, bool)
+        r = np.asarray(residuals, float).reshape(self.N, self.ny) * mask[:, None]
+        if fractions is not None and np.any(np.asarray(fractions)[mask] > 0):
+            rows = [self._row(j + 1, float(f)) for j, f in enumerate(fractions)]
+            H = self.H_prior + sum(R.T @ self._Rj @ R for R, m in zip(rows, mask, strict=True)
+                                   if m)
+            self.H = 0.5 * (H + H.T)
+            self._chol = sla.cho_factor(self.H)
+            self.qp.update(Px=self.H[self._P_rows, self._P_cols])
+            self._mask = None  # the cached Hessian no longer matches any mask
+            Mr = sum(R.T @ self._Rj @ rr for R, rr, m in zip(rows, r, mask, strict=True) if m)
+            g = np.concatenate([-(self.Pinv @ d_prior), np.zeros(self.nw * self.N)]) - Mr
+        else:
+            if self._mask is None or not np.array_equal(mask, self._mask):
+                self._mask = mask.copy()
+                self.H = self._hessian(mask)
+                self._chol = sla.cho_factor(self.H)
+                self.qp.update(Px=self.H[self._P_rows, self._P_cols])
+            g = -(self.Pinv @ d_prior)
+            g = np.concatenate([g, np.zeros(self.nw * self.N)]) \
+                - self.M.T @ self.Rinv @ r.reshape(-1)
         z = sla.cho_solve(self._chol, -g)
         # convex QP: an unconstrained minimiser inside the bounds is the optimum
         if np.all(z >= self.lo) and np.all(z <= self.hi):

@@ -10,7 +10,9 @@ the specimen-top speed sampled at t_s = t_k - tau_s (placed at their sample time
   emulator block) with the unknown bit torque as the process noise and the sensor noise
   as R; the bit's non-smooth law stays in the (nonlinear) propagation. ``kalman``: the
   observer, kept at the sample times, is advanced to t_s with the commands that were
-  acting then and corrected, x <- x + L (y - C x), L the steady-state Kalman gain.
+  acting then and corrected, x <- x + K (y - y_hat), the Kalman filter with its
+  covariance propagated along (it starts from, and without jitter stays at, the
+  steady-state solution).
   ``mhe``: a moving-horizon estimator (:class:`hilmpc.control.estimation.
   MovingHorizonEstimator`) over the last N_e samples, each placed at its sample time,
   the bit-torque input bounded by the friction range, the arrival cost the Riccati
@@ -98,7 +100,9 @@ class PredictiveController:
         sens = stand.sensors
         R = np.diag([max(sens.torque_noise, 1.0) ** 2, max(sens.speed_noise, 1e-3) ** 2])
         self.L, P_prior, P_post = steady_kalman(A, C, Q, R)
-        self.C = C
+        self.C, self.A, self.P_prior, self.R = C, A, P_prior, R
+        self.Q = Q
+        self.P = P_prior.copy()  # the filter's covariance at the observer time
         self.mhe = None
         if hil.estimator == "mhe":
             bit = scenario.model.bit
@@ -154,7 +158,6 @@ class PredictiveController:
         self.n_a = int(round((stand.delays.actuator + hil.compute_delay) / self.Tc))
         self.limit = stand.actuator.torque_limit
         self.commands: list[float] = []  # command issued at tick i lands at (i + n_a) Tc
-        self.S_inv = np.linalg.inv(C @ P_prior @ C.T + R)  # innovation covariance^-1
         self.nis: list[float] = []
         self.safe_mode = False
         self.T_prev = 0.0
@@ -192,36 +195,38 @@ class PredictiveController:
         X, XA, WW = (np.asarray(v) for v in self._traj_fns[n](x, xa, w, cmds))
         return [(X[:, i], XA[:, i], float(WW[0, i])) for i in range(n)]
 
-    def _mhe_update(self, j_s: int, y: np.ndarray) -> None:
-        """O3 by MHE: window of the last N samples (at their sample times)."""
+    def _mhe_update(self, j_s: int, y: np.ndarray, frac: float = 0.0) -> None:
+        """O3 by MHE over the last N control periods up to the sample at j_s; periods
+        without a sample (jitter) carry no residual weight."""
         N = self.mhe.N
-        self.window.append((j_s, y))
+        self.window.append((j_s, y, frac))
         if self.mhe_start is None:
             self.mhe_start = (j_s - 1, self.x_obs.copy(), self.xa_obs.copy(), self.w_obs)
         self.x_obs = self.x_obs + self.L @ (y - self.C @ self.x_obs)  # filter until full
-        if len(self.window) < N:
-            return
-        self.window = self.window[-N:]
+        j_begin = j_s - N  # window start (state before its first period)
+        self.window = [(j, yy, f) for j, yy, f in self.window if j > j_begin]
         j0, x0, xa0, w0 = self.mhe_start
-        j_first = self.window[0][0]
-        if j_first - 1 > j0:  # move the start up to one period before the window
-            (x0, xa0, w0), = self._trajectory(x0, xa0, w0, j0, j_first - 1 - j0)[-1:]
-            j0 = j_first - 1
-        traj = self._trajectory(x0, xa0, w0, j0, j_s - j0)
-        index = {j0 + 1 + i: t for i, t in enumerate(traj)}
-        residuals = np.array([yy - self.C @ index[jj][0] for jj, yy in self.window])
-        if residuals.shape[0] != N:
-            return
-        # the window's model steps are its sample-to-sample steps (uniform grid here)
-        z, ok = self.mhe.solve(np.zeros(self.x_obs.size), residuals)
+        if j0 > j_begin:
+            return  # not enough history yet
+        if j0 < j_begin:  # move the start up to the window start along the model
+            x0, xa0, w0 = self._trajectory(x0, xa0, w0, j0, j_begin - j0)[-1]
+            j0 = j_begin
+        traj = self._trajectory(x0, xa0, w0, j0, N + 1)  # one past: fractional samples
+        residuals = np.zeros((N, self.C.shape[0]))
+        mask = np.zeros(N, bool)
+        fractions = np.zeros(N)
+        for j, yy, f in self.window:
+            i = j - j0 - 1
+            y_hat = (1 - f) * (self.C @ traj[i][0]) + f * (self.C @ traj[i + 1][0])
+            residuals[i] = yy - y_hat
+            mask[i], fractions[i] = True, f
+        z, ok = self.mhe.solve(np.zeros(self.x_obs.size), residuals, mask, fractions)
         if not ok:
             self.faults += 1
-        d_end = self.mhe.end_deviation(z)
-        self.x_obs = index[j_s][0] + d_end
-        self.xa_obs, self.w_obs = index[j_s][1], index[j_s][2]
+        self.x_obs = traj[N - 1][0] + self.mhe.end_deviation(z)
+        self.xa_obs, self.w_obs = traj[N - 1][1], traj[N - 1][2]
         d1 = self.mhe.end_deviation(z, 1)  # arrival update: smoothed state one step in
-        x1, xa1, w1 = index[j0 + 1]
-        self.mhe_start = (j0 + 1, x1 + d1, xa1, w1)
+        self.mhe_start = (j0 + 1, traj[0][0] + d1, traj[0][1], traj[0][2])
 
     def _setup_qp(self) -> None:
         N = self.horizon
@@ -315,6 +320,8 @@ class PredictiveController:
         if not valid:
             self.faults += 1
         if j_s > self.j_obs:
+            for _ in range(j_s - self.j_obs):  # covariance along (Riccati prediction)
+                self.P = self.A @ self.P @ self.A.T + self.Q
             self.x_obs, self.xa_obs, self.w_obs, _ = self._advance(
                 self.x_obs, self.xa_obs, self.w_obs, self.j_obs, j_s)
             self.j_obs = j_s
@@ -323,17 +330,30 @@ class PredictiveController:
         if valid and j_s == self.j_obs and j_s > self.j_corrected:
             self.j_corrected = j_s  # each sample corrects the estimate once
             y = np.array([torque_meas, speed_meas - self.W])
-            innovation = y - self.C @ self.x_obs
-            self.nis.append(float(innovation @ self.S_inv @ innovation))
+            # the measurement at its sample time t_s = (j_s + f) Tc: output interpolated
+            # between the grid states, measurement matrix C_eff = (1 - f) C + f C A
+            frac = min(max(t_sample / self.Tc - j_s, 0.0), 1.0)
+            y_hat, C_eff = self.C @ self.x_obs, self.C
+            if frac > 1e-9:
+                x1, _, _ = self.block(self.x_obs, self.xa_obs, self._applied(j_s), self.w_obs)
+                y_hat = (1 - frac) * y_hat + frac * (self.C @ np.asarray(x1).ravel())
+                C_eff = (1 - frac) * self.C + frac * (self.C @ self.A)
+            S = C_eff @ self.P @ C_eff.T + self.R
+            innovation = y - y_hat
+            self.nis.append(float(innovation @ np.linalg.solve(S, innovation)))
             if len(self.nis) >= NIS_WINDOW and \
                     float(np.mean(self.nis[-NIS_WINDOW:])) > NIS_LIMIT:
                 self.safe_mode = True
                 self.faults += 1
                 return self._ramp_down(), float("nan"), 0.0
+            K = self.P @ C_eff.T @ np.linalg.inv(S)
+            # the covariance recursion does not depend on the estimate: kept in both modes
+            # (for the innovation test, and as the filter's when estimator = "kalman")
+            self.P = (np.eye(self.P.shape[0]) - K @ C_eff) @ self.P
             if self.mhe is not None:
-                self._mhe_update(j_s, y)
+                self._mhe_update(j_s, y, frac)
             else:
-                self.x_obs = self.x_obs + self.L @ (y - self.C @ self.x_obs)
+                self.x_obs = self.x_obs + K @ innovation
         # O1: predict to the landing time of the command computed now
         xp, xap, wp, y = self._advance(self.x_obs, self.xa_obs, self.w_obs, self.j_obs,
                                        k + self.n_a)
