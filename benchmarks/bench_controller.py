@@ -20,6 +20,7 @@ from hilmpc.hil.cosim import run_hil, run_reference
 from hilmpc.hil.fidelity import fidelity
 
 ROOT = Path(__file__).resolve().parents[1]
+MHE_HORIZON = int(__import__("os").environ.get("MHE_HORIZON", "5"))  # the default
 
 
 def main() -> None:
@@ -49,6 +50,7 @@ def measure(solver: str, duration: float, estimator: str) -> dict:
         "simulation.duration": duration, "simulation.analysis_start": duration / 2,
         "hil.phases": [], "hil.mode": "predictive", "hil.stand.delays.sensor": 0.01,
         "hil.stand.delays.actuator": 0.009, "hil.mpc_solver": solver,
+        "hil.mhe_horizon": MHE_HORIZON,
         "hil.estimator": estimator})
     ref = run_reference(sc)
     r = run_hil(sc)

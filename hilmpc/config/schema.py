@@ -448,11 +448,12 @@ class Hil(Strict):
     mpc_move_weight: float = Field(default=1e-2, ge=0.0)  # r on (u_i - u_{i-1})^2
     # "qp-osqp" / "qp-qrqp": torque and rate limits as constraints; "unconstrained":
     # closed form, clipped. Measured (benchmarks/bench_controller.py, whole controller
-    # step, mean): unconstrained 484 us, OSQP 581 us, qrqp 797 us, same fidelity
+    # step, mean, Kalman estimator): unconstrained 490 us, OSQP 550 us; with the MHE
+    # OSQP 876 us, qrqp 894 us (p99 1180 / 1421 us), same fidelity
     mpc_solver: Literal["unconstrained", "qp-osqp", "qp-qrqp"] = "qp-osqp"
     observer_bit_torque_noise: quantity("torque", gt=0) = 2000.0  # O3 process noise
     estimator: Literal["kalman", "mhe"] = "mhe"  # O3
-    mhe_horizon: int = Field(default=10, ge=1, le=100)  # measurement samples in the window
+    mhe_horizon: int = Field(default=5, ge=1, le=100)  # control periods in the window
     phases: list[HilPhase] = Field(default_factory=list)
 
 
