@@ -19,11 +19,11 @@ import numpy as np
 from hilmpc import __version__
 from hilmpc.analysis import plots
 from hilmpc.config.loader import (
-    _split_path,
     apply_overrides,
     load_scenario_document,
     parse_set_value,
     resolved_document,
+    split_key_path,
     validate_scenario,
 )
 from hilmpc.config.schema import SweepParameter
@@ -151,7 +151,7 @@ def _number(v):
 def lookup(doc: dict, key: str):
     """Value at a dotted key (``a.b[0].c``) of a nested document."""
     node = doc
-    for part in _split_path(key):
+    for part in split_key_path(key):
         node = node[part]
     return node
 

@@ -67,6 +67,11 @@ def _normalise_unit(unit: str) -> str:
     return unit.replace("·", "*").replace("²", "^2").replace("³", "^3").replace(" ", "")
 
 
+def in_unit(unit: str) -> float:
+    """Factor that converts an SI value to ``unit`` (e.g. rad/s -> rpm)."""
+    return 1.0 / _UNITS[unit][0]
+
+
 def parse_quantity(value: object, dimension: str) -> float:
     """Convert ``value`` (number in SI, or ``"<number> <unit>"``) to an SI float.
 

@@ -48,7 +48,7 @@ def natural_modes(fe: FESystem, count: int = 5) -> Modes:
     k = min(fe.n, count * len(fe.dofs) + 4)
     w2, V = _eig(fe.K, fe.M, k)
     while True:
-        fams = _families(fe, V)
+        fams = mode_families(fe, V)
         if all(fams.count(f) >= count for f in fe.dofs) or k >= fe.n:
             break
         k = min(fe.n, 2 * k)
@@ -63,7 +63,9 @@ def natural_modes(fe: FESystem, count: int = 5) -> Modes:
     return Modes(freq[keep], [fams[i] for i in keep], V[:, keep], fe.labels, fe.mesh.x)
 
 
-def _families(fe: FESystem, V: np.ndarray) -> list[str]:
+def mode_families(fe: FESystem, V: np.ndarray) -> list[str]:
+    """Family of each physical mode shape (column of V): the DOF family holding most of
+    its kinetic energy phi_f^T M_ff phi_f."""
     name_to_family = {n: fam for fam in fe.dofs for n in DOF_FAMILIES[fam]}
     fam_of_dof = np.array([name_to_family[name] for _, name in fe.labels])
     out = []

@@ -10,15 +10,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-RPM = 60.0 / (2.0 * np.pi)
+from hilmpc.units import in_unit  # noqa: E402
+
+RPM = in_unit("rpm")
 
 # how sweep parameters (SI in the tables) are shown on plot axes
 DISPLAY = {
     "operation.rig_speed": ("rig speed [rpm]", RPM),
-    "operation.weight_on_bit": ("weight on bit [kN]", 1e-3),
-    "operation.rate_of_penetration": ("rate of penetration [m/h]", 3600.0),
-    "hil.stand.delays.sensor": ("sensor delay [ms]", 1e3),
-    "hil.stand.delays.actuator": ("actuator delay [ms]", 1e3),
+    "operation.weight_on_bit": ("weight on bit [kN]", in_unit("kN")),
+    "operation.rate_of_penetration": ("rate of penetration [m/h]", in_unit("m/h")),
+    "hil.stand.delays.sensor": ("sensor delay [ms]", in_unit("ms")),
+    "hil.stand.delays.actuator": ("actuator delay [ms]", in_unit("ms")),
 }
 
 

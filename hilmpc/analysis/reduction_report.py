@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import control
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from hilmpc.analysis.modes import natural_modes, reduced_frequencies
+from hilmpc.analysis.modes import mode_families, natural_modes, reduced_frequencies
 from hilmpc.physics.structure import StructuralModel
 
 
@@ -83,17 +84,6 @@ def reduction_error(m0: StructuralModel, m1: StructuralModel, count: int = 5,
 
 
 def _families_reduced(m1: StructuralModel) -> list[str]:
-    """Family of each M1 mode from the physical kinetic energy of T phi."""
-    import scipy.linalg as sla
-
-    w2, V = sla.eigh(m1.K.toarray(), m1.M.toarray())
-    phys = m1.T @ V
-    fe = m1.fe
-    names = np.array([name for _, name in fe.labels])
-    Mp = fe.M @ phys
-    out = []
-    for j in range(V.shape[1]):
-        e_t = float(phys[names == "theta", j] @ Mp[names == "theta", j])
-        e_u = float(phys[names == "u", j] @ Mp[names == "u", j]) if "u" in names else 0.0
-        out.append("torsion" if e_t >= e_u else "axial")
-    return out
+    """Family of each M1 mode, from the physical shape T phi (as for M0's modes)."""
+    _, V = sla.eigh(m1.K.toarray(), m1.M.toarray())
+    return mode_families(m1.fe, np.asarray(m1.T @ V))

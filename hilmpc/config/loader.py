@@ -136,7 +136,7 @@ def validation_to_input_error(
 _PATH_PART = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
 
 
-def _split_path(path: str) -> list[str | int]:
+def split_key_path(path: str) -> list[str | int]:
     parts: list[str | int] = []
     for name, index in _PATH_PART.findall(path):
         if index:
@@ -160,7 +160,7 @@ def apply_overrides(doc: dict, overrides: dict[str, Any], file: str) -> dict:
     """Return a copy of ``doc`` with dotted-path keys set (``a.b[0].c`` or ``a.b.0.c``)."""
     out = copy.deepcopy(doc)
     for path, value in overrides.items():
-        parts = _split_path(path)
+        parts = split_key_path(path)
         if not parts:
             raise InputError(file, path, "empty key in --set")
         node: Any = out

@@ -115,7 +115,7 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
 _OMEGA_CUT = 1  # index of omega_cut in hilmpc.sim.newmark.SIGNALS
 
 
-def _interface(mode: str, causality: str, names: list[str], Y: np.ndarray) -> dict:
+def _interface(mode: str, names: list[str], Y: np.ndarray) -> dict:
     """Hardware interface signals: specimen-top speed and the torque driving the specimen."""
     i = {n: k for k, n in enumerate(names)}
     speed = Y[i["omega_cut"]]
@@ -176,7 +176,7 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
                 hw0 = {"interface_speed": W, "interface_torque": 0.0}
             meas = hw0
         else:
-            meas = _interface(hil.mode, hil.causality, names, hw_hist[:, j:j + 1])
+            meas = _interface(hil.mode, names, hw_hist[:, j:j + 1])
             meas = {k2: float(v[0]) for k2, v in meas.items()}
         torque_m, speed_m = meas["interface_torque"], meas["interface_speed"]
         if sensors is not None:
@@ -223,7 +223,7 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
             break
     # controller-rate series (hardware sampled at the end of each period)
     idx = np.arange(1, n + 1) * m - 1
-    hw = _interface(hil.mode, hil.causality, names, hw_hist[:, idx])
+    hw = _interface(hil.mode, names, hw_hist[:, idx])
     t = Tc * np.arange(1, n + 1)
     signals = {**hw, "software_cut_speed": sw_out[0, :n], "software_cut_torque": sw_out[1, :n]}
     info = {"mode": hil.mode, "causality": hil.causality, "emulator_step_s": h,

@@ -96,7 +96,6 @@ class PredictiveController:
         k_bit = 0  # the bit torque is the linear part's first force row
         Bw = m * step.linear.delta(k_bit) if e_bit is not None else np.zeros(step.nx)
         Q = np.outer(Bw, Bw) * bit_torque_noise**2 + 1e-12 * np.eye(step.nx)
-        self.Bw = Bw
         sens = stand.sensors
         R = np.diag([max(sens.torque_noise, 1.0) ** 2, max(sens.speed_noise, 1e-3) ** 2])
         self.L, P_prior, P_post = steady_kalman(A, C, Q, R)

@@ -3,7 +3,8 @@
     T_bit = WOB * R_bit * mu(w),  mu(w) = mu_c + (mu_s - mu_c) exp(-gamma |w| / nu_f)
 
 The functions accept floats, numpy arrays or CasADi symbols (they use only operations
-all three support), so the simulator, the estimators and generated code share one law.
+all three support), so the simulator, the controller's model and generated code share
+one law.
 """
 
 from __future__ import annotations
@@ -23,11 +24,3 @@ def friction_coefficient(omega, bit: Bit):
 def friction_torque_magnitude(omega, wob, bit: Bit):
     """|T_bit| = WOB R mu(w) [N*m] while slipping; at w = 0 the static limit."""
     return wob * (0.5 * bit.diameter) * friction_coefficient(omega, bit)
-
-
-def smooth_bit_torque(omega, wob, bit: Bit, band: float = 0.05):
-    """Smooth regularisation -tanh(w / band) WOB R mu(w) for controllers and estimators.
-
-    Not used by the reference simulation, which handles sticking exactly (Karnopp).
-    """
-    return -ca.tanh(omega / band) * friction_torque_magnitude(omega, wob, bit)

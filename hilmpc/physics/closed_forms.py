@@ -4,9 +4,7 @@
   beta tan beta = rho J_p L / J_B,  f_n = beta_n c / (2 pi L);
 * two uniform sections (L1, J1 over L2, J2), clamped at the rig, free at the bit:
   J2 tan(w L1 / c) tan(w L2 / c) = J1;
-* the axial forms are the same with (E, A, mass) for (G, J_p, inertia);
-* lateral pinned-pinned span under tension T:
-  w_n = (n pi / L)^2 sqrt(EI / (rho A)) sqrt(1 + T L^2 / (n^2 pi^2 EI)).
+* the axial forms are the same with (E, A, mass) for (G, J_p, inertia).
 """
 
 from __future__ import annotations
@@ -57,14 +55,3 @@ def two_section_clamped_free(l1: float, p1: float, l2: float, p2: float, wave_sp
 def clamped_free_uniform(length: float, wave_speed: float, count: int = 3) -> list[float]:
     """f_n = (2n - 1) c / (4 L) [Hz]."""
     return [(2 * n - 1) * wave_speed / (4 * length) for n in range(1, count + 1)]
-
-
-def pinned_pinned_lateral(length: float, EI: float, rho_a: float, tension: float = 0.0,
-                          count: int = 3) -> list[float]:
-    """f_n [Hz] of a pinned-pinned beam under axial tension (negative: compression)."""
-    out = []
-    for n in range(1, count + 1):
-        k = n * math.pi / length
-        w = k * k * math.sqrt(EI / rho_a) * math.sqrt(1 + tension / (k * k * EI))
-        out.append(w / (2 * math.pi))
-    return out
