@@ -95,7 +95,7 @@ def write_timeseries(result: SimulationResult, out: Path) -> None:
     cols = {"t_s": result.t}
     units = {"omega_rig": "rad_s", "omega_cut": "rad_s", "omega_bit": "rad_s",
              "torque_bit": "Nm", "torque_cut": "Nm", "wob": "N", "stick": "1",
-             "u_bit": "m", "v_bit": "m_s"}
+             "u_bit": "m", "v_bit": "m_s", "force_cut": "N", "v_cut": "m_s"}
     for k, v in result.signals.items():
         cols[f"{k}_{units.get(k, 'SI')}"] = v
     write_csv(out / "timeseries.csv", cols)

@@ -32,6 +32,7 @@ _UNITS: dict[str, tuple[float, str]] = {
     # force, torque, pressure / modulus, density
     "N": (1.0, "force"), "kN": (1e3, "force"), "MN": (1e6, "force"),
     "N*m": (1.0, "torque"), "kN*m": (1e3, "torque"),
+    "N/s": (1.0, "force_rate"), "kN/s": (1e3, "force_rate"), "MN/s": (1e6, "force_rate"),
     "N*m/s": (1.0, "torque_rate"), "kN*m/s": (1e3, "torque_rate"),
     "Pa": (1.0, "pressure"), "kPa": (1e3, "pressure"), "MPa": (1e6, "pressure"),
     "GPa": (1e9, "pressure"),
@@ -52,7 +53,7 @@ _UNITS: dict[str, tuple[float, str]] = {
 SI_UNIT: dict[str, str] = {
     "length": "m", "mass": "kg", "time": "s", "frequency": "Hz", "angle": "rad",
     "angular_velocity": "rad/s", "velocity": "m/s", "acceleration": "m/s^2", "force": "N",
-    "torque": "N*m", "torque_rate": "N*m/s",
+    "torque": "N*m", "torque_rate": "N*m/s", "force_rate": "N/s",
     "pressure": "Pa", "density": "kg/m^3", "mass_per_length": "kg/m", "inertia": "kg*m^2",
     "stiffness": "N/m", "torsional_stiffness": "N*m/rad", "damping": "N*s/m",
     "torsional_damping": "N*m*s/rad", "torsional_damping_per_length": "N*m*s/rad/m",

@@ -112,11 +112,11 @@ def test_predictive_holds_the_last_command_on_a_non_finite_measurement():
     sc = phases(**{"hil.mode": "predictive"})
     sw, _ = software_string(sc)
     ctl = PredictiveController(sc, sw, emulator)
-    good = [ctl.step(k * 1e-3, k * 1e-3, 0.0, sc.operation.rig_speed)[0] for k in range(5)]
-    cmd, _, _ = ctl.step(5e-3, 5e-3, float("nan"), float("nan"))
-    assert math.isfinite(cmd)
+    good = [ctl.step(k * 1e-3, k * 1e-3, [0.0], [sc.operation.rig_speed])[0][0] for k in range(5)]
+    cmd, _, _ = ctl.step(5e-3, 5e-3, [float("nan")], [float("nan")])
+    assert np.all(np.isfinite(cmd))
     assert ctl.faults == 1
-    after = [ctl.step(k * 1e-3, k * 1e-3, 0.0, sc.operation.rig_speed)[0] for k in range(6, 12)]
+    after = [ctl.step(k * 1e-3, k * 1e-3, [0.0], [sc.operation.rig_speed])[0][0] for k in range(6, 12)]
     assert all(math.isfinite(c) for c in after)  # the estimate was not poisoned
     assert ctl.faults == 1
     assert good
@@ -142,7 +142,7 @@ def test_estimator_divergence_ramps_to_a_safe_setpoint():
     W = sc.operation.rig_speed
     cmds, trip = [], None
     for k in range(NIS_WINDOW + 400):
-        cmds.append(ctl.step(k * 1e-3, k * 1e-3, 5000.0, W)[0])
+        cmds.append(ctl.step(k * 1e-3, k * 1e-3, [5000.0], [W])[0][0])
         if trip is None and ctl.safe_mode:
             trip = k
     assert trip is not None and ctl.faults >= 1

@@ -265,7 +265,12 @@ class ModelDescription(Strict):
 
 
 class Actuator(Strict):
-    """M2's drive: inertia at the output shaft, inner loop as a first-order lag, limits."""
+    """M2's drive: inertia at the output shaft, inner loop as a first-order lag, limits.
+
+    The axial channel (used when ``simulation.dofs`` has ``axial``): the moving ``mass``
+    of the axial drive, its force loop (lag, limits) and its own speed loop. Its weight is
+    compensated by the drive with the nominal mass (the stand frame carries it).
+    """
 
     inertia: quantity("inertia", gt=0)
     bandwidth: PositiveFrequency = 200.0
@@ -273,6 +278,12 @@ class Actuator(Strict):
     torque_rate_limit: quantity("torque_rate", gt=0) = 5e6
     speed_kp: quantity("torsional_damping", gt=0) = 2000.0  # inner speed loop (speed command)
     speed_ki: quantity("torsional_stiffness", ge=0) = 2e4
+    mass: quantity("mass", gt=0) | None = None  # axial channel
+    force_bandwidth: PositiveFrequency = 200.0
+    force_limit: quantity("force", gt=0) = 500e3
+    force_rate_limit: quantity("force_rate", gt=0) = 50e6
+    axial_speed_kp: quantity("damping", gt=0) = 2e5  # axial speed loop (speed command)
+    axial_speed_ki: quantity("stiffness", ge=0) = 2e6
 
 
 class Coupling(Strict):
@@ -280,6 +291,8 @@ class Coupling(Strict):
 
     torsional_stiffness: quantity("torsional_stiffness", gt=0)
     torsional_damping: NonNegTorsionalDamping = 0.0
+    axial_stiffness: quantity("stiffness", gt=0) | None = None  # axial channel
+    axial_damping: NonNegDamping = 0.0
 
 
 class Sensors(Strict):
@@ -287,6 +300,10 @@ class Sensors(Strict):
     speed_noise: quantity("angular_velocity", ge=0) = 0.0
     torque_resolution: quantity("torque", ge=0) = 0.0  # quantisation step (0: none)
     speed_resolution: quantity("angular_velocity", ge=0) = 0.0
+    force_noise: quantity("force", ge=0) = 0.0  # axial channel
+    axial_speed_noise: quantity("velocity", ge=0) = 0.0
+    force_resolution: quantity("force", ge=0) = 0.0
+    axial_speed_resolution: quantity("velocity", ge=0) = 0.0
 
 
 class Delays(Strict):
@@ -420,6 +437,9 @@ class Mismatch(Strict):
     actuator_inertia: float = Field(default=0.0, gt=-0.9)
     coupling_stiffness: float = Field(default=0.0, gt=-0.9)
     coupling_damping: float = Field(default=0.0, gt=-1.0)
+    actuator_mass: float = Field(default=0.0, gt=-0.9)  # axial channel
+    coupling_axial_stiffness: float = Field(default=0.0, gt=-0.9)
+    coupling_axial_damping: float = Field(default=0.0, gt=-1.0)
 
 
 class HilPhase(Strict):
@@ -452,6 +472,7 @@ class Hil(Strict):
     # OSQP 876 us, qrqp 894 us (p99 1180 / 1421 us), same fidelity
     mpc_solver: Literal["unconstrained", "qp-osqp", "qp-qrqp"] = "qp-osqp"
     observer_bit_torque_noise: quantity("torque", gt=0) = 2000.0  # O3 process noise
+    observer_bit_force_noise: quantity("force", gt=0) = 5000.0  # axial channel
     estimator: Literal["kalman", "mhe"] = "mhe"  # O3
     mhe_horizon: int = Field(default=5, ge=1, le=100)  # control periods in the window
     phases: list[HilPhase] = Field(default_factory=list)
@@ -481,6 +502,20 @@ class Scenario(Strict):
                                  "\"file.toml\") unless hil.mode = \"ideal\"")
             if not 0 < self.model.cut < self.model.total_length:
                 raise ValueError("model.cut_position: the cut must lie inside the string")
+            stand = self.hil.stand
+            if "axial" in self.simulation.dofs and stand is not None \
+                    and self.hil.mode != "ideal":
+                if self.operation.wob_mode != "axial":
+                    raise ValueError("operation.wob_mode: the axial HIL channel needs "
+                                     "'axial' (the specimen rests on the rock)")
+                if stand.actuator.mass is None:
+                    raise ValueError("hil.stand.actuator.mass: the axial channel "
+                                     "(simulation.dofs has 'axial') needs the axial drive's "
+                                     "moving mass")
+                if stand.coupling.axial_stiffness is None:
+                    raise ValueError("hil.stand.coupling.axial_stiffness: the axial channel "
+                                     "(simulation.dofs has 'axial') needs the stand's axial "
+                                     "stiffness")
         if self.kind == "frequency_vs_length":
             if self.study is None:
                 raise ValueError("study: a frequency_vs_length scenario needs a [study] table")

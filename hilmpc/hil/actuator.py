@@ -1,22 +1,53 @@
 """M2's drive as seen by the emulator: inner loop, lag and limits, one emulator step.
 
-Torque command: T_d = command. Speed command: the drive's own PI speed loop on the
-actuator speed, T_d = kp e + ki z, z' = e, e = command - w_act. The drive delivers
-T+ = T + clip(a (T_d - T), +-rate h), clipped to +-limit, with a = 1 - exp(-2 pi f_bw h)
-(first-order lag of bandwidth f_bw, exact for a held T_d).
+One channel per interface DOF (torsional: torque [N*m] on the actuator inertia; axial:
+force [N] on the actuator's moving mass), each the same law with its own parameters:
+
+Effort command: E_d = command. Speed command: the drive's own PI speed loop on the
+actuator speed, E_d = kp e + ki z, z' = e, e = command - v_act. The drive delivers
+E+ = E + clip(a (E_d - E), +-rate h), clipped to +-limit, with a = 1 - exp(-2 pi f_bw h)
+(first-order lag of bandwidth f_bw, exact for a held E_d). The axial drive also
+compensates its own weight with the nominal moving mass: it applies E - b g m_nominal
+(see :func:`hilmpc.hil.cosim.emulator`).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import casadi as ca
 
 from hilmpc.config.schema import Actuator
 
 
-def actuator_step(act: Actuator, h: float, command_kind: str):
-    """(xa = [T, z], command, w_act) -> (xa+, T applied over the step) as SX expressions."""
+@dataclass(frozen=True)
+class DriveChannel:
+    """Parameters of one drive channel (SI: N*m or N, N*m/s or N/s, ...)."""
+
+    bandwidth: float  # [Hz]
+    limit: float
+    rate_limit: float
+    speed_kp: float
+    speed_ki: float
+
+
+def drive_channels(act: Actuator, dofs: tuple[str, ...]) -> list[DriveChannel]:
+    """The drive channels for the interface DOFs (``"theta"``, ``"u"``) in order."""
+    out = []
+    for dof in dofs:
+        if dof == "theta":
+            out.append(DriveChannel(act.bandwidth, act.torque_limit, act.torque_rate_limit,
+                                    act.speed_kp, act.speed_ki))
+        else:
+            out.append(DriveChannel(act.force_bandwidth, act.force_limit,
+                                    act.force_rate_limit, act.axial_speed_kp,
+                                    act.axial_speed_ki))
+    return out
+
+
+def actuator_step(ch: DriveChannel, h: float, command_kind: str) -> ca.Function:
+    """(xa = [E, z], command, v_act) -> (xa+, E applied over the step)."""
     xa = ca.SX.sym("xa", 2)
     cmd = ca.SX.sym("cmd")
     w_act = ca.SX.sym("w_act")
@@ -24,12 +55,17 @@ def actuator_step(act: Actuator, h: float, command_kind: str):
     if command_kind == "speed":
         e = cmd - w_act
         z1 = z + h * e
-        t_des = act.speed_kp * e + act.speed_ki * z1
+        t_des = ch.speed_kp * e + ch.speed_ki * z1
     else:
         z1 = z
         t_des = cmd
-    a = 1.0 - math.exp(-2.0 * math.pi * act.bandwidth * h)
-    dT = ca.fmin(ca.fmax(a * (t_des - T), -act.torque_rate_limit * h),
-                 act.torque_rate_limit * h)
-    T1 = ca.fmin(ca.fmax(T + dT, -act.torque_limit), act.torque_limit)
+    a = 1.0 - math.exp(-2.0 * math.pi * ch.bandwidth * h)
+    dT = ca.fmin(ca.fmax(a * (t_des - T), -ch.rate_limit * h), ch.rate_limit * h)
+    T1 = ca.fmin(ca.fmax(T + dT, -ch.limit), ch.limit)
     return ca.Function("actuator_step", [xa, cmd, w_act], [ca.vertcat(T1, z1), T1])
+
+
+def initial_drive_state(effort: float, ch: DriveChannel, command_kind: str) -> list[float]:
+    """[E, z] of a drive holding ``effort`` at zero speed error (its integrator loaded)."""
+    z = effort / ch.speed_ki if (command_kind == "speed" and ch.speed_ki > 0) else 0.0
+    return [effort, z]

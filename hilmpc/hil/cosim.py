@@ -25,14 +25,17 @@ import casadi as ca
 import numpy as np
 
 from hilmpc.config.schema import Scenario
-from hilmpc.hil.actuator import actuator_step
+from hilmpc.hil.actuator import actuator_step, drive_channels, initial_drive_state
 from hilmpc.hil.plant import hardware_model, split_at_cut
 from hilmpc.physics.fe import assemble
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.reduction.craig_bampton import craig_bampton
-from hilmpc.sim.loads import operating_loads
-from hilmpc.sim.newmark import Port, build_step
+from hilmpc.sim.loads import buoyancy, operating_loads
+from hilmpc.sim.newmark import AXIAL_SIGNALS, SIGNALS, Port, build_step
 from hilmpc.sim.simulate import build_model, simulate
+
+_OMEGA_CUT = SIGNALS.index("omega_cut")  # rows of the emulator's outputs
+_V_CUT = len(SIGNALS) + AXIAL_SIGNALS.index("v_cut")
 
 
 @dataclass
@@ -44,86 +47,154 @@ class HilResult:
     info: dict = field(default_factory=dict)
 
 
-def _structure(desc, which: str, cutoff: float, top: str) -> StructuralModel:
-    fe = assemble(desc, ("torsion",), top=top, bottom="free")
+def interface_dofs(scenario: Scenario) -> tuple[str, ...]:
+    """The interface channels: torsional ("theta") always, axial ("u") when the scenario's
+    ``simulation.dofs`` has ``axial``."""
+    return ("theta", "u") if "axial" in scenario.simulation.dofs else ("theta",)
+
+
+# per channel: (effort signal, speed signal) of the interface, port output names
+CHANNEL_SIGNALS = {"theta": ("interface_torque", "interface_speed"),
+                   "u": ("interface_force", "interface_axial_speed")}
+
+
+def _structure(desc, which: str, cutoff: float, top: str, dofs: tuple[str, ...],
+               rock: bool = False) -> StructuralModel:
+    families = tuple("torsion" if d == "theta" else "axial" for d in dofs)
+    fe = assemble(desc, families, top=top, bottom="free", rock_contact=rock)
     return craig_bampton(fe, cutoff) if which == "m1" else StructuralModel.full(fe)
 
 
+def interface_preload(scenario: Scenario) -> float:
+    """Static axial force the part above the cut exerts on the specimen [N]: the WOB less
+    the specimen's buoyed weight (and the drag of its descent at the ROP), from the
+    specimen's own loads with a constant WOB: F = -sum_u f0 (its axial equilibrium)."""
+    _, specimen = split_at_cut(scenario.model)
+    fe = assemble(specimen, ("torsion", "axial"), top="free", bottom="free")
+    f0 = operating_loads(fe, scenario.operation).f0
+    return -float(sum(f0[i] for i, (_, nm) in enumerate(fe.labels) if nm == "u"))
+
+
+def _preload_at(fe, node: int, force: float) -> np.ndarray:
+    f = np.zeros(fe.n)
+    f[fe.index(node, "u")] = force
+    return f
+
+
 def software_string(scenario: Scenario):
-    """The virtual string's step, port at the cut; returns (step, port output index)."""
+    """The virtual string's step, one port per channel at the cut; returns (step, model).
+    With the axial channel its initial state carries the static interface force."""
     hil, sim = scenario.hil, scenario.simulation
+    dofs = interface_dofs(scenario)
     string, _ = split_at_cut(scenario.model)
-    model = _structure(string, sim.model, sim.reduction_cutoff, "drive")
-    loads = operating_loads(model.fe, scenario.operation)
+    model = _structure(string, sim.model, sim.reduction_cutoff, "drive", dofs)
+    fe = model.fe
+    preload = None if "u" not in dofs else \
+        _preload_at(fe, fe.mesh.cut_node, -interface_preload(scenario))
+    loads = operating_loads(fe, scenario.operation, preload)
     kind = "torque" if (hil.causality == "speed" or hil.mode == "ideal") else "speed"
     step = build_step(model, loads, scenario.operation, 1.0 / hil.controller_rate,
-                      ports=(Port("cut", kind),), bit_friction=False)
+                      ports=tuple(Port("cut", kind, d) for d in dofs), bit_friction=False)
     return step, model
 
 
 class EmulatorBlock(NamedTuple):
-    fn: ca.Function  # (x, xa, cmds[m][, w0]) -> (x+, xa+, Y[:, m])
+    fn: ca.Function  # (x, xa, cmds[nc, m][, w0[nc]]) -> (x+, xa+, Y[:, m])
     step: object  # the structure's StepFunction
     names: list[str]  # rows of Y
     substeps: int
     h: float  # emulator step [s]
     model: StructuralModel  # the structure behind ``step``
+    xa0: np.ndarray  # initial drive states [E, z] per channel
+    dofs: tuple[str, ...] = ("theta",)
 
 
 def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
-    """The hardware's fused block of substeps: (x, xa, cmds[m][, w0]) -> (x+, xa+, Y[:, m]).
+    """The hardware's fused block of substeps: (x, xa, cmds[nc, m][, w0]) -> (x+, xa+, Y).
 
+    One command row per channel (torque [N*m], axial force [N] or their speeds). The
+    axial drive compensates its weight with the nominal moving mass, and starts holding
+    the static interface force, so that the run starts in the reference's static state.
     ``nominal``: the controller's own copy (nominal stand parameters, no mismatch), which
     the predictive controller runs ahead of the rig.
     """
     hil = scenario.hil
+    dofs = interface_dofs(scenario)
+    nc = len(dofs)
     _, specimen = split_at_cut(scenario.model)
     ideal = hil.mode == "ideal"
     m = 1 if ideal else hil.emulator_substeps
     h = 1.0 / hil.controller_rate / m
     desc = specimen if ideal else hardware_model(specimen, hil.stand,
                                                  None if nominal else hil.mismatch)
-    model = _structure(desc, "m0", 0.0, "free")
-    loads = operating_loads(model.fe, scenario.operation)
-    port = Port("rig", "torque")
-    step = build_step(model, loads, scenario.operation, h, ports=(port,))
+    rock = scenario.operation.wob_mode == "axial"
+    model = _structure(desc, "m0", 0.0, "free", dofs, rock)
+    fe = model.fe
+    axial = "u" in dofs
+    f_int = interface_preload(scenario) if axial else 0.0
+    weight = 0.0
+    if axial and not ideal:  # b g m_nominal, as the FE loads carry the moving mass
+        weight = buoyancy(fe) * scenario.model.gravity * hil.stand.actuator.mass
+    preload = _preload_at(fe, 0, f_int - weight) if axial else None
+    loads = operating_loads(fe, scenario.operation, preload)
+    step = build_step(model, loads, scenario.operation, h,
+                      ports=tuple(Port("rig", "torque", d) for d in dofs))
     x = ca.SX.sym("x", step.nx)
-    xa = ca.SX.sym("xa", 2)
-    cmds = ca.SX.sym("cmds", m)
+    xa = ca.SX.sym("xa", 2 * nc)
+    cmds = ca.SX.sym("cmds", nc, m)
     sig = {name: i for i, name in enumerate(step.signals)}
+    speed_rows = [sig[Port("rig", "torque", d).output_name] for d in dofs]
+    offset = ca.DM([0.0, weight][:nc]) if axial else ca.DM([0.0])
     ys, xs, xas = [], x, xa
+    effort = 0.0 if ideal else f_int
+    kinds = "torque" if hil.mode == "predictive" else hil.causality
+    channels = drive_channels(hil.stand.actuator, dofs) if not ideal else []
+    xa0 = np.zeros(2 * nc)
     if ideal:
         for j in range(m):
-            xs, y = step.fn(xs, cmds[j])
-            ys.append(ca.vertcat(y, cmds[j]))
+            xs, y = step.fn(xs, cmds[:, j])
+            ys.append(ca.vertcat(y, cmds[:, j]))
     else:
-        act = actuator_step(hil.stand.actuator, h,
-                            "torque" if hil.mode == "predictive" else hil.causality)
-        w_act_sym = ca.SX.sym("w0")  # actuator speed at the end of the previous block
+        acts = [actuator_step(ch, h, kinds) for ch in channels]
+        for c, ch in enumerate(channels):
+            xa0[2 * c:2 * c + 2] = initial_drive_state(effort if dofs[c] == "u" else 0.0, ch,
+                                                       kinds)
+        w_act_sym = ca.SX.sym("w0", nc)  # actuator speeds at the end of the previous block
         w_prev = w_act_sym
         for j in range(m):
-            xas, torque = act(xas, cmds[j], w_prev)
-            xs, y = step.fn(xs, torque)
-            w_prev = y[sig["omega_rig"]]
-            ys.append(ca.vertcat(y, torque))
-    names = [*step.signals, "applied"]
+            new_xa, efforts = [], []
+            for c in range(nc):
+                xc, e = acts[c](xas[2 * c:2 * c + 2], cmds[c, j], w_prev[c])
+                new_xa.append(xc)
+                efforts.append(e)
+            xas = ca.vertcat(*new_xa)
+            applied = ca.vertcat(*efforts)
+            xs, y = step.fn(xs, applied - offset)
+            w_prev = ca.vertcat(*[y[r] for r in speed_rows])
+            ys.append(ca.vertcat(y, applied))
+    names = [*step.signals, *[f"applied_{CHANNEL_SIGNALS[d][0].split('_')[1]}"
+                              for d in dofs]]
     inputs = [x, xa, cmds] + ([] if ideal else [w_act_sym])
     fn = ca.Function("emulator_block", inputs, [xs, xas, ca.horzcat(*ys)])
-    return EmulatorBlock(fn, step, names, m, h, model)
+    return EmulatorBlock(fn, step, names, m, h, model, xa0, dofs)
 
 
-_OMEGA_CUT = 1  # index of omega_cut in hilmpc.sim.newmark.SIGNALS
-
-
-def _interface(mode: str, names: list[str], Y: np.ndarray) -> dict:
-    """Hardware interface signals: specimen-top speed and the torque driving the specimen."""
+def _interface(mode: str, names: list[str], Y: np.ndarray, dofs=("theta",)) -> dict:
+    """Hardware interface signals: specimen-top speed and the effort driving the specimen
+    (coupling torque / force), bit, actuator, per channel."""
     i = {n: k for k, n in enumerate(names)}
-    speed = Y[i["omega_cut"]]
-    torque = Y[i["applied"]] if mode == "ideal" else Y[i["torque_cut"]]
-    return {"interface_speed": speed, "interface_torque": torque,
-            "bit_speed": Y[i["omega_bit"]], "bit_torque": Y[i["torque_bit"]],
-            "actuator_speed": Y[i["omega_rig"]], "actuator_torque": Y[i["applied"]],
-            "stick": Y[i["stick"]]}
+    ideal = mode == "ideal"
+    out = {"interface_speed": Y[i["omega_cut"]],
+           "interface_torque": Y[i["applied_torque"]] if ideal else Y[i["torque_cut"]],
+           "bit_speed": Y[i["omega_bit"]], "bit_torque": Y[i["torque_bit"]],
+           "actuator_speed": Y[i["omega_rig"]], "actuator_torque": Y[i["applied_torque"]],
+           "stick": Y[i["stick"]]}
+    if "u" in dofs:
+        out.update({"interface_axial_speed": Y[i["v_cut"]],
+                    "interface_force": Y[i["applied_force"]] if ideal else Y[i["force_cut"]],
+                    "wob": Y[i["wob"]], "bit_axial_speed": Y[i["v_bit"]],
+                    "actuator_force": Y[i["applied_force"]]})
+    return out
 
 
 def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
@@ -138,7 +209,10 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
     Tc = 1.0 / hil.controller_rate
     n = int(round(sim.duration / Tc))
     sw, _ = software_string(scenario)
-    block, hw_step, names, m, h, _ = emulator(scenario)
+    emu = emulator(scenario)
+    block, hw_step, names, m, h = emu.fn, emu.step, emu.names, emu.substeps, emu.h
+    dofs = emu.dofs
+    nc = len(dofs)
     ideal = hil.mode == "ideal"
     stand = hil.stand
     rng = np.random.default_rng(hil.seed)
@@ -148,22 +222,27 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
     jitter = delays.jitter if delays else 0.0
     d_act = (delays.actuator if delays else 0.0) + (0.0 if ideal else hil.compute_delay)
     j_act = int(round(d_act / h))
-    W = scenario.operation.rig_speed
+    ref_speed = np.array([scenario.operation.rig_speed,
+                          scenario.operation.rate_of_penetration][:nc])
     speed_cmd = hil.causality == "speed"
+    f_int = interface_preload(scenario) if "u" in dofs else 0.0
+    effort0 = np.array([0.0, f_int][:nc])
+    noise = _sensor_noise(sensors, dofs)
 
-    x_sw, x_hw, xa = sw.x0.copy(), hw_step.x0.copy(), np.zeros(2)
-    command_prev = 0.0
+    x_sw, x_hw, xa = sw.x0.copy(), hw_step.x0.copy(), emu.xa0.copy()
+    command_prev = effort0.copy()
     controller = None
     if predictive:
         from hilmpc.hil.predictive import PredictiveController
 
         controller = PredictiveController(scenario, sw, emulator)
-    w_act = W
-    cmd_line = np.full(n * m + j_act + m, W if speed_cmd else 0.0)
+    w_act = ref_speed.copy()
+    cmd_line = np.tile((ref_speed if speed_cmd else effort0)[:, None], (1, n * m + j_act + m))
     hw_hist = np.zeros((len(names), n * m))
-    sw_out = np.zeros((2, n))  # software cut speed, software torque on the specimen
+    sw_out = np.zeros((2 * nc, n))  # software cut speeds, software efforts on the specimen
     last_sample_time = -np.inf
-    hw0 = None
+    speed_rows = [names.index(Port("rig", "torque", d).output_name) for d in dofs]
+    residual = _interface_residual(sw, block, nc) if ideal else None
     stable, stopped = True, None
     for k in range(n):
         t_k = k * Tc
@@ -172,22 +251,22 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
         last_sample_time = t_s
         j = int(math.floor(t_s / h + 1e-9)) - 1
         if j < 0:
-            if hw0 is None:
-                hw0 = {"interface_speed": W, "interface_torque": 0.0}
-            meas = hw0
+            efforts_m, speeds_m = effort0.copy(), ref_speed.copy()
         else:
-            meas = _interface(hil.mode, names, hw_hist[:, j:j + 1])
-            meas = {k2: float(v[0]) for k2, v in meas.items()}
-        torque_m, speed_m = meas["interface_torque"], meas["interface_speed"]
-        if sensors is not None:
-            torque_m = _measure(torque_m, sensors.torque_noise, sensors.torque_resolution, rng)
-            speed_m = _measure(speed_m, sensors.speed_noise, sensors.speed_resolution, rng)
+            meas = _interface(hil.mode, names, hw_hist[:, j:j + 1], dofs)
+            efforts_m = np.array([float(meas[CHANNEL_SIGNALS[d][0]][0]) for d in dofs])
+            speeds_m = np.array([float(meas[CHANNEL_SIGNALS[d][1]][0]) for d in dofs])
+        for c in range(nc if sensors is not None else 0):
+            efforts_m[c] = _measure(efforts_m[c], *noise[c][0], rng)
+            speeds_m[c] = _measure(speeds_m[c], *noise[c][1], rng)
         # --- software step
         if ideal:
-            command, x_next, x_hw_next, Y = _exact_interface(sw, block, x_sw, x_hw, xa,
-                                                              command_prev)
+            command, x_next, x_hw_next, Y = _exact_interface(residual, x_sw, x_hw, xa,
+                                                              command_prev, nc)
             command_prev = command
-            sw_out[:, k] = (float(Y[names.index("omega_cut"), -1]), command)
+            sw_out[:, k] = np.concatenate([[Y[names.index("omega_cut"), -1]],
+                                           [Y[names.index("v_cut"), -1]] if nc > 1 else [],
+                                           command])
             x_sw, x_hw = x_next, x_hw_next
             hw_hist[:, k:k + 1] = Y
             if not np.all(np.isfinite(Y)):
@@ -195,65 +274,89 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
                 break
             continue
         if controller is not None:
-            command, w_hat, t_des = controller.step(t_k, t_s, torque_m, speed_m)
-            sw_out[:, k] = (w_hat, t_des)
+            command, w_hat, e_des = controller.step(t_k, t_s, efforts_m, speeds_m)
+            sw_out[:, k] = np.concatenate([w_hat, e_des])
             x_next = x_sw
         elif speed_cmd:
-            x_next, y = sw.fn(x_sw, -torque_m)
-            command = float(y[-1])
-            sw_out[:, k] = (command, torque_m)
+            x_next, y = sw.fn(x_sw, -efforts_m)
+            command = np.asarray(y).ravel()[-nc:]
+            sw_out[:, k] = np.concatenate([command, efforts_m])
         else:
-            x_next, y = sw.fn(x_sw, speed_m)
-            command = -float(y[-1])
-            sw_out[:, k] = (speed_m, command)
+            x_next, y = sw.fn(x_sw, speeds_m)
+            command = -np.asarray(y).ravel()[-nc:]
+            sw_out[:, k] = np.concatenate([speeds_m, command])
         x_sw = np.asarray(x_next).ravel()
-        cmd_line[k * m + j_act:] = command
+        cmd_line[:, k * m + j_act:] = command[:, None]
         # --- emulator block
-        args = [x_hw, xa, cmd_line[k * m:(k + 1) * m]] + ([] if ideal else [w_act])
+        args = [x_hw, xa, cmd_line[:, k * m:(k + 1) * m]] + ([] if ideal else [w_act])
         x_next, xa_next, Y = block(*args)
         x_hw, xa = np.asarray(x_next).ravel(), np.asarray(xa_next).ravel()
         Y = np.asarray(Y)
         hw_hist[:, k * m:(k + 1) * m] = Y
-        w_act = float(Y[names.index("omega_rig"), -1])
+        w_act = Y[speed_rows, -1]
         if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(x_sw))) or \
                 np.abs(Y[names.index("omega_bit")]).max() > hil.divergence_speed or \
-                abs(command) > (hil.divergence_speed if speed_cmd else 1e9):
+                np.abs(command[0]) > (hil.divergence_speed if speed_cmd else 1e9):
             stable, stopped = False, t_k + Tc
             n = k + 1
             break
     # controller-rate series (hardware sampled at the end of each period)
     idx = np.arange(1, n + 1) * m - 1
-    hw = _interface(hil.mode, names, hw_hist[:, idx])
+    hw = _interface(hil.mode, names, hw_hist[:, idx], dofs)
     t = Tc * np.arange(1, n + 1)
-    signals = {**hw, "software_cut_speed": sw_out[0, :n], "software_cut_torque": sw_out[1, :n]}
+    signals = {**hw, "software_cut_speed": sw_out[0, :n], "software_cut_torque": sw_out[nc, :n]}
+    if nc > 1:
+        signals.update(software_cut_axial_speed=sw_out[1, :n],
+                       software_cut_force=sw_out[nc + 1, :n])
     info = {"mode": hil.mode, "causality": hil.causality, "emulator_step_s": h,
             "substeps": m, "sensor_delay_s": d_sensor, "actuator_delay_s": j_act * h,
+            "channels": ["torsional" if d == "theta" else "axial" for d in dofs],
             "software_states": int(sw.nx), "hardware_states": int(hw_step.nx),
             "safe_mode": controller.safe_mode if controller is not None else None,
             "controller_faults": controller.faults if controller is not None else None}
     return HilResult(t=t, signals=signals, stable=stable, stopped_at=stopped, info=info)
 
 
-def _exact_interface(sw, block, x_sw, x_hw, xa, guess: float, tol: float = 1e-9,
-                     iterations: int = 8):
-    """Ideal coupling: the interface torque T that gives both sides the same cut speed at
-    the end of the step (no delay, no stand). Both sides are affine in T except through
-    the bit's stick/slip switch, so secant iteration ends in two or three evaluations."""
-    def residual(T):
-        xs, ys = sw.fn(x_sw, -T)
-        xh, _, Y = block(x_hw, xa, np.array([T]))
-        Y = np.asarray(Y)
-        r = float(ys[-1]) - float(Y[_OMEGA_CUT, -1])
-        return r, np.asarray(xs).ravel(), np.asarray(xh).ravel(), Y
+def _sensor_noise(sensors, dofs) -> list:
+    """Per channel ((effort noise, resolution), (speed noise, resolution))."""
+    if sensors is None:
+        return []
+    table = {"theta": ((sensors.torque_noise, sensors.torque_resolution),
+                       (sensors.speed_noise, sensors.speed_resolution)),
+             "u": ((sensors.force_noise, sensors.force_resolution),
+                   (sensors.axial_speed_noise, sensors.axial_speed_resolution))}
+    return [table[d] for d in dofs]
 
-    T0, T1 = guess, guess + 100.0
-    r0, *_ = residual(T0)
+
+def _exact_interface(fn: ca.Function, x_sw, x_hw, xa, guess: np.ndarray, nc: int,
+                     tol: float = 1e-9, iterations: int = 8):
+    """Ideal coupling: the interface efforts E (torque, force) that give both sides the
+    same cut speeds at the end of the step (no delay, no stand). Both sides are affine in
+    E except through the bit's stick/slip and contact switches, so Newton's method with
+    the exact Jacobian (CasADi) ends in one or two iterations."""
+    E = np.asarray(guess, float).copy()
     for _ in range(iterations):
-        r1, xs, xh, Y = residual(T1)
-        if abs(r1) < tol * (1.0 + abs(float(Y[_OMEGA_CUT, -1]))) or r1 == r0:
+        r, J, xs, xh, Y = (np.asarray(v) for v in fn(x_sw, x_hw, xa, E))
+        r = r.ravel()
+        scale = 1.0 + np.abs(Y[[_OMEGA_CUT] + ([_V_CUT] if nc > 1 else []), -1])
+        if np.all(np.abs(r) < tol * scale):
             break
-        T0, T1, r0 = T1, T1 - r1 * (T1 - T0) / (r1 - r0), r1
-    return T1, xs, xh, Y
+        E = E - np.linalg.solve(J, r)
+    return E, xs.ravel(), xh.ravel(), Y
+
+
+def _interface_residual(sw, block, nc: int) -> ca.Function:
+    """(x_sw, x_hw, xa, E) -> (speed mismatch r(E), dr/dE, x_sw+, x_hw+, Y)."""
+    xs = ca.SX.sym("xs", sw.nx)
+    xh = ca.SX.sym("xh", block.size1_in(0))
+    xa = ca.SX.sym("xa", block.size1_in(1))
+    E = ca.SX.sym("E", nc)
+    xs1, ys = sw.fn(xs, -E)
+    xh1, _, Y = block(xh, xa, E)
+    rows = [_OMEGA_CUT, _V_CUT][:nc]
+    r = ys[ys.size1() - nc:] - ca.vertcat(*[Y[i, -1] for i in rows])
+    return ca.Function("interface_residual", [xs, xh, xa, E],
+                       [r, ca.jacobian(r, E), xs1, xh1, Y])
 
 
 def _measure(value: float, noise: float, resolution: float, rng) -> float:
@@ -269,7 +372,6 @@ def run_reference(scenario: Scenario):
     virtual string's model (M0 or M1) above the cut, the BHA as the emulator has it."""
     hil = scenario.hil
     ref = scenario.model_copy(deep=True)
-    ref.simulation.dofs = ["torsion"]
     ref.simulation.time_step = 1.0 / hil.controller_rate
     ref.kind = "simulation"
     return simulate(ref, build_model(ref, physical_bha=True), progress=False)

@@ -62,19 +62,27 @@ def split_at_cut(model: ModelDescription) -> tuple[ModelDescription, ModelDescri
 
 def hardware_model(specimen: ModelDescription, stand: TestStand,
                    mismatch=None) -> ModelDescription:
-    """Actuator inertia at the top, the stand coupling as a spring, then the specimen.
+    """Actuator inertia (and axial moving mass) at the top, the stand coupling as a
+    spring, then the specimen.
 
     ``mismatch`` (relative deviations, :class:`hilmpc.config.schema.Mismatch`) turns the
     nominal stand into the "true" one of the emulator.
     """
-    ji = 1.0 + (mismatch.actuator_inertia if mismatch else 0.0)
-    ki = 1.0 + (mismatch.coupling_stiffness if mismatch else 0.0)
-    ci = 1.0 + (mismatch.coupling_damping if mismatch else 0.0)
-    coupling = SpringSection(kind="spring", name="stand coupling", length=COUPLING_LENGTH,
-                             torsional_stiffness=stand.coupling.torsional_stiffness * ki,
-                             torsional_damping=stand.coupling.torsional_damping * ci)
+    def scale(field: str) -> float:
+        return 1.0 + (getattr(mismatch, field) if mismatch else 0.0)
+
+    cp = stand.coupling
+    coupling = SpringSection(
+        kind="spring", name="stand coupling", length=COUPLING_LENGTH,
+        torsional_stiffness=cp.torsional_stiffness * scale("coupling_stiffness"),
+        torsional_damping=cp.torsional_damping * scale("coupling_damping"),
+        **({} if cp.axial_stiffness is None else {
+            "axial_stiffness": cp.axial_stiffness * scale("coupling_axial_stiffness"),
+            "axial_damping": cp.axial_damping * scale("coupling_axial_damping")}))
     shifted = [s.model_copy(update={"bha": i == 0}) for i, s in enumerate(specimen.sections)]
-    lumped = [Lumped(name="actuator", at=0.0, inertia=stand.actuator.inertia * ji)]
+    mass = (stand.actuator.mass or 0.0) * scale("actuator_mass")
+    lumped = [Lumped(name="actuator", at=0.0,
+                     inertia=stand.actuator.inertia * scale("actuator_inertia"), mass=mass)]
     lumped += [lp.model_copy(update={"at": lp.at + COUPLING_LENGTH}) for lp in specimen.lumped]
     stabs = [Stabiliser(**{**st.model_dump(), "at": st.at + COUPLING_LENGTH})
              for st in specimen.stabilisers]

@@ -9,6 +9,12 @@ of penetration on every axial position), the load vector is
 where C_abs are the dampers acting on absolute velocity (Rayleigh, mud drag, bearings),
 b = 1 - rho_mud / rho_steel the buoyancy factor, and s0 the rock-surface offset that
 makes the static contact force equal the target WOB.
+
+``preload`` is the constant part of a port's input (a HIL interface force): it enters
+the static initial state, K q0 = f0 + preload, but not f0, because the port supplies it
+as an input at run time. A structure whose axial DOFs rest on the rock alone (the
+specimen on the stand) has its contact force set by the loads, not by s0: there s0 puts
+the static bit position at zero.
 """
 
 from __future__ import annotations
@@ -29,6 +35,8 @@ class OperatingLoads:
     r_dot_full: np.ndarray  # reference velocity on all mesh DOFs
     rock_offset: float  # s0 [m] (0 without rock contact)
     q0: np.ndarray  # physical initial displacement (static, pre-contact twist)
+    rock_contact: bool = False  # unilateral contact spring at the bit
+    preload: np.ndarray | None = None  # static port input, physical free DOFs
 
 
 def reference_velocity(fe: FESystem, op: Operation) -> np.ndarray:
@@ -42,13 +50,16 @@ def reference_velocity(fe: FESystem, op: Operation) -> np.ndarray:
     return r
 
 
-def _buoyancy(fe: FESystem) -> float:
+def buoyancy(fe: FESystem) -> float:
+    """b = 1 - rho_mud / rho_steel."""
     rho = next((fe.model.material_of(s).density for s in fe.model.sections
                 if isinstance(s, PipeSection)), 7850.0)
     return 1.0 - fe.model.mud_density / rho
 
 
-def operating_loads(fe: FESystem, op: Operation) -> OperatingLoads:
+def operating_loads(fe: FESystem, op: Operation,
+                    preload: np.ndarray | None = None) -> OperatingLoads:
+    """Loads and static initial state of ``fe`` at ``op`` (see the module docstring)."""
     sel = fe.selection
     r_dot = reference_velocity(fe, op)
     c_abs = fe.full_components["string"].C + fe.full_components["bha"].C
@@ -57,25 +68,31 @@ def operating_loads(fe: FESystem, op: Operation) -> OperatingLoads:
     if "axial" in fe.dofs:
         m_full = fe.full_components["string"].M + fe.full_components["bha"].M
         ones_u = np.array([1.0 if nm == "u" else 0.0 for _, nm in fe.all_labels])
-        f0 = f0 + _buoyancy(fe) * fe.model.gravity * (sel @ (m_full @ ones_u))
+        f0 = f0 + buoyancy(fe) * fe.model.gravity * (sel @ (m_full @ ones_u))
     top = fe.index(0, "theta")
     if fe.model.top_drive.kind == "constant_torque" and top is not None:
         f0[top] += fe.model.top_drive.torque
     rock = fe.components["reference"].K[bit, bit] if bit is not None else 0.0
     s0 = 0.0
+    extra = np.zeros(fe.n) if preload is None else np.asarray(preload, float)
     if bit is not None and rock > 0:
         # contact force k_r (u_bit - s0) must equal WOB at static equilibrium
-        lu = spla.splu(fe.K.tocsc())
-        a = lu.solve(f0)[bit]
-        e = np.zeros(fe.n)
-        e[bit] = rock
-        b = lu.solve(e)[bit]
-        s0 = (op.weight_on_bit / rock - a) / (b - 1.0)
+        ax = [i for i, (_, nm) in enumerate(fe.labels) if nm == "u"]
+        lu = spla.splu(fe.K[ax][:, ax].tocsc())
+        ib = ax.index(bit)
+        a = lu.solve((f0 + extra)[ax])[ib]
+        e = np.zeros(len(ax))
+        e[ib] = rock
+        b = lu.solve(e)[ib]
+        # resting on the rock alone (b = 1): s0 only moves the origin
+        s0 = -a if abs(b - 1.0) < 1e-9 else (op.weight_on_bit / rock - a) / (b - 1.0)
         f0[bit] += rock * s0
     elif bit is not None:
         f0[bit] -= op.weight_on_bit
-    q0 = _static_state(fe, f0)
-    return OperatingLoads(f0=f0, r_dot_full=r_dot, rock_offset=s0, q0=q0)
+    q0 = _static_state(fe, f0 + extra)
+    return OperatingLoads(f0=f0, r_dot_full=r_dot, rock_offset=s0, q0=q0,
+                          rock_contact=bool(bit is not None and rock > 0),
+                          preload=None if preload is None else extra)
 
 
 def solve_static(K: sp.spmatrix, f: np.ndarray) -> np.ndarray | None:

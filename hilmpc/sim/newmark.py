@@ -40,28 +40,36 @@ from hilmpc.config.schema import Operation
 from hilmpc.physics.bitrock import friction_torque_magnitude
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.sim.linear_step import DenseTransition, SparseTrapezoid
-from hilmpc.sim.loads import OperatingLoads, solve_static
+from hilmpc.sim.loads import OperatingLoads, buoyancy, solve_static
 
 FRICTION_ITERATIONS = 12  # contraction d |dT/dw| < 0.5 on the reference: error < 1e-4
 
 SIGNALS = ("omega_rig", "omega_cut", "omega_bit", "torque_bit", "torque_cut", "wob",
            "stick", "u_bit", "v_bit")
+AXIAL_SIGNALS = ("force_cut", "v_cut")  # added when the structure has axial DOFs
 
 
 @dataclass(frozen=True)
 class Port:
     """An interface DOF with an external input each step.
 
-    ``torque``: the input is a torque [N*m] applied at the DOF (held over the step), the
-    output is the DOF's absolute speed at the end of the step. ``speed``: the input is the
-    absolute speed [rad/s] the DOF must have at the end of the step (a kinematic
-    constraint, solved exactly), the output is the constraint torque applied to the
-    structure there. Both are the two causalities of a HIL interface.
+    ``torque``: the input is a torque [N*m] (on an axial DOF ``name = "u"``: a force [N])
+    applied at the DOF (held over the step), the output is the DOF's absolute speed at
+    the end of the step. ``speed``: the input is the absolute speed [rad/s or m/s] the DOF
+    must have at the end of the step (a kinematic constraint, solved exactly), the output
+    is the constraint torque (force) applied to the structure there. Both are the two
+    causalities of a HIL interface.
     """
 
     point: str  # rig, cut or bit
     kind: str  # "torque" or "speed"
-    name: str = "theta"
+    name: str = "theta"  # "theta" (torsional) or "u" (axial)
+
+    @property
+    def output_name(self) -> str:
+        if self.name == "u":
+            return f"port_{self.point}_" + ("axial_speed" if self.kind == "torque" else "force")
+        return f"port_{self.point}_" + ("speed" if self.kind == "torque" else "torque")
 
 
 @dataclass
@@ -73,6 +81,7 @@ class StepFunction:
     signals: tuple[str, ...] = SIGNALS
     ports: tuple[Port, ...] = ()
     linear: object = None  # the linear part (rows(), delta()) for observers
+    loads: OperatingLoads | None = None  # the loads it was built with
 
     def read_row(self, model: StructuralModel, point: str, what: str,
                  name: str = "theta") -> np.ndarray:
@@ -139,7 +148,8 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     Sc_inv = np.linalg.inv(Rc @ Dc) if speed_ports else np.zeros((0, 0))
     lam = ca.SX.zeros(len(speed_ports))
     if speed_ports:
-        target = ca.vertcat(*[u[i] - W for i in speed_ports])
+        ref = {"theta": W, "u": op.rate_of_penetration}
+        target = ca.vertcat(*[u[i] - ref[ports[i].name] for i in speed_ports])
         lam = ca.mtimes(ca.DM(Sc_inv), target - ca.mtimes(ca.DM(Rc), state))
         state = state + ca.mtimes(ca.DM(Dc), lam)
 
@@ -160,7 +170,7 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         return float(lin.rows(row, what) @ effective(k)[0])
 
     # --- weight on bit: constant, or unilateral rock contact
-    if loads.rock_offset != 0.0 and k_u is not None:
+    if loads.rock_contact and k_u is not None:
         k_r, c_r = bit.rock_stiffness, bit.rock_damping
         contact = (k_r * (read(e_u, "q", state) - loads.rock_offset)
                    + c_r * read(e_u, "v", state))
@@ -194,23 +204,28 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     def abs_speed(point: str) -> ca.SX:
         return W + read(model.row(point, "theta"), "v", state)
 
-    torque_cut = _interface_torque(model, loads, lin, xi, state)
+    torque_cut = _interface_effort(model, loads, lin, xi, state, "theta")
     y = [abs_speed("rig"), abs_speed("cut"), abs_speed("bit"), -t_bit, torque_cut, wob,
          stick, read(e_u, "q", state), read(e_u, "v", state)]
     names = list(SIGNALS)
+    if "axial" in fe.dofs:
+        y += [_interface_effort(model, loads, lin, xi, state, "u"),
+              op.rate_of_penetration + read(model.row("cut", "u"), "v", state)]
+        names += list(AXIAL_SIGNALS)
     for i, p in enumerate(ports):
+        ref = W if p.name == "theta" else op.rate_of_penetration
         if p.kind == "torque":
-            y.append(W + read(port_rows[i], "v", state))
-            names.append(f"port_{p.point}_speed")
+            y.append(ref + read(port_rows[i], "v", state))
         else:
             y.append(lam[speed_ports.index(i)])
-            names.append(f"port_{p.point}_torque")
+        names.append(p.output_name)
     inputs, in_names = ([xi, u], ["x", "u"]) if ports else ([xi], ["x"])
     fn = ca.Function("drillstring_step", inputs, [state, ca.vertcat(*y)], in_names,
                      ["x_next", "y"])
-    x0 = lin.initial(static_state(model, f0, loads.q0))
+    f_static = f0 if loads.preload is None else f0 + model.project_force(loads.preload)
+    x0 = lin.initial(static_state(model, f_static, loads.q0))
     return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=_q_reader(lin, model.n),
-                        signals=tuple(names), ports=tuple(ports), linear=lin)
+                        signals=tuple(names), ports=tuple(ports), linear=lin, loads=loads)
 
 
 def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) -> np.ndarray:
@@ -237,22 +252,38 @@ def _q_reader(lin, n: int) -> np.ndarray:
     return np.array([lin.rows(np.eye(n)[i], "q") for i in range(n)])
 
 
-def _interface_torque(model: StructuralModel, loads: OperatingLoads, lin, old, new) -> ca.SX:
-    """Torque transmitted down through the cut [N*m], from the discrete momentum balance
-    of the string component above the cut over the step:
-    T_cut = -(M_s (v+ - v)/h + C_s ((v + v+)/2 + r') + K_s (q + q+)/2)_cut."""
+def cut_rows(model: StructuralModel, loads: OperatingLoads, name: str):
+    """The string component's rows at the cut for DOF ``name`` on the generalised
+    coordinates (rM, rC, rK) and its constant load there f_s,cut (-C_s r' drag and, for
+    ``"u"``, the buoyed weight b g M_s 1_u); None if the structure has no cut."""
     fe = model.fe
-    cut = fe.index(fe.mesh.cut_node, "theta")
+    cut = fe.index(fe.mesh.cut_node, name)
     if cut is None or fe.mesh.cut_node == 0:
-        return ca.SX(0)
+        return None
     parts = fe.components["string"]
     T = model.T
-    rM = np.asarray((parts.M[cut, :] @ T).todense()).ravel()
-    rC = np.asarray((parts.C[cut, :] @ T).todense()).ravel()
-    rK = np.asarray((parts.K[cut, :] @ T).todense()).ravel()
-    drag = float((fe.selection @ (fe.full_components["string"].C @ loads.r_dot_full))[cut])
+    rows = tuple(np.asarray((A[cut, :] @ T).todense()).ravel()
+                 for A in (parts.M, parts.C, parts.K))
+    full = fe.full_components["string"]
+    f_s = -(full.C @ loads.r_dot_full)
+    if name == "u":
+        ones_u = np.array([1.0 if nm == "u" else 0.0 for _, nm in fe.all_labels])
+        f_s = f_s + buoyancy(fe) * fe.model.gravity * (full.M @ ones_u)
+    return (*rows, float((fe.selection @ f_s)[cut]))
+
+
+def _interface_effort(model: StructuralModel, loads: OperatingLoads, lin, old, new,
+                      name: str) -> ca.SX:
+    """Torque [N*m] (``name = "theta"``) or axial force [N] (``"u"``) transmitted down
+    through the cut (by the part above onto the part below), from the discrete momentum
+    balance of the string component above the cut over the step (see :func:`cut_rows`):
+    F_cut = f_s,cut - (M_s (v+ - v)/h + C_s ((v + v+)/2) + K_s (q + q+)/2)_cut."""
+    rows = cut_rows(model, loads, name)
+    if rows is None:
+        return ca.SX(0)
+    rM, rC, rK, f_cut = rows
     h = lin.h
     row_new = lin.rows(rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
     row_old = lin.rows(-rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
-    return -(ca.mtimes(sparse_dm(row_new).T, new) + ca.mtimes(sparse_dm(row_old).T, old)
-             + drag)
+    return f_cut - (ca.mtimes(sparse_dm(row_new).T, new)
+                    + ca.mtimes(sparse_dm(row_old).T, old))
