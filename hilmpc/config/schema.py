@@ -142,12 +142,22 @@ class FallingFriction(Strict):
 
 
 class Bit(Strict):
+    """The bit and its rock contact (used when ``operation.wob_mode = "axial"``).
+
+    ``cutting``: ``"none"``: the rock surface descends at the rate of penetration whatever
+    the bit does. ``"rotation"``: the bit cuts only as it turns, at the nominal depth of
+    cut per radian ROP / W, so the surface lies at s0 + (ROP / W)(theta_bit - theta_bit,0)
+    relative to the ROP reference: while the bit sticks the hook keeps descending and the
+    WOB builds up (axial-torsional coupling through the cutting process).
+    """
+
     diameter: PositiveLength
     mass: NonNegMass = 0.0
     inertia: NonNegInertia = 0.0
     friction: FallingFriction
     rock_stiffness: quantity("stiffness", gt=0) = 5e8
     rock_damping: NonNegDamping = 2e5
+    cutting: Literal["none", "rotation"] = "none"
 
 
 class TopDrive(Strict):
@@ -464,6 +474,7 @@ class Hil(Strict):
     seed: int = 0
     mismatch: Mismatch = Field(default_factory=Mismatch)
     divergence_speed: PositiveAngularVelocity = 100.0  # |w| above this: unstable, stop
+    divergence_axial_speed: quantity("velocity", gt=0) = 1.0  # |v_bit| above: unstable
     mpc_horizon: int = Field(default=20, ge=1, le=200)  # control periods
     mpc_move_weight: float = Field(default=1e-2, ge=0.0)  # r on (u_i - u_{i-1})^2
     # "qp-osqp" / "qp-qrqp": torque and rate limits as constraints; "unconstrained":

@@ -21,10 +21,22 @@ import osqp
 import scipy.linalg as sla
 import scipy.sparse as sp
 
+DARE_CONTRACTION = 1e-9  # relative; see steady_kalman
+
 
 def steady_kalman(A, C, Q, R) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(L, P_prior, P_post): x_post = x_prior + L (y - C x_prior)."""
-    P = sla.solve_discrete_are(A.T, C.T, Q, R)
+    """(L, P_prior, P_post): x_post = x_prior + L (y - C x_prior), from the Riccati
+    equation P = A P A^T - A P C^T (C P C^T + R)^-1 C P A^T + Q.
+
+    The Riccati equation has a stabilising solution only if every mode on or outside the
+    unit circle is seen by the measurements. A stand with a free top has one that is not:
+    its rigid rotation angle (eigenvalue 1; with the rock cut by the rotation it reaches
+    the measured force only through the depth of cut, 1e-8 of the other modes). The
+    equation is therefore solved for (1 - 1e-9) A, which moves such modes just inside the
+    circle and changes the gain of the others by O(1e-9).
+    """
+    A = np.asarray(A, float)
+    P = sla.solve_discrete_are((1.0 - DARE_CONTRACTION) * A.T, C.T, Q, R)
     L = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
     return L, P, (np.eye(A.shape[0]) - L @ C) @ P
 

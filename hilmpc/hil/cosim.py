@@ -65,19 +65,24 @@ def _structure(desc, which: str, cutoff: float, top: str, dofs: tuple[str, ...],
     return craig_bampton(fe, cutoff) if which == "m1" else StructuralModel.full(fe)
 
 
-def interface_preload(scenario: Scenario) -> float:
-    """Static axial force the part above the cut exerts on the specimen [N]: the WOB less
-    the specimen's buoyed weight (and the drag of its descent at the ROP), from the
-    specimen's own loads with a constant WOB: F = -sum_u f0 (its axial equilibrium)."""
+def interface_preload(scenario: Scenario) -> np.ndarray:
+    """Static efforts the part above the cut exerts on the specimen, per channel
+    (:func:`interface_dofs`): the torque [N*m] that keeps the specimen turning against
+    its drag before the bit bites, and the axial force [N], the WOB less the specimen's
+    buoyed weight (and the drag of its descent at the ROP). From the specimen's own loads
+    with a constant WOB and no bit torque, F = -sum f0 over each DOF family (its
+    equilibrium as a rigid body)."""
     _, specimen = split_at_cut(scenario.model)
     fe = assemble(specimen, ("torsion", "axial"), top="free", bottom="free")
     f0 = operating_loads(fe, scenario.operation).f0
-    return -float(sum(f0[i] for i, (_, nm) in enumerate(fe.labels) if nm == "u"))
+    return np.array([-float(sum(f0[i] for i, (_, nm) in enumerate(fe.labels) if nm == d))
+                     for d in interface_dofs(scenario)])
 
 
-def _preload_at(fe, node: int, force: float) -> np.ndarray:
+def _preload_at(fe, node: int, efforts: np.ndarray, dofs: tuple[str, ...]) -> np.ndarray:
     f = np.zeros(fe.n)
-    f[fe.index(node, "u")] = force
+    for d, e in zip(dofs, efforts, strict=True):
+        f[fe.index(node, d)] = e
     return f
 
 
@@ -89,8 +94,7 @@ def software_string(scenario: Scenario):
     string, _ = split_at_cut(scenario.model)
     model = _structure(string, sim.model, sim.reduction_cutoff, "drive", dofs)
     fe = model.fe
-    preload = None if "u" not in dofs else \
-        _preload_at(fe, fe.mesh.cut_node, -interface_preload(scenario))
+    preload = _preload_at(fe, fe.mesh.cut_node, -interface_preload(scenario), dofs)
     loads = operating_loads(fe, scenario.operation, preload)
     kind = "torque" if (hil.causality == "speed" or hil.mode == "ideal") else "speed"
     step = build_step(model, loads, scenario.operation, 1.0 / hil.controller_rate,
@@ -131,11 +135,12 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     model = _structure(desc, "m0", 0.0, "free", dofs, rock)
     fe = model.fe
     axial = "u" in dofs
-    f_int = interface_preload(scenario) if axial else 0.0
+    f_int = interface_preload(scenario)
     weight = 0.0
     if axial and not ideal:  # b g m_nominal, as the FE loads carry the moving mass
         weight = buoyancy(fe) * scenario.model.gravity * hil.stand.actuator.mass
-    preload = _preload_at(fe, 0, f_int - weight) if axial else None
+    offset_np = np.array([0.0, weight][:nc])
+    preload = _preload_at(fe, 0, f_int - offset_np, dofs)
     loads = operating_loads(fe, scenario.operation, preload)
     step = build_step(model, loads, scenario.operation, h,
                       ports=tuple(Port("rig", "torque", d) for d in dofs))
@@ -144,9 +149,8 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     cmds = ca.SX.sym("cmds", nc, m)
     sig = {name: i for i, name in enumerate(step.signals)}
     speed_rows = [sig[Port("rig", "torque", d).output_name] for d in dofs]
-    offset = ca.DM([0.0, weight][:nc]) if axial else ca.DM([0.0])
+    offset = ca.DM(offset_np)
     ys, xs, xas = [], x, xa
-    effort = 0.0 if ideal else f_int
     kinds = "torque" if hil.mode == "predictive" else hil.causality
     channels = drive_channels(hil.stand.actuator, dofs) if not ideal else []
     xa0 = np.zeros(2 * nc)
@@ -157,8 +161,7 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     else:
         acts = [actuator_step(ch, h, kinds) for ch in channels]
         for c, ch in enumerate(channels):
-            xa0[2 * c:2 * c + 2] = initial_drive_state(effort if dofs[c] == "u" else 0.0, ch,
-                                                       kinds)
+            xa0[2 * c:2 * c + 2] = initial_drive_state(f_int[c], ch, kinds)
         w_act_sym = ca.SX.sym("w0", nc)  # actuator speeds at the end of the previous block
         w_prev = w_act_sym
         for j in range(m):
@@ -225,8 +228,7 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
     ref_speed = np.array([scenario.operation.rig_speed,
                           scenario.operation.rate_of_penetration][:nc])
     speed_cmd = hil.causality == "speed"
-    f_int = interface_preload(scenario) if "u" in dofs else 0.0
-    effort0 = np.array([0.0, f_int][:nc])
+    effort0 = interface_preload(scenario)
     noise = _sensor_noise(sensors, dofs)
 
     x_sw, x_hw, xa = sw.x0.copy(), hw_step.x0.copy(), emu.xa0.copy()
@@ -296,7 +298,9 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
         w_act = Y[speed_rows, -1]
         if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(x_sw))) or \
                 np.abs(Y[names.index("omega_bit")]).max() > hil.divergence_speed or \
-                np.abs(command[0]) > (hil.divergence_speed if speed_cmd else 1e9):
+                np.abs(command[0]) > (hil.divergence_speed if speed_cmd else 1e9) or \
+                (nc > 1 and np.abs(Y[names.index("v_bit")]).max()
+                 > hil.divergence_axial_speed):
             stable, stopped = False, t_k + Tc
             n = k + 1
             break

@@ -24,6 +24,17 @@ def j_scores(reference: np.ndarray, actual: np.ndarray) -> dict:
             if np.abs(reference).max() else None}
 
 
+def j_scores_dynamic(reference: np.ndarray, actual: np.ndarray) -> dict:
+    """J2/J3 as :func:`j_scores`, plus J2_dynamic = RMS(error) / RMS(reference - its mean):
+    for signals dominated by a static part (axial force, WOB, axial speed at the ROP),
+    the error relative to their fluctuation."""
+    out = j_scores(reference, actual)
+    fluct = float(np.sqrt(np.mean((reference - reference.mean()) ** 2)))
+    err = float(np.sqrt(np.mean((actual - reference) ** 2)))
+    out["J2_dynamic"] = err / fluct if fluct else None
+    return out
+
+
 def tracking_lag(t: np.ndarray, command: np.ndarray, measured: np.ndarray,
                  max_lag: float = 0.2) -> float:
     """J1: the lag [s] of ``measured`` behind ``command`` maximising their correlation."""
@@ -74,6 +85,16 @@ def fidelity(hil, ref, analysis_start: float) -> dict:
         "bit_speed": j_scores(r["omega_bit"][win], s["bit_speed"][win]),
         "bit_torque": j_scores(r["torque_bit"][win], s["bit_torque"][win]),
     }
+    if "interface_force" in s and "force_cut" in r:  # the axial channel
+        out["tracking"]["interface_force"] = {
+            "J1_s": tracking_lag(t, s["software_cut_force"], s["interface_force"]),
+            **j_scores_dynamic(s["software_cut_force"], s["interface_force"])}
+        out["global"].update({
+            "interface_force": j_scores_dynamic(r["force_cut"][win],
+                                                s["interface_force"][win]),
+            "interface_axial_speed": j_scores_dynamic(r["v_cut"][win],
+                                                      s["interface_axial_speed"][win]),
+            "wob": j_scores_dynamic(r["wob"][win], s["wob"][win])})
     if hil.stable and t[-1] > analysis_start:
         f_h = stick_slip_metrics(t, s["bit_speed"], s["bit_torque"], s["stick"],
                                  analysis_start)

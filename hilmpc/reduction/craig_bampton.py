@@ -10,6 +10,14 @@ exactly the component-wise Craig-Bampton synthesis of the two components:
     K_II Phi = M_II Phi Omega^2  (fixed-interface modes with f < cutoff)
 
 and M1 = T^T M0 T (mass, damping, stiffness). Craig & Bampton, AIAA J. 6 (1968).
+
+The fixed-interface modes represent the interior's static response to distributed loads
+(weight, mud drag) only up to the truncation, which shows as an error in the static
+interface force (4 % of the axial cut force on the reference string at 50 Hz). Static
+load vectors close the gap (the "residual vectors" of modal truncation): the interior
+responses K_II^{-1} (M 1_f)_I and K_II^{-1} (C 1_f)_I to the uniform acceleration and
+uniform speed of each DOF family f, M-orthogonalised against Phi and each other, are
+appended to Phi. With them the static state of M1 under weight and drag is that of M0.
 """
 
 from __future__ import annotations
@@ -30,6 +38,26 @@ def boundary_dofs(fe: FESystem, physical_below_cut: bool = False) -> list[int]:
     if physical_below_cut:
         nodes.update(range(fe.mesh.cut_node, fe.mesh.bit_node + 1))
     return [i for i, (node, _) in enumerate(fe.labels) if node in nodes]
+
+
+def _load_vectors(fe: FESystem, I: list[int], lu, M_II, Phi: np.ndarray) -> np.ndarray:
+    """Interior static responses to uniform weight and drag loads per DOF family,
+    M-orthonormal to ``Phi`` (M-normalised) and to each other; negligible ones dropped."""
+    out: list[np.ndarray] = []
+    basis = [Phi[:, i] for i in range(Phi.shape[1])]
+    for name in {nm for _, nm in fe.labels}:
+        ones = np.array([1.0 if nm == name else 0.0 for _, nm in fe.labels])
+        for A in (fe.M, fe.C):
+            v = lu.solve(np.asarray(A @ ones)[I])
+            norm0 = np.sqrt(v @ (M_II @ v))
+            for b in basis + out:  # modified Gram-Schmidt, twice for round-off
+                v = v - b * (b @ (M_II @ v))
+            for b in basis + out:
+                v = v - b * (b @ (M_II @ v))
+            norm = np.sqrt(max(v @ (M_II @ v), 0.0))
+            if norm0 > 0 and norm > 1e-8 * norm0:
+                out.append(v / norm)
+    return np.column_stack(out) if out else np.zeros((len(I), 0))
 
 
 def craig_bampton(fe: FESystem, cutoff_hz: float,
@@ -56,6 +84,7 @@ def craig_bampton(fe: FESystem, cutoff_hz: float,
         evals, Phi = spla.eigsh(K_II, k=k, M=M_II, sigma=0.0)
         keep = evals <= w_max
         evals, Phi = evals[keep], Phi[:, keep]
+    Phi = np.column_stack([Phi, _load_vectors(fe, I, lu, M_II, Phi)])
     nb, nm = len(B), Phi.shape[1]
     T = np.zeros((n, nb + nm))
     T[B, :nb] = np.eye(nb)
@@ -70,7 +99,7 @@ def craig_bampton(fe: FESystem, cutoff_hz: float,
         "method": "craig-bampton",
         "cutoff_hz": cutoff_hz,
         "boundary_dofs": [f"{fe.labels[i][1]}@{fe.mesh.x[fe.labels[i][0]]:g}m" for i in B],
-        "interior_modes": int(nm),
+        "interior_modes": int(nm),  # fixed-interface modes and static load vectors
         "order": int(nb + nm),
         "m0_order": int(n),
         "highest_interior_mode_hz": float(np.sqrt(evals.max()) / 2 / np.pi) if nm else 0.0,

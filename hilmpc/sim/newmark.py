@@ -170,11 +170,29 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         return float(lin.rows(row, what) @ effective(k)[0])
 
     # --- weight on bit: constant, or unilateral rock contact
+    f_static = f0 if loads.preload is None else f0 + model.project_force(loads.preload)
+    x0 = lin.initial(static_state(model, f_static, loads.q0))
     if loads.rock_contact and k_u is not None:
         k_r, c_r = bit.rock_stiffness, bit.rock_damping
-        contact = (k_r * (read(e_u, "q", state) - loads.rock_offset)
-                   + c_r * read(e_u, "v", state))
-        gain = k_r * sensitivity(e_u, "q", k_u) + c_r * sensitivity(e_u, "v", k_u)
+        surface_q, surface_v = ca.SX(0), ca.SX(0)  # surface motion beyond s0
+        if bit.cutting == "rotation" and e_t is not None and W != 0:
+            # the surface follows the bit's rotation: its spring and damper, in the
+            # linear part as k_r u + c_r u', get the force of the moved surface added.
+            # The step's rotation is not known before the friction that needs the WOB:
+            # the mid-step angle is extrapolated from the start, theta + h omega / 2
+            # (exact while the bit sticks; a one-step lag biases the WOB by k_r ROP h/2)
+            kappa = op.rate_of_penetration / W  # depth of cut per radian [m/rad]
+            theta0 = float(lin.rows(e_t, "q") @ x0)
+            omega_old = read(e_t, "v", xi)
+            surface_q = kappa * (read(e_t, "q", xi) + 0.5 * dt * omega_old - theta0)
+            surface_v = kappa * omega_old
+            state, lam = apply(state, lam, k_r * surface_q + c_r * surface_v, k_u)
+        # the contact force as the trapezoid applies it: spring and damper at the step
+        # average of the bit's position and speed
+        contact = (k_r * (0.5 * (read(e_u, "q", xi) + read(e_u, "q", state))
+                          - loads.rock_offset - surface_q)
+                   + c_r * (0.5 * (read(e_u, "v", xi) + read(e_u, "v", state)) - surface_v))
+        gain = 0.5 * (k_r * sensitivity(e_u, "q", k_u) + c_r * sensitivity(e_u, "v", k_u))
         correction = ca.if_else(contact < 0, contact / (1.0 - gain), 0.0)
         state, lam = apply(state, lam, correction, k_u)
         wob = ca.fmax(contact, 0.0)
@@ -222,8 +240,6 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     inputs, in_names = ([xi, u], ["x", "u"]) if ports else ([xi], ["x"])
     fn = ca.Function("drillstring_step", inputs, [state, ca.vertcat(*y)], in_names,
                      ["x_next", "y"])
-    f_static = f0 if loads.preload is None else f0 + model.project_force(loads.preload)
-    x0 = lin.initial(static_state(model, f_static, loads.q0))
     return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=_q_reader(lin, model.n),
                         signals=tuple(names), ports=tuple(ports), linear=lin, loads=loads)
 
