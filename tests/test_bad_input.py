@@ -171,3 +171,41 @@ def test_bad_hil_input(write, capsys, hil, file, key, problem):
     check_error(capsys, ["run", str(s), "--out", str(Path(s).parent / "out")], file, key,
                 problem)
     assert not (Path(s).parent / "out").exists()
+
+
+AXIAL_HIL = """
+name = "badaxial"
+kind = "hil"
+model = "m.toml"
+[operation]
+{operation}
+[simulation]
+duration = "2 s"
+model = "m1"
+dofs = ["torsion", "axial"]
+analysis_start = "1 s"
+[hil]
+stand = "stand.toml"
+mode = "naive"
+"""
+
+
+@pytest.mark.parametrize("operation,stand_edit,file,key,problem", [
+    ('wob_mode = "constant"', None, "s.toml", "operation.wob_mode", "rests on the rock"),
+    ('wob_mode = "axial"', ('mass = "250 kg"', ""), "stand.toml", "actuator.mass",
+     "moving mass"),
+    ('wob_mode = "axial"', ('axial_stiffness = "2e8 N/m"', ""), "stand.toml",
+     "coupling.axial_stiffness", "axial stiffness"),
+    ('wob_mode = "axial"', ('force_limit = "300 kN"', 'force_limit = "-3 kN"'),
+     "stand.toml", "actuator.force_limit", "must be > 0"),
+])
+def test_bad_axial_hil_input(write, capsys, operation, stand_edit, file, key, problem):
+    write("m.toml", (ROOT / "models/reference_string.toml").read_text())
+    stand = (ROOT / "models/stands/lab_stand.toml").read_text()
+    if stand_edit:
+        stand = stand.replace(*stand_edit)
+    write("stand.toml", stand)
+    s = write("s.toml", AXIAL_HIL.format(operation=operation))
+    check_error(capsys, ["run", str(s), "--out", str(Path(s).parent / "out")], file, key,
+                problem)
+    assert not (Path(s).parent / "out").exists()

@@ -116,7 +116,8 @@ def test_predictive_holds_the_last_command_on_a_non_finite_measurement():
     cmd, _, _ = ctl.step(5e-3, 5e-3, [float("nan")], [float("nan")])
     assert np.all(np.isfinite(cmd))
     assert ctl.faults == 1
-    after = [ctl.step(k * 1e-3, k * 1e-3, [0.0], [sc.operation.rig_speed])[0][0] for k in range(6, 12)]
+    W = sc.operation.rig_speed
+    after = [ctl.step(k * 1e-3, k * 1e-3, [0.0], [W])[0][0] for k in range(6, 12)]
     assert all(math.isfinite(c) for c in after)  # the estimate was not poisoned
     assert ctl.faults == 1
     assert good
