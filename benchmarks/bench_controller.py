@@ -1,8 +1,10 @@
 """Controller-step benchmark for issue [B]: one predictive controller step (O3 update,
 O1 prediction across the loop delay, virtual-string M1 step, O2 MPC) in Python/CasADi,
-timed inside a HIL run of `hil_phases` at 20 ms total loop delay.
+timed inside a HIL run of `hil_phases` (torsion; or `--scenario` another phases
+scenario, e.g. `hil_axial_phases` for both channels) at 20 ms total loop delay.
 
-    python benchmarks/bench_controller.py [--duration 10]
+    python benchmarks/bench_controller.py [--duration 10] [--scenario scenarios/X.toml]
+        [--only mhe+qp-osqp]
 """
 
 from __future__ import annotations
@@ -26,16 +28,19 @@ MHE_HORIZON = int(__import__("os").environ.get("MHE_HORIZON", "5"))  # the defau
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--scenario", default=str(ROOT / "scenarios/hil_phases.toml"))
+    ap.add_argument("--only", default=None, help="one estimator+solver, e.g. mhe+qp-osqp")
     ap.add_argument("--out", default=str(ROOT / "results/bench_controller.json"))
     args = ap.parse_args()
-    reports = {f"{est}+{solver}": measure(solver, args.duration, est)
-               for est, solver in (("kalman", "unconstrained"), ("kalman", "qp-osqp"),
-                                   ("mhe", "qp-osqp"), ("mhe", "qp-qrqp"))}
+    configs = (("kalman", "unconstrained"), ("kalman", "qp-osqp"), ("mhe", "qp-osqp"),
+               ("mhe", "qp-qrqp"))
+    reports = {f"{est}+{solver}": measure(solver, args.duration, est, args.scenario)
+               for est, solver in configs if args.only in (None, f"{est}+{solver}")}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(reports, indent=2) + "\n")
 
 
-def measure(solver: str, duration: float, estimator: str) -> dict:
+def measure(solver: str, duration: float, estimator: str, scenario: str) -> dict:
     times: list[float] = []
     original = predictive.PredictiveController.step
 
@@ -46,7 +51,7 @@ def measure(solver: str, duration: float, estimator: str) -> dict:
         return out
 
     predictive.PredictiveController.step = timed
-    sc = load_scenario(ROOT / "scenarios/hil_phases.toml", {
+    sc = load_scenario(scenario, {
         "simulation.duration": duration, "simulation.analysis_start": duration / 2,
         "hil.phases": [], "hil.mode": "predictive", "hil.stand.delays.sensor": 0.01,
         "hil.stand.delays.actuator": 0.009, "hil.mpc_solver": solver,
@@ -60,9 +65,11 @@ def measure(solver: str, duration: float, estimator: str) -> dict:
     report = {"steps": int(t.size), "mean_us": float(t.mean()),
               "p50_us": float(np.percentile(t, 50)), "p99_us": float(np.percentile(t, 99)),
               "max_us": float(t.max()), "control_period_us": 1e6 / sc.hil.controller_rate,
-              "stable": r.stable, "software_states": r.info["software_states"],
+              "channels": r.info["channels"], "stable": r.stable,
+              "software_states": r.info["software_states"],
               "hardware_model_states": r.info["hardware_states"], "global_J2_bit_speed": j2}
-    print(f"{estimator:6s} + {solver:13s} controller step over {report['steps']} steps: mean "
+    print(f"{sc.name} {'+'.join(r.info['channels'])}: "
+          f"{estimator:6s} + {solver:13s} controller step over {report['steps']} steps: mean "
           f"{report['mean_us']:.0f} us, p50 {report['p50_us']:.0f} us, p99 "
           f"{report['p99_us']:.0f} us, max {report['max_us']:.0f} us "
           f"(period {report['control_period_us']:.0f} us; virtual string "

@@ -80,7 +80,11 @@ def row_metrics(metrics: dict) -> dict:
                 "tracking_J1_s": r["tracking"]["interface_speed"]["J1_s"],
                 **{k: r.get("features", {}).get(k) for k in (
                     "period_s_relative_error", "severity_relative_error",
-                    "torque_bit_peak_Nm_relative_error")}}
+                    "torque_bit_peak_Nm_relative_error")},
+                **({"global_J2dyn_interface_force":
+                    r["global"]["interface_force"]["J2_dynamic"],
+                    "global_J2dyn_wob": r["global"]["wob"]["J2_dynamic"]}
+                   if "wob" in r["global"] else {})}
     ss = metrics["stick_slip"]
     row = {m: ss.get(m) for m in TABLE_METRICS}
     row["real_time_factor"] = metrics["performance"]["real_time_factor"]

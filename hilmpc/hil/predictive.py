@@ -220,8 +220,7 @@ class PredictiveController:
             self._traj_fns[n] = ca.Function(f"trajectory_{n}", [xs_, xa_, w_, cmds],
                                             [ca.horzcat(*X), ca.horzcat(*XA),
                                              ca.horzcat(*WW)])
-        X, XA, WW = (np.asarray(v) for v in self._traj_fns[n](x, xa, w,
-                                                                self._applied_range(j0, n)))
+        X, XA, WW = (v.full() for v in self._traj_fns[n](x, xa, w, self._applied_range(j0, n)))
         return [(X[:, i], XA[:, i], WW[:, i]) for i in range(n)]
 
     def _mhe_update(self, j_s: int, y: np.ndarray, frac: float = 0.0) -> None:
@@ -347,12 +346,34 @@ class PredictiveController:
                                                [xs, xas, ws, y])
         return self._predict_fns[n]
 
+    def _lookahead(self, n: int) -> ca.Function:
+        """(x, xa, w, cmds[nc, n], x_sw, T_prev) -> (x_pred, w_hat, x_sw+, T_des, free):
+        O1 over n periods, the virtual string's step on the predicted cut speeds, and the
+        MPC's free response from the predicted state, fused."""
+        key = -n
+        if key not in self._predict_fns:
+            nc = self.nc
+            x = ca.SX.sym("x", self.x_obs.size)
+            xa = ca.SX.sym("xa", 2 * nc)
+            w = ca.SX.sym("w", nc)
+            cmds = ca.SX.sym("cmds", nc, n)
+            x_sw = ca.SX.sym("x_sw", self.x_sw.size)
+            t_prev = ca.SX.sym("t_prev", nc)
+            xp, xap, wp, y = self._predictor(n)(x, xa, w, cmds)
+            w_hat = y[nc:2 * nc]
+            x_sw1, ys = self.sw.fn(x_sw, w_hat)
+            t_des = -ys[ys.size1() - nc:]
+            free = self.free_fn(xp, xap, t_prev, wp)
+            self._predict_fns[key] = ca.Function(f"lookahead_{n}",
+                                                 [x, xa, w, cmds, x_sw, t_prev],
+                                                 [xp, w_hat, x_sw1, t_des, free])
+        return self._predict_fns[key]
+
     def _advance(self, x, xa, w, j0: int, j1: int):
         if j1 <= j0:
             return x, xa, w, None
         xn, xan, wn, y = self._predictor(j1 - j0)(x, xa, w, self._applied_range(j0, j1 - j0))
-        return (np.asarray(xn).ravel(), np.asarray(xan).ravel(), np.asarray(wn).ravel(),
-                np.asarray(y).ravel())
+        return xn.full().ravel(), xan.full().ravel(), wn.full().ravel(), y.full().ravel()
 
     def step(self, t_k: float, t_sample: float, efforts_meas, speeds_meas
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -386,7 +407,7 @@ class PredictiveController:
             y_hat, C_eff = self._output(self.x_obs), self.C
             if frac > 1e-9:
                 x1, _, _ = self.block(self.x_obs, self.xa_obs, self._applied(j_s), self.w_obs)
-                y_hat = (1 - frac) * y_hat + frac * self._output(np.asarray(x1).ravel())
+                y_hat = (1 - frac) * y_hat + frac * self._output(x1.full().ravel())
                 C_eff = (1 - frac) * self.C + frac * (self.C @ self.A)
             S = C_eff @ self.P @ C_eff.T + self.R
             innovation = y - y_hat
@@ -404,22 +425,28 @@ class PredictiveController:
                 self._mhe_update(j_s, y, frac)
             else:
                 self.x_obs = self.x_obs + K @ innovation
-        # O1: predict to the landing time of the command computed now
-        xp, xap, wp, y = self._advance(self.x_obs, self.xa_obs, self.w_obs, self.j_obs,
-                                       k + self.n_a)
-        # no delay to cross: the estimate itself (never the raw measurement)
-        w_hat = y[nc:2 * nc] if y is not None else self._output(xp)[nc:]
-        x_next, ys = self.sw.fn(self.x_sw, w_hat)
-        t_des = -np.asarray(ys).ravel()[-nc:]
+        # O1: predict to the landing time of the command computed now; the virtual string
+        # follows the predicted cut speeds; the free response over the MPC horizon from
+        # the predicted state: one fused CasADi call
+        n_ahead = k + self.n_a - self.j_obs
+        if n_ahead > 0:
+            xp, w_hat, x_next, t_des, free = (v.full().ravel() for v in self._lookahead(
+                n_ahead)(self.x_obs, self.xa_obs, self.w_obs,
+                         self._applied_range(self.j_obs, n_ahead), self.x_sw, self.T_prev))
+        else:  # no delay to cross: the estimate itself (never the raw measurement)
+            xp = self.x_obs
+            w_hat = self._output(xp)[nc:]
+            x_next, ys = self.sw.fn(self.x_sw, w_hat)
+            t_des = -ys.full().ravel()[-nc:]
+            free = self.free_fn(xp, self.xa_obs, self.T_prev, self.w_obs).full().ravel()
         # O2: MPC over the horizon from the predicted state (free response + G du)
-        free = np.asarray(self.free_fn(xp, xap, self.T_prev, wp)).ravel()
         cmd = self._solve_mpc(np.repeat(t_des, self.horizon) - free)
         if not (np.all(np.isfinite(cmd)) and np.all(np.isfinite(w_hat))
                 and np.all(np.isfinite(xp))):
             self.faults += 1
             self.commands.append(self.T_prev.copy())
             return self.T_prev.copy(), w_hat, t_des  # hold the last finite commands
-        self.x_sw = np.asarray(x_next).ravel()
+        self.x_sw = np.asarray(x_next, float).ravel()
         self.commands.append(cmd)
         self.T_prev = cmd
         return cmd.copy(), w_hat, t_des

@@ -60,9 +60,14 @@ def hil_run(scenario: Scenario, out: Path) -> dict:
 
 
 def _plot(panels, ref, path: Path, title: str) -> None:
-    fig, axes = plt.subplots(len(panels), 1, figsize=(11, 2.6 * len(panels) + 0.6),
+    """One row per run: bit and cut speed against the reference; with the axial channel a
+    second column, the WOB against the reference's."""
+    axial = "wob" in panels[0][1].signals
+    fig, axes = plt.subplots(len(panels), 2 if axial else 1,
+                             figsize=(16 if axial else 11, 2.6 * len(panels) + 0.6),
                              sharex=True, squeeze=False)
-    for ax, (name, res) in zip(axes[:, 0], panels, strict=True):
+    for row, (name, res) in zip(axes, panels, strict=True):
+        ax = row[0]
         ax.plot(ref.t, ref.signals["omega_bit"], color="0.6", lw=2.0, label="reference (bit)")
         ax.plot(res.t, res.signals["bit_speed"], lw=1.0, label="HIL (bit)")
         ax.plot(res.t, res.signals["interface_speed"], lw=0.8, alpha=0.8, label="HIL (cut)")
@@ -74,8 +79,20 @@ def _plot(panels, ref, path: Path, title: str) -> None:
         ax.set_ylim(-0.3 * lim, lim)
         ax.set_ylabel("speed [rad/s]")
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    axes[-1, 0].set_xlabel("time [s]")
+        if axial:
+            ax = row[1]
+            wob = ref.signals["wob"] / 1e3
+            ax.plot(ref.t, wob, color="0.6", lw=2.0, label="reference WOB")
+            ax.plot(res.t, res.signals["wob"] / 1e3, lw=1.0, label="HIL WOB")
+            span = float(wob.max() - wob.min())
+            ax.set_ylim(wob.min() - 0.5 * span, wob.max() + 0.5 * span)
+            ax.set_ylabel("WOB [kN]")
+            ax.set_title(f"{name}: axial channel", fontsize=9)
+            ax.grid(alpha=0.3)
+    for ax in axes[0]:
+        ax.legend(loc="upper right", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
