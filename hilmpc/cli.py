@@ -149,18 +149,19 @@ def cmd_stability(args) -> int:
     scenario, _ = load(args.scenario, _overrides(args.set))
     if scenario.hil is None or scenario.hil.stand is None:
         raise InputError(args.scenario, "hil.stand", "stability needs a [hil] table with a stand")
-    rows = []
-    for mode in ("ideal", "naive"):
+    channels = ["torsion"] + (["axial"] if "axial" in scenario.simulation.dofs else [])
+    rows = [critical_delay(scenario, m, c, channel=ch) for m in ("ideal", "naive")
+            for c in ("torque", "speed") for ch in channels]
+    if args.simulate:  # a run has all channels: checked against the most critical one
         for causality in ("torque", "speed"):
-            r = critical_delay(scenario, mode, causality)
-            if args.simulate and mode == "naive" and not r["unstable_for_any_delay"] \
-                    and r["critical_delay_s"] < 0.2:
-                tau = r["critical_delay_s"]
-                period = 1.0 / scenario.hil.controller_rate
-                grid = [max(0.0, tau * f - period) for f in (0.5, 0.7, 0.85, 1.0, 1.15, 1.3,
-                                                             1.6, 2.0)]
-                r["simulation"] = simulated_critical_delay(scenario, mode, causality, grid)
-            rows.append(r)
+            r = min((r for r in rows if r["mode"] == "naive" and r["causality"] == causality),
+                    key=lambda r: r["critical_delay_s"])
+            if r["unstable_for_any_delay"] or r["critical_delay_s"] >= 0.2:
+                continue
+            tau, period = r["critical_delay_s"], 1.0 / scenario.hil.controller_rate
+            grid = [max(0.0, tau * f - period) for f in (0.5, 0.7, 0.85, 1.0, 1.15, 1.3, 1.6,
+                                                         2.0)]
+            r["simulation"] = simulated_critical_delay(scenario, "naive", causality, grid)
     if args.json:
         print(json.dumps(rows, indent=2, default=float))
         return 0
@@ -171,7 +172,7 @@ def cmd_stability(args) -> int:
         text = ("unstable for any delay" if r["unstable_for_any_delay"]
                 else f"{1e3 * tau:8.2f} ms at {r['critical_frequency_hz']:.2f} Hz"
                 if np.isfinite(tau) else "stable for all delays")
-        line = f"  {r['mode']:6s} {r['causality']:6s} command: {text}"
+        line = f"  {r['mode']:6s} {r['causality']:6s} command, {r['channel']:7s}: {text}"
         sim = r.get("simulation")
         if sim and sim["critical_total_delay_s"] is not None:
             line += f"; simulation {1e3 * sim['critical_total_delay_s']:.2f} ms"

@@ -45,15 +45,17 @@ def test_static_interface_force_is_wob_less_the_specimen_weight():
     assert abs(torque) < 100.0  # the specimen's drag torque before the bit bites
 
 
-@pytest.mark.parametrize("mass_mismatch", [0.0, 0.2])
-def test_the_stand_starts_in_the_references_static_state(mass_mismatch):
+@pytest.mark.parametrize("compensation_error", [0.0, -0.2])
+def test_the_stand_starts_in_the_references_static_state(compensation_error):
     """The emulated stand holding its initial efforts stays at rest axially: WOB and the
-    coupling force stay at their static values (no start-up transient). The drive's
-    weight compensation uses the nominal mass, so a heavier moving mass adds exactly its
-    extra weight to the WOB. The rock is not cut here (cutting = "none"), so that the
-    bit's torsion, which starts at once, leaves the axial channel alone."""
+    coupling force stay at their static values (no start-up transient), whatever its
+    moving mass (+20 % here). A weight compensation 20 % short adds exactly that part of
+    the weight to the WOB. The rock is not cut here (cutting = "none"), so that the bit's
+    torsion, which starts at once, leaves the axial channel alone."""
+    mass_mismatch = 0.2
     sc = axial(**{"model.bit.cutting": "none", "hil.mode": "naive",
-                  "hil.mismatch.actuator_mass": mass_mismatch})
+                  "hil.mismatch.actuator_mass": mass_mismatch,
+                  "hil.mismatch.weight_compensation": compensation_error})
     emu = emulator(sc)
     m, nc = emu.substeps, len(emu.dofs)
     assert emu.dofs == ("theta", "u")
@@ -69,7 +71,8 @@ def test_the_stand_starts_in_the_references_static_state(mass_mismatch):
         w = Y[[names.index("port_rig_speed"), names.index("port_rig_axial_speed")], -1]
         wob.extend(Y[names.index("wob")])
         force.extend(Y[names.index("force_cut")])
-    extra = mass_mismatch * sc.hil.stand.actuator.mass * sc.model.gravity
+    extra = -compensation_error * (1 + mass_mismatch) * sc.hil.stand.actuator.mass * \
+        sc.model.gravity
     np.testing.assert_allclose(wob, sc.operation.weight_on_bit + extra, rtol=1e-6)
     # the coupling also carries the drag of the moving mass's descent (a m ROP, 0.08 N)
     np.testing.assert_allclose(force, effort0[1] + extra, rtol=1e-5)

@@ -447,7 +447,10 @@ class Mismatch(Strict):
     actuator_inertia: float = Field(default=0.0, gt=-0.9)
     coupling_stiffness: float = Field(default=0.0, gt=-0.9)
     coupling_damping: float = Field(default=0.0, gt=-1.0)
-    actuator_mass: float = Field(default=0.0, gt=-0.9)  # axial channel
+    actuator_mass: float = Field(default=0.0, gt=-0.9)  # axial channel (its inertia)
+    # relative error of the axial drive's weight compensation, calibrated on the stand
+    # against the true moving mass (0: exact)
+    weight_compensation: float = Field(default=0.0, gt=-1.0)
     coupling_axial_stiffness: float = Field(default=0.0, gt=-0.9)
     coupling_axial_damping: float = Field(default=0.0, gt=-1.0)
 
@@ -484,6 +487,10 @@ class Hil(Strict):
     mpc_solver: Literal["unconstrained", "qp-osqp", "qp-qrqp"] = "qp-osqp"
     observer_bit_torque_noise: quantity("torque", gt=0) = 2000.0  # O3 process noise
     observer_bit_force_noise: quantity("force", gt=0) = 5000.0  # axial channel
+    # O3 offset states (unmodelled constant efforts at the actuator: weight compensation
+    # error, bearing friction): standard deviation of their change per control period
+    observer_offset_torque_noise: quantity("torque", gt=0) = 1.0
+    observer_offset_force_noise: quantity("force", gt=0) = 10.0
     estimator: Literal["kalman", "mhe"] = "mhe"  # O3
     mhe_horizon: int = Field(default=5, ge=1, le=100)  # control periods in the window
     phases: list[HilPhase] = Field(default_factory=list)

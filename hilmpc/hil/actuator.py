@@ -7,8 +7,8 @@ Effort command: E_d = command. Speed command: the drive's own PI speed loop on t
 actuator speed, E_d = kp e + ki z, z' = e, e = command - v_act. The drive delivers
 E+ = E + clip(a (E_d - E), +-rate h), clipped to +-limit, with a = 1 - exp(-2 pi f_bw h)
 (first-order lag of bandwidth f_bw, exact for a held E_d). The axial drive also
-compensates its own weight with the nominal moving mass: it applies E - b g m_nominal
-(see :func:`hilmpc.hil.cosim.emulator`).
+compensates the weight of its moving mass: it applies E - b g m (see
+:func:`hilmpc.hil.cosim.emulator`).
 """
 
 from __future__ import annotations

@@ -117,10 +117,13 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     """The hardware's fused block of substeps: (x, xa, cmds[nc, m][, w0]) -> (x+, xa+, Y).
 
     One command row per channel (torque [N*m], axial force [N] or their speeds). The
-    axial drive compensates its weight with the nominal moving mass, and starts holding
-    the static interface force, so that the run starts in the reference's static state.
+    axial drive compensates the weight of its moving mass (calibrated on the stand: the
+    true mass, with the relative error ``mismatch.weight_compensation``; the controller's
+    copy assumes the nominal mass), and starts holding the static interface force, so
+    that the run starts in the reference's static state.
     ``nominal``: the controller's own copy (nominal stand parameters, no mismatch), which
-    the predictive controller runs ahead of the rig.
+    the predictive controller runs ahead of the rig; it takes one more input, offsets d
+    added to the efforts at the actuator (estimated by O3).
     """
     hil = scenario.hil
     dofs = interface_dofs(scenario)
@@ -137,8 +140,11 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     axial = "u" in dofs
     f_int = interface_preload(scenario)
     weight = 0.0
-    if axial and not ideal:  # b g m_nominal, as the FE loads carry the moving mass
-        weight = buoyancy(fe) * scenario.model.gravity * hil.stand.actuator.mass
+    if axial and not ideal:  # b g m, as the FE loads carry the moving mass
+        mm = hil.mismatch
+        calibrated = 1.0 if nominal else (1.0 + mm.actuator_mass) * (
+            1.0 + mm.weight_compensation)
+        weight = buoyancy(fe) * scenario.model.gravity * hil.stand.actuator.mass * calibrated
     offset_np = np.array([0.0, weight][:nc])
     preload = _preload_at(fe, 0, f_int - offset_np, dofs)
     loads = operating_loads(fe, scenario.operation, preload)
@@ -163,6 +169,7 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
         for c, ch in enumerate(channels):
             xa0[2 * c:2 * c + 2] = initial_drive_state(f_int[c], ch, kinds)
         w_act_sym = ca.SX.sym("w0", nc)  # actuator speeds at the end of the previous block
+        d_sym = ca.SX.sym("d", nc)  # effort offsets (the controller's model only)
         w_prev = w_act_sym
         for j in range(m):
             new_xa, efforts = [], []
@@ -172,12 +179,13 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
                 efforts.append(e)
             xas = ca.vertcat(*new_xa)
             applied = ca.vertcat(*efforts)
-            xs, y = step.fn(xs, applied - offset)
+            xs, y = step.fn(xs, applied - offset + (d_sym if nominal else 0.0))
             w_prev = ca.vertcat(*[y[r] for r in speed_rows])
             ys.append(ca.vertcat(y, applied))
     names = [*step.signals, *[f"applied_{CHANNEL_SIGNALS[d][0].split('_')[1]}"
                               for d in dofs]]
-    inputs = [x, xa, cmds] + ([] if ideal else [w_act_sym])
+    inputs = [x, xa, cmds] + ([] if ideal else [w_act_sym]) + \
+        ([d_sym] if nominal and not ideal else [])
     fn = ca.Function("emulator_block", inputs, [xs, xas, ca.horzcat(*ys)])
     return EmulatorBlock(fn, step, names, m, h, model, xa0, dofs)
 

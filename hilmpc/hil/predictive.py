@@ -83,15 +83,19 @@ class PredictiveController:
         i_e = [names.index(effort_names[d]) for d in dofs]
         i_top = [names.index(top_names[d]) for d in dofs]
         i_act = [names.index(Port("rig", "torque", d).output_name) for d in dofs]
-        x = ca.SX.sym("x", step.nx)
+        # the observer's state: the structure's x and the effort offsets d at the
+        # actuator (constant, estimated: offset-free estimation)
+        nx = step.nx
+        x = ca.SX.sym("x", nx + nc)
         xa = ca.SX.sym("xa", 2 * nc)
         cmd = ca.SX.sym("cmd", nc)
         w0 = ca.SX.sym("w0", nc)
-        xs, xas, Y = block(x, xa, ca.repmat(cmd, 1, m), w0)
+        xs, xas, Y = block(x[:nx], xa, ca.repmat(cmd, 1, m), w0, x[nx:])
+        xs = ca.vertcat(xs, x[nx:])
         y_end = ca.vertcat(*[Y[i, -1] for i in i_e + i_top + i_act])  # efforts, tops, acts
         self.block = ca.Function("model_block", [x, xa, cmd, w0], [xs, xas, y_end])
         # --- O3 gain: linearise the block at the initial steady state
-        x0 = step.x0.copy()
+        x0 = np.concatenate([step.x0, np.zeros(nc)])
         lin_fn = ca.Function("AB", [x, xa, cmd, w0],
                              [ca.jacobian(xs, x), ca.jacobian(xs, xa), ca.jacobian(xas, xa),
                               ca.jacobian(xs, cmd), ca.jacobian(xas, cmd),
@@ -107,14 +111,18 @@ class PredictiveController:
             rows.append(-(step.linear.rows(rC, "v") + step.linear.rows(rK, "q")))
             offsets.append(f_cut)
         rows += [step.read_row(model, "cut", "v", d) for d in dofs]
-        C = np.vstack(rows)
+        C = np.hstack([np.vstack(rows), np.zeros((2 * nc, nc))])
         self.y_offset = np.concatenate([offsets, self.ref_speed])
-        # process noise: the unknown bit torque (and bit axial force), as impulses
+        # process noise: the unknown bit torque (and bit axial force), as impulses, and
+        # the random walk of the offsets
         k_forces = [0] + ([1] if "u" in dofs else [])  # linear part's bit force rows
         noise = [hil.observer_bit_torque_noise, hil.observer_bit_force_noise][:nc]
-        Bw = np.column_stack([m * step.linear.delta(k) for k in k_forces])
-        Qw = np.diag(np.square(noise))
-        Q = Bw @ Qw @ Bw.T + 1e-12 * np.eye(step.nx)
+        Bw = np.vstack([np.column_stack([m * step.linear.delta(k) for k in k_forces]),
+                        np.zeros((nc, nc))])
+        Bw = np.hstack([Bw, np.vstack([np.zeros((nx, nc)), np.eye(nc)])])
+        walk = [hil.observer_offset_torque_noise, hil.observer_offset_force_noise][:nc]
+        Qw = np.diag(np.square(noise + walk))
+        Q = Bw @ Qw @ Bw.T + 1e-12 * np.eye(nx + nc)
         sens = stand.sensors
         floors = {"theta": ((sens.torque_noise, 1.0), (sens.speed_noise, 1e-3)),
                   "u": ((sens.force_noise, 10.0), (sens.axial_speed_noise, 1e-5))}
@@ -129,14 +137,15 @@ class PredictiveController:
         if hil.estimator == "mhe":
             bit = scenario.model.bit
             t_static = op.weight_on_bit * 0.5 * bit.diameter * bit.friction.static_friction
-            bound = np.array([2 * t_static, 10 * op.weight_on_bit][:nc])
+            bound = np.concatenate([[2 * t_static, 10 * op.weight_on_bit][:nc],
+                                    np.full(nc, np.inf)])
             self.mhe = MovingHorizonEstimator(
-                A, Bw, C, Qw, R, P_post + 1e-9 * np.eye(step.nx), hil.mhe_horizon,
+                A, Bw, C, Qw, R, P_post + 1e-9 * np.eye(nx + nc), hil.mhe_horizon,
                 w_bounds=(np.tile(-bound, hil.mhe_horizon), np.tile(bound, hil.mhe_horizon)))
             self.window: list[tuple[int, np.ndarray, float]] = []  # (sample, y, fraction)
             self.mhe_start = None  # (j, x, xa, w) at the window start
         # --- O2: block impulse response of the coupling efforts to command moves
-        nx = step.nx
+        nx = nx + nc
         Af = np.block([[Axx, Axa], [np.zeros((2 * nc, nx)), Aaa]])
         Bf = np.vstack([Bx, Ba])  # (nx + 2 nc, nc)
         c_state, d_cmd = Ce[:, :nx + 2 * nc], Ce[:, nx + 2 * nc:]

@@ -61,39 +61,62 @@ def bit_damping(scenario: Scenario) -> float:
     return -wob * R * (f.static_friction - f.kinetic_friction) * g * math.exp(-g * W)
 
 
-def loop_gain(scenario: Scenario, mode: str, causality: str, omega: np.ndarray) -> np.ndarray:
-    """L0(jw) without delay for ``mode`` (ideal: specimen alone; naive: on the stand)."""
+def _channel(scenario: Scenario, channel: str) -> dict:
+    """Per-channel data of the linear analysis: DOF, drive and coupling parameters (the
+    true ones, with mismatch), the bit's linearised damping (torsion) or the rock
+    contact (axial, a spring and damper to ground in the FE model)."""
+    stand, mm = scenario.hil.stand, scenario.hil.mismatch
+    if channel == "torsion":
+        out = {"dof": "theta", "rock": False, "bit_damping": bit_damping(scenario)}
+        if stand is not None:
+            a, c = stand.actuator, stand.coupling
+            out.update(bandwidth=a.bandwidth, kp=a.speed_kp, ki=a.speed_ki,
+                       kc=c.torsional_stiffness * (1 + mm.coupling_stiffness),
+                       cc=c.torsional_damping * (1 + mm.coupling_damping))
+        return out
+    out = {"dof": "u", "rock": True, "bit_damping": 0.0}
+    if stand is not None:
+        a, c = stand.actuator, stand.coupling
+        out.update(bandwidth=a.force_bandwidth, kp=a.axial_speed_kp, ki=a.axial_speed_ki,
+                   kc=c.axial_stiffness * (1 + mm.coupling_axial_stiffness),
+                   cc=c.axial_damping * (1 + mm.coupling_axial_damping))
+    return out
+
+
+def loop_gain(scenario: Scenario, mode: str, causality: str, omega: np.ndarray,
+              channel: str = "torsion") -> np.ndarray:
+    """L0(jw) without delay for ``mode`` (ideal: specimen alone; naive: on the stand), of
+    the torsional or the axial channel (each linear and uncoupled from the other here;
+    the rock's cutting by the rotation is left out of the analysis)."""
+    ch = _channel(scenario, channel)
+    d, fam = ch["dof"], (channel,)
     string, specimen = split_at_cut(scenario.model)
-    fe_s = assemble(string, ("torsion",), top="drive")
-    cut = fe_s.index(fe_s.mesh.cut_node, "theta")
+    fe_s = assemble(string, fam, top="drive")
+    cut = fe_s.index(fe_s.mesh.cut_node, d)
     Y_sw = admittance(fe_s, cut, cut, omega)
-    cb = bit_damping(scenario)
     if mode == "ideal":
-        fe_h = assemble(specimen, ("torsion",), top="free")
-        top, bit = fe_h.index(0, "theta"), fe_h.index(fe_h.mesh.bit_node, "theta")
-        Y_h = admittance(fe_h, top, top, omega, {bit: cb})
+        fe_h = assemble(specimen, fam, top="free", rock_contact=ch["rock"])
+        top, bit = fe_h.index(0, d), fe_h.index(fe_h.mesh.bit_node, d)
+        Y_h = admittance(fe_h, top, top, omega, {bit: ch["bit_damping"]})
         return Y_h ** -1 * Y_sw if causality == "speed" else Y_h / Y_sw
     stand = scenario.hil.stand
-    fe_h = assemble(hardware_model(specimen, stand, scenario.hil.mismatch), ("torsion",),
-                    top="free")
-    act, top = fe_h.index(0, "theta"), fe_h.index(fe_h.mesh.cut_node, "theta")
-    bit = fe_h.index(fe_h.mesh.bit_node, "theta")
-    Y_aa = admittance(fe_h, act, act, omega, {bit: cb})
-    Y_ta = admittance(fe_h, top, act, omega, {bit: cb})
+    fe_h = assemble(hardware_model(specimen, stand, scenario.hil.mismatch), fam,
+                    top="free", rock_contact=ch["rock"])
+    act, top = fe_h.index(0, d), fe_h.index(fe_h.mesh.cut_node, d)
+    extra = {fe_h.index(fe_h.mesh.bit_node, d): ch["bit_damping"]}
+    Y_aa = admittance(fe_h, act, act, omega, extra)
+    Y_ta = admittance(fe_h, top, act, omega, extra)
     s = 1j * omega
-    lag = 1.0 / (1.0 + s / (2 * math.pi * stand.actuator.bandwidth))
+    lag = 1.0 / (1.0 + s / (2 * math.pi * ch["bandwidth"]))
     if causality == "torque":
         return (1.0 / Y_sw) * lag * Y_ta
-    a = stand.actuator
-    ctrl = lag * (a.speed_kp + a.speed_ki / s)
-    kc = stand.coupling.torsional_stiffness * (1 + scenario.hil.mismatch.coupling_stiffness)
-    cc = stand.coupling.torsional_damping * (1 + scenario.hil.mismatch.coupling_damping)
-    H = (kc / s + cc) * (Y_aa - Y_ta) * ctrl / (1.0 + ctrl * Y_aa)
+    ctrl = lag * (ch["kp"] + ch["ki"] / s)
+    H = (ch["kc"] / s + ch["cc"]) * (Y_aa - Y_ta) * ctrl / (1.0 + ctrl * Y_aa)
     return Y_sw * H
 
 
 def critical_delay(scenario: Scenario, mode: str, causality: str,
-                   points: int = 20000) -> dict:
+                   points: int = 20000, channel: str = "torsion") -> dict:
     """Critical total loop delay [s] of 1 + L0(s) e^{-s tau} = 0.
 
     Each gain crossover w_i of L0 (|L0| = 1; python-control ``stability_margins`` on the
@@ -107,7 +130,7 @@ def critical_delay(scenario: Scenario, mode: str, causality: str,
     """
     f_max = 0.5 * scenario.hil.controller_rate
     omega = 2 * math.pi * np.logspace(math.log10(FMIN_HZ), math.log10(f_max), points)
-    L0 = loop_gain(scenario, mode, causality, omega)
+    L0 = loop_gain(scenario, mode, causality, omega, channel)
     mag = np.abs(L0)
     frd = control.frd(L0, omega)
     _, pm, _, _, wgc, _ = control.stability_margins(frd, returnall=True)
@@ -133,13 +156,14 @@ def critical_delay(scenario: Scenario, mode: str, causality: str,
             break
     if unstable_any:
         tau_cr, w_cr = 0.0, None
-    return {"mode": mode, "causality": causality, "critical_delay_s": float(tau_cr),
+    return {"mode": mode, "causality": causality, "channel": channel,
+            "critical_delay_s": float(tau_cr),
             "critical_frequency_hz": None if w_cr is None else float(w_cr / 2 / math.pi),
             "gain_crossovers": len(set(w for _, _, w in crossings)),
             "loop_gain_peak": float(mag.max()),
             "loop_gain_at_nyquist": float(mag[-1]),
             "unstable_for_any_delay": unstable_any,
-            "bit_damping_Nms": bit_damping(scenario)}
+            "bit_damping_Nms": bit_damping(scenario) if channel == "torsion" else None}
 
 
 GROWTH_LIMIT = 0.0  # [1/s] a growing envelope is an unstable coupling
@@ -166,7 +190,8 @@ def simulated_critical_delay(scenario: Scenario, mode: str, causality: str,
                              delays: list[float]) -> dict:
     """The smallest added actuator delay [s] at which the HIL run becomes unstable.
 
-    Each run's stability is the growth rate of its tracking-error envelope
+    Each run's stability is the growth rate of its tracking-error envelope (the larger of
+    the channels' when the run has the axial one)
     (:func:`growth_rate`; divergence counts as unstable); the critical delay is where the
     rate first passes through zero, interpolated between the scanned delays. A scan, not
     a bisection: with several gain crossovers stability can switch back and forth as the
@@ -183,7 +208,9 @@ def simulated_critical_delay(scenario: Scenario, mode: str, causality: str,
         sc.hil.stand.delays.sensor = 0.0
         sc.hil.compute_delay = 0.0
         r = run_hil(sc)
-        rate = growth_rate(r.t, r.signals["interface_speed"] - r.signals["software_cut_speed"])
+        rate = max(growth_rate(r.t, r.signals[a] - r.signals[b]) for a, b in (
+            ("interface_speed", "software_cut_speed"),
+            ("interface_axial_speed", "software_cut_axial_speed")) if a in r.signals)
         stable = r.stable and rate < GROWTH_LIMIT
         tried.append({"added_delay_s": delay, "stable": stable, "growth_rate_1_s": rate,
                       "diverged": not r.stable})
