@@ -208,8 +208,12 @@ def _interface(mode: str, names: list[str], Y: np.ndarray, dofs=("theta",)) -> d
     return out
 
 
-def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
-    """One HIL run of ``scenario.hil.mode`` over ``simulation.duration``."""
+def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None) -> HilResult:
+    """One HIL run of ``scenario.hil.mode`` over ``simulation.duration``.
+
+    ``controller_factory(scenario, software_step, emulator)`` replaces the predictive
+    controller (same ``step`` interface): the compiled C controller for software in the
+    loop, or a recorder around the Python one."""
     hil, sim = scenario.hil, scenario.simulation
     predictive = hil.mode == "predictive"
     if predictive and hil.causality != "torque":
@@ -245,7 +249,7 @@ def run_hil(scenario: Scenario, progress: bool = False) -> HilResult:
     if predictive:
         from hilmpc.hil.predictive import PredictiveController
 
-        controller = PredictiveController(scenario, sw, emulator)
+        controller = (controller_factory or PredictiveController)(scenario, sw, emulator)
     w_act = ref_speed.copy()
     cmd_line = np.tile((ref_speed if speed_cmd else effort0)[:, None], (1, n * m + j_act + m))
     hw_hist = np.zeros((len(names), n * m))

@@ -196,6 +196,7 @@ class PredictiveController:
         self.n_a = int(round((stand.delays.actuator + hil.compute_delay) / self.Tc))
         self.commands: list[np.ndarray] = []  # issued at tick i, lands at (i + n_a) Tc
         self.nis: list[float] = []
+        self.nis_limit_total = NIS_LIMIT * nc  # on the window mean, 2 nc dof per sample
         self.safe_mode = False
         self.T_prev = self.effort0.copy()
         self.faults = 0
@@ -422,7 +423,7 @@ class PredictiveController:
             innovation = y - y_hat
             self.nis.append(float(innovation @ np.linalg.solve(S, innovation)))
             if len(self.nis) >= NIS_WINDOW and \
-                    float(np.mean(self.nis[-NIS_WINDOW:])) > NIS_LIMIT * nc:
+                    float(np.mean(self.nis[-NIS_WINDOW:])) > self.nis_limit_total:
                 self.safe_mode = True
                 self.faults += 1
                 return self._ramp_down(), nan, np.zeros(nc)

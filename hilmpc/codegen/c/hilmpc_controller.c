@@ -1,0 +1,277 @@
+/* hilmpc rig controller: the logic of one control step around the generated functions
+ * (hilmpc_model.c). A mirror of hilmpc.hil.predictive.PredictiveController.step with
+ * estimator = "kalman" and mpc_solver = "qp-qrqp" or "unconstrained"; see README.md. */
+#include <math.h>
+#include <string.h>
+
+#include "hilmpc.h"
+#include "hilmpc_model.h"
+
+#define NC HILMPC_NC
+#define NX HILMPC_NX
+#define NXA HILMPC_NXA
+#define NZ HILMPC_NZ
+#define NH HILMPC_HORIZON
+
+typedef int (*hm_fn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *,
+                     int);
+
+static int call(hilmpc_controller *c, hm_fn f) { return f(c->arg, c->res, c->iw, c->w, 0); }
+
+static int all_finite(const double *v, int n) {
+    for (int i = 0; i < n; ++i)
+        if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+static int params_valid(const hilmpc_params *p) {
+    if (!(p->Tc > 0.0) || !isfinite(p->Tc) || p->n_a < 0 || !isfinite(p->nis_limit))
+        return 0;
+    for (int i = 0; i < NC; ++i)
+        if (!(p->limit[i] > 0.0) || !(p->rate[i] > 0.0) || !isfinite(p->limit[i]) ||
+            !isfinite(p->rate[i]) || !isfinite(p->effort0[i]))
+            return 0;
+    for (int i = 0; i < NZ; ++i)
+        if (!(p->scale[i] > 0.0)) return 0;
+    return all_finite(p->mpc_gain, NZ * NZ) && all_finite(p->G, NZ * NZ) &&
+           all_finite(p->x0, NX) && all_finite(p->xa0, NXA) && all_finite(p->w0, NC) &&
+           all_finite(p->P0, NX * NX) && all_finite(p->x_sw0, HILMPC_NSW);
+}
+
+unsigned long hilmpc_controller_size(void) { return (unsigned long)sizeof(hilmpc_controller); }
+long hilmpc_faults(const hilmpc_controller *c) { return c->faults; }
+long hilmpc_qp_calls(const hilmpc_controller *c) { return c->qp_calls; }
+int hilmpc_in_safe_mode(const hilmpc_controller *c) { return c->safe_mode; }
+
+void hilmpc_reset(hilmpc_controller *c) {
+    const hilmpc_params *p = &c->p;
+    memcpy(c->x_obs, p->x0, sizeof c->x_obs);
+    memcpy(c->xa_obs, p->xa0, sizeof c->xa_obs);
+    memcpy(c->w_obs, p->w0, sizeof c->w_obs);
+    memcpy(c->P, p->P0, sizeof c->P);
+    memcpy(c->x_sw, p->x_sw0, sizeof c->x_sw);
+    memcpy(c->T_prev, p->effort0, sizeof c->T_prev);
+    memset(c->warm, 0, sizeof c->warm);
+    c->j_obs = c->j_corrected = 0;
+    c->n_commands = c->n_nis = 0;
+    c->safe_mode = 0;
+    c->faults = c->mpc_failures = c->qp_calls = 0;
+}
+
+int hilmpc_init(hilmpc_controller *c, const hilmpc_params *p) {
+    if (!c) return HILMPC_E_NULL;
+    if (!p) p = &hilmpc_default_params;
+    if (!params_valid(p)) return HILMPC_E_PARAM;
+    c->p = *p;
+    hilmpc_reset(c);
+    return 0;
+}
+
+/* Commands acting during period [j Tc, (j+1) Tc): issued at tick j - n_a. */
+static const double *applied(hilmpc_controller *c, long j, int *status) {
+    long i = j - c->p.n_a;
+    if (i < 0 || i >= c->n_commands) return c->p.effort0;
+    if (c->n_commands - i > HILMPC_HIST) {
+        *status |= HILMPC_STALE_HISTORY;
+        i = c->n_commands - HILMPC_HIST;
+    }
+    return c->hist[i % HILMPC_HIST];
+}
+
+static void push_command(hilmpc_controller *c, const double *cmd) {
+    memcpy(c->hist[c->n_commands % HILMPC_HIST], cmd, NC * sizeof(double));
+    c->n_commands++;
+}
+
+/* One period of the nominal model, in place on (x, xa, w); y gets its outputs. */
+static void advance(hilmpc_controller *c, double *x, double *xa, double *w,
+                    const double *cmd, double *y) {
+    double x1[NX], xa1[NXA], w1[NC];
+    c->arg[0] = x; c->arg[1] = xa; c->arg[2] = w; c->arg[3] = cmd;
+    c->res[0] = x1; c->res[1] = xa1; c->res[2] = w1; c->res[3] = y;
+    call(c, hm_advance);
+    memcpy(x, x1, sizeof x1);
+    memcpy(xa, xa1, sizeof xa1);
+    memcpy(w, w1, sizeof w1);
+}
+
+/* Safe setpoint: the last commands moved towards zero at the rate limits. */
+static void ramp_down(hilmpc_controller *c, double *command) {
+    for (int i = 0; i < NC; ++i) {
+        double m = fabs(c->T_prev[i]) - c->p.rate[i];
+        double s = (c->T_prev[i] > 0.0) - (c->T_prev[i] < 0.0);
+        c->T_prev[i] = s * (m > 0.0 ? m : 0.0);
+        command[i] = c->T_prev[i];
+    }
+    push_command(c, c->T_prev);
+}
+
+static double clip(double v, double lim) { return v > lim ? lim : (v < -lim ? -lim : v); }
+
+static void shift_warm(hilmpc_controller *c, const double *d) {
+    for (int ch = 0; ch < NC; ++ch) {
+        for (int i = 0; i < NH - 1; ++i) c->warm[ch * NH + i] = d[ch * NH + i + 1];
+        c->warm[ch * NH + NH - 1] = d[ch * NH + NH - 1];
+    }
+}
+
+/* O2: the first commands of the MPC for the free-response error c->err. */
+static int solve_mpc(hilmpc_controller *c, double *cmd) {
+    const hilmpc_params *p = &c->p;
+    double e[NZ], closed[NC];
+    for (int z = 0; z < NZ; ++z) e[z] = c->err[z] / p->scale[z];
+    for (int i = 0; i < NZ; ++i) {
+        double s = 0.0;
+        for (int j = 0; j < NZ; ++j) s += p->mpc_gain[i * NZ + j] * e[j];
+        c->du[i] = s;
+    }
+    for (int ch = 0; ch < NC; ++ch)
+        closed[ch] = clip(c->T_prev[ch] + c->du[ch * NH] * p->limit[ch], p->limit[ch]);
+    if (!p->constrained) {
+        memcpy(cmd, closed, sizeof closed);
+        return 0;
+    }
+    int feasible = 1;
+    for (int ch = 0; ch < NC; ++ch) {
+        double prev = c->T_prev[ch] / p->limit[ch], r = p->rate[ch] / p->limit[ch];
+        for (int i = 0; i < NH; ++i) {
+            int z = ch * NH + i;
+            c->lo[z] = -1.0 - prev; c->hi[z] = 1.0 - prev;
+            c->lo[NZ + z] = -r; c->hi[NZ + z] = r;
+            double move = c->du[z] - (i > 0 ? c->du[z - 1] : 0.0);
+            if (c->du[z] < c->lo[z] || c->du[z] > c->hi[z] || move < -r || move > r)
+                feasible = 0;
+        }
+    }
+    if (feasible) { /* convex QP: the feasible unconstrained minimiser is the optimum */
+        shift_warm(c, c->du);
+        for (int ch = 0; ch < NC; ++ch) cmd[ch] = c->T_prev[ch] + c->du[ch * NH] * p->limit[ch];
+        return 0;
+    }
+    c->qp_calls++;
+    for (int j = 0; j < NZ; ++j) {
+        double s = 0.0;
+        for (int i = 0; i < NZ; ++i) s += p->G[i * NZ + j] * e[i];
+        c->q[j] = -2.0 * s;
+    }
+    c->arg[0] = c->q; c->arg[1] = c->lo; c->arg[2] = c->hi; c->arg[3] = c->warm;
+    c->res[0] = c->delta;
+    int flag = call(c, hm_mpc_qp);
+    if (flag != 0 || !all_finite(c->delta, NZ)) {
+        c->mpc_failures++;
+        c->faults++;
+        memcpy(cmd, closed, sizeof closed);
+        return HILMPC_QP_FALLBACK;
+    }
+    shift_warm(c, c->delta);
+    for (int ch = 0; ch < NC; ++ch)
+        cmd[ch] = clip(c->T_prev[ch] + c->delta[ch * NH] * p->limit[ch], p->limit[ch]);
+    return 0;
+}
+
+int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double *efforts,
+                const double *speeds, double *command, double *speed_hat,
+                double *effort_des) {
+    const hilmpc_params *p = &c->p;
+    int status = 0;
+    double y_last[3 * NC], cmd[NC], nis = 0.0;
+    long k = lround(t_k / p->Tc);
+    long j_s = (long)floor(t_sample / p->Tc + 1e-9);
+    if (j_s < 0) j_s = 0;
+    /* O3: advance the observer to the sample time; reject a non-finite measurement */
+    int valid = all_finite(efforts, NC) && all_finite(speeds, NC) && isfinite(t_sample);
+    if (!valid) {
+        c->faults++;
+        status |= HILMPC_REJECTED_MEASUREMENT;
+    }
+    if (j_s > c->j_obs) {
+        for (long j = c->j_obs; j < j_s; ++j) {
+            c->arg[0] = c->P; c->res[0] = c->P_new;
+            call(c, hm_kf_predict);
+            memcpy(c->P, c->P_new, sizeof c->P);
+        }
+        for (long j = c->j_obs; j < j_s; ++j)
+            advance(c, c->x_obs, c->xa_obs, c->w_obs, applied(c, j, &status), y_last);
+        c->j_obs = j_s;
+    }
+    if (c->safe_mode) {
+        ramp_down(c, command);
+        for (int i = 0; i < NC; ++i) {
+            if (speed_hat) speed_hat[i] = NAN;
+            if (effort_des) effort_des[i] = 0.0;
+        }
+        return status | HILMPC_SAFE_MODE;
+    }
+    if (valid && j_s == c->j_obs && j_s > c->j_corrected) {
+        c->j_corrected = j_s;
+        for (int i = 0; i < NC; ++i) {
+            c->ymeas[i] = efforts[i];
+            c->ymeas[NC + i] = speeds[i];
+        }
+        double frac = t_sample / p->Tc - (double)j_s;
+        frac = frac < 0.0 ? 0.0 : (frac > 1.0 ? 1.0 : frac);
+        if (frac <= 1e-9) frac = 0.0;
+        c->arg[0] = c->x_obs; c->arg[1] = c->xa_obs; c->arg[2] = c->w_obs;
+        c->arg[3] = applied(c, j_s, &status); c->arg[4] = c->P; c->arg[5] = c->ymeas;
+        c->arg[6] = &frac;
+        c->res[0] = c->x_new; c->res[1] = c->P_new; c->res[2] = &nis;
+        call(c, hm_kf_correct);
+        c->nis[c->n_nis % HILMPC_NIS_WINDOW] = nis;
+        c->n_nis++;
+        if (c->n_nis >= HILMPC_NIS_WINDOW) {
+            double sum = 0.0;
+            for (int i = 0; i < HILMPC_NIS_WINDOW; ++i) sum += c->nis[i];
+            if (sum / HILMPC_NIS_WINDOW > p->nis_limit) {
+                c->safe_mode = 1;
+                c->faults++;
+                ramp_down(c, command);
+                for (int i = 0; i < NC; ++i) {
+                    if (speed_hat) speed_hat[i] = NAN;
+                    if (effort_des) effort_des[i] = 0.0;
+                }
+                return status | HILMPC_SAFE_MODE;
+            }
+        }
+        memcpy(c->P, c->P_new, sizeof c->P);
+        memcpy(c->x_obs, c->x_new, sizeof c->x_obs);
+    }
+    /* O1: predict to the landing time of the command computed now */
+    long n_ahead = k + p->n_a - c->j_obs;
+    memcpy(c->xp, c->x_obs, sizeof c->xp);
+    memcpy(c->xap, c->xa_obs, sizeof c->xap);
+    memcpy(c->wp, c->w_obs, sizeof c->wp);
+    double w_hat[NC];
+    if (n_ahead > 0) {
+        for (long i = 0; i < n_ahead; ++i)
+            advance(c, c->xp, c->xap, c->wp, applied(c, c->j_obs + i, &status), c->y);
+        for (int i = 0; i < NC; ++i) w_hat[i] = c->y[NC + i];
+    } else { /* no delay to cross: the estimate itself */
+        double ym[2 * NC];
+        c->arg[0] = c->xp; c->res[0] = ym;
+        call(c, hm_output);
+        for (int i = 0; i < NC; ++i) w_hat[i] = ym[NC + i];
+    }
+    c->arg[0] = c->xp; c->arg[1] = c->xap; c->arg[2] = c->wp; c->arg[3] = w_hat;
+    c->arg[4] = c->x_sw; c->arg[5] = c->T_prev;
+    c->res[0] = c->x_sw_next; c->res[1] = c->t_des; c->res[2] = c->free_resp;
+    call(c, hm_tail);
+    /* O2: MPC from the predicted state */
+    for (int z = 0; z < NZ; ++z) c->err[z] = c->t_des[z / NH] - c->free_resp[z];
+    status |= solve_mpc(c, cmd);
+    for (int i = 0; i < NC; ++i) {
+        if (speed_hat) speed_hat[i] = w_hat[i];
+        if (effort_des) effort_des[i] = c->t_des[i];
+    }
+    if (!all_finite(cmd, NC) || !all_finite(w_hat, NC) || !all_finite(c->xp, NX)) {
+        c->faults++;
+        push_command(c, c->T_prev);
+        memcpy(command, c->T_prev, sizeof cmd);
+        return status | HILMPC_HELD;
+    }
+    memcpy(c->x_sw, c->x_sw_next, sizeof c->x_sw);
+    push_command(c, cmd);
+    memcpy(c->T_prev, cmd, sizeof cmd);
+    memcpy(command, cmd, sizeof cmd);
+    (void)y_last;
+    return status;
+}

@@ -1,0 +1,108 @@
+"""The numeric parts of the predictive controller as CasADi functions for code generation.
+
+They are built from the Python controller's own objects
+(:class:`hilmpc.hil.predictive.PredictiveController`): the same model block, virtual-string
+step, Kalman matrices and MPC data, so that the generated C is the Python controller's
+arithmetic and nothing is modelled twice. The branching logic of a controller step (stale
+or bad samples, the innovation monitor, the unconstrained MPC shortcut, the fallbacks) is
+the hand-written ``c/hilmpc_controller.c``, a line-by-line mirror of
+``PredictiveController.step`` with ``estimator = "kalman"``.
+
+Functions (prefix ``hm_``; nx: observer state with the offset states, nc channels):
+
+* ``hm_advance(x, xa, w, cmd) -> (x+, xa+, w+, y)``: one control period of the nominal
+  stand model, y = (coupling efforts, top speeds, actuator speeds).
+* ``hm_output(x) -> y_meas``: measured outputs of a state, C x + offset.
+* ``hm_kf_predict(P) -> A P A^T + Q``.
+* ``hm_kf_correct(x, xa, w, cmd, P, y, frac) -> (x+, P+, nis)``: the Kalman correction
+  with the sample at fraction ``frac`` of the period after the observer's time
+  (C_eff = (1 - f) C + f C A), and the normalised innovation squared.
+* ``hm_tail(xp, xap, wp, w_hat, x_sw, T_prev) -> (x_sw+, T_des, free)``: the virtual
+  string's step on the predicted cut speeds and the MPC's free response.
+* ``hm_mpc_qp(q, lba, uba, x0) -> delta``: the O2 QP in scaled moves (CasADi qrqp, the
+  ``mpc_solver = "qp-qrqp"`` of the Python controller).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+
+def controller_functions(ctl) -> list[ca.Function]:
+    """The ``hm_*`` functions of a Kalman-estimator PredictiveController ``ctl``."""
+    nc, nx = ctl.nc, ctl.x_obs.size
+    nxa, nsw, nz = ctl.xa_obs.size, ctl.x_sw.size, nc * ctl.horizon
+    x = ca.SX.sym("x", nx)
+    xa = ca.SX.sym("xa", nxa)
+    w = ca.SX.sym("w", nc)
+    cmd = ca.SX.sym("cmd", nc)
+    x1, xa1, y = ctl.block(x, xa, cmd, w)
+    advance = ca.Function("hm_advance", [x, xa, w, cmd], [x1, xa1, y[2 * nc:], y],
+                          ["x", "xa", "w", "cmd"], ["x_next", "xa_next", "w_next", "y"])
+    C, offset = ca.DM(ctl.C), ca.DM(ctl.y_offset)
+    output = ca.Function("hm_output", [x], [ca.mtimes(C, x) + offset], ["x"], ["y"])
+
+    A, Q, R = ca.DM(ctl.A), ca.DM(ctl.Q), ca.DM(ctl.R)
+    P = ca.MX.sym("P", nx, nx)
+    predict = ca.Function("hm_kf_predict", [P], [ca.mtimes([A, P, A.T]) + Q], ["P"],
+                          ["P_next"])
+
+    ny = C.shape[0]
+    S_sym = ca.SX.sym("S", ny, ny)
+    inverse = ca.Function("hm_inverse", [S_sym], [ca.inv(S_sym)])
+    xm, xam, wm, cm = (ca.MX.sym(n, s) for n, s in (("x", nx), ("xa", nxa), ("w", nc),
+                                                      ("cmd", nc)))
+    ym, frac = ca.MX.sym("y", ny), ca.MX.sym("frac")
+    x_one = advance(xm, xam, wm, cm)[0]
+    y_hat = (1 - frac) * output(xm) + frac * output(x_one)
+    C_eff = (1 - frac) * C + frac * ca.mtimes(C, A)
+    S = ca.mtimes([C_eff, P, C_eff.T]) + R
+    S_inv = inverse(S)
+    innovation = ym - y_hat
+    K = ca.mtimes([P, C_eff.T, S_inv])
+    correct = ca.Function(
+        "hm_kf_correct", [xm, xam, wm, cm, P, ym, frac],
+        [xm + ca.mtimes(K, innovation), P - ca.mtimes([K, C_eff, P]),
+         ca.mtimes([innovation.T, S_inv, innovation])],
+        ["x", "xa", "w", "cmd", "P", "y", "frac"], ["x_next", "P_next", "nis"])
+
+    w_hat = ca.SX.sym("w_hat", nc)
+    x_sw = ca.SX.sym("x_sw", nsw)
+    t_prev = ca.SX.sym("T_prev", nc)
+    x_sw1, ys = ctl.sw.fn(x_sw, w_hat)
+    free = ctl.free_fn(x, xa, t_prev, w)
+    tail = ca.Function("hm_tail", [x, xa, w, w_hat, x_sw, t_prev],
+                       [x_sw1, -ys[ys.size1() - nc:], free],
+                       ["xp", "xap", "wp", "w_hat", "x_sw", "T_prev"],
+                       ["x_sw_next", "T_des", "free"])
+
+    H, Aq = ca.DM(ctl.H), ca.DM(ctl.A_qp)
+    qp = ca.conic("hm_qp", "qrqp", {"h": H.sparsity(), "a": Aq.sparsity()},
+                  {"print_iter": False, "print_header": False, "error_on_fail": False})
+    q, lba, uba, z0 = (ca.MX.sym(n, s) for n, s in (("q", nz), ("lba", 2 * nz),
+                                                      ("uba", 2 * nz), ("x0", nz)))
+    sol = qp(h=H, g=q, a=Aq, lba=lba, uba=uba, x0=z0)
+    mpc = ca.Function("hm_mpc_qp", [q, lba, uba, z0], [sol["x"]],
+                      ["q", "lba", "uba", "x0"], ["delta"])
+    return [advance, output, predict, correct, tail, mpc]
+
+
+def work_sizes(functions: list[ca.Function]) -> dict[str, int]:
+    """The largest work-array sizes over the functions: one static set serves them all."""
+    return {"arg": max(int(f.sz_arg()) for f in functions),
+            "res": max(int(f.sz_res()) for f in functions),
+            "iw": max(int(f.sz_iw()) for f in functions),
+            "w": max(int(f.sz_w()) for f in functions)}
+
+
+def default_parameters(ctl, scenario) -> dict[str, np.ndarray | float | int]:
+    """The run-time parameter set of the C controller (tuning and initial state), in SI."""
+    hil = scenario.hil
+    return {
+        "Tc": ctl.Tc, "n_a": ctl.n_a, "nis_limit": float(ctl.nis_limit_total),
+        "constrained": int(hil.mpc_solver != "unconstrained"),
+        "limit": ctl.limit, "rate": ctl.rate, "effort0": ctl.effort0,
+        "scale": ctl._scale, "mpc_gain": ctl.mpc_gain_full, "G": ctl.G,
+        "x0": ctl.x_obs, "xa0": ctl.xa_obs, "w0": ctl.w_obs, "P0": ctl.P,
+        "x_sw0": ctl.x_sw}

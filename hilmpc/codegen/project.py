@@ -1,0 +1,253 @@
+"""``hilmpc codegen``: render the predictive controller of a scenario as a self-contained
+C99 project (the acados pattern: a problem description rendered to a C project with its
+own build files).
+
+DIR/
+  include/hilmpc.h           the C API (init with a parameter struct, step, reset, status)
+  src/hilmpc_controller.c    the step logic (hand-written, shipped with the package)
+  src/hilmpc_model.c/.h      the CasADi-generated functions (hilmpc.codegen.functions)
+  src/hilmpc_config.h        sizes, fixed at generation
+  src/hilmpc_params.c        the default run-time parameters (tuning, initial state)
+  programs/                  hilmpc_replay (recorded measurements in, setpoints out),
+                             hilmpc_bench (timing)
+  Makefile, CMakeLists.txt, README.md, scenario.resolved.toml
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from hilmpc.codegen.functions import controller_functions, default_parameters, work_sizes
+from hilmpc.config.schema import Scenario
+from hilmpc.errors import InputError
+
+TEMPLATES = Path(__file__).with_name("c")
+NIS_WINDOW_C = 200  # must equal hilmpc.hil.predictive.NIS_WINDOW (checked below)
+
+
+def controller_scenario(scenario: Scenario) -> Scenario:
+    """The scenario of the controller to generate: itself if ``hil.mode = "predictive"``,
+    else its first predictive phase."""
+    from hilmpc.hil.runner import _phases
+
+    if scenario.kind != "hil" or scenario.hil is None or scenario.hil.stand is None:
+        raise InputError(None, "kind", "codegen needs a hil scenario with a stand")
+    for _, sc in _phases(scenario):
+        if sc.hil.mode == "predictive":
+            if sc.hil.estimator != "kalman":
+                raise InputError(None, "hil.estimator",
+                                 "the generated C controller has the Kalman estimator: "
+                                 "use --set hil.estimator=kalman (the MHE in C is not "
+                                 "built yet)")
+            return sc
+    raise InputError(None, "hil.mode", "codegen needs a predictive controller "
+                     "(hil.mode or a hil.phases entry = \"predictive\")")
+
+
+def build_controller(scenario: Scenario):
+    """The Python controller whose arithmetic the C reproduces."""
+    from hilmpc.hil.cosim import emulator, software_string
+    from hilmpc.hil.predictive import NIS_WINDOW, PredictiveController
+
+    assert NIS_WINDOW == NIS_WINDOW_C
+    sw, _ = software_string(scenario)
+    return PredictiveController(scenario, sw, emulator)
+
+
+def _c_array(values, name: str, ctype: str = "double") -> str:
+    v = np.asarray(values, float).ravel()
+    body = ",\n    ".join(", ".join(f"{x:.17g}" for x in v[i:i + 6]) for i in range(0, v.size, 6))
+    return f"    .{name} = {{\n    {body}\n    }},\n"
+
+
+def _params_source(params: dict) -> str:
+    out = ['/* Default run-time parameters, written by `hilmpc codegen`. */',
+           '#include "hilmpc.h"', "", "const hilmpc_params hilmpc_default_params = {"]
+    out.append(f"    .Tc = {params['Tc']:.17g},")
+    out.append(f"    .n_a = {int(params['n_a'])},")
+    out.append(f"    .nis_limit = {params['nis_limit']:.17g},")
+    out.append(f"    .constrained = {int(params['constrained'])},")
+    text = "\n".join(out) + "\n"
+    for key in ("limit", "rate", "effort0", "scale"):
+        text += _c_array(params[key], key)
+    text += _c_array(params["mpc_gain"], "mpc_gain")  # row-major
+    text += _c_array(params["G"], "G")
+    for key in ("x0", "xa0", "w0"):
+        text += _c_array(params[key], key)
+    text += _c_array(np.asarray(params["P0"]).ravel(order="F"), "P0")  # column-major
+    text += _c_array(params["x_sw0"], "x_sw0")
+    return text + "};\n"
+
+
+def _config_header(ctl, scenario: Scenario, sizes: dict) -> str:
+    hil = scenario.hil
+    periods = math.ceil((hil.stand.delays.sensor + hil.stand.delays.jitter) * hil.controller_rate)
+    hist = ctl.n_a + periods + 8
+    rows = [("NC", ctl.nc), ("NX", ctl.x_obs.size), ("NXA", ctl.xa_obs.size),
+            ("NSW", ctl.x_sw.size), ("HORIZON", ctl.horizon), ("NZ", ctl.nc * ctl.horizon),
+            ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW_C), ("SZ_ARG", sizes["arg"]),
+            ("SZ_RES", sizes["res"]), ("SZ_IW", max(sizes["iw"], 1)),
+            ("SZ_W", max(sizes["w"], 1))]
+    body = "\n".join(f"#define HILMPC_{k} {v}" for k, v in rows)
+    return ("/* Sizes of the generated controller (fixed at generation). */\n"
+            "#ifndef HILMPC_CONFIG_H\n#define HILMPC_CONFIG_H\n" + body +
+            "\n#endif\n")
+
+
+_UNUSED = re.compile(r"^(?P<file>[^:]+):(?P<line>\d+):\d+: warning: unused parameter "
+                     r"['\u2018](?P<name>\w+)['\u2019]")
+
+
+def silence_unused_parameters(path: Path, cc: str = "cc") -> int:
+    """Mark the unused parameters of the CasADi runtime templates (print hooks, the
+    ``mem`` argument) with ``(void)name;`` so that the file is warning-free under
+    -Wall -Wextra without switching warnings off. The compiler finds them
+    (-fsyntax-only); each mark goes after the opening brace of its function."""
+    total = 0
+    for _ in range(3):
+        proc = subprocess.run([cc, "-std=c99", "-fsyntax-only", "-Wall", "-Wextra",
+                               f"-I{path.parent}", str(path)], capture_output=True, text=True)
+        hits = [m for m in map(_UNUSED.match, proc.stderr.splitlines()) if m]
+        if not hits:
+            return total
+        lines = path.read_text().splitlines()
+        inserts: dict[int, list[str]] = {}
+        for m in hits:
+            i = int(m["line"]) - 1
+            while "{" not in lines[i]:
+                i += 1
+            inserts.setdefault(i, [])
+            if m["name"] not in inserts[i]:
+                inserts[i].append(m["name"])
+        for i in sorted(inserts, reverse=True):
+            lines.insert(i + 1, "  " + " ".join(f"(void){n};" for n in inserts[i]))
+        path.write_text("\n".join(lines) + "\n")
+        total += len(hits)
+    return total
+
+
+def generate(scenario: Scenario, out: Path, cc: str = "cc") -> dict:
+    """Write the C project of ``scenario``'s predictive controller into ``out`` (created
+    atomically: a temporary sibling renamed when complete). Returns a summary."""
+    from hilmpc import __version__
+    from hilmpc.config.loader import resolved_document
+    from hilmpc.results import write_toml
+
+    sc = controller_scenario(scenario)
+    if shutil.which(cc) is None:
+        raise InputError(None, "CC", f"no C compiler {cc!r} on the PATH (codegen checks "
+                         "the generated code with it)")
+    ctl = build_controller(sc)
+    functions = controller_functions(ctl)
+    sizes = work_sizes(functions)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        for sub in ("include", "src", "programs"):
+            (tmp / sub).mkdir()
+        gen = ca.CodeGenerator("hilmpc_model.c", {"with_header": True})
+        for f in functions:
+            gen.add(f)
+        gen.generate(str(tmp / "src") + "/")
+        marked = silence_unused_parameters(tmp / "src" / "hilmpc_model.c", cc)
+        (tmp / "src" / "hilmpc_config.h").write_text(_config_header(ctl, sc, sizes))
+        (tmp / "src" / "hilmpc_params.c").write_text(
+            _params_source(default_parameters(ctl, sc)))
+        shutil.copy(TEMPLATES / "hilmpc.h", tmp / "include" / "hilmpc.h")
+        shutil.copy(TEMPLATES / "hilmpc_controller.c", tmp / "src")
+        for prog in ("hilmpc_replay.c", "hilmpc_bench.c"):
+            shutil.copy(TEMPLATES / prog, tmp / "programs")
+        for name in ("Makefile", "CMakeLists.txt"):
+            shutil.copy(TEMPLATES / name, tmp / name)
+        summary = {"scenario": sc.name, "channels": ctl.nc, "observer_states": ctl.x_obs.size,
+                   "virtual_string_states": ctl.x_sw.size, "horizon": ctl.horizon,
+                   "qp_variables": ctl.nc * ctl.horizon,
+                   "qp_constraints": 2 * ctl.nc * ctl.horizon,
+                   "control_period_s": ctl.Tc, "actuator_delay_periods": ctl.n_a,
+                   "python_mpc_solver": sc.hil.mpc_solver, "unused_parameters_marked": marked,
+                   "hilmpc_version": __version__}
+        (tmp / "README.md").write_text(_readme(summary))
+        write_toml(tmp / "scenario.resolved.toml", resolved_document(sc, __version__))
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return summary
+
+
+def build(project: Path, cflags: str = "-O2", cc: str = "cc", target: str = "all",
+          extra_env: dict | None = None) -> subprocess.CompletedProcess:
+    """``make`` in a generated project (raises with the compiler's output on failure)."""
+    import os
+
+    env = {**os.environ, "CC": cc, "CFLAGS": cflags, **(extra_env or {})}
+    proc = subprocess.run(["make", "-s", "-C", str(project), target], env=env,
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"build of {project} failed:\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def _readme(s: dict) -> str:
+    return f"""# hilmpc rig controller: `{s['scenario']}`
+
+Generated by `hilmpc codegen` (hilmpc {s['hilmpc_version']}). The predictive HIL coupling
+of the scenario (`scenario.resolved.toml`): O3 Kalman estimator on the stand model with
+effort-offset states, O1 prediction across the loop delay, the virtual string, O2 MPC.
+
+Problem size: {s['channels']} channel(s), observer {s['observer_states']} states, virtual
+string {s['virtual_string_states']} states, MPC horizon {s['horizon']} periods
+({s['qp_variables']} QP variables, {s['qp_constraints']} constraints), control period
+{1e3 * s['control_period_s']:g} ms, actuator delay {s['actuator_delay_periods']} periods.
+
+## Build
+
+    make                       # libhilmpc.a, libhilmpc.so, hilmpc_replay, hilmpc_bench
+    make CC=aarch64-linux-gnu-gcc CFLAGS="-O2"     # cross-compile: set CC and CFLAGS
+    cmake -S . -B build && cmake --build build     # or CMake
+
+Plain C99 and libm; no host-specific flags by default. Warning-free with `-Wall -Wextra`.
+
+## API (`include/hilmpc.h`)
+
+    static hilmpc_controller ctl;              /* one struct, no heap */
+    hilmpc_init(&ctl, NULL);                   /* NULL: hilmpc_default_params */
+    /* every control period k: */
+    int status = hilmpc_step(&ctl, t_k, t_sample, efforts, speeds, command, NULL, NULL);
+    hilmpc_reset(&ctl);                        /* back to the initial state */
+
+* `t_k` = k T_c [s]; `t_sample` [s]: when the measurements were sampled on the stand.
+* `efforts`: coupling torque [N*m] (and axial force [N]); `speeds`: specimen-top speed
+  [rad/s] (and axial speed [m/s]). `command`: drive torque (and force) setpoints.
+* `status` bits: `HILMPC_REJECTED_MEASUREMENT` (non-finite sample ignored, the model
+  carries the estimate), `HILMPC_QP_FALLBACK` (QP failed: the clipped closed form is
+  sent), `HILMPC_HELD` (non-finite result: last command held), `HILMPC_SAFE_MODE`
+  (innovation monitor tripped: commands ramp to zero at the rate limits and stay there
+  until `hilmpc_reset`), `HILMPC_STALE_HISTORY`. No NaN or jump is ever returned.
+* Run-time parameters (`hilmpc_params`, defaults in `src/hilmpc_params.c`): limits, rate
+  limits, MPC gain and impulse-response matrices (retuning the move weight or horizon
+  weights needs only new matrices), innovation limit, initial state. The stand and string
+  dynamics are compiled in: a new stand or string needs `hilmpc codegen` again.
+* The QP is solved by CasADi's qrqp (generated). The Python controller of the scenario
+  uses `{s['python_mpc_solver']}`: with `qp-qrqp` or `unconstrained` the setpoints agree
+  to rounding; with `qp-osqp` they agree within OSQP's tolerance while a limit is active.
+* `hilmpc_step` allocates nothing and makes no system calls; its time is bounded by the
+  fixed sizes above (the QP has at most its iteration limit).
+
+## Programs
+
+    ./hilmpc_replay IN OUT     # IN: lines "t_k t_sample efforts... speeds..."
+                               # OUT: lines "commands... speed_hat... effort_des... status"
+    ./hilmpc_bench IN [STEPS]  # timing of hilmpc_step over STEPS steps (default 1e5)
+"""

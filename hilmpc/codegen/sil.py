@@ -1,0 +1,99 @@
+"""The compiled controller in Python: ctypes over ``libhilmpc.so`` of a generated project,
+with the :class:`hilmpc.hil.predictive.PredictiveController` ``step`` interface, so that
+the emulator runs it in the loop (software in the loop); and a recorder of the Python
+controller's inputs and outputs for replay (equivalence, benchmarks)."""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import numpy as np
+
+_D = ctypes.POINTER(ctypes.c_double)
+
+
+class CController:
+    """The generated controller of ``project`` (built: ``libhilmpc.so`` present)."""
+
+    def __init__(self, project: Path, nc: int):
+        self.lib = ctypes.CDLL(str(Path(project) / "libhilmpc.so"))
+        self.lib.hilmpc_controller_size.restype = ctypes.c_ulong
+        self.lib.hilmpc_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
+                                         _D, _D, _D, _D, _D]
+        self.lib.hilmpc_faults.restype = ctypes.c_long
+        self.lib.hilmpc_qp_calls.restype = ctypes.c_long
+        self.mem = ctypes.create_string_buffer(int(self.lib.hilmpc_controller_size()))
+        code = self.lib.hilmpc_init(self.mem, None)
+        if code != 0:
+            raise RuntimeError(f"hilmpc_init failed ({code})")
+        self.nc = nc
+        self._buf = [np.zeros(nc) for _ in range(5)]
+        self.status: list[int] = []
+
+    def reset(self) -> None:
+        self.lib.hilmpc_reset(self.mem)
+
+    def step(self, t_k: float, t_sample: float, efforts, speeds):
+        e, s, cmd, sh, des = self._buf
+        e[:] = np.atleast_1d(efforts)
+        s[:] = np.atleast_1d(speeds)
+        ptr = [a.ctypes.data_as(_D) for a in (e, s, cmd, sh, des)]
+        self.status.append(int(self.lib.hilmpc_step(self.mem, t_k, t_sample, *ptr)))
+        return cmd.copy(), sh.copy(), des.copy()
+
+    @property
+    def faults(self) -> int:
+        return int(self.lib.hilmpc_faults(self.mem))
+
+    @property
+    def safe_mode(self) -> bool:
+        return bool(self.lib.hilmpc_in_safe_mode(self.mem))
+
+
+def c_controller_factory(project: Path):
+    """A ``run_hil`` controller factory that runs the compiled controller."""
+    def factory(scenario, software_step, emulator):
+        from hilmpc.hil.cosim import interface_dofs
+
+        return CController(project, len(interface_dofs(scenario)))
+    return factory
+
+
+class Recorder:
+    """Wraps a controller; keeps each step's inputs (t_k, t_sample, efforts, speeds) and
+    outputs (commands, predicted speeds, desired efforts)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.inputs: list[np.ndarray] = []
+        self.outputs: list[np.ndarray] = []
+
+    def step(self, t_k, t_sample, efforts, speeds):
+        out = self.inner.step(t_k, t_sample, efforts, speeds)
+        self.inputs.append(np.concatenate([[t_k, t_sample], np.atleast_1d(efforts),
+                                           np.atleast_1d(speeds)]))
+        self.outputs.append(np.concatenate([np.atleast_1d(v) for v in out]))
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def write_inputs(self, path: Path) -> None:
+        np.savetxt(path, np.array(self.inputs), fmt="%.17g")
+
+
+def record(scenario, controller_factory=None):
+    """Run the scenario with the (Python, or the given) controller under a recorder:
+    (HilResult, Recorder)."""
+    from hilmpc.hil.cosim import run_hil
+    from hilmpc.hil.predictive import PredictiveController
+
+    box = {}
+
+    def factory(sc, sw, emu):
+        box["r"] = Recorder((controller_factory or PredictiveController)(sc, sw, emu))
+        return box["r"]
+
+    result = run_hil(scenario, controller_factory=factory)
+    return result, box["r"]
