@@ -4,6 +4,9 @@
     hilmpc sweep SCENARIO.toml [--param key=start:stop:count ...] [--jobs N] [--scheduler ADDR]
     hilmpc modes MODEL.toml [--json] [--count N] [--shapes FILE] [--top ...] [--bottom ...]
     hilmpc reduce SCENARIO.toml [--json]
+    hilmpc stability SCENARIO.toml [--simulate] [--json]
+    hilmpc codegen SCENARIO.toml --out DIR [--set key=value ...]
+    hilmpc bench [SCENARIO.toml] [--steps N] [--json]
 
 Bad input exits with code 2 and one line naming the file, the key and the problem;
 a numerical failure exits with code 3.
@@ -38,7 +41,7 @@ def cmd_run(args) -> int:
     from hilmpc.runner import run
 
     m = run(args.scenario, args.out, _overrides(args.set), args.model,
-            progress=not args.quiet)
+            progress=not args.quiet, controller=args.controller)
     out = m["_out"]
     if "stick_slip" in m:
         ss, perf = m["stick_slip"], m["performance"]
@@ -180,6 +183,34 @@ def cmd_stability(args) -> int:
     return 0
 
 
+def cmd_codegen(args) -> int:
+    from hilmpc.codegen.project import build, generate
+    from hilmpc.runner import load
+
+    scenario, _ = load(args.scenario, _overrides(args.set))
+    s = generate(scenario, Path(args.out))
+    if not args.no_build:
+        build(Path(args.out))
+    print(f"{s['scenario']}: C controller in {args.out}/ ({s['channels']} channel(s), "
+          f"observer {s['observer_states']} states, virtual string "
+          f"{s['virtual_string_states']} states, MPC {s['qp_variables']} variables / "
+          f"{s['qp_constraints']} constraints)" + ("" if args.no_build else "; built"))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from hilmpc.codegen.bench import bench, format_report
+    from hilmpc.runner import load
+
+    path = args.scenario or "scenarios/hil_phases.toml"
+    overrides = {"hil.estimator": "kalman", "hil.mpc_solver": "qp-qrqp",
+                 **_overrides(args.set)}
+    scenario, _ = load(path, overrides)
+    r = bench(scenario, steps=args.steps)
+    print(json.dumps(r, indent=2) if args.json else format_report(r))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hilmpc", description=__doc__.split("\n\n")[0])
     p.add_argument("--version", action="version", version=f"hilmpc {__version__}")
@@ -193,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "model.sections[0].length=2000")
     r.add_argument("--model", choices=["m0", "m1"], help="drill-string model to simulate")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--controller", choices=["python", "c"], default="python",
+                   help="c: the predictive phases run the generated C controller (SIL)")
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("sweep", help="run a parameter sweep of a scenario")
@@ -231,6 +264,20 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--json", action="store_true")
     st.add_argument("--set", action="append", metavar="KEY=VALUE")
     st.set_defaults(func=cmd_stability)
+
+    cg = sub.add_parser("codegen", help="the predictive controller as a C99 project")
+    cg.add_argument("scenario")
+    cg.add_argument("--out", required=True, help="project directory (replaced)")
+    cg.add_argument("--set", action="append", metavar="KEY=VALUE")
+    cg.add_argument("--no-build", action="store_true", help="write the sources only")
+    cg.set_defaults(func=cmd_codegen)
+
+    b = sub.add_parser("bench", help="time the C and the Python controller step")
+    b.add_argument("scenario", nargs="?", help="default scenarios/hil_phases.toml")
+    b.add_argument("--steps", type=int, default=100_000)
+    b.add_argument("--set", action="append", metavar="KEY=VALUE")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=cmd_bench)
     return p
 
 

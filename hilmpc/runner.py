@@ -40,8 +40,9 @@ def load(path: str | Path, overrides: dict | None = None,
 
 
 def run(path: str | Path, out: str | Path | None = None, overrides: dict | None = None,
-        model: str | None = None, progress: bool = True) -> dict:
-    """Run a scenario file and write its result directory; returns the metrics."""
+        model: str | None = None, progress: bool = True, controller: str = "python") -> dict:
+    """Run a scenario file and write its result directory; returns the metrics.
+    ``controller = "c"``: HIL runs use the generated C controller (software in the loop)."""
     scenario, spath = load(path, overrides, model)
     out_dir = Path(out) if out else Path("results") / scenario.name
     with atomic_directory(out_dir) as tmp:
@@ -50,7 +51,7 @@ def run(path: str | Path, out: str | Path | None = None, overrides: dict | None 
         elif scenario.kind == "hil":
             from hilmpc.hil.runner import hil_run
 
-            metrics = hil_run(scenario, tmp)
+            metrics = hil_run(scenario, tmp, controller=controller)
         else:
             metrics = simulation_run(scenario, tmp, progress=progress)
         write_toml(tmp / "scenario.resolved.toml", resolved_document(scenario, __version__))

@@ -473,6 +473,11 @@ class Hil(Strict):
     causality: Literal["torque", "speed"] = "speed"
     controller_rate: quantity("frequency", gt=0) = 1000.0
     emulator_substeps: int = Field(default=4, ge=1, le=64)
+    # the predictive controller's own stand model: steps per control period (None: as the
+    # emulator). Measured on hil_phases / hil_axial_phases at 20 ms (global J2 bit speed):
+    # 4: 1.12 / 1.07 %, 2: 0.98 / 0.92 %, 1: 0.79 / 1.83 % (the 140 Hz axial stand mode
+    # needs two); the C step time is about proportional to it
+    controller_substeps: int | None = Field(default=2, ge=1, le=64)
     compute_delay: NonNegTime = 0.0
     seed: int = 0
     mismatch: Mismatch = Field(default_factory=Mismatch)

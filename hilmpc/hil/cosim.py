@@ -130,7 +130,8 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     nc = len(dofs)
     _, specimen = split_at_cut(scenario.model)
     ideal = hil.mode == "ideal"
-    m = 1 if ideal else hil.emulator_substeps
+    m = 1 if ideal else (hil.controller_substeps or hil.emulator_substeps) if nominal \
+        else hil.emulator_substeps
     h = 1.0 / hil.controller_rate / m
     desc = specimen if ideal else hardware_model(specimen, hil.stand,
                                                  None if nominal else hil.mismatch)

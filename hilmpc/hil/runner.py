@@ -37,14 +37,27 @@ def _phases(scenario: Scenario) -> list[tuple[str, Scenario]]:
     return out
 
 
-def hil_run(scenario: Scenario, out: Path) -> dict:
+def hil_run(scenario: Scenario, out: Path, controller: str = "python") -> dict:
+    """Every phase against the reference. ``controller = "c"``: each predictive phase runs
+    the C controller generated for it (in ``out/c_controller_<phase>/``, built with the
+    default flags) in place of the Python one."""
     start = scenario.simulation.analysis_start or 0.5 * scenario.simulation.duration
     ref = run_reference(scenario)
-    metrics: dict = {"scenario": scenario.name, "hilmpc_version": __version__, "runs": {}}
+    metrics: dict = {"scenario": scenario.name, "hilmpc_version": __version__, "runs": {},
+                     "controller": controller}
     panels = []
     for name, sc in _phases(scenario):
+        factory = None
+        if controller == "c" and sc.hil.mode == "predictive":
+            from hilmpc.codegen.project import build, generate
+            from hilmpc.codegen.sil import c_controller_factory
+
+            project = out / f"c_controller_{name}"
+            generate(sc, project)
+            build(project, target="libhilmpc.so")
+            factory = c_controller_factory(project)
         t0 = time.perf_counter()
-        res = run_hil(sc)
+        res = run_hil(sc, controller_factory=factory)
         wall = time.perf_counter() - t0
         fid = fidelity(res, ref, start)
         fid.update(mode=sc.hil.mode, causality=sc.hil.causality, info=res.info,
