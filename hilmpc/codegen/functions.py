@@ -50,7 +50,10 @@ def controller_functions(ctl) -> list[ca.Function]:
 
     ny = C.shape[0]
     S_sym = ca.SX.sym("S", ny, ny)
-    inverse = ca.Function("hm_inverse", [S_sym], [ca.inv(S_sym)])
+    d = ca.DM(ctl.R_scale)  # S^-1 = D (D S D)^-1 D, as the Python controller computes it
+    D = ca.diag(d)
+    inverse = ca.Function("hm_inverse", [S_sym],
+                          [ca.mtimes([D, ca.inv(ca.mtimes([D, S_sym, D])), D])])
     xm, xam, wm, cm = (ca.MX.sym(n, s) for n, s in (("x", nx), ("xa", nxa), ("w", nc),
                                                       ("cmd", nc)))
     ym, frac = ca.MX.sym("y", ny), ca.MX.sym("frac")

@@ -131,6 +131,7 @@ class PredictiveController:
         R = np.diag(r_eff + r_spd)
         self.L, P_prior, P_post = steady_kalman(A, C, Q, R)
         self.C, self.A, self.P_prior, self.R = C, A, P_prior, R
+        self.R_scale = 1.0 / np.sqrt(np.diag(R))
         self.Q = Q
         self.P = P_prior.copy()  # the filter's covariance at the observer time
         self.mhe = None
@@ -265,6 +266,13 @@ class PredictiveController:
         self.xa_obs, self.w_obs = traj[N - 1][1], traj[N - 1][2]
         d1 = self.mhe.end_deviation(z, 1)  # arrival update: smoothed state one step in
         self.mhe_start = (j0 + 1, traj[0][0] + d1, traj[0][1], traj[0][2])
+
+    def _inverse_innovation(self, S: np.ndarray) -> np.ndarray:
+        """S^-1 through the sensor-noise scaling D = diag(R)^-1/2: S^-1 = D (D S D)^-1 D.
+        S spans the units of torque, force and speeds (condition 1e13 with the axial
+        channel); D S D is of order one."""
+        d = self.R_scale
+        return d[:, None] * np.linalg.inv(d[:, None] * S * d[None, :]) * d[None, :]
 
     def _output(self, x: np.ndarray) -> np.ndarray:
         """Measured outputs of a state: coupling efforts, then absolute top speeds."""
@@ -419,15 +427,15 @@ class PredictiveController:
                 x1, _, _ = self.block(self.x_obs, self.xa_obs, self._applied(j_s), self.w_obs)
                 y_hat = (1 - frac) * y_hat + frac * self._output(x1.full().ravel())
                 C_eff = (1 - frac) * self.C + frac * (self.C @ self.A)
-            S = C_eff @ self.P @ C_eff.T + self.R
+            S_inv = self._inverse_innovation(C_eff @ self.P @ C_eff.T + self.R)
             innovation = y - y_hat
-            self.nis.append(float(innovation @ np.linalg.solve(S, innovation)))
+            self.nis.append(float(innovation @ S_inv @ innovation))
             if len(self.nis) >= NIS_WINDOW and \
                     float(np.mean(self.nis[-NIS_WINDOW:])) > self.nis_limit_total:
                 self.safe_mode = True
                 self.faults += 1
                 return self._ramp_down(), nan, np.zeros(nc)
-            K = self.P @ C_eff.T @ np.linalg.inv(S)
+            K = self.P @ C_eff.T @ S_inv
             # the covariance recursion does not depend on the estimate: kept in both modes
             # (for the innovation test, and as the filter's when estimator = "kalman")
             self.P = (np.eye(self.P.shape[0]) - K @ C_eff) @ self.P

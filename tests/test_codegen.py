@@ -1,0 +1,148 @@
+"""Issue [C]: the generated C controller. Equivalence with the Python controller on the
+recorded measurements of a scenario (relative error <= 1e-6; torsion and two channels),
+the same under AddressSanitizer and UndefinedBehaviorSanitizer, warning-free builds with
+gcc and clang (-Wall -Wextra -Werror), software in the loop, bad input."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hilmpc.cli import main
+from hilmpc.codegen.project import build, controller_scenario, generate
+from hilmpc.codegen.sil import c_controller_factory, record
+from hilmpc.config.loader import load_scenario
+from hilmpc.hil.cosim import run_hil
+from tests.conftest import ROOT
+
+KALMAN = {"hil.estimator": "kalman", "hil.mpc_solver": "qp-qrqp",
+          "simulation.duration": 2.0, "simulation.analysis_start": 1.0}
+SANITIZE = "-O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined " \
+           "-fno-sanitize-recover=all"
+
+
+def _scenario(name: str, **extra):
+    return controller_scenario(load_scenario(ROOT / f"scenarios/{name}.toml",
+                                             {**KALMAN, **extra}))
+
+
+def _replay(project: Path, rec, env=None) -> np.ndarray:
+    rec.write_inputs(project / "recorded.txt")
+    subprocess.run([str(project / "hilmpc_replay"), str(project / "recorded.txt"),
+                    str(project / "out.txt")], check=True, env=env, capture_output=True)
+    return np.loadtxt(project / "out.txt", ndmin=2)
+
+
+def _relative_error(c: np.ndarray, py: np.ndarray) -> float:
+    """Largest |C - Python| / max(|Python|, 1) over commands, predicted speeds and desired
+    efforts (the status column of the C output is dropped)."""
+    out = c[:, :py.shape[1]]
+    return float(np.max(np.abs(out - py) / np.maximum(np.abs(py), 1.0)))
+
+
+@pytest.fixture(scope="module")
+def torsion(tmp_path_factory):
+    sc = _scenario("hil_phases")
+    project = tmp_path_factory.mktemp("c") / "torsion"
+    generate(sc, project)
+    build(project, cflags="-O2 -Werror")
+    _, rec = record(sc)
+    return sc, project, rec
+
+
+def test_equivalence_with_the_python_controller(torsion):
+    sc, project, rec = torsion
+    c = _replay(project, rec)
+    py = np.array(rec.outputs)
+    assert c.shape[0] == py.shape[0] == 2000
+    assert _relative_error(c, py) <= 1e-6
+    assert np.all(c[:, -1] == 0)  # nominal status on every step
+
+
+def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, tmp_path):
+    _, project, rec = torsion
+    san = tmp_path / "sanitized"
+    shutil.copytree(project, san)
+    subprocess.run(["make", "-s", "-C", str(san), "clean"], check=True)
+    build(san, cflags=SANITIZE, target="hilmpc_replay",
+          extra_env={"LDFLAGS": "-fsanitize=address,undefined"})
+    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
+           "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
+    c = _replay(san, rec, env)
+    assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
+
+
+def test_warning_free_with_clang(torsion, tmp_path):
+    """clang (zig cc, installed with the test extra) with -Wall -Wextra -Werror."""
+    _, project, _ = torsion
+    cl = tmp_path / "clang"
+    shutil.copytree(project, cl)
+    subprocess.run(["make", "-s", "-C", str(cl), "clean"], check=True)
+    proc = build(cl, cflags="-O2 -Werror", cc=f"{sys.executable} -m ziglang cc",
+                 target="hilmpc_replay")
+    assert "warning" not in proc.stderr
+
+
+def test_two_channel_equivalence(tmp_path):
+    sc = _scenario("hil_axial_phases")
+    project = tmp_path / "axial"
+    summary = generate(sc, project)
+    assert summary["channels"] == 2
+    build(project, cflags="-O2 -Werror", target="hilmpc_replay")
+    _, rec = record(sc)
+    c = _replay(project, rec)
+    assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
+
+
+def test_software_in_the_loop_gives_the_python_run(torsion):
+    """The compiled controller in the emulator's loop (ctypes): the same run."""
+    sc, project, rec = torsion
+    build(project, cflags="-O2", target="libhilmpc.so")
+    c_run = run_hil(sc, controller_factory=c_controller_factory(project))
+    py_run, _ = record(sc)
+    assert c_run.stable and c_run.info["safe_mode"] is False
+    for key in ("bit_speed", "interface_torque", "actuator_torque"):
+        a, b = c_run.signals[key], py_run.signals[key]
+        assert np.max(np.abs(a - b)) <= 1e-6 * max(np.abs(b).max(), 1.0), key
+
+
+def test_non_finite_measurements_are_rejected_and_never_reach_the_command(torsion, tmp_path):
+    sc, project, rec = torsion
+    rows = np.array(rec.inputs)
+    rows[500:505, 2] = np.nan  # a torque sensor dropping out for 5 ms
+    rows[900, 3] = np.inf
+    (tmp_path / "bad.txt").write_text(
+        "\n".join(" ".join(f"{v:.17g}" for v in r) for r in rows) + "\n")
+    subprocess.run([str(project / "hilmpc_replay"), str(tmp_path / "bad.txt"),
+                    str(tmp_path / "out.txt")], check=True)
+    out = np.loadtxt(tmp_path / "out.txt")
+    assert np.all(np.isfinite(out[:, 0]))
+    assert np.all(out[500:505, -1].astype(int) & 1) and int(out[900, -1]) & 1
+    assert np.count_nonzero(out[:, -1]) == 6
+
+
+def test_codegen_cli_and_bad_input(tmp_path, capsys):
+    s = ROOT / "scenarios/hil_phases.toml"
+    assert main(["codegen", str(s), "--out", str(tmp_path / "p"), "--no-build",
+                 "--set", "hil.estimator=kalman"]) == 0
+    assert (tmp_path / "p" / "src" / "hilmpc_model.c").is_file()
+    assert (tmp_path / "p" / "README.md").read_text().count("hilmpc_step") >= 1
+    code = main(["codegen", str(s), "--out", str(tmp_path / "q")])  # default estimator mhe
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "hil.estimator" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "q").exists()
+    code = main(["codegen", str(ROOT / "scenarios/stick_slip.toml"), "--out",
+                 str(tmp_path / "r")])
+    assert code == 2 and not (tmp_path / "r").exists()
+
+
+def test_bench_command_runs(capsys):
+    assert main(["bench", str(ROOT / "scenarios/hil_phases.toml"), "--steps", "3000",
+                 "--set", "simulation.duration=1.0", "--set",
+                 "simulation.analysis_start=0.5"]) == 0
+    out = capsys.readouterr().out
+    assert "p99" in out and "ratio of means" in out
