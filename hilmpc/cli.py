@@ -7,6 +7,7 @@
     hilmpc stability SCENARIO.toml [--simulate] [--json]
     hilmpc codegen SCENARIO.toml --out DIR [--set key=value ...]
     hilmpc bench [SCENARIO.toml] [--steps N] [--json]
+    hilmpc emulate SCENARIO.toml --udp HOST:PORT [--drop P] [--corrupt P] [--bye]
 
 Bad input exits with code 2 and one line naming the file, the key and the problem;
 a numerical failure exits with code 3.
@@ -211,6 +212,46 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_emulate(args) -> int:
+    import dataclasses
+
+    from hilmpc.codegen.project import controller_scenario
+    from hilmpc.hil.cosim import run_hil, run_reference
+    from hilmpc.hil.fidelity import fidelity
+    from hilmpc.results import write_json
+    from hilmpc.rig.udp import LinkFaults, UdpLink
+    from hilmpc.runner import load
+
+    host, _, port = args.udp.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise InputError(None, "--udp", f"expected HOST:PORT, got {args.udp!r}")
+    for name in ("drop", "corrupt", "resend", "drop_setpoints"):
+        if not 0.0 <= getattr(args, name) <= 1.0:
+            raise InputError(None, f"--{name.replace('_', '-')}", "must be in [0, 1]")
+    scenario, _ = load(args.scenario, _overrides(args.set))
+    sc = controller_scenario(scenario)
+    faults = LinkFaults(args.drop, args.corrupt, args.resend, args.drop_setpoints, args.seed)
+    link = UdpLink(sc, (host, int(port)), faults, timeout_s=args.timeout_ms * 1e-3,
+                   watchdog_s=args.watchdog_ms * 1e-3)
+    try:
+        result = run_hil(sc, controller_factory=lambda *_: link)
+    finally:
+        link.close(bye=args.bye)
+    start = sc.simulation.analysis_start or 0.5 * sc.simulation.duration
+    fid = fidelity(result, run_reference(sc), start)
+    counters = dataclasses.asdict(link.counters)
+    counters.pop("extra")
+    if args.out:
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        write_json(Path(args.out) / "metrics.json", {"scenario": sc.name, "link": counters,
+                                                     "fidelity": fid})
+    print(f"{sc.name} over UDP {args.udp}: stable {result.stable}, watchdog "
+          f"{'tripped' if link.stopped else 'not tripped'}, global J2 bit speed "
+          f"{fid['global']['bit_speed']['J2']:.4f}")
+    print("  link: " + ", ".join(f"{k} {v}" for k, v in counters.items()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hilmpc", description=__doc__.split("\n\n")[0])
     p.add_argument("--version", action="version", version=f"hilmpc {__version__}")
@@ -278,6 +319,23 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--set", action="append", metavar="KEY=VALUE")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
+
+    e = sub.add_parser("emulate", help="the emulated stand against a rig controller over UDP")
+    e.add_argument("scenario")
+    e.add_argument("--udp", required=True, metavar="HOST:PORT",
+                   help="where hilmpc_rig (from hilmpc codegen) listens")
+    e.add_argument("--set", action="append", metavar="KEY=VALUE")
+    e.add_argument("--drop", type=float, default=0.0, help="drop measurements (probability)")
+    e.add_argument("--corrupt", type=float, default=0.0, help="corrupt measurements")
+    e.add_argument("--resend", type=float, default=0.0, help="re-send old measurements")
+    e.add_argument("--drop-setpoints", type=float, default=0.0)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--timeout-ms", type=float, default=20.0, help="wait for a setpoint")
+    e.add_argument("--watchdog-ms", type=float, default=20.0,
+                   help="no setpoint for this long: ramp to zero and stop")
+    e.add_argument("--bye", action="store_true", help="end the rig program afterwards")
+    e.add_argument("--out", help="write metrics.json there")
+    e.set_defaults(func=cmd_emulate)
     return p
 
 

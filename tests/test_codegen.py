@@ -146,3 +146,84 @@ def test_bench_command_runs(capsys):
                  "simulation.analysis_start=0.5"]) == 0
     out = capsys.readouterr().out
     assert "p99" in out and "ratio of means" in out
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rig(project: Path):
+    port = _free_port()
+    proc = subprocess.Popen([str(project / "hilmpc_rig"), str(port)], stdout=subprocess.PIPE,
+                            text=True)
+    assert proc.stdout.readline().startswith("ready")
+    return proc, port
+
+
+def _udp_run(sc, project, faults=None):
+    from hilmpc.rig.udp import UdpLink
+
+    proc, port = _rig(project)
+    link = UdpLink(sc, ("127.0.0.1", port), faults)
+    try:
+        result = run_hil(sc, controller_factory=lambda *_: link)
+    finally:
+        link.close(bye=True)
+    out, _ = proc.communicate(timeout=10)
+    counts = out.split()
+    return result, link.counters, {counts[i]: int(counts[i + 1]) for i in range(0, len(counts), 2)}
+
+
+def test_udp_rig_link_gives_the_in_process_result(torsion):
+    """The rig program over loopback UDP, nothing lost: the in-process C result."""
+    sc, project, _ = torsion
+    udp, counters, rig = _udp_run(sc, project)
+    local = run_hil(sc, controller_factory=c_controller_factory(project))
+    assert udp.stable and counters.missing_periods == 0 and rig["malformed"] == 0
+    assert rig["received"] == 2000 and rig["gaps"] == 0
+    for key in ("bit_speed", "interface_torque", "actuator_torque"):
+        np.testing.assert_allclose(udp.signals[key], local.signals[key], rtol=0, atol=1e-9)
+
+
+def test_udp_rig_link_with_lost_and_corrupted_datagrams(torsion):
+    """5 % of measurements dropped, 1 % corrupted, 2 % re-sent out of order, 2 % of
+    setpoints dropped: every fault counted on the side that sees it, the run stays stable
+    and close to the lossless one."""
+    from hilmpc.hil.fidelity import j_scores
+    from hilmpc.rig.udp import LinkFaults
+
+    sc, project, _ = torsion
+    faults = LinkFaults(drop_measurement=0.05, corrupt_measurement=0.01,
+                        resend_old_measurement=0.02, drop_setpoint=0.02, seed=7)
+    lossy, c, rig = _udp_run(sc, project, faults)
+    clean = run_hil(sc, controller_factory=c_controller_factory(project))
+    assert lossy.stable and not lossy.info["safe_mode"]
+    assert c.dropped_measurements > 50 and c.corrupted_measurements > 5
+    assert rig["malformed"] == c.corrupted_measurements  # the CRC caught every one
+    # a re-sent measurement is a duplicate at the rig, or, if it fills a gap, answered late
+    assert rig["duplicates"] + c.late_or_duplicate_setpoints == c.resent_old_measurements
+    assert rig["gaps"] + c.late_or_duplicate_setpoints == \
+        c.dropped_measurements + c.corrupted_measurements
+    assert c.missing_periods == c.dropped_measurements + c.corrupted_measurements + \
+        c.dropped_setpoints
+    assert j_scores(clean.signals["bit_speed"], lossy.signals["bit_speed"])["J2"] < 0.05
+
+
+def test_watchdog_stops_the_actuator_when_the_rig_is_silent(torsion):
+    """No rig at the address: the last setpoint is held for the watchdog time (20 ms),
+    then every effort ramps to zero at the drive's rate limit and stays there."""
+    from hilmpc.rig.udp import UdpLink
+
+    sc, _, _ = torsion
+    link = UdpLink(sc, ("127.0.0.1", _free_port()), timeout_s=0.002)
+    cmds = [link.step(k * 1e-3, k * 1e-3, [0.0], [sc.operation.rig_speed])[0][0]
+            for k in range(200)]
+    link.close(bye=False)
+    rate = sc.hil.stand.actuator.torque_rate_limit * 1e-3
+    assert link.safe_mode and link.counters.watchdog_periods > 0
+    assert np.all(np.isfinite(cmds)) and np.all(np.abs(np.diff(cmds)) <= rate + 1e-9)
+    assert cmds[-1] == 0.0 and link.counters.missing_periods == 21
