@@ -227,3 +227,15 @@ def test_watchdog_stops_the_actuator_when_the_rig_is_silent(torsion):
     assert link.safe_mode and link.counters.watchdog_periods > 0
     assert np.all(np.isfinite(cmds)) and np.all(np.abs(np.diff(cmds)) <= rate + 1e-9)
     assert cmds[-1] == 0.0 and link.counters.missing_periods == 21
+
+
+def test_equivalence_with_jitter_and_a_fractional_delay(tmp_path):
+    """Samples off the grid (10.5 ms sensor delay plus 0-2 ms jitter): the full Riccati
+    recursion and the interpolated measurement, in C as in Python."""
+    sc = _scenario("hil_phases", **{"hil.stand.delays.sensor": 0.0105,
+                                    "hil.stand.delays.jitter": 0.002})
+    project = tmp_path / "jitter"
+    generate(sc, project)
+    build(project, target="hilmpc_replay")
+    _, rec = record(sc)
+    assert _relative_error(_replay(project, rec), np.array(rec.outputs)) <= 1e-6

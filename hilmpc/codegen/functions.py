@@ -108,4 +108,5 @@ def default_parameters(ctl, scenario) -> dict[str, np.ndarray | float | int]:
         "limit": ctl.limit, "rate": ctl.rate, "effort0": ctl.effort0,
         "scale": ctl._scale, "mpc_gain": ctl.mpc_gain_full, "G": ctl.G,
         "x0": ctl.x_obs, "xa0": ctl.xa_obs, "w0": ctl.w_obs, "P0": ctl.P,
-        "x_sw0": ctl.x_sw}
+        "P_prior_ss": ctl.P_prior, "P_post_ss": ctl.P_post, "K_ss": ctl.L,
+        "S_inv_ss": ctl.S_inv_ss, "x_sw0": ctl.x_sw}

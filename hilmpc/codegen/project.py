@@ -82,7 +82,10 @@ def _params_source(params: dict) -> str:
     text += _c_array(params["G"], "G")
     for key in ("x0", "xa0", "w0"):
         text += _c_array(params[key], key)
-    text += _c_array(np.asarray(params["P0"]).ravel(order="F"), "P0")  # column-major
+    for key in ("P0", "P_prior_ss", "P_post_ss"):  # column-major
+        text += _c_array(np.asarray(params[key]).ravel(order="F"), key)
+    for key in ("K_ss", "S_inv_ss"):  # row-major
+        text += _c_array(params[key], key)
     text += _c_array(params["x_sw0"], "x_sw0")
     return text + "};\n"
 
@@ -91,7 +94,7 @@ def _config_header(ctl, scenario: Scenario, sizes: dict) -> str:
     hil = scenario.hil
     periods = math.ceil((hil.stand.delays.sensor + hil.stand.delays.jitter) * hil.controller_rate)
     hist = ctl.n_a + periods + 8
-    rows = [("NC", ctl.nc), ("NX", ctl.x_obs.size), ("NXA", ctl.xa_obs.size),
+    rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", ctl.x_obs.size), ("NXA", ctl.xa_obs.size),
             ("NSW", ctl.x_sw.size), ("HORIZON", ctl.horizon), ("NZ", ctl.nc * ctl.horizon),
             ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW_C), ("SZ_ARG", sizes["arg"]),
             ("SZ_RES", sizes["res"]), ("SZ_IW", max(sizes["iw"], 1)),

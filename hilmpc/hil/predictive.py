@@ -133,7 +133,13 @@ class PredictiveController:
         self.C, self.A, self.P_prior, self.R = C, A, P_prior, R
         self.R_scale = 1.0 / np.sqrt(np.diag(R))
         self.Q = Q
-        self.P = P_prior.copy()  # the filter's covariance at the observer time
+        # the covariance at the observer time. While every period brings one sample on the
+        # grid it stays on the Riccati fixed point (prior P_prior, posterior P_post, gain
+        # L): the steady mode uses those and skips the recursion; any irregular sample
+        # (missing, rejected, off the grid) leaves it for the full recursion for good
+        self.P_post, self.S_inv_ss = P_post, self._inverse_innovation(C @ P_prior @ C.T + R)
+        self.P = P_post.copy()  # as if corrected at t = 0
+        self.steady, self.P_is_post = True, True
         self.mhe = None
         if hil.estimator == "mhe":
             bit = scenario.model.bit
@@ -408,8 +414,13 @@ class PredictiveController:
         if not valid:
             self.faults += 1
         if j_s > self.j_obs:
-            for _ in range(j_s - self.j_obs):  # covariance along (Riccati prediction)
-                self.P = self.A @ self.P @ self.A.T + self.Q
+            if self.steady and self.P_is_post and j_s - self.j_obs == 1:
+                self.P = self.P_prior  # the Riccati prediction of P_post
+            else:
+                self.steady = False
+                for _ in range(j_s - self.j_obs):  # covariance along (Riccati prediction)
+                    self.P = self.A @ self.P @ self.A.T + self.Q
+            self.P_is_post = False
             self.x_obs, self.xa_obs, self.w_obs, _ = self._advance(
                 self.x_obs, self.xa_obs, self.w_obs, self.j_obs, j_s)
             self.j_obs = j_s
@@ -427,7 +438,11 @@ class PredictiveController:
                 x1, _, _ = self.block(self.x_obs, self.xa_obs, self._applied(j_s), self.w_obs)
                 y_hat = (1 - frac) * y_hat + frac * self._output(x1.full().ravel())
                 C_eff = (1 - frac) * self.C + frac * (self.C @ self.A)
-            S_inv = self._inverse_innovation(C_eff @ self.P @ C_eff.T + self.R)
+            if self.steady and frac <= 1e-9 and not self.P_is_post:
+                S_inv = self.S_inv_ss
+            else:
+                self.steady = False
+                S_inv = self._inverse_innovation(C_eff @ self.P @ C_eff.T + self.R)
             innovation = y - y_hat
             self.nis.append(float(innovation @ S_inv @ innovation))
             if len(self.nis) >= NIS_WINDOW and \
@@ -435,10 +450,14 @@ class PredictiveController:
                 self.safe_mode = True
                 self.faults += 1
                 return self._ramp_down(), nan, np.zeros(nc)
-            K = self.P @ C_eff.T @ S_inv
             # the covariance recursion does not depend on the estimate: kept in both modes
             # (for the innovation test, and as the filter's when estimator = "kalman")
-            self.P = (np.eye(self.P.shape[0]) - K @ C_eff) @ self.P
+            if self.steady:
+                K, self.P = self.L, self.P_post
+            else:
+                K = self.P @ C_eff.T @ S_inv
+                self.P = (np.eye(self.P.shape[0]) - K @ C_eff) @ self.P
+            self.P_is_post = True
             if self.mhe is not None:
                 self._mhe_update(j_s, y, frac)
             else:

@@ -26,7 +26,9 @@ extern "C" {
 #define HILMPC_E_PARAM -2  /* a parameter out of range (non-finite, Tc <= 0, limits) */
 
 /* Run-time parameters: tuning, limits and the initial state. Matrices: mpc_gain and G
- * row-major (HILMPC_NZ x HILMPC_NZ); P0 column-major (HILMPC_NX x HILMPC_NX). */
+ * row-major (HILMPC_NZ x HILMPC_NZ), K_ss (HILMPC_NX x HILMPC_NY) and S_inv_ss row-major;
+ * P0, P_prior_ss, P_post_ss column-major (HILMPC_NX x HILMPC_NX). The *_ss values are the
+ * Riccati fixed point used while every period brings one sample on the grid. */
 typedef struct {
     double Tc;                       /* control period [s] */
     int n_a;                         /* actuator + compute delay [periods] */
@@ -41,7 +43,11 @@ typedef struct {
     double x0[HILMPC_NX];            /* observer state (with the offset states) */
     double xa0[HILMPC_NXA];          /* drive states */
     double w0[HILMPC_NC];            /* actuator speeds */
-    double P0[HILMPC_NX * HILMPC_NX];/* estimator covariance */
+    double P0[HILMPC_NX * HILMPC_NX];/* estimator covariance (posterior at t = 0) */
+    double P_prior_ss[HILMPC_NX * HILMPC_NX];
+    double P_post_ss[HILMPC_NX * HILMPC_NX];
+    double K_ss[HILMPC_NX * HILMPC_NY];   /* steady Kalman gain */
+    double S_inv_ss[HILMPC_NY * HILMPC_NY];/* steady innovation covariance, inverted */
     double x_sw0[HILMPC_NSW];        /* virtual string */
 } hilmpc_params;
 
@@ -53,6 +59,7 @@ typedef struct {
     double x_obs[HILMPC_NX], xa_obs[HILMPC_NXA], w_obs[HILMPC_NC];
     double P[HILMPC_NX * HILMPC_NX], P_new[HILMPC_NX * HILMPC_NX];
     long j_obs, j_corrected;
+    int steady, P_is_post; /* steady mode: P is P_prior_ss / P_post_ss (not stored) */
     /* virtual string and commands */
     double x_sw[HILMPC_NSW];
     double T_prev[HILMPC_NC];

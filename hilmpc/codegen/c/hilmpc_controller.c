@@ -12,6 +12,7 @@
 #define NXA HILMPC_NXA
 #define NZ HILMPC_NZ
 #define NH HILMPC_HORIZON
+#define NY HILMPC_NY
 
 typedef int (*hm_fn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *,
                      int);
@@ -34,6 +35,8 @@ static int params_valid(const hilmpc_params *p) {
     for (int i = 0; i < NZ; ++i)
         if (!(p->scale[i] > 0.0)) return 0;
     return all_finite(p->mpc_gain, NZ * NZ) && all_finite(p->G, NZ * NZ) &&
+           all_finite(p->K_ss, NX * NY) && all_finite(p->S_inv_ss, NY * NY) &&
+           all_finite(p->P_prior_ss, NX * NX) && all_finite(p->P_post_ss, NX * NX) &&
            all_finite(p->x0, NX) && all_finite(p->xa0, NXA) && all_finite(p->w0, NC) &&
            all_finite(p->P0, NX * NX) && all_finite(p->x_sw0, HILMPC_NSW);
 }
@@ -53,6 +56,7 @@ void hilmpc_reset(hilmpc_controller *c) {
     memcpy(c->T_prev, p->effort0, sizeof c->T_prev);
     memset(c->warm, 0, sizeof c->warm);
     c->j_obs = c->j_corrected = 0;
+    c->steady = c->P_is_post = 1;
     c->n_commands = c->n_nis = 0;
     c->safe_mode = 0;
     c->faults = c->mpc_failures = c->qp_calls = 0;
@@ -104,6 +108,13 @@ static void ramp_down(hilmpc_controller *c, double *command) {
         command[i] = c->T_prev[i];
     }
     push_command(c, c->T_prev);
+}
+
+/* Leave the steady mode: store the covariance it stood for. */
+static void leave_steady(hilmpc_controller *c) {
+    if (!c->steady) return;
+    memcpy(c->P, c->P_is_post ? c->p.P_post_ss : c->p.P_prior_ss, sizeof c->P);
+    c->steady = 0;
 }
 
 static double clip(double v, double lim) { return v > lim ? lim : (v < -lim ? -lim : v); }
@@ -185,11 +196,15 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
         status |= HILMPC_REJECTED_MEASUREMENT;
     }
     if (j_s > c->j_obs) {
-        for (long j = c->j_obs; j < j_s; ++j) {
-            c->arg[0] = c->P; c->res[0] = c->P_new;
-            call(c, hm_kf_predict);
-            memcpy(c->P, c->P_new, sizeof c->P);
-        }
+        if (!(c->steady && c->P_is_post && j_s - c->j_obs == 1)) {
+            leave_steady(c);
+            for (long j = c->j_obs; j < j_s; ++j) {
+                c->arg[0] = c->P; c->res[0] = c->P_new;
+                call(c, hm_kf_predict);
+                memcpy(c->P, c->P_new, sizeof c->P);
+            }
+        } /* else: P_post_ss predicts to P_prior_ss */
+        c->P_is_post = 0;
         for (long j = c->j_obs; j < j_s; ++j)
             advance(c, c->x_obs, c->xa_obs, c->w_obs, applied(c, j, &status), y_last);
         c->j_obs = j_s;
@@ -211,11 +226,23 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
         double frac = t_sample / p->Tc - (double)j_s;
         frac = frac < 0.0 ? 0.0 : (frac > 1.0 ? 1.0 : frac);
         if (frac <= 1e-9) frac = 0.0;
-        c->arg[0] = c->x_obs; c->arg[1] = c->xa_obs; c->arg[2] = c->w_obs;
-        c->arg[3] = applied(c, j_s, &status); c->arg[4] = c->P; c->arg[5] = c->ymeas;
-        c->arg[6] = &frac;
-        c->res[0] = c->x_new; c->res[1] = c->P_new; c->res[2] = &nis;
-        call(c, hm_kf_correct);
+        int steady = c->steady && frac == 0.0 && !c->P_is_post;
+        double innov[NY];
+        if (steady) { /* the fixed gain: x + K_ss (y - C x - offset) */
+            double yh[NY];
+            c->arg[0] = c->x_obs; c->res[0] = yh;
+            call(c, hm_output);
+            for (int i = 0; i < NY; ++i) innov[i] = c->ymeas[i] - yh[i];
+            for (int i = 0; i < NY; ++i)
+                for (int j = 0; j < NY; ++j) nis += innov[i] * p->S_inv_ss[i * NY + j] * innov[j];
+        } else {
+            leave_steady(c);
+            c->arg[0] = c->x_obs; c->arg[1] = c->xa_obs; c->arg[2] = c->w_obs;
+            c->arg[3] = applied(c, j_s, &status); c->arg[4] = c->P; c->arg[5] = c->ymeas;
+            c->arg[6] = &frac;
+            c->res[0] = c->x_new; c->res[1] = c->P_new; c->res[2] = &nis;
+            call(c, hm_kf_correct);
+        }
         c->nis[c->n_nis % HILMPC_NIS_WINDOW] = nis;
         c->n_nis++;
         if (c->n_nis >= HILMPC_NIS_WINDOW) {
@@ -232,8 +259,14 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
                 return status | HILMPC_SAFE_MODE;
             }
         }
-        memcpy(c->P, c->P_new, sizeof c->P);
-        memcpy(c->x_obs, c->x_new, sizeof c->x_obs);
+        if (steady) {
+            for (int i = 0; i < NX; ++i)
+                for (int j = 0; j < NY; ++j) c->x_obs[i] += p->K_ss[i * NY + j] * innov[j];
+        } else {
+            memcpy(c->P, c->P_new, sizeof c->P);
+            memcpy(c->x_obs, c->x_new, sizeof c->x_obs);
+        }
+        c->P_is_post = 1;
     }
     /* O1: predict to the landing time of the command computed now */
     long n_ahead = k + p->n_a - c->j_obs;
