@@ -189,7 +189,7 @@ def cmd_codegen(args) -> int:
     from hilmpc.runner import load
 
     scenario, _ = load(args.scenario, _overrides(args.set))
-    s = generate(scenario, Path(args.out))
+    s = generate(scenario, Path(args.out), params_only=args.params_only)
     if not args.no_build:
         build(Path(args.out))
     print(f"{s['scenario']}: C controller in {args.out}/ ({s['channels']} channel(s), "
@@ -311,6 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
     cg.add_argument("--out", required=True, help="project directory (replaced)")
     cg.add_argument("--set", action="append", metavar="KEY=VALUE")
     cg.add_argument("--no-build", action="store_true", help="write the sources only")
+    cg.add_argument("--params-only", action="store_true",
+                    help="retune DIR: rewrite only its run-time parameters")
     cg.set_defaults(func=cmd_codegen)
 
     b = sub.add_parser("bench", help="time the C and the Python controller step")

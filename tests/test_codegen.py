@@ -239,3 +239,23 @@ def test_equivalence_with_jitter_and_a_fractional_delay(tmp_path):
     build(project, target="hilmpc_replay")
     _, rec = record(sc)
     assert _relative_error(_replay(project, rec), np.array(rec.outputs)) <= 1e-6
+
+
+def test_retuning_rewrites_only_the_parameters(torsion, tmp_path, capsys):
+    """A new move weight changes the MPC matrices, not the generated functions: the
+    project is retuned in place and still equals the retuned Python controller."""
+    sc, project, _ = torsion
+    tuned = tmp_path / "tuned"
+    shutil.copytree(project, tuned)
+    model = (tuned / "src/hilmpc_model.c").read_bytes()
+    sc2 = sc.model_copy(deep=True)
+    sc2.hil.mpc_move_weight = 3e-3
+    generate(sc2, tuned, params_only=True)
+    assert (tuned / "src/hilmpc_model.c").read_bytes() == model
+    build(tuned, target="hilmpc_replay")
+    _, rec = record(sc2)
+    assert _relative_error(_replay(tuned, rec), np.array(rec.outputs)) <= 1e-6
+    sc3 = sc.model_copy(deep=True)
+    sc3.hil.mpc_horizon = 10  # a new problem size: refused
+    with pytest.raises(Exception, match="without --params-only"):
+        generate(sc3, tuned, params_only=True)

@@ -13,13 +13,13 @@ Functions (prefix ``hm_``; nx: observer state with the offset states, nc channel
 * ``hm_advance(x, xa, w, cmd) -> (x+, xa+, w+, y)``: one control period of the nominal
   stand model, y = (coupling efforts, top speeds, actuator speeds).
 * ``hm_output(x) -> y_meas``: measured outputs of a state, C x + offset.
-* ``hm_kf_predict(P) -> A P A^T + Q``.
-* ``hm_kf_correct(x, xa, w, cmd, P, y, frac) -> (x+, P+, nis)``: the Kalman correction
+* ``hm_kf_predict(P, Q) -> A P A^T + Q``.
+* ``hm_kf_correct(x, xa, w, cmd, P, y, frac, R) -> (x+, P+, nis)``: the Kalman correction
   with the sample at fraction ``frac`` of the period after the observer's time
   (C_eff = (1 - f) C + f C A), and the normalised innovation squared.
 * ``hm_tail(xp, xap, wp, w_hat, x_sw, T_prev) -> (x_sw+, T_des, free)``: the virtual
   string's step on the predicted cut speeds and the MPC's free response.
-* ``hm_mpc_qp(q, lba, uba, x0) -> delta``: the O2 QP in scaled moves (CasADi qrqp, the
+* ``hm_mpc_qp(q, lba, uba, x0, H) -> delta``: the O2 QP in scaled moves (CasADi qrqp, the
   ``mpc_solver = "qp-qrqp"`` of the Python controller).
 """
 
@@ -43,9 +43,11 @@ def controller_functions(ctl) -> list[ca.Function]:
     C, offset = ca.DM(ctl.C), ca.DM(ctl.y_offset)
     output = ca.Function("hm_output", [x], [ca.mtimes(C, x) + offset], ["x"], ["y"])
 
-    A, Q, R = ca.DM(ctl.A), ca.DM(ctl.Q), ca.DM(ctl.R)
+    A = ca.DM(ctl.A)
     P = ca.MX.sym("P", nx, nx)
-    predict = ca.Function("hm_kf_predict", [P], [ca.mtimes([A, P, A.T]) + Q], ["P"],
+    Q = ca.MX.sym("Q", nx, nx)  # run-time parameters: process and sensor noise
+    R = ca.MX.sym("R", C.shape[0], C.shape[0])
+    predict = ca.Function("hm_kf_predict", [P, Q], [ca.mtimes([A, P, A.T]) + Q], ["P", "Q"],
                           ["P_next"])
 
     ny = C.shape[0]
@@ -65,10 +67,10 @@ def controller_functions(ctl) -> list[ca.Function]:
     innovation = ym - y_hat
     K = ca.mtimes([P, C_eff.T, S_inv])
     correct = ca.Function(
-        "hm_kf_correct", [xm, xam, wm, cm, P, ym, frac],
+        "hm_kf_correct", [xm, xam, wm, cm, P, ym, frac, R],
         [xm + ca.mtimes(K, innovation), P - ca.mtimes([K, C_eff, P]),
          ca.mtimes([innovation.T, S_inv, innovation])],
-        ["x", "xa", "w", "cmd", "P", "y", "frac"], ["x_next", "P_next", "nis"])
+        ["x", "xa", "w", "cmd", "P", "y", "frac", "R"], ["x_next", "P_next", "nis"])
 
     w_hat = ca.SX.sym("w_hat", nc)
     x_sw = ca.SX.sym("x_sw", nsw)
@@ -80,14 +82,15 @@ def controller_functions(ctl) -> list[ca.Function]:
                        ["xp", "xap", "wp", "w_hat", "x_sw", "T_prev"],
                        ["x_sw_next", "T_des", "free"])
 
-    H, Aq = ca.DM(ctl.H), ca.DM(ctl.A_qp)
-    qp = ca.conic("hm_qp", "qrqp", {"h": H.sparsity(), "a": Aq.sparsity()},
+    Aq = ca.DM(ctl.A_qp)
+    H = ca.MX.sym("H", nz, nz)  # run-time parameter (move weight)
+    qp = ca.conic("hm_qp", "qrqp", {"h": ca.Sparsity.dense(nz, nz), "a": Aq.sparsity()},
                   {"print_iter": False, "print_header": False, "error_on_fail": False})
     q, lba, uba, z0 = (ca.MX.sym(n, s) for n, s in (("q", nz), ("lba", 2 * nz),
                                                       ("uba", 2 * nz), ("x0", nz)))
     sol = qp(h=H, g=q, a=Aq, lba=lba, uba=uba, x0=z0)
-    mpc = ca.Function("hm_mpc_qp", [q, lba, uba, z0], [sol["x"]],
-                      ["q", "lba", "uba", "x0"], ["delta"])
+    mpc = ca.Function("hm_mpc_qp", [q, lba, uba, z0, H], [sol["x"]],
+                      ["q", "lba", "uba", "x0", "H"], ["delta"])
     return [advance, output, predict, correct, tail, mpc]
 
 
@@ -109,4 +112,4 @@ def default_parameters(ctl, scenario) -> dict[str, np.ndarray | float | int]:
         "scale": ctl._scale, "mpc_gain": ctl.mpc_gain_full, "G": ctl.G,
         "x0": ctl.x_obs, "xa0": ctl.xa_obs, "w0": ctl.w_obs, "P0": ctl.P,
         "P_prior_ss": ctl.P_prior, "P_post_ss": ctl.P_post, "K_ss": ctl.L,
-        "S_inv_ss": ctl.S_inv_ss, "x_sw0": ctl.x_sw}
+        "S_inv_ss": ctl.S_inv_ss, "Q": ctl.Q, "R": ctl.R, "H": ctl.H, "x_sw0": ctl.x_sw}

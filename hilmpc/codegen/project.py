@@ -82,7 +82,7 @@ def _params_source(params: dict) -> str:
     text += _c_array(params["G"], "G")
     for key in ("x0", "xa0", "w0"):
         text += _c_array(params[key], key)
-    for key in ("P0", "P_prior_ss", "P_post_ss"):  # column-major
+    for key in ("P0", "P_prior_ss", "P_post_ss", "Q", "R", "H"):  # column-major
         text += _c_array(np.asarray(params[key]).ravel(order="F"), key)
     for key in ("K_ss", "S_inv_ss"):  # row-major
         text += _c_array(params[key], key)
@@ -137,9 +137,13 @@ def silence_unused_parameters(path: Path, cc: str = "cc") -> int:
     return total
 
 
-def generate(scenario: Scenario, out: Path, cc: str = "cc") -> dict:
+def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = False) -> dict:
     """Write the C project of ``scenario``'s predictive controller into ``out`` (created
-    atomically: a temporary sibling renamed when complete). Returns a summary."""
+    atomically: a temporary sibling renamed when complete). Returns a summary.
+
+    ``params_only``: retune an existing project: only ``src/hilmpc_params.c`` (and the
+    resolved scenario and README) change, after checking that the generated functions and
+    sizes are those already in ``out`` (same stand, string, horizon and delays)."""
     from hilmpc import __version__
     from hilmpc.config.loader import resolved_document
     from hilmpc.results import write_toml
@@ -180,6 +184,17 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc") -> dict:
                    "hilmpc_version": __version__}
         (tmp / "README.md").write_text(_readme(summary))
         write_toml(tmp / "scenario.resolved.toml", resolved_document(sc, __version__))
+        if params_only:
+            for rel in ("src/hilmpc_model.c", "src/hilmpc_config.h"):
+                if not (out / rel).is_file() or \
+                        (out / rel).read_bytes() != (tmp / rel).read_bytes():
+                    raise InputError(str(out), rel, "the generated functions or sizes "
+                                     "differ (stand, string, horizon or delays changed): "
+                                     "generate the project again without --params-only")
+            for rel in ("src/hilmpc_params.c", "README.md", "scenario.resolved.toml"):
+                shutil.copy(tmp / rel, out / rel)
+            shutil.rmtree(tmp)
+            return summary
         if out.exists():
             shutil.rmtree(out)
         tmp.rename(out)

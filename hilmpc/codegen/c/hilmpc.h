@@ -48,6 +48,9 @@ typedef struct {
     double P_post_ss[HILMPC_NX * HILMPC_NX];
     double K_ss[HILMPC_NX * HILMPC_NY];   /* steady Kalman gain */
     double S_inv_ss[HILMPC_NY * HILMPC_NY];/* steady innovation covariance, inverted */
+    double Q[HILMPC_NX * HILMPC_NX]; /* process noise covariance (column-major) */
+    double R[HILMPC_NY * HILMPC_NY]; /* sensor noise covariance (column-major) */
+    double H[HILMPC_NZ * HILMPC_NZ]; /* QP Hessian, scaled (column-major) */
     double x_sw0[HILMPC_NSW];        /* virtual string */
 } hilmpc_params;
 

@@ -37,6 +37,7 @@ static int params_valid(const hilmpc_params *p) {
     return all_finite(p->mpc_gain, NZ * NZ) && all_finite(p->G, NZ * NZ) &&
            all_finite(p->K_ss, NX * NY) && all_finite(p->S_inv_ss, NY * NY) &&
            all_finite(p->P_prior_ss, NX * NX) && all_finite(p->P_post_ss, NX * NX) &&
+           all_finite(p->Q, NX * NX) && all_finite(p->R, NY * NY) && all_finite(p->H, NZ * NZ) &&
            all_finite(p->x0, NX) && all_finite(p->xa0, NXA) && all_finite(p->w0, NC) &&
            all_finite(p->P0, NX * NX) && all_finite(p->x_sw0, HILMPC_NSW);
 }
@@ -166,6 +167,7 @@ static int solve_mpc(hilmpc_controller *c, double *cmd) {
         c->q[j] = -2.0 * s;
     }
     c->arg[0] = c->q; c->arg[1] = c->lo; c->arg[2] = c->hi; c->arg[3] = c->warm;
+    c->arg[4] = p->H;
     c->res[0] = c->delta;
     int flag = call(c, hm_mpc_qp);
     if (flag != 0 || !all_finite(c->delta, NZ)) {
@@ -199,7 +201,7 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
         if (!(c->steady && c->P_is_post && j_s - c->j_obs == 1)) {
             leave_steady(c);
             for (long j = c->j_obs; j < j_s; ++j) {
-                c->arg[0] = c->P; c->res[0] = c->P_new;
+                c->arg[0] = c->P; c->arg[1] = p->Q; c->res[0] = c->P_new;
                 call(c, hm_kf_predict);
                 memcpy(c->P, c->P_new, sizeof c->P);
             }
@@ -239,7 +241,7 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
             leave_steady(c);
             c->arg[0] = c->x_obs; c->arg[1] = c->xa_obs; c->arg[2] = c->w_obs;
             c->arg[3] = applied(c, j_s, &status); c->arg[4] = c->P; c->arg[5] = c->ymeas;
-            c->arg[6] = &frac;
+            c->arg[6] = &frac; c->arg[7] = p->R;
             c->res[0] = c->x_new; c->res[1] = c->P_new; c->res[2] = &nis;
             call(c, hm_kf_correct);
         }
