@@ -259,3 +259,23 @@ def test_retuning_rewrites_only_the_parameters(torsion, tmp_path, capsys):
     sc3.hil.mpc_horizon = 10  # a new problem size: refused
     with pytest.raises(Exception, match="without --params-only"):
         generate(sc3, tuned, params_only=True)
+
+
+def test_run_with_the_c_controller_gives_the_python_metrics(tmp_path):
+    """`hilmpc run --controller c`: the phases scenario's metrics as with Python."""
+    import json
+
+    args = ["--set", "hil.estimator=kalman", "--set", "hil.mpc_solver=qp-qrqp",
+            "--set", "simulation.duration=1.5", "--set", "simulation.analysis_start=0.75",
+            "--quiet"]
+    s = str(ROOT / "scenarios/hil_phases.toml")
+    assert main(["run", s, "--controller", "c", "--out", str(tmp_path / "c"), *args]) == 0
+    assert main(["run", s, "--out", str(tmp_path / "py"), *args]) == 0
+    c = json.loads((tmp_path / "c" / "metrics.json").read_text())
+    py = json.loads((tmp_path / "py" / "metrics.json").read_text())
+    assert c["controller"] == "c" and (tmp_path / "c" / "c_controller_4_predictive").is_dir()
+    for name, run in py["runs"].items():
+        for key, value in run["global"].items():
+            if key != "window_s":
+                assert c["runs"][name]["global"][key]["J2"] == pytest.approx(
+                    value["J2"], rel=1e-6, abs=1e-12), (name, key)
