@@ -279,3 +279,19 @@ def test_run_with_the_c_controller_gives_the_python_metrics(tmp_path):
             if key != "window_s":
                 assert c["runs"][name]["global"][key]["J2"] == pytest.approx(
                     value["J2"], rel=1e-6, abs=1e-12), (name, key)
+
+
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="cmake is not installed")
+def test_cmake_build(torsion, tmp_path):
+    _, project, _ = torsion
+    src = tmp_path / "src"
+    shutil.copytree(project, src, ignore=shutil.ignore_patterns("*.o", "*.a", "*.so",
+                                                                "hilmpc_replay",
+                                                                "hilmpc_bench", "hilmpc_rig"))
+    for cmd in (["cmake", "-S", str(src), "-B", str(tmp_path / "build"),
+                 "-DCMAKE_C_FLAGS=-Werror"],
+                ["cmake", "--build", str(tmp_path / "build"), "-j", "2"]):
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert (tmp_path / "build" / "hilmpc_rig").is_file()
+    assert (tmp_path / "build" / "libhilmpc.a").is_file()
