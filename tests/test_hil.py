@@ -69,12 +69,16 @@ def test_critical_delay_closed_form():
     assert r["critical_delay_s"] == pytest.approx(math.pi * J / (2 * zeta), rel=0.05)
 
 
-def test_analysis_agrees_with_simulation():
-    """Issue [B]: the naive critical delay from analysis and from simulation within 20 %."""
+@pytest.mark.parametrize("causality,delays", [
+    ("torque", [0.002, 0.003, 0.004, 0.005, 0.006, 0.008]),
+    ("speed", [0.0, 0.0005, 0.001, 0.0015, 0.002, 0.0025, 0.003])])
+def test_analysis_agrees_with_simulation(causality, delays):
+    """Issue [B]: the naive critical delay from analysis and from simulation within 20 %
+    (measured 5.31 vs 5.68 ms torque, 2.30 vs 1.96 ms speed command). The speed command's
+    crossing lies at 106 Hz, where M1's cut impedance must stay close to M0's."""
     sc = load_scenario(ROOT / "scenarios/hil_steady_slip.toml")
-    analysed = stability.critical_delay(sc, "naive", "torque")["critical_delay_s"]
-    sim = stability.simulated_critical_delay(sc, "naive", "torque",
-                                             [0.002, 0.003, 0.004, 0.005, 0.006, 0.008])
+    analysed = stability.critical_delay(sc, "naive", causality)["critical_delay_s"]
+    sim = stability.simulated_critical_delay(sc, "naive", causality, delays)
     assert sim["critical_total_delay_s"] == pytest.approx(analysed, rel=0.20)
 
 

@@ -18,6 +18,10 @@ load vectors close the gap (the "residual vectors" of modal truncation): the int
 responses K_II^{-1} (M 1_f)_I and K_II^{-1} (C 1_f)_I to the uniform acceleration and
 uniform speed of each DOF family f, M-orthogonalised against Phi and each other, are
 appended to Phi. With them the static state of M1 under weight and drag is that of M0.
+They are added for the axial DOFs only (``LOAD_VECTOR_DOFS``): the torsional ones (drag
+twist, statically negligible) put pseudo-modes near 100 Hz into the cut impedance and
+moved the simulated critical delay of the speed-command coupling (1.96 -> 1.57 ms against
+2.30 ms from M0).
 """
 
 from __future__ import annotations
@@ -40,12 +44,15 @@ def boundary_dofs(fe: FESystem, physical_below_cut: bool = False) -> list[int]:
     return [i for i, (node, _) in enumerate(fe.labels) if node in nodes]
 
 
+LOAD_VECTOR_DOFS = ("u",)  # the weight matters statically; see the module docstring
+
+
 def _load_vectors(fe: FESystem, I: list[int], lu, M_II, Phi: np.ndarray) -> np.ndarray:
     """Interior static responses to uniform weight and drag loads per DOF family,
     M-orthonormal to ``Phi`` (M-normalised) and to each other; negligible ones dropped."""
     out: list[np.ndarray] = []
     basis = [Phi[:, i] for i in range(Phi.shape[1])]
-    for name in {nm for _, nm in fe.labels}:
+    for name in sorted({nm for _, nm in fe.labels} & set(LOAD_VECTOR_DOFS)):
         ones = np.array([1.0 if nm == name else 0.0 for _, nm in fe.labels])
         for A in (fe.M, fe.C):
             v = lu.solve(np.asarray(A @ ones)[I])
