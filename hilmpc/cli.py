@@ -232,7 +232,7 @@ def cmd_emulate(args) -> int:
     sc = controller_scenario(scenario)
     faults = LinkFaults(args.drop, args.corrupt, args.resend, args.drop_setpoints, args.seed)
     link = UdpLink(sc, (host, int(port)), faults, timeout_s=args.timeout_ms * 1e-3,
-                   watchdog_s=args.watchdog_ms * 1e-3)
+                   watchdog_s=args.watchdog_ms * 1e-3, realtime=args.realtime)
     try:
         result = run_hil(sc, controller_factory=lambda *_: link)
     finally:
@@ -336,6 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--watchdog-ms", type=float, default=20.0,
                    help="no setpoint for this long: ramp to zero and stop")
     e.add_argument("--bye", action="store_true", help="end the rig program afterwards")
+    e.add_argument("--realtime", action="store_true",
+                   help="pace the stand to the wall clock (default: lock-step)")
     e.add_argument("--out", help="write metrics.json there")
     e.set_defaults(func=cmd_emulate)
     return p

@@ -295,3 +295,22 @@ def test_cmake_build(torsion, tmp_path):
         assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (tmp_path / "build" / "hilmpc_rig").is_file()
     assert (tmp_path / "build" / "libhilmpc.a").is_file()
+
+
+def test_udp_link_paced_to_the_wall_clock(torsion):
+    """`realtime`: each period starts at t0 + k T_c; 0.3 s of stand take >= 0.3 s."""
+    import time
+
+    from hilmpc.rig.udp import UdpLink
+
+    sc, project, _ = torsion
+    proc, port = _rig(project)
+    link = UdpLink(sc, ("127.0.0.1", port), realtime=True)
+    t0 = time.monotonic()
+    cmds = [link.step(k * 1e-3, k * 1e-3, [0.0], [sc.operation.rig_speed])[0]
+            for k in range(300)]
+    wall = time.monotonic() - t0
+    link.close(bye=True)
+    proc.communicate(timeout=10)
+    assert wall >= 0.299 and np.all(np.isfinite(cmds))
+    assert link.counters.received_setpoints == 300

@@ -18,8 +18,10 @@ Malformed datagrams (size, magic, version, type, CRC) and setpoints of another t
 duplicated, reordered) are counted and dropped. A period without a valid setpoint holds
 the last setpoint; after ``watchdog_s`` without one the stand's watchdog ramps every
 effort to zero at its drive's rate limit and stays stopped (latched) for the rest of the
-run. Faults can be injected on the stand side (seeded): dropped, corrupted and
-re-sent older measurements, dropped setpoints.
+run. By default the stand runs in lock-step with the rig (as fast as both go);
+``realtime`` paces each period to the wall clock (late starts counted as overruns).
+Faults can be injected on the stand side (seeded): dropped, corrupted and re-sent older
+measurements, dropped setpoints.
 """
 
 from __future__ import annotations
@@ -90,6 +92,7 @@ class LinkCounters:
     late_or_duplicate_setpoints: int = 0
     missing_periods: int = 0  # periods that held the last setpoint
     watchdog_periods: int = 0
+    overruns: int = 0  # real-time pacing: periods that started late
     rig_status_nonzero: int = 0
     extra: dict = field(default_factory=dict)
 
@@ -99,7 +102,7 @@ class UdpLink:
     :class:`hilmpc.hil.predictive.PredictiveController` (for ``run_hil``)."""
 
     def __init__(self, scenario, address: tuple[str, int], faults: LinkFaults | None = None,
-                 timeout_s: float = 0.02, watchdog_s: float = 0.02):
+                 timeout_s: float = 0.02, watchdog_s: float = 0.02, realtime: bool = False):
         from hilmpc.hil.actuator import drive_channels
         from hilmpc.hil.cosim import interface_dofs, interface_preload
 
@@ -121,6 +124,7 @@ class UdpLink:
         self.sent: list[bytes] = []
         self.speed_hat = np.full(self.nc, np.nan)
         self.effort_des = np.full(self.nc, np.nan)
+        self.realtime, self.t0 = realtime, None
 
     # --- the step interface used by run_hil
     @property
@@ -137,6 +141,15 @@ class UdpLink:
             self._ramp()
             return self.last.copy(), self.speed_hat.copy(), self.effort_des.copy()
         k = int(round(t_k / self.Tc))
+        if self.realtime:  # period k starts at t0 + k Tc on the wall clock
+            now = time.monotonic()
+            if self.t0 is None:
+                self.t0 = now - k * self.Tc
+            wait = self.t0 + k * self.Tc - now
+            if wait > 0:
+                time.sleep(wait)
+            elif wait < -0.1 * self.Tc:
+                self.counters.overruns += 1
         self._send(pack_measurement(k, t_k, t_sample, np.atleast_1d(efforts),
                                     np.atleast_1d(speeds)))
         got = self._receive(k)
