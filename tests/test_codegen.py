@@ -87,8 +87,9 @@ def test_warning_free_with_clang(torsion, tmp_path):
     assert "warning" not in proc.stderr
 
 
-def test_two_channel_equivalence(tmp_path):
-    sc = _scenario("hil_axial_phases")
+@pytest.mark.parametrize("estimator", ["kalman", "mhe"])
+def test_two_channel_equivalence(tmp_path, estimator):
+    sc = _scenario("hil_axial_phases", **{"hil.estimator": estimator})
     project = tmp_path / "axial"
     summary = generate(sc, project)
     assert summary["channels"] == 2
@@ -131,13 +132,16 @@ def test_codegen_cli_and_bad_input(tmp_path, capsys):
                  "--set", "hil.estimator=kalman"]) == 0
     assert (tmp_path / "p" / "src" / "hilmpc_model.c").is_file()
     assert (tmp_path / "p" / "README.md").read_text().count("hilmpc_step") >= 1
-    code = main(["codegen", str(s), "--out", str(tmp_path / "q")])  # default estimator mhe
-    err = capsys.readouterr().err.strip()
-    assert code == 2 and "hil.estimator" in err and len(err.splitlines()) == 1
-    assert not (tmp_path / "q").exists()
+    capsys.readouterr()
     code = main(["codegen", str(ROOT / "scenarios/stick_slip.toml"), "--out",
                  str(tmp_path / "r")])
-    assert code == 2 and not (tmp_path / "r").exists()
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "hil" in err
+    assert not (tmp_path / "r").exists()
+    code = main(["codegen", str(s), "--out", str(tmp_path / "s"), "--no-build",
+                 "--set", "hil.estimator=particle"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "hil.estimator" in err and not (tmp_path / "s").exists()
 
 
 def test_bench_command_runs(capsys):
@@ -227,6 +231,26 @@ def test_watchdog_stops_the_actuator_when_the_rig_is_silent(torsion):
     assert link.safe_mode and link.counters.watchdog_periods > 0
     assert np.all(np.isfinite(cmds)) and np.all(np.abs(np.diff(cmds)) <= rate + 1e-9)
     assert cmds[-1] == 0.0 and link.counters.missing_periods == 21
+
+
+def test_moving_horizon_estimator_in_c(tmp_path):
+    """The default estimator (MHE over 5 periods) in C: the same setpoints; an off-grid
+    sample hands over to the Kalman filter (status bit), never a non-finite command."""
+    sc = _scenario("hil_phases", **{"hil.estimator": "mhe"})
+    project = tmp_path / "mhe"
+    generate(sc, project)
+    build(project, cflags="-O2 -Werror", target="hilmpc_replay")
+    _, rec = record(sc)
+    c = _replay(project, rec)
+    assert _relative_error(c, np.array(rec.outputs)) <= 1e-6 and np.all(c[:, -1] == 0)
+    rows = np.array(rec.inputs)
+    rows[1000, 1] += 0.4e-3  # one sample 0.4 ms off the grid
+    (tmp_path / "off.txt").write_text(
+        "\n".join(" ".join(f"{v:.17g}" for v in r) for r in rows) + "\n")
+    subprocess.run([str(project / "hilmpc_replay"), str(tmp_path / "off.txt"),
+                    str(tmp_path / "out.txt")], check=True)
+    out = np.loadtxt(tmp_path / "out.txt")
+    assert int(out[1000, -1]) & 32 and np.all(np.isfinite(out[:, 0]))
 
 
 def test_equivalence_with_jitter_and_a_fractional_delay(tmp_path):

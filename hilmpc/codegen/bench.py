@@ -1,8 +1,8 @@
 """``hilmpc bench``: the compiled controller's step time on a recorded scenario, beside the
 Python controller's on the same steps.
 
-The scenario's predictive controller (Kalman estimator, qrqp MPC: the variant that the C
-reproduces) runs once in Python in the HIL loop; each step's measurements are recorded
+The scenario's predictive controller (its estimator, qrqp MPC: what the C reproduces)
+runs once in Python in the HIL loop; each step's measurements are recorded
 and the Python step is timed. The generated project is built with its default flags and
 ``hilmpc_bench`` replays the recording from the start (after ``hilmpc_reset``) until at
 least ``steps`` steps have run, timing each ``hilmpc_step`` with the monotonic clock. The
@@ -71,8 +71,8 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None)
 def format_report(r: dict) -> str:
     p, c, py = r["problem"], r["c"], r["python"]
     return "\n".join([
-        f"{r['scenario']}: controller step (O3 Kalman + O1 prediction + virtual string + "
-        f"O2 MPC)",
+        f"{r['scenario']}: controller step (O3 {p['estimator']} + O1 prediction + virtual "
+        f"string + O2 MPC)",
         f"  problem: {p['channels']} channel(s), observer {p['observer_states']} states, "
         f"virtual string {p['virtual_string_states']} states, horizon {p['horizon']} "
         f"({p['qp_variables']} QP variables, {p['qp_constraints']} constraints), "

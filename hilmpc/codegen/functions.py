@@ -21,6 +21,8 @@ Functions (prefix ``hm_``; nx: observer state with the offset states, nc channel
   string's step on the predicted cut speeds and the MPC's free response.
 * ``hm_mpc_qp(q, lba, uba, x0, H) -> delta``: the O2 QP in scaled moves (CasADi qrqp, the
   ``mpc_solver = "qp-qrqp"`` of the Python controller).
+* ``hm_mhe_qp(g, lbx, ubx, H) -> z`` (``estimator = "mhe"``): the window QP with the
+  bounds on the bit-torque input active (the Python controller solves it with OSQP).
 """
 
 from __future__ import annotations
@@ -91,7 +93,18 @@ def controller_functions(ctl) -> list[ca.Function]:
     sol = qp(h=H, g=q, a=Aq, lba=lba, uba=uba, x0=z0)
     mpc = ca.Function("hm_mpc_qp", [q, lba, uba, z0, H], [sol["x"]],
                       ["q", "lba", "uba", "x0", "H"], ["delta"])
-    return [advance, output, predict, correct, tail, mpc]
+    functions = [advance, output, predict, correct, tail, mpc]
+    if ctl.mhe is not None:
+        nze = ctl.mhe.H.shape[0]
+        He = ca.MX.sym("H", nze, nze)
+        box = ca.conic("hm_mhe_box", "qrqp", {"h": ca.Sparsity.dense(nze, nze),
+                                             "a": ca.Sparsity(0, nze)},
+                       {"print_iter": False, "print_header": False, "error_on_fail": False})
+        g, lbx, ubx = (ca.MX.sym(n, nze) for n in ("g", "lbx", "ubx"))
+        sol = box(h=He, g=g, lbx=lbx, ubx=ubx)
+        functions.append(ca.Function("hm_mhe_qp", [g, lbx, ubx, He], [sol["x"]],
+                                     ["g", "lbx", "ubx", "H"], ["z"]))
+    return functions
 
 
 def work_sizes(functions: list[ca.Function]) -> dict[str, int]:
@@ -112,4 +125,21 @@ def default_parameters(ctl, scenario) -> dict[str, np.ndarray | float | int]:
         "scale": ctl._scale, "mpc_gain": ctl.mpc_gain_full, "G": ctl.G,
         "x0": ctl.x_obs, "xa0": ctl.xa_obs, "w0": ctl.w_obs, "P0": ctl.P,
         "P_prior_ss": ctl.P_prior, "P_post_ss": ctl.P_post, "K_ss": ctl.L,
-        "S_inv_ss": ctl.S_inv_ss, "Q": ctl.Q, "R": ctl.R, "H": ctl.H, "x_sw0": ctl.x_sw}
+        "S_inv_ss": ctl.S_inv_ss, "Q": ctl.Q, "R": ctl.R, "H": ctl.H, "x_sw0": ctl.x_sw,
+        **(mhe_parameters(ctl.mhe) if ctl.mhe is not None else {})}
+
+
+BIG = 1e300  # an infinite bound in the C parameters
+
+
+def mhe_parameters(mhe) -> dict:
+    """The MHE of a regular window (every period one sample on the grid) in closed form:
+    z = Kz r with Kz = H^-1 M^T R^-1 (the unconstrained window solution for output
+    residuals r), the window end and the arrival update d_N = E_N z, d_1 = E_1 z; the
+    bounds on z and H for the bounded case (:class:`hilmpc.control.estimation.
+    MovingHorizonEstimator`)."""
+    Kz = np.linalg.solve(mhe._hessian(np.ones(mhe.N, bool)), mhe.M.T @ mhe.Rinv)
+    E = [np.hstack([mhe.Phi[j], mhe.Gam[j]]) for j in (mhe.N, 1)]
+    return {"mhe_Kz": Kz, "mhe_EN": E[0], "mhe_E1": E[1],
+            "mhe_lo": np.clip(mhe.lo, -BIG, BIG), "mhe_hi": np.clip(mhe.hi, -BIG, BIG),
+            "mhe_H": mhe._hessian(np.ones(mhe.N, bool))}

@@ -42,11 +42,6 @@ def controller_scenario(scenario: Scenario) -> Scenario:
         raise InputError(None, "kind", "codegen needs a hil scenario with a stand")
     for _, sc in _phases(scenario):
         if sc.hil.mode == "predictive":
-            if sc.hil.estimator != "kalman":
-                raise InputError(None, "hil.estimator",
-                                 "the generated C controller has the Kalman estimator: "
-                                 "use --set hil.estimator=kalman (the MHE in C is not "
-                                 "built yet)")
             return sc
     raise InputError(None, "hil.mode", "codegen needs a predictive controller "
                      "(hil.mode or a hil.phases entry = \"predictive\")")
@@ -86,6 +81,10 @@ def _params_source(params: dict) -> str:
         text += _c_array(np.asarray(params[key]).ravel(order="F"), key)
     for key in ("K_ss", "S_inv_ss"):  # row-major
         text += _c_array(params[key], key)
+    if "mhe_Kz" in params:
+        for key in ("mhe_Kz", "mhe_EN", "mhe_E1", "mhe_lo", "mhe_hi"):  # row-major
+            text += _c_array(params[key], key)
+        text += _c_array(np.asarray(params["mhe_H"]).ravel(order="F"), "mhe_H")
     text += _c_array(params["x_sw0"], "x_sw0")
     return text + "};\n"
 
@@ -96,7 +95,11 @@ def _config_header(ctl, scenario: Scenario, sizes: dict) -> str:
     hist = ctl.n_a + periods + 8
     rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", ctl.x_obs.size), ("NXA", ctl.xa_obs.size),
             ("NSW", ctl.x_sw.size), ("HORIZON", ctl.horizon), ("NZ", ctl.nc * ctl.horizon),
-            ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW_C), ("SZ_ARG", sizes["arg"]),
+            ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW_C),
+            ("MHE", int(ctl.mhe is not None)),
+            ("MHE_N", ctl.mhe.N if ctl.mhe is not None else 1),
+            ("NZE", ctl.mhe.H.shape[0] if ctl.mhe is not None else 1),
+            ("SZ_ARG", sizes["arg"]),
             ("SZ_RES", sizes["res"]), ("SZ_IW", max(sizes["iw"], 1)),
             ("SZ_W", max(sizes["w"], 1))]
     body = "\n".join(f"#define HILMPC_{k} {v}" for k, v in rows)
@@ -181,6 +184,7 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
                    "qp_constraints": 2 * ctl.nc * ctl.horizon,
                    "control_period_s": ctl.Tc, "actuator_delay_periods": ctl.n_a,
                    "python_mpc_solver": sc.hil.mpc_solver, "unused_parameters_marked": marked,
+                   "estimator": "moving-horizon" if sc.hil.estimator == "mhe" else "Kalman",
                    "hilmpc_version": __version__}
         (tmp / "README.md").write_text(_readme(summary))
         write_toml(tmp / "scenario.resolved.toml", resolved_document(sc, __version__))

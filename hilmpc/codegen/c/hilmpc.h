@@ -20,6 +20,8 @@ extern "C" {
 #define HILMPC_HELD 4                 /* a non-finite result: the last command held */
 #define HILMPC_SAFE_MODE 8            /* estimator divergence: ramping to zero */
 #define HILMPC_STALE_HISTORY 16       /* a command older than the history was needed */
+#define HILMPC_MHE_FALLBACK 32        /* an off-grid or missing sample: the moving-horizon
+                                         estimator gave way to the Kalman filter for good */
 
 /* Error codes of hilmpc_init. */
 #define HILMPC_E_NULL -1   /* a null pointer */
@@ -51,6 +53,14 @@ typedef struct {
     double Q[HILMPC_NX * HILMPC_NX]; /* process noise covariance (column-major) */
     double R[HILMPC_NY * HILMPC_NY]; /* sensor noise covariance (column-major) */
     double H[HILMPC_NZ * HILMPC_NZ]; /* QP Hessian, scaled (column-major) */
+    /* moving-horizon estimator (HILMPC_MHE = 1): window solution z = Kz r of the output
+     * residuals r, window end E_N z and arrival update E_1 z (row-major), bounds on z,
+     * and the window Hessian for the bounded case (column-major) */
+    double mhe_Kz[HILMPC_NZE * HILMPC_MHE_N * HILMPC_NY];
+    double mhe_EN[HILMPC_NX * HILMPC_NZE];
+    double mhe_E1[HILMPC_NX * HILMPC_NZE];
+    double mhe_lo[HILMPC_NZE], mhe_hi[HILMPC_NZE];
+    double mhe_H[HILMPC_NZE * HILMPC_NZE];
     double x_sw0[HILMPC_NSW];        /* virtual string */
 } hilmpc_params;
 
@@ -73,8 +83,18 @@ typedef struct {
     double nis[HILMPC_NIS_WINDOW];
     long n_nis;
     int safe_mode;
+    /* moving-horizon estimator: the window's samples and start, the re-simulated window */
+    long win_j[HILMPC_MHE_N];
+    double win_y[HILMPC_MHE_N][HILMPC_NY];
+    long n_win, mhe_j0;
+    int mhe_started, mhe_irregular;
+    double mhe_x0[HILMPC_NX], mhe_xa0[HILMPC_NXA], mhe_w0[HILMPC_NC];
+    double traj_x[HILMPC_MHE_N + 1][HILMPC_NX], traj_xa[HILMPC_MHE_N + 1][HILMPC_NXA];
+    double traj_w[HILMPC_MHE_N + 1][HILMPC_NC];
+    double mhe_r[HILMPC_MHE_N * HILMPC_NY], mhe_z[HILMPC_NZE], mhe_g[HILMPC_NZE];
+    double mhe_zq[HILMPC_NZE];
     /* counters */
-    long faults, mpc_failures, qp_calls;
+    long faults, mpc_failures, qp_calls, mhe_qp_calls;
     /* work arrays of the generated functions */
     const double *arg[HILMPC_SZ_ARG];
     double *res[HILMPC_SZ_RES];

@@ -34,6 +34,11 @@ static int params_valid(const hilmpc_params *p) {
             return 0;
     for (int i = 0; i < NZ; ++i)
         if (!(p->scale[i] > 0.0)) return 0;
+    if (HILMPC_MHE && !(all_finite(p->mhe_Kz, HILMPC_NZE * HILMPC_MHE_N * NY) &&
+                        all_finite(p->mhe_EN, NX * HILMPC_NZE) &&
+                        all_finite(p->mhe_E1, NX * HILMPC_NZE) &&
+                        all_finite(p->mhe_H, HILMPC_NZE * HILMPC_NZE)))
+        return 0;
     return all_finite(p->mpc_gain, NZ * NZ) && all_finite(p->G, NZ * NZ) &&
            all_finite(p->K_ss, NX * NY) && all_finite(p->S_inv_ss, NY * NY) &&
            all_finite(p->P_prior_ss, NX * NX) && all_finite(p->P_post_ss, NX * NX) &&
@@ -60,7 +65,9 @@ void hilmpc_reset(hilmpc_controller *c) {
     c->steady = c->P_is_post = 1;
     c->n_commands = c->n_nis = 0;
     c->safe_mode = 0;
-    c->faults = c->mpc_failures = c->qp_calls = 0;
+    c->faults = c->mpc_failures = c->qp_calls = c->mhe_qp_calls = 0;
+    c->n_win = c->mhe_j0 = 0;
+    c->mhe_started = c->mhe_irregular = 0;
 }
 
 int hilmpc_init(hilmpc_controller *c, const hilmpc_params *p) {
@@ -100,6 +107,98 @@ static void advance(hilmpc_controller *c, double *x, double *xa, double *w,
     memcpy(w, w1, sizeof w1);
 }
 
+static double clip(double v, double lim) { return v > lim ? lim : (v < -lim ? -lim : v); }
+
+#if HILMPC_MHE
+static double clip_to(double v, double lo, double hi) { return v > hi ? hi : (v < lo ? lo : v); }
+
+/* O3 by moving horizon over the last HILMPC_MHE_N periods (a mirror of
+ * PredictiveController._mhe_update for samples on the grid, one per period). */
+static int mhe_update(hilmpc_controller *c, long j_s, const double *y, int *status) {
+    const hilmpc_params *p = &c->p;
+    const int N = HILMPC_MHE_N, NZE = HILMPC_NZE;
+    double yh[NY];
+    if (!c->mhe_started) {
+        c->mhe_started = 1;
+        c->mhe_j0 = j_s - 1;
+        memcpy(c->mhe_x0, c->x_obs, sizeof c->mhe_x0);
+        memcpy(c->mhe_xa0, c->xa_obs, sizeof c->mhe_xa0);
+        memcpy(c->mhe_w0, c->w_obs, sizeof c->mhe_w0);
+    }
+    c->arg[0] = c->x_obs; c->res[0] = yh; /* the filter until the window is full */
+    call(c, hm_output);
+    for (int i = 0; i < NX; ++i)
+        for (int j = 0; j < NY; ++j) c->x_obs[i] += p->K_ss[i * NY + j] * (y[j] - yh[j]);
+    c->win_j[j_s % N] = j_s;
+    memcpy(c->win_y[j_s % N], y, NY * sizeof(double));
+    c->n_win++;
+    long j_begin = j_s - N;
+    if (c->mhe_j0 > j_begin) return 0;
+    if (c->n_win < N) return 0;
+    for (long j = j_begin + 1; j <= j_s; ++j)
+        if (c->win_j[j % N] != j) return -1; /* not one sample per period */
+    double y_last[3 * NC];
+    for (long j = c->mhe_j0; j < j_begin; ++j) /* move the start up to the window start */
+        advance(c, c->mhe_x0, c->mhe_xa0, c->mhe_w0, applied(c, j, status), y_last);
+    if (c->mhe_j0 < j_begin) c->mhe_j0 = j_begin;
+    /* traj[i]: the state after i + 1 periods from the window start */
+    double x[NX], xa[NXA], w[NC];
+    memcpy(x, c->mhe_x0, sizeof x); memcpy(xa, c->mhe_xa0, sizeof xa);
+    memcpy(w, c->mhe_w0, sizeof w);
+    for (int i = 0; i <= N; ++i) {
+        advance(c, x, xa, w, applied(c, c->mhe_j0 + i, status), y_last);
+        memcpy(c->traj_x[i], x, sizeof x);
+        memcpy(c->traj_xa[i], xa, sizeof xa);
+        memcpy(c->traj_w[i], w, sizeof w);
+    }
+    for (int i = 0; i < N; ++i) { /* residuals of the samples j0 + 1 .. j0 + N */
+        long j = c->mhe_j0 + 1 + i;
+        c->arg[0] = c->traj_x[i]; c->res[0] = yh;
+        call(c, hm_output);
+        for (int k = 0; k < NY; ++k) c->mhe_r[i * NY + k] = c->win_y[j % N][k] - yh[k];
+    }
+    int inside = 1;
+    for (int i = 0; i < NZE; ++i) {
+        double s = 0.0;
+        for (int k = 0; k < N * NY; ++k) s += p->mhe_Kz[i * N * NY + k] * c->mhe_r[k];
+        c->mhe_z[i] = s;
+        if (s < p->mhe_lo[i] || s > p->mhe_hi[i]) inside = 0;
+    }
+    if (!inside) { /* the bounded window QP: gradient g = -H z_unconstrained */
+        c->mhe_qp_calls++;
+        for (int i = 0; i < NZE; ++i) {
+            double s = 0.0;
+            for (int k = 0; k < NZE; ++k) s += p->mhe_H[k * NZE + i] * c->mhe_z[k];
+            c->mhe_g[i] = -s;
+        }
+        c->arg[0] = c->mhe_g; c->arg[1] = p->mhe_lo; c->arg[2] = p->mhe_hi;
+        c->arg[3] = p->mhe_H; c->res[0] = c->mhe_zq;
+        if (call(c, hm_mhe_qp) == 0 && all_finite(c->mhe_zq, NZE)) {
+            memcpy(c->mhe_z, c->mhe_zq, sizeof c->mhe_z);
+        } else {
+            c->faults++;
+            for (int i = 0; i < NZE; ++i)
+                c->mhe_z[i] = clip_to(c->mhe_z[i], p->mhe_lo[i], p->mhe_hi[i]);
+        }
+    }
+    for (int i = 0; i < NX; ++i) { /* the window end, and the arrival update */
+        double sN = 0.0, s1 = 0.0;
+        for (int k = 0; k < NZE; ++k) {
+            sN += p->mhe_EN[i * NZE + k] * c->mhe_z[k];
+            s1 += p->mhe_E1[i * NZE + k] * c->mhe_z[k];
+        }
+        c->x_obs[i] = c->traj_x[N - 1][i] + sN;
+        c->mhe_x0[i] = c->traj_x[0][i] + s1;
+    }
+    memcpy(c->xa_obs, c->traj_xa[N - 1], sizeof c->xa_obs);
+    memcpy(c->w_obs, c->traj_w[N - 1], sizeof c->w_obs);
+    memcpy(c->mhe_xa0, c->traj_xa[0], sizeof c->mhe_xa0);
+    memcpy(c->mhe_w0, c->traj_w[0], sizeof c->mhe_w0);
+    c->mhe_j0 += 1;
+    return 0;
+}
+#endif
+
 /* Safe setpoint: the last commands moved towards zero at the rate limits. */
 static void ramp_down(hilmpc_controller *c, double *command) {
     for (int i = 0; i < NC; ++i) {
@@ -118,7 +217,7 @@ static void leave_steady(hilmpc_controller *c) {
     c->steady = 0;
 }
 
-static double clip(double v, double lim) { return v > lim ? lim : (v < -lim ? -lim : v); }
+
 
 static void shift_warm(hilmpc_controller *c, const double *d) {
     for (int ch = 0; ch < NC; ++ch) {
@@ -261,12 +360,28 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
                 return status | HILMPC_SAFE_MODE;
             }
         }
-        if (steady) {
-            for (int i = 0; i < NX; ++i)
-                for (int j = 0; j < NY; ++j) c->x_obs[i] += p->K_ss[i * NY + j] * innov[j];
-        } else {
-            memcpy(c->P, c->P_new, sizeof c->P);
-            memcpy(c->x_obs, c->x_new, sizeof c->x_obs);
+        if (!steady) memcpy(c->P, c->P_new, sizeof c->P);
+        int by_mhe = 0;
+#if HILMPC_MHE
+        if (!c->mhe_irregular && frac != 0.0) { /* off the grid: the Kalman filter from now */
+            c->mhe_irregular = 1;
+            status |= HILMPC_MHE_FALLBACK;
+        }
+        if (!c->mhe_irregular) {
+            by_mhe = 1;
+            if (mhe_update(c, j_s, c->ymeas, &status) != 0) {
+                c->mhe_irregular = 1; /* a missing sample in the window */
+                status |= HILMPC_MHE_FALLBACK;
+            }
+        }
+#endif
+        if (!by_mhe) {
+            if (steady) {
+                for (int i = 0; i < NX; ++i)
+                    for (int j = 0; j < NY; ++j) c->x_obs[i] += p->K_ss[i * NY + j] * innov[j];
+            } else {
+                memcpy(c->x_obs, c->x_new, sizeof c->x_obs);
+            }
         }
         c->P_is_post = 1;
     }
