@@ -168,11 +168,14 @@ def _rig(project: Path):
     return proc, port
 
 
-def _udp_run(sc, project, faults=None):
+def _udp_run(sc, project, faults=None, timeout_s=0.5):
+    """A HIL run over loopback against hilmpc_rig. The setpoint timeout is long against the
+    round trip (tens of microseconds) so that a loaded CI machine loses nothing by itself;
+    every lost datagram is an injected one."""
     from hilmpc.rig.udp import UdpLink
 
     proc, port = _rig(project)
-    link = UdpLink(sc, ("127.0.0.1", port), faults)
+    link = UdpLink(sc, ("127.0.0.1", port), faults, timeout_s=timeout_s)
     try:
         result = run_hil(sc, controller_factory=lambda *_: link)
     finally:
@@ -203,7 +206,7 @@ def test_udp_rig_link_with_lost_and_corrupted_datagrams(torsion):
     sc, project, _ = torsion
     faults = LinkFaults(drop_measurement=0.05, corrupt_measurement=0.01,
                         resend_old_measurement=0.02, drop_setpoint=0.02, seed=7)
-    lossy, c, rig = _udp_run(sc, project, faults)
+    lossy, c, rig = _udp_run(sc, project, faults, timeout_s=0.05)
     clean = run_hil(sc, controller_factory=c_controller_factory(project))
     assert lossy.stable and not lossy.info["safe_mode"]
     assert c.dropped_measurements > 50 and c.corrupted_measurements > 5
@@ -329,7 +332,7 @@ def test_udp_link_paced_to_the_wall_clock(torsion):
 
     sc, project, _ = torsion
     proc, port = _rig(project)
-    link = UdpLink(sc, ("127.0.0.1", port), realtime=True)
+    link = UdpLink(sc, ("127.0.0.1", port), realtime=True, timeout_s=0.5)
     t0 = time.monotonic()
     cmds = [link.step(k * 1e-3, k * 1e-3, [0.0], [sc.operation.rig_speed])[0]
             for k in range(300)]
