@@ -239,7 +239,6 @@ def cmd_emulate(args) -> int:
     start = sc.simulation.analysis_start or 0.5 * sc.simulation.duration
     fid = fidelity(result, run_reference(sc), start)
     counters = dataclasses.asdict(link.counters)
-    counters.pop("extra")
     if args.out:
         Path(args.out).mkdir(parents=True, exist_ok=True)
         write_json(Path(args.out) / "metrics.json", {"scenario": sc.name, "link": counters,

@@ -28,9 +28,9 @@ import numpy as np
 from hilmpc.codegen.functions import controller_functions, default_parameters, work_sizes
 from hilmpc.config.schema import Scenario
 from hilmpc.errors import InputError
+from hilmpc.hil.predictive import NIS_WINDOW
 
 TEMPLATES = Path(__file__).with_name("c")
-NIS_WINDOW_C = 200  # must equal hilmpc.hil.predictive.NIS_WINDOW (checked below)
 
 
 def controller_scenario(scenario: Scenario) -> Scenario:
@@ -50,9 +50,8 @@ def controller_scenario(scenario: Scenario) -> Scenario:
 def build_controller(scenario: Scenario):
     """The Python controller whose arithmetic the C reproduces."""
     from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.predictive import NIS_WINDOW, PredictiveController
+    from hilmpc.hil.predictive import PredictiveController
 
-    assert NIS_WINDOW == NIS_WINDOW_C
     sw, _ = software_string(scenario)
     return PredictiveController(scenario, sw, emulator)
 
@@ -95,7 +94,7 @@ def _config_header(ctl, scenario: Scenario, sizes: dict) -> str:
     hist = ctl.n_a + periods + 8
     rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", ctl.x_obs.size), ("NXA", ctl.xa_obs.size),
             ("NSW", ctl.x_sw.size), ("HORIZON", ctl.horizon), ("NZ", ctl.nc * ctl.horizon),
-            ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW_C),
+            ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW),
             ("MHE", int(ctl.mhe is not None)),
             ("MHE_N", ctl.mhe.N if ctl.mhe is not None else 1),
             ("NZE", ctl.mhe.H.shape[0] if ctl.mhe is not None else 1),

@@ -27,10 +27,10 @@ import numpy as np
 from hilmpc.config.schema import Scenario
 from hilmpc.hil.actuator import actuator_step, drive_channels, initial_drive_state
 from hilmpc.hil.plant import hardware_model, split_at_cut
-from hilmpc.physics.fe import assemble
+from hilmpc.physics.fe import DOF_FAMILIES, assemble
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.reduction.craig_bampton import craig_bampton
-from hilmpc.sim.loads import buoyancy, operating_loads
+from hilmpc.sim.loads import buoyancy, operating_loads, reference_speed
 from hilmpc.sim.newmark import AXIAL_SIGNALS, SIGNALS, Port, build_step
 from hilmpc.sim.simulate import build_model, simulate
 
@@ -53,15 +53,21 @@ def interface_dofs(scenario: Scenario) -> tuple[str, ...]:
     return ("theta", "u") if "axial" in scenario.simulation.dofs else ("theta",)
 
 
-# per channel: (effort signal, speed signal) of the interface, port output names
+EFFORT = {"theta": "torque", "u": "force"}  # the effort a channel exchanges
+# per channel: (effort signal, speed signal) of the interface
 CHANNEL_SIGNALS = {"theta": ("interface_torque", "interface_speed"),
                    "u": ("interface_force", "interface_axial_speed")}
+_FAMILY = {names[0]: family for family, names in DOF_FAMILIES.items()}  # "theta": "torsion"
+
+
+def reference_speeds(scenario: Scenario, dofs: tuple[str, ...]) -> np.ndarray:
+    """The reference speeds of the channels (rig speed, ROP)."""
+    return np.array([reference_speed(scenario.operation, d) for d in dofs])
 
 
 def _structure(desc, which: str, cutoff: float, top: str, dofs: tuple[str, ...],
                rock: bool = False) -> StructuralModel:
-    families = tuple("torsion" if d == "theta" else "axial" for d in dofs)
-    fe = assemble(desc, families, top=top, bottom="free", rock_contact=rock)
+    fe = assemble(desc, tuple(_FAMILY[d] for d in dofs), top=top, bottom="free", rock_contact=rock)
     return craig_bampton(fe, cutoff) if which == "m1" else StructuralModel.full(fe)
 
 
@@ -183,8 +189,7 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
             xs, y = step.fn(xs, applied - offset + (d_sym if nominal else 0.0))
             w_prev = ca.vertcat(*[y[r] for r in speed_rows])
             ys.append(ca.vertcat(y, applied))
-    names = [*step.signals, *[f"applied_{CHANNEL_SIGNALS[d][0].split('_')[1]}"
-                              for d in dofs]]
+    names = [*step.signals, *[f"applied_{EFFORT[d]}" for d in dofs]]
     inputs = [x, xa, cmds] + ([] if ideal else [w_act_sym]) + \
         ([d_sym] if nominal and not ideal else [])
     fn = ca.Function("emulator_block", inputs, [xs, xas, ca.horzcat(*ys)])
@@ -238,11 +243,10 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
     jitter = delays.jitter if delays else 0.0
     d_act = (delays.actuator if delays else 0.0) + (0.0 if ideal else hil.compute_delay)
     j_act = int(round(d_act / h))
-    ref_speed = np.array([scenario.operation.rig_speed,
-                          scenario.operation.rate_of_penetration][:nc])
+    ref_speed = reference_speeds(scenario, dofs)
     speed_cmd = hil.causality == "speed"
     effort0 = interface_preload(scenario)
-    noise = _sensor_noise(sensors, dofs)
+    noise = sensor_noise(sensors, dofs) if sensors is not None else []
 
     x_sw, x_hw, xa = sw.x0.copy(), hw_step.x0.copy(), emu.xa0.copy()
     command_prev = effort0.copy()
@@ -334,10 +338,9 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
     return HilResult(t=t, signals=signals, stable=stable, stopped_at=stopped, info=info)
 
 
-def _sensor_noise(sensors, dofs) -> list:
-    """Per channel ((effort noise, resolution), (speed noise, resolution))."""
-    if sensors is None:
-        return []
+def sensor_noise(sensors, dofs) -> list:
+    """Per channel ((effort noise, resolution), (speed noise, resolution)): standard
+    deviations and quantisation steps, SI."""
     table = {"theta": ((sensors.torque_noise, sensors.torque_resolution),
                        (sensors.speed_noise, sensors.speed_resolution)),
              "u": ((sensors.force_noise, sensors.force_resolution),

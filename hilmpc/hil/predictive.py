@@ -57,6 +57,7 @@ import numpy as np
 from hilmpc.config.schema import Scenario
 from hilmpc.control.estimation import MovingHorizonEstimator, steady_kalman
 from hilmpc.hil.actuator import drive_channels
+from hilmpc.hil.cosim import reference_speeds, sensor_noise
 from hilmpc.sim.newmark import Port, cut_rows
 
 NIS_WINDOW = 200  # samples
@@ -75,7 +76,7 @@ class PredictiveController:
         dofs = emu.dofs
         nc = self.nc = len(dofs)
         op = scenario.operation
-        self.ref_speed = np.array([op.rig_speed, op.rate_of_penetration][:nc])
+        self.ref_speed = reference_speeds(scenario, dofs)
         self.effort0 = np.asarray(emu.xa0[0::2], float).copy()  # drives' initial efforts
         stand = hil.stand
         effort_names = {"theta": "torque_cut", "u": "force_cut"}
@@ -123,11 +124,11 @@ class PredictiveController:
         walk = [hil.observer_offset_torque_noise, hil.observer_offset_force_noise][:nc]
         Qw = np.diag(np.square(noise + walk))
         Q = Bw @ Qw @ Bw.T + 1e-12 * np.eye(nx + nc)
-        sens = stand.sensors
-        floors = {"theta": ((sens.torque_noise, 1.0), (sens.speed_noise, 1e-3)),
-                  "u": ((sens.force_noise, 10.0), (sens.axial_speed_noise, 1e-5))}
-        r_eff = [max(*floors[d][0]) ** 2 for d in dofs]
-        r_spd = [max(*floors[d][1]) ** 2 for d in dofs]
+        # sensor noise as R, with floors (N*m, rad/s; N, m/s) that keep it invertible
+        floors = {"theta": (1.0, 1e-3), "u": (10.0, 1e-5)}
+        noise_of = sensor_noise(stand.sensors, dofs)
+        r_eff = [max(n[0][0], floors[d][0]) ** 2 for n, d in zip(noise_of, dofs, strict=True)]
+        r_spd = [max(n[1][0], floors[d][1]) ** 2 for n, d in zip(noise_of, dofs, strict=True)]
         R = np.diag(r_eff + r_spd)
         self.L, P_prior, P_post = steady_kalman(A, C, Q, R)
         self.C, self.A, self.P_prior, self.R = C, A, P_prior, R
@@ -184,17 +185,13 @@ class PredictiveController:
         self.solver = hil.mpc_solver
         self._setup_qp()
         # fused CasADi functions: free response over the horizon, prediction over the delay
-        xs_, xas_, w_ = x, xa, w0
-        free = []
-        for _ in range(N):
-            xs_, xas_, y_ = self.block(xs_, xas_, cmd, w_)
-            w_ = y_[2 * nc:]
-            free.append(y_[:nc])
+        *_, Y_free = self._rollout(x, xa, w0, [cmd] * N)
         # stacked channel-major: [effort 0 over N, effort 1 over N]
         self.free_fn = ca.Function("free_response", [x, xa, cmd, w0],
-                                   [ca.vec(ca.horzcat(*free).T)])
+                                   [ca.vec(ca.horzcat(*[y[:nc] for y in Y_free]).T)])
         self._predict_fns: dict[int, ca.Function] = {}
         self._traj_fns: dict[int, ca.Function] = {}
+        self._lookahead_fns: dict[int, ca.Function] = {}
         # --- state: observer at the sample grid, command history
         self.x_obs, self.xa_obs, self.w_obs = x0.copy(), emu.xa0.copy(), self.ref_speed.copy()
         self.j_obs = 0  # observer time = j_obs * Tc
@@ -220,21 +217,10 @@ class PredictiveController:
         one fused CasADi call."""
         if n <= 0:
             return []
-        nc = self.nc
         if n not in self._traj_fns:
-            xs_ = ca.SX.sym("x", self.x_obs.size)
-            xa_ = ca.SX.sym("xa", 2 * nc)
-            w_ = ca.SX.sym("w", nc)
-            cmds = ca.SX.sym("cmds", nc, n)
-            X, XA, WW = [], [], []
-            xc, xac, wc = xs_, xa_, w_
-            for i in range(n):
-                xc, xac, y = self.block(xc, xac, cmds[:, i], wc)
-                wc = y[2 * nc:]
-                X.append(xc)
-                XA.append(xac)
-                WW.append(wc)
-            self._traj_fns[n] = ca.Function(f"trajectory_{n}", [xs_, xa_, w_, cmds],
+            xs, xas, ws, cmds = self._symbols(n)
+            X, XA, WW, _ = self._rollout(xs, xas, ws, [cmds[:, i] for i in range(n)])
+            self._traj_fns[n] = ca.Function(f"trajectory_{n}", [xs, xas, ws, cmds],
                                             [ca.horzcat(*X), ca.horzcat(*XA),
                                              ca.horzcat(*WW)])
         X, XA, WW = (v.full() for v in self._traj_fns[n](x, xa, w, self._applied_range(j0, n)))
@@ -354,33 +340,42 @@ class PredictiveController:
     def _applied_range(self, j0: int, n: int) -> np.ndarray:
         return np.column_stack([self._applied(j) for j in range(j0, j0 + n)])
 
+    def _symbols(self, n: int):
+        """Symbols of a rollout over n periods: state, drive state, actuator speeds,
+        commands[nc, n]."""
+        nc = self.nc
+        return (ca.SX.sym("x", self.x_obs.size), ca.SX.sym("xa", 2 * nc),
+                ca.SX.sym("w", nc), ca.SX.sym("cmds", nc, n))
+
+    def _rollout(self, x, xa, w, cmds: list):
+        """The nominal model over len(cmds) periods (symbolic): the states, drive states,
+        actuator speeds and outputs after each period."""
+        X, XA, WW, Y = [], [], [], []
+        for c in cmds:
+            x, xa, y = self.block(x, xa, c, w)
+            w = y[2 * self.nc:]
+            X.append(x)
+            XA.append(xa)
+            WW.append(w)
+            Y.append(y)
+        return X, XA, WW, Y
+
     def _predictor(self, n: int) -> ca.Function:
         """(x, xa, w, cmds[nc, n]) -> (x, xa, w, y) after n periods, one fused function."""
-        nc = self.nc
         if n not in self._predict_fns:
-            x = ca.SX.sym("x", self.x_obs.size)
-            xa = ca.SX.sym("xa", 2 * nc)
-            w = ca.SX.sym("w", nc)
-            cmds = ca.SX.sym("cmds", nc, n)
-            xs, xas, ws, y = x, xa, w, ca.SX.zeros(3 * nc)
-            for i in range(n):
-                xs, xas, y = self.block(xs, xas, cmds[:, i], ws)
-                ws = y[2 * nc:]
+            x, xa, w, cmds = self._symbols(n)
+            X, XA, WW, Y = self._rollout(x, xa, w, [cmds[:, i] for i in range(n)])
             self._predict_fns[n] = ca.Function(f"predict_{n}", [x, xa, w, cmds],
-                                               [xs, xas, ws, y])
+                                               [X[-1], XA[-1], WW[-1], Y[-1]])
         return self._predict_fns[n]
 
     def _lookahead(self, n: int) -> ca.Function:
         """(x, xa, w, cmds[nc, n], x_sw, T_prev) -> (x_pred, w_hat, x_sw+, T_des, free):
         O1 over n periods, the virtual string's step on the predicted cut speeds, and the
         MPC's free response from the predicted state, fused."""
-        key = -n
-        if key not in self._predict_fns:
+        if n not in self._lookahead_fns:
             nc = self.nc
-            x = ca.SX.sym("x", self.x_obs.size)
-            xa = ca.SX.sym("xa", 2 * nc)
-            w = ca.SX.sym("w", nc)
-            cmds = ca.SX.sym("cmds", nc, n)
+            x, xa, w, cmds = self._symbols(n)
             x_sw = ca.SX.sym("x_sw", self.x_sw.size)
             t_prev = ca.SX.sym("t_prev", nc)
             xp, xap, wp, y = self._predictor(n)(x, xa, w, cmds)
@@ -388,10 +383,10 @@ class PredictiveController:
             x_sw1, ys = self.sw.fn(x_sw, w_hat)
             t_des = -ys[ys.size1() - nc:]
             free = self.free_fn(xp, xap, t_prev, wp)
-            self._predict_fns[key] = ca.Function(f"lookahead_{n}",
+            self._lookahead_fns[n] = ca.Function(f"lookahead_{n}",
                                                  [x, xa, w, cmds, x_sw, t_prev],
                                                  [xp, w_hat, x_sw1, t_des, free])
-        return self._predict_fns[key]
+        return self._lookahead_fns[n]
 
     def _advance(self, x, xa, w, j0: int, j1: int):
         if j1 <= j0:

@@ -26,6 +26,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from hilmpc.config.schema import Scenario
+from hilmpc.hil.actuator import drive_channels
 from hilmpc.hil.plant import hardware_model, split_at_cut
 from hilmpc.physics.fe import assemble
 
@@ -62,25 +63,11 @@ def bit_damping(scenario: Scenario) -> float:
 
 
 def _channel(scenario: Scenario, channel: str) -> dict:
-    """Per-channel data of the linear analysis: DOF, drive and coupling parameters (the
-    true ones, with mismatch), the bit's linearised damping (torsion) or the rock
-    contact (axial, a spring and damper to ground in the FE model)."""
-    stand, mm = scenario.hil.stand, scenario.hil.mismatch
+    """Per-channel data of the linear analysis: the DOF, the bit's linearised damping
+    (torsion) or the rock contact (axial, a spring and damper to ground in the FE model)."""
     if channel == "torsion":
-        out = {"dof": "theta", "rock": False, "bit_damping": bit_damping(scenario)}
-        if stand is not None:
-            a, c = stand.actuator, stand.coupling
-            out.update(bandwidth=a.bandwidth, kp=a.speed_kp, ki=a.speed_ki,
-                       kc=c.torsional_stiffness * (1 + mm.coupling_stiffness),
-                       cc=c.torsional_damping * (1 + mm.coupling_damping))
-        return out
-    out = {"dof": "u", "rock": True, "bit_damping": 0.0}
-    if stand is not None:
-        a, c = stand.actuator, stand.coupling
-        out.update(bandwidth=a.force_bandwidth, kp=a.axial_speed_kp, ki=a.axial_speed_ki,
-                   kc=c.axial_stiffness * (1 + mm.coupling_axial_stiffness),
-                   cc=c.axial_damping * (1 + mm.coupling_axial_damping))
-    return out
+        return {"dof": "theta", "rock": False, "bit_damping": bit_damping(scenario)}
+    return {"dof": "u", "rock": True, "bit_damping": 0.0}
 
 
 def loop_gain(scenario: Scenario, mode: str, causality: str, omega: np.ndarray,
@@ -100,18 +87,22 @@ def loop_gain(scenario: Scenario, mode: str, causality: str, omega: np.ndarray,
         Y_h = admittance(fe_h, top, top, omega, {bit: ch["bit_damping"]})
         return Y_h ** -1 * Y_sw if causality == "speed" else Y_h / Y_sw
     stand = scenario.hil.stand
-    fe_h = assemble(hardware_model(specimen, stand, scenario.hil.mismatch), fam,
-                    top="free", rock_contact=ch["rock"])
+    hardware = hardware_model(specimen, stand, scenario.hil.mismatch)  # true parameters
+    fe_h = assemble(hardware, fam, top="free", rock_contact=ch["rock"])
     act, top = fe_h.index(0, d), fe_h.index(fe_h.mesh.cut_node, d)
     extra = {fe_h.index(fe_h.mesh.bit_node, d): ch["bit_damping"]}
     Y_aa = admittance(fe_h, act, act, omega, extra)
     Y_ta = admittance(fe_h, top, act, omega, extra)
     s = 1j * omega
-    lag = 1.0 / (1.0 + s / (2 * math.pi * ch["bandwidth"]))
+    drive = drive_channels(stand.actuator, (d,))[0]
+    lag = 1.0 / (1.0 + s / (2 * math.pi * drive.bandwidth))
     if causality == "torque":
         return (1.0 / Y_sw) * lag * Y_ta
-    ctrl = lag * (ch["kp"] + ch["ki"] / s)
-    H = (ch["kc"] / s + ch["cc"]) * (Y_aa - Y_ta) * ctrl / (1.0 + ctrl * Y_aa)
+    ctrl = lag * (drive.speed_kp + drive.speed_ki / s)
+    coupling = hardware.sections[0]  # the stand's spring section, as the emulator has it
+    kc, cc = ((coupling.torsional_stiffness, coupling.torsional_damping) if d == "theta"
+              else (coupling.axial_stiffness, coupling.axial_damping))
+    H = (kc / s + cc) * (Y_aa - Y_ta) * ctrl / (1.0 + ctrl * Y_aa)
     return Y_sw * H
 
 

@@ -30,7 +30,7 @@ import socket
 import struct
 import time
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -94,7 +94,6 @@ class LinkCounters:
     watchdog_periods: int = 0
     overruns: int = 0  # real-time pacing: periods that started late
     rig_status_nonzero: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 class UdpLink:

@@ -39,15 +39,15 @@ class OperatingLoads:
     preload: np.ndarray | None = None  # static port input, physical free DOFs
 
 
+def reference_speed(op: Operation, name: str) -> float:
+    """The reference motion's speed of a DOF: rig speed on angles ("theta") [rad/s], rate
+    of penetration on axial positions ("u") [m/s], 0 otherwise."""
+    return {"theta": op.rig_speed, "u": op.rate_of_penetration}.get(name, 0.0)
+
+
 def reference_velocity(fe: FESystem, op: Operation) -> np.ndarray:
-    """r' on all mesh DOFs: rig speed on angles [rad/s], ROP on axial positions [m/s]."""
-    r = np.zeros(len(fe.all_labels))
-    for i, (_, name) in enumerate(fe.all_labels):
-        if name == "theta":
-            r[i] = op.rig_speed
-        elif name == "u":
-            r[i] = op.rate_of_penetration
-    return r
+    """r' on all mesh DOFs (:func:`reference_speed` of each)."""
+    return np.array([reference_speed(op, name) for _, name in fe.all_labels])
 
 
 def buoyancy(fe: FESystem) -> float:

@@ -40,7 +40,7 @@ from hilmpc.config.schema import Operation
 from hilmpc.physics.bitrock import friction_torque_magnitude
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.sim.linear_step import DenseTransition, SparseTrapezoid
-from hilmpc.sim.loads import OperatingLoads, buoyancy, solve_static
+from hilmpc.sim.loads import OperatingLoads, buoyancy, reference_speed, solve_static
 
 FRICTION_ITERATIONS = 12  # contraction d |dT/dw| < 0.5 on the reference: error < 1e-4
 
@@ -148,8 +148,8 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     Sc_inv = np.linalg.inv(Rc @ Dc) if speed_ports else np.zeros((0, 0))
     lam = ca.SX.zeros(len(speed_ports))
     if speed_ports:
-        ref = {"theta": W, "u": op.rate_of_penetration}
-        target = ca.vertcat(*[u[i] - ref[ports[i].name] for i in speed_ports])
+        target = ca.vertcat(*[u[i] - reference_speed(op, ports[i].name)
+                              for i in speed_ports])
         lam = ca.mtimes(ca.DM(Sc_inv), target - ca.mtimes(ca.DM(Rc), state))
         state = state + ca.mtimes(ca.DM(Dc), lam)
 
@@ -228,12 +228,11 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     names = list(SIGNALS)
     if "axial" in fe.dofs:
         y += [_interface_effort(model, loads, lin, xi, state, "u"),
-              op.rate_of_penetration + read(model.row("cut", "u"), "v", state)]
+              reference_speed(op, "u") + read(model.row("cut", "u"), "v", state)]
         names += list(AXIAL_SIGNALS)
     for i, p in enumerate(ports):
-        ref = W if p.name == "theta" else op.rate_of_penetration
         if p.kind == "torque":
-            y.append(ref + read(port_rows[i], "v", state))
+            y.append(reference_speed(op, p.name) + read(port_rows[i], "v", state))
         else:
             y.append(lam[speed_ports.index(i)])
         names.append(p.output_name)
