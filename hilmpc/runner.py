@@ -11,6 +11,7 @@ import scipy.io
 from hilmpc import __version__
 from hilmpc.analysis import plots
 from hilmpc.analysis.animation import twist_animation
+from hilmpc.analysis.drilling import drilling_metrics
 from hilmpc.analysis.modes import natural_modes
 from hilmpc.analysis.reduction_report import reduction_error
 from hilmpc.analysis.stick_slip import stick_slip_metrics
@@ -78,6 +79,9 @@ def simulation_run(scenario: Scenario, out: Path, progress: bool = True,
         "performance": {"wall_time_s": wall, "simulated_s": sim.duration,
                         "real_time_factor": sim.duration / wall},
     }
+    drilling = drilling_metrics(result.t, s, scenario.formation, scenario.model.bit.diameter)
+    if drilling:
+        metrics["drilling"] = drilling
     write_timeseries(result, out)
     if model.name == "m1":
         m0 = StructuralModel.full(model.fe)
@@ -96,7 +100,9 @@ def write_timeseries(result: SimulationResult, out: Path) -> None:
     cols = {"t_s": result.t}
     units = {"omega_rig": "rad_s", "omega_cut": "rad_s", "omega_bit": "rad_s",
              "torque_bit": "Nm", "torque_cut": "Nm", "wob": "N", "stick": "1",
-             "u_bit": "m", "v_bit": "m_s", "force_cut": "N", "v_cut": "m_s"}
+             "u_bit": "m", "v_bit": "m_s", "force_cut": "N", "v_cut": "m_s",
+             "depth": "m", "moment_bit_y": "Nm", "moment_bit_z": "Nm", "y_cut": "m",
+             "z_cut": "m", "contact_force_max": "N", "contact_nodes": "1"}
     for k, v in result.signals.items():
         cols[f"{k}_{units.get(k, 'SI')}"] = v
     write_csv(out / "timeseries.csv", cols)
@@ -116,6 +122,14 @@ def write_plots(scenario: Scenario, result: SimulationResult, metrics: dict, out
         plots.stick_slip_timeseries(t, s, out / "stick_slip_zoom.png",
                                     f"{scenario.name}: last cycles",
                                     window=(max(0.0, t1 - 4 * period), t1))
+    if "drilling" in metrics:
+        spans = metrics["drilling"].get("phases", [])
+        name = f"{scenario.name} ({result.model_info['name'].upper()})"
+        if "depth" in s:
+            plots.drilling_timeseries(t, s, spans, out / "drilling.png", name)
+        if "y_cut" in s:
+            plots.lateral_spectrum(t, s, spans, out / "lateral_spectrum.png",
+                                   f"{name}: lateral motion at the cut (2)")
     if scenario.outputs.animation:
         if period:
             t1 = result.field_t[-1]

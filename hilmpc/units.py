@@ -40,11 +40,14 @@ _UNITS: dict[str, tuple[float, str]] = {
     # lumped element values
     "kg*m^2": (1.0, "inertia"),
     "N/m": (1.0, "stiffness"), "kN/m": (1e3, "stiffness"), "MN/m": (1e6, "stiffness"),
+    "GN/m": (1e9, "stiffness"),
     "N*m/rad": (1.0, "torsional_stiffness"), "kN*m/rad": (1e3, "torsional_stiffness"),
     "N*s/m": (1.0, "damping"), "kN*s/m": (1e3, "damping"),
     "N*m*s/rad": (1.0, "torsional_damping"),
     "N*m*s/rad/m": (1.0, "torsional_damping_per_length"),
-    "N*s/m^2": (1.0, "damping_per_length"),
+    "N*s/m^2": (1.0, "damping_per_length"), "kN*s/m^2": (1e3, "damping_per_length"),
+    "N/m^2": (1.0, "stiffness_per_length"), "kN/m^2": (1e3, "stiffness_per_length"),
+    "MN/m^2": (1e6, "stiffness_per_length"),
     "s/rad": (1.0, "inverse_angular_velocity"),
     "1": (1.0, "dimensionless"), "%": (0.01, "dimensionless"),
 }
@@ -57,7 +60,8 @@ SI_UNIT: dict[str, str] = {
     "pressure": "Pa", "density": "kg/m^3", "mass_per_length": "kg/m", "inertia": "kg*m^2",
     "stiffness": "N/m", "torsional_stiffness": "N*m/rad", "damping": "N*s/m",
     "torsional_damping": "N*m*s/rad", "torsional_damping_per_length": "N*m*s/rad/m",
-    "damping_per_length": "N*s/m^2", "inverse_angular_velocity": "s/rad",
+    "damping_per_length": "N*s/m^2", "stiffness_per_length": "N/m^2",
+    "inverse_angular_velocity": "s/rad",
     "dimensionless": "1",
 }
 

@@ -209,3 +209,45 @@ def test_bad_axial_hil_input(write, capsys, operation, stand_edit, file, key, pr
     check_error(capsys, ["run", str(s), "--out", str(Path(s).parent / "out")], file, key,
                 problem)
     assert not (Path(s).parent / "out").exists()
+
+
+FORMATION = """
+[formation]
+[[formation.layers]]
+contact_stiffness = "200 MN/m"
+{first}
+[formation.layers.friction]
+static_friction = 0.4
+kinetic_friction = 0.4
+[[formation.layers]]
+top = "{top}"
+interface_angle = "{alpha}"
+strength = "{strength}"
+[formation.layers.friction]
+static_friction = 0.8
+kinetic_friction = 0.5
+[[formation.layers]]
+top = "0.5 m"
+interface_angle = "45 deg"
+[formation.layers.friction]
+static_friction = 0.6
+kinetic_friction = 0.5
+"""
+
+
+@pytest.mark.parametrize("edit,key,problem", [
+    (dict(top="0.4 m"), "formation.layers[2].top", "overlaps layer 1's transition"),
+    (dict(alpha="0 deg"), "formation.layers[1].interface_angle", "outside (0, 90] deg"),
+    (dict(alpha="95 deg"), "formation.layers[1].interface_angle", "outside (0, 90] deg"),
+    (dict(strength="-3 MPa"), "formation.layers[1].strength", "must be >= 0"),
+    (dict(first='top = "1 m"'), "formation.layers[0]", "first layer is the rock"),
+])
+def test_bad_formation_input(write, capsys, edit, key, problem):
+    """Overlapping layers, alpha outside (0, 90] deg, negative strengths."""
+    values = dict(top="0.15 m", alpha="45 deg", strength="150 MPa", first="")
+    values.update(edit)
+    write("m.toml", model_text())
+    s = write("s.toml", scenario_text(extra=FORMATION.format(**values)))
+    out = Path(s).parent / "out"
+    check_error(capsys, ["run", str(s), "--out", str(out)], "s.toml", key, problem)
+    assert not out.exists()

@@ -200,3 +200,80 @@ def _edges(v):
         return np.array([v[0] - 0.5, v[0] + 0.5])
     mid = 0.5 * (v[1:] + v[:-1])
     return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
+
+
+PHASE_COLOURS = ("tab:green", "tab:orange", "tab:blue", "tab:purple", "tab:brown")
+
+
+def _shade_phases(ax, spans: list[dict]) -> None:
+    names = list(dict.fromkeys(s["phase"] for s in spans))
+    for s in spans:
+        colour = PHASE_COLOURS[names.index(s["phase"]) % len(PHASE_COLOURS)]
+        ax.axvspan(s["t_start_s"], s["t_end_s"], color=colour, alpha=0.08, lw=0)
+
+
+def drilling_timeseries(t, signals: dict, spans: list[dict], path: Path, title: str) -> None:
+    """A run through a formation: torque at the bit, speeds at bit and rig, bending
+    moment at the bit and lateral displacement at the actuator position (the cut), with
+    the soft / transition / hard phases shaded."""
+    lateral = "y_cut" in signals
+    rows = 4 if lateral else 3
+    fig, axes = plt.subplots(rows, 1, figsize=(11, 2.3 * rows + 0.8), sharex=True)
+    ax = axes[0]
+    ax.plot(t, signals["torque_bit"] / 1e3, lw=0.8, color="tab:red")
+    ax.set_ylabel("torque at bit [kN m]")
+    ax.set_title(title)
+    ax = axes[1]
+    ax.plot(t, signals["omega_rig"] * RPM, lw=0.8, label="rig")
+    ax.plot(t, signals["omega_bit"] * RPM, lw=0.8, label="bit (1)")
+    ax.set_ylabel("speed [rpm]")
+    ax.legend(loc="upper left", fontsize=8)
+    ax = axes[2]
+    ax.plot(t, np.hypot(signals["moment_bit_y"], signals["moment_bit_z"]) / 1e3, lw=0.9)
+    ax.set_ylabel("bending moment\nat bit [kN m]")
+    if lateral:
+        ax = axes[3]
+        ax.plot(t, signals["y_cut"] * 1e3, lw=0.6, label="y")
+        ax.plot(t, signals["z_cut"] * 1e3, lw=0.6, label="z")
+        ax.plot(t, np.hypot(signals["y_cut"], signals["z_cut"]) * 1e3, lw=0.8, color="k",
+                label="amplitude")
+        ax.set_ylabel("lateral at cut (2) [mm]")
+        ax.legend(loc="upper left", fontsize=8)
+    for ax in axes:
+        _shade_phases(ax, spans)
+        ax.grid(alpha=0.3)
+    names = list(dict.fromkeys(s["phase"] for s in spans))
+    handles = [plt.Rectangle((0, 0), 1, 1, color=PHASE_COLOURS[i % len(PHASE_COLOURS)],
+                             alpha=0.25) for i in range(len(names))]
+    axes[0].legend(handles, names, loc="upper left", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def lateral_spectrum(t, signals: dict, spans: list[dict], path: Path, title: str) -> None:
+    """Amplitude spectra of the lateral displacement at the cut, one line per phase."""
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    dt = float(np.mean(np.diff(t)))
+    phases = list(dict.fromkeys(s["phase"] for s in spans)) if spans else ["run"]
+    for name in phases:
+        sel = np.zeros(len(t), dtype=bool)
+        for s in spans or [{"phase": "run", "t_start_s": t[0], "t_end_s": t[-1]}]:
+            if s["phase"] == name:
+                sel |= (t >= s["t_start_s"]) & (t <= s["t_end_s"])
+        if sel.sum() < 64:
+            continue
+        f = np.fft.rfftfreq(int(sel.sum()), dt)
+        amp = sum(np.abs(np.fft.rfft((v - v.mean()) * np.hanning(len(v)))) ** 2
+                  for v in (signals["y_cut"][sel], signals["z_cut"][sel]))
+        amp = 2 * np.sqrt(amp) / (0.5 * len(f) * 2)
+        ax.loglog(f[1:], amp[1:] * 1e3, lw=0.8, label=name)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("lateral amplitude at cut [mm]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -216,6 +216,14 @@ def _include(doc: dict, path: list[str], scenario_path: Path, required: bool
         if required:
             raise InputError(str(scenario_path), key, "required value is missing")
         return doc, None
+    if isinstance(ref, dict) and "file" in ref:
+        # a file with changes: {file = "x.toml", key = value, ...}: the table's keys
+        # replace the file's (see _merge)
+        changes = dict(ref)
+        node[path[-1]] = changes.pop("file")
+        doc, origin = _include(doc, path, scenario_path, required)
+        node[path[-1]] = _merge(node[path[-1]], changes)
+        return doc, origin
     if isinstance(ref, dict):
         return doc, None
     if not isinstance(ref, str):
@@ -228,6 +236,20 @@ def _include(doc: dict, path: list[str], scenario_path: Path, required: bool
     return doc, str(ref_path)
 
 
+def _merge(base, changes):
+    """``changes`` over ``base``: tables key by key, lists of tables of the same length
+    element by element, anything else replaced."""
+    if isinstance(base, dict) and isinstance(changes, dict):
+        out = dict(base)
+        for k, v in changes.items():
+            out[k] = _merge(out[k], v) if k in out else v
+        return out
+    if (isinstance(base, list) and isinstance(changes, list) and len(base) == len(changes)
+            and all(isinstance(x, dict) for x in base + changes)):
+        return [_merge(b, c) for b, c in zip(base, changes, strict=True)]
+    return changes
+
+
 def load_stand(path: str | Path) -> TestStand:
     """Load and validate a test-stand description file."""
     doc = read_toml(path)
@@ -238,7 +260,10 @@ def load_stand(path: str | Path) -> TestStand:
 
 
 def resolve_model_reference(doc: dict, scenario_path: Path) -> tuple[dict, dict[str, str]]:
-    """Inline the files a scenario references: ``model`` and ``hil.stand``."""
+    """Inline the files a scenario references: ``model``, ``hil.stand`` and
+    ``formation`` (each a path, or ``{file = path, key = value, ...}``: the file with the
+    table's keys replacing its own: tables key by key, lists of as many tables element
+    by element, anything else as a whole)."""
     doc = copy.deepcopy(doc)
     origins: dict[str, str] = {}
     doc, model_file = _include(doc, ["model"], scenario_path, required=True)
@@ -247,6 +272,9 @@ def resolve_model_reference(doc: dict, scenario_path: Path) -> tuple[dict, dict[
     doc, stand_file = _include(doc, ["hil", "stand"], scenario_path, required=False)
     if stand_file:
         origins["hil.stand"] = stand_file
+    doc, formation_file = _include(doc, ["formation"], scenario_path, required=False)
+    if formation_file:
+        origins["formation"] = formation_file
     return doc, origins
 
 

@@ -208,6 +208,30 @@ class Boundary(Strict):
     bottom: Literal["clamped", "free"] = "free"
 
 
+class Well(Strict):
+    """A straight borehole and the lateral behaviour of the string in it.
+
+    ``inclination``: hole axis from the vertical (gravity has the components g cos i
+    along and g sin i across the hole, towards its low side, the -z direction).
+    Wall contact at every node: a penalty spring ``wall_stiffness`` and damper
+    ``wall_damping`` per metre of string (so the contact frequency does not depend on
+    the mesh) once the node's lateral displacement exceeds its radial clearance
+    (hole diameter minus the local outer diameter, or a stabiliser's blade diameter,
+    halved), and Coulomb friction ``wall_friction`` at the contact point (sliding or
+    sticking; :mod:`hilmpc.physics.contact`). Lateral supports:
+    ``lateral_top``/``lateral_bottom`` (``fixed``: displacement and slope held,
+    ``pinned``: displacement held, ``free``).
+    """
+
+    inclination: quantity("angle", ge=0.0, le=math.pi / 2) = 0.0
+    hole_diameter: PositiveLength | None = None  # default: the bit diameter
+    wall_stiffness: quantity("stiffness_per_length", gt=0) = 4e6
+    wall_damping: quantity("damping_per_length", ge=0) = 2e3
+    wall_friction: NonNegDimensionless = 0.3
+    lateral_top: Literal["fixed", "pinned", "free"] = "fixed"
+    lateral_bottom: Literal["fixed", "pinned", "free"] = "pinned"
+
+
 class ModelDescription(Strict):
     name: str
     description: str = ""
@@ -221,6 +245,7 @@ class ModelDescription(Strict):
     mesh: Mesh = Field(default_factory=Mesh)
     boundary: Boundary = Field(default_factory=Boundary)
     cut_position: NonNegLength | None = None
+    well: Well = Field(default_factory=Well)
     gravity: quantity("acceleration", ge=0) = 9.81
     mud_density: quantity("density", ge=0) = 0.0
 
@@ -234,6 +259,11 @@ class ModelDescription(Strict):
         if section.material in self.materials:
             return self.materials[section.material]
         return STEEL
+
+    @property
+    def hole_diameter(self) -> float:
+        """Borehole diameter [m]: ``well.hole_diameter``, else the bit's (gauge hole)."""
+        return self.well.hole_diameter or self.bit.diameter
 
     @property
     def cut(self) -> float:
@@ -264,6 +294,17 @@ class ModelDescription(Strict):
             if st.at > total + 1e-9:
                 raise ValueError(
                     f"stabilisers[{i}].at: {st.at:g} m is beyond the bit ({total:g} m)")
+        hole = self.hole_diameter
+        for i, s in enumerate(self.sections):
+            if isinstance(s, PipeSection) and s.outer_diameter >= hole:
+                raise ValueError(
+                    f"sections[{i}].outer_diameter: {s.outer_diameter:g} m does not fit "
+                    f"in the hole ({hole:g} m, well.hole_diameter or the bit diameter)")
+        for i, st in enumerate(self.stabilisers):
+            if st.blade_diameter > hole:
+                raise ValueError(
+                    f"stabilisers[{i}].blade_diameter: {st.blade_diameter:g} m is larger "
+                    f"than the hole ({hole:g} m)")
         if self.cut_position is not None and not 0 < self.cut_position < total:
             raise ValueError(
                 f"cut_position: {self.cut_position:g} m must lie inside the string "
@@ -333,7 +374,84 @@ class TestStand(Strict):
 
 # ------------------------------------------------------------------------ scenario files
 
-Dof = Literal["torsion", "axial"]
+Dof = Literal["torsion", "axial", "lateral"]
+
+
+class RockLayer(Strict):
+    """One rock layer of a formation (see :mod:`hilmpc.physics.formation`).
+
+    ``top``: depth [m] at which the layer's upper interface crosses the borehole axis
+    (not given for the first layer); ``interface_angle`` alpha: angle of that planar
+    interface to the borehole axis, in (0, 90] deg (90 deg: across the hole, an
+    instantaneous change; the bit face is in both rocks over D / tan alpha of drilling);
+    ``azimuth``: direction in the bit plane, from the y axis towards z, in which the
+    interface dips (lies deeper); the bit meets the new rock first on the opposite side.
+    ``friction``: the rock's falling friction law;
+    ``contact_stiffness``: axial stiffness of the rock under the whole bit face [N/m]
+    (the WOB spreads over the face in proportion to it: the stiffer rock carries more);
+    ``strength``: intrinsic specific energy epsilon [Pa], giving the cutting torque
+    epsilon R^2 delta / 2 per unit face fraction at the depth of cut per revolution
+    delta = 2 pi ROP / W (Detournay & Defourny 1992; 0: friction only).
+    """
+
+    name: str = ""
+    top: quantity("length") | None = None
+    interface_angle: quantity("angle") | None = None
+    azimuth: quantity("angle") = 0.0
+    friction: FallingFriction
+    contact_stiffness: quantity("stiffness", gt=0) = 5e8
+    strength: quantity("pressure", ge=0) = 0.0
+
+    @model_validator(mode="after")
+    def _angle(self) -> RockLayer:
+        a = self.interface_angle
+        if a is not None and not 0.0 < a <= math.pi / 2 + 1e-12:
+            raise ValueError(f"interface_angle: {math.degrees(a):g} deg is outside "
+                             "(0, 90] deg (the angle between the interface and the hole "
+                             "axis)")
+        return self
+
+
+class Formation(Strict):
+    """Rock layers the bit drills through; depths are measured along the hole from the
+    bit's position at t = 0 (``start_depth`` puts the bit elsewhere at t = 0).
+
+    ``torque_weighting``: the friction torque of each rock weighted by its share of the
+    bit-face ``area`` (DESIGN.md §3) or by its share of the WOB (``load``, consistent
+    with the pressure that gives the bending moment).
+    """
+
+    start_depth: quantity("length") = 0.0
+    torque_weighting: Literal["area", "load"] = "area"
+    layers: list[RockLayer] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Formation:
+        first = self.layers[0]
+        if first.top is not None or first.interface_angle is not None:
+            raise ValueError("layers[0]: the first layer is the rock the bit starts in: "
+                             "give it no top or interface_angle")
+        for i, layer in enumerate(self.layers[1:], start=1):
+            if layer.top is None or layer.interface_angle is None:
+                raise ValueError(f"layers[{i}]: a layer below the first needs top and "
+                                 "interface_angle")
+        return self
+
+    def check_layers(self, bit_diameter: float) -> None:
+        """Transition zones (top +- R / tan alpha) must follow one another without
+        overlapping: the face is then never in more than two rocks."""
+        R = 0.5 * bit_diameter
+        prev_end, prev = -math.inf, None
+        for i, layer in enumerate(self.layers[1:], start=1):
+            half = R / math.tan(layer.interface_angle) if layer.interface_angle < \
+                math.pi / 2 else 0.0
+            if layer.top - half < prev_end - 1e-12:
+                raise ValueError(
+                    f"formation.layers[{i}].top: {layer.top:g} m overlaps layer "
+                    f"{prev}'s transition (the bit face, {bit_diameter:g} m, is in both "
+                    f"rocks until {prev_end:g} m; this interface starts at "
+                    f"{layer.top - half:g} m)")
+            prev_end, prev = layer.top + half, i
 
 
 class Operation(Strict):
@@ -513,9 +631,12 @@ class Scenario(Strict):
     sweep: Sweep | None = None
     study: FrequencyStudy | None = None
     hil: Hil | None = None
+    formation: Formation | None = None
 
     @model_validator(mode="after")
     def _check(self) -> Scenario:
+        if self.formation is not None:
+            self.formation.check_layers(self.model.bit.diameter)
         if self.operation.wob_mode == "axial" and "axial" not in self.simulation.dofs:
             raise ValueError(
                 "operation.wob_mode: 'axial' needs 'axial' in simulation.dofs")

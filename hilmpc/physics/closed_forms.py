@@ -55,3 +55,18 @@ def two_section_clamped_free(l1: float, p1: float, l2: float, p2: float, wave_sp
 def clamped_free_uniform(length: float, wave_speed: float, count: int = 3) -> list[float]:
     """f_n = (2n - 1) c / (4 L) [Hz]."""
     return [(2 * n - 1) * wave_speed / (4 * length) for n in range(1, count + 1)]
+
+
+def pinned_pinned_lateral(length: float, ei: float, mass_per_length: float, tension: float,
+                          count: int = 3) -> np.ndarray:
+    """f_n [Hz] of a pinned-pinned beam under the axial tension T [N] (DESIGN.md §3):
+    w_n = (n pi / L)^2 sqrt(EI / (rho A)) sqrt(1 + T L^2 / (n^2 pi^2 EI))."""
+    n = np.arange(1, count + 1)
+    w = (n * math.pi / length) ** 2 * math.sqrt(ei / mass_per_length) * np.sqrt(
+        1.0 + tension * length**2 / (n**2 * math.pi**2 * ei))
+    return w / (2 * math.pi)
+
+
+def euler_buckling_load(length: float, ei: float) -> float:
+    """P_cr = pi^2 EI / L^2 [N] of a pinned-pinned column."""
+    return math.pi**2 * ei / length**2

@@ -12,11 +12,31 @@ with ``f0`` holding gravity, constant loads and the drag ``-C_abs r'`` of damper
 act on absolute velocity (see :mod:`hilmpc.sim.loads`).
 
 DOF families are parameters of one assembly: each family names its per-node DOFs and
-its two-node element matrices. Torsion and axial are bars:
+its two-node element matrices (over [node-1 DOFs, node-2 DOFs]). Torsion and axial are
+bars:
 
     K_e = k/h [[1, -1], [-1, 1]],  M_e = m h / 6 [[2, 1], [1, 2]]  (consistent)
 
 with k = G J_p, m = rho J_p (torsion) and k = E A, m = rho A (axial).
+
+Lateral motion (family ``lateral``: per node y, ty = dy/dx, z, tz = dz/dx) uses
+Euler-Bernoulli beams in the two planes, each (w1, w1', w2, w2'):
+
+    K_b = EI/h^3 [[12, 6h, -12, 6h], [6h, 4h^2, -6h, 2h^2], [-12, -6h, 12, -6h],
+                  [6h, 2h^2, -6h, 4h^2]],
+    K_g = N/(30 h) [[36, 3h, -36, 3h], [3h, 4h^2, -3h, -h^2], [-36, -3h, 36, -3h],
+                    [3h, -h^2, -3h, 4h^2]],
+    M_e = m h/420 [[156, 22h, 54, -13h], [22h, 4h^2, 13h, -3h^2], [54, 13h, 156, -22h],
+                   [-13h, -3h^2, -22h, 4h^2]],
+
+with N the static axial force (tension positive) of the operating point,
+N(x) = b g cos(i) m_below(x) - WOB (buoyed weight below x along the hole of inclination
+i, less the WOB): the geometric stiffness stiffens the string in tension and softens the
+BHA in compression (buckling at N = -pi^2 EI / L^2 on a pinned span). Why Euler-Bernoulli
+and not Timoshenko: shear and rotary inertia change a beam frequency by about
+(n pi r_g / L)^2 (1 + E / (kappa G)); for the collar (r_g = 55 mm) that is under 0.1 %
+for every mode with a half wavelength above 5 m (below 150 Hz here), which is the range
+a 5 m mesh resolves anyway.
 """
 
 from __future__ import annotations
@@ -30,10 +50,14 @@ import scipy.sparse as sp
 
 from hilmpc.config.schema import ModelDescription, PipeSection, SpringSection
 from hilmpc.errors import InputError
-from hilmpc.physics.sections import pipe_properties
+from hilmpc.physics.sections import buoyancy_factor, pipe_properties
 
 # Per-node DOF names of each family, in the order they appear in the global vector.
-DOF_FAMILIES: dict[str, tuple[str, ...]] = {"torsion": ("theta",), "axial": ("u",)}
+DOF_FAMILIES: dict[str, tuple[str, ...]] = {"torsion": ("theta",), "axial": ("u",),
+                                            "lateral": ("y", "ty", "z", "tz")}
+LATERAL_PLANES = (("y", "ty"), ("z", "tz"))  # (displacement, slope) of each plane
+# lateral DOFs a support holds (``well.lateral_top`` / ``lateral_bottom``)
+LATERAL_SUPPORT = {"fixed": ("y", "ty", "z", "tz"), "pinned": ("y", "z"), "free": ()}
 
 
 @dataclass(frozen=True)
@@ -172,12 +196,13 @@ def _bar(k: float, m: float, h: float, lumped: bool) -> tuple[np.ndarray, np.nda
     return K, (m * h / 2.0) * np.eye(2) if lumped else consistent
 
 
-# family -> (element matrices for a pipe element, for a spring element)
-ElementFn = Callable[[PipeSection | SpringSection, ModelDescription, float, bool],
+# family -> (K, M, C) of an element over [node-1 DOFs, node-2 DOFs], from its section,
+# the model, its length, lumped mass or not, and its static axial force [N]
+ElementFn = Callable[[PipeSection | SpringSection, ModelDescription, float, bool, float],
                      tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
-def _torsion_element(sec, model, h, lumped):
+def _torsion_element(sec, model, h, lumped, axial_force=0.0):
     if isinstance(sec, SpringSection):
         return (sec.torsional_stiffness * np.array([[1.0, -1.0], [-1.0, 1.0]]),
                 np.zeros((2, 2)),
@@ -187,7 +212,7 @@ def _torsion_element(sec, model, h, lumped):
     return K, M, np.zeros((2, 2))
 
 
-def _axial_element(sec, model, h, lumped):
+def _axial_element(sec, model, h, lumped, axial_force=0.0):
     if isinstance(sec, SpringSection):
         return (sec.axial_stiffness * np.array([[1.0, -1.0], [-1.0, 1.0]]),
                 np.zeros((2, 2)),
@@ -197,7 +222,59 @@ def _axial_element(sec, model, h, lumped):
     return K, M, np.zeros((2, 2))
 
 
-ELEMENTS: dict[str, ElementFn] = {"torsion": _torsion_element, "axial": _axial_element}
+def beam_matrices(ei: float, m: float, h: float, axial_force: float,
+                  lumped: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(K_b + K_g, M_e) of one Euler-Bernoulli plane (see the module docstring); the
+    lumped mass is the HRZ diagonal (m h / 2 and m h^3 / 78)."""
+    K = (ei / h**3) * np.array([[12, 6 * h, -12, 6 * h], [6 * h, 4 * h * h, -6 * h, 2 * h * h],
+                                [-12, -6 * h, 12, -6 * h], [6 * h, 2 * h * h, -6 * h, 4 * h * h]])
+    K = K + (axial_force / (30 * h)) * np.array(
+        [[36, 3 * h, -36, 3 * h], [3 * h, 4 * h * h, -3 * h, -h * h],
+         [-36, -3 * h, 36, -3 * h], [3 * h, -h * h, -3 * h, 4 * h * h]])
+    if lumped:
+        M = np.diag([m * h / 2, m * h**3 / 78, m * h / 2, m * h**3 / 78])
+    else:
+        M = (m * h / 420) * np.array(
+            [[156, 22 * h, 54, -13 * h], [22 * h, 4 * h * h, 13 * h, -3 * h * h],
+             [54, 13 * h, 156, -22 * h], [-13 * h, -3 * h * h, -22 * h, 4 * h * h]])
+    return K, M
+
+
+def _lateral_element(sec, model, h, lumped, axial_force=0.0):
+    if isinstance(sec, SpringSection):
+        raise InputError(None, "simulation.dofs", "lateral DOFs need pipe sections; "
+                         f"the spring section {sec.name!r} has no bending stiffness")
+    p = pipe_properties(sec, model)
+    Kp, Mp = beam_matrices(p.bending_stiffness, p.mass_per_length, h, axial_force, lumped)
+    K, M = np.zeros((8, 8)), np.zeros((8, 8))
+    for plane in ((0, 1, 4, 5), (2, 3, 6, 7)):  # [y1 ty1 z1 tz1 y2 ty2 z2 tz2]
+        K[np.ix_(plane, plane)] = Kp
+        M[np.ix_(plane, plane)] = Mp
+    return K, M, np.zeros((8, 8))
+
+
+ELEMENTS: dict[str, ElementFn] = {"torsion": _torsion_element, "axial": _axial_element,
+                                  "lateral": _lateral_element}
+
+
+def static_axial_force(model: ModelDescription, mesh: Mesh,
+                       weight_on_bit: float) -> np.ndarray:
+    """N at the middle of every element [N], tension positive: the buoyed weight of all
+    that hangs below, along the hole (times the cosine of the inclination), less the WOB."""
+    g = buoyancy_factor(model) * model.gravity * math.cos(model.well.inclination)
+    point = np.zeros(len(mesh.x))  # point masses at the nodes [kg]
+    for lp in model.lumped:
+        point[mesh.node_at(lp.at)] += lp.mass
+    for st in model.stabilisers:
+        point[mesh.node_at(st.at)] += st.mass
+    point[mesh.bit_node] += model.bit.mass
+    m_el = np.array([0.0 if isinstance(model.sections[el.section], SpringSection) else
+                     pipe_properties(model.sections[el.section], model).mass_per_length
+                     * el.length for el in mesh.elements])
+    point_below = np.cumsum(point[::-1])[::-1]  # at node i and below
+    el_below = np.concatenate([np.cumsum(m_el[::-1])[::-1][1:], [0.0]])  # below element k
+    nodes = np.array([el.node for el in mesh.elements])
+    return g * (point_below[nodes + 1] + el_below + 0.5 * m_el) - weight_on_bit
 
 
 def rayleigh_coefficients(ratio: float, f1: float, f2: float) -> tuple[float, float]:
@@ -213,6 +290,7 @@ def assemble(
     top: str = "drive",
     bottom: str = "free",
     rock_contact: bool = False,
+    weight_on_bit: float = 0.0,
 ) -> FESystem:
     """Assemble M0 for a DOF set.
 
@@ -221,7 +299,10 @@ def assemble(
     to the reference), ``clamped`` or ``free`` (modal analysis). The hook (axial DOF at the
     rig) follows the rate of penetration unless ``top == "free"``.
     bottom: ``free`` or ``clamped``; ``rock_contact`` adds the bit-rock axial contact
-    spring and damper (WOB from axial dynamics).
+    spring and damper (WOB from axial dynamics). Lateral DOFs: the supports of
+    ``model.well`` at the rig (unless ``top == "free"``) and at the bit (unless
+    ``bottom == "clamped"``); ``weight_on_bit`` [N] sets their geometric stiffness
+    (:func:`static_axial_force`).
     """
     dofs = tuple(dofs)
     for d in dofs:
@@ -241,26 +322,32 @@ def assemble(
         return string if node < mesh.cut_node else bha
 
     lumped_mass = model.mesh.mass == "lumped"
-    for el in mesh.elements:
+    axial_force = static_axial_force(model, mesh, weight_on_bit) if "lateral" in dofs \
+        else np.zeros(len(mesh.elements))
+    for el, n_ax in zip(mesh.elements, axial_force, strict=True):
         sec = model.sections[el.section]
         target = string if el.node < mesh.cut_node else bha
         for fam in dofs:
-            K, M, C = ELEMENTS[fam](sec, model, el.length, lumped_mass)
-            for local, name in enumerate(DOF_FAMILIES[fam]):
-                del local
-                idx = [gidx(el.node, name), gidx(el.node + 1, name)]
-                target.add("K", idx, K)
-                target.add("M", idx, M)
-                target.add("C", idx, C)
+            K, M, C = ELEMENTS[fam](sec, model, el.length, lumped_mass, float(n_ax))
+            fam_names = DOF_FAMILIES[fam]
+            idx = [gidx(el.node, nm) for nm in fam_names] + \
+                [gidx(el.node + 1, nm) for nm in fam_names]
+            target.add("K", idx, K)
+            target.add("M", idx, M)
+            target.add("C", idx, C)
 
     def point(node: int, name: str, which: str, value: float, builder: _Builder) -> None:
         if name in names and value:
             builder.add(which, [gidx(node, name)], np.array([[value]]))
 
+    def mass(node: int, value: float, builder: _Builder) -> None:
+        for name in ("u", "y", "z"):
+            point(node, name, "M", value, builder)
+
     for lp in model.lumped:
         node = mesh.node_at(lp.at)
         point(node, "theta", "M", lp.inertia, comp(node))
-        point(node, "u", "M", lp.mass, comp(node))
+        mass(node, lp.mass, comp(node))
         point(node, "theta", "C", lp.torsional_damping_to_ground, comp(node))
         point(node, "u", "C", lp.axial_damping_to_ground, comp(node))
         point(node, "theta", "K", lp.torsional_stiffness_to_ground, ref)
@@ -268,10 +355,10 @@ def assemble(
     for st in model.stabilisers:
         node = mesh.node_at(st.at)
         point(node, "theta", "M", st.inertia, comp(node))
-        point(node, "u", "M", st.mass, comp(node))
+        mass(node, st.mass, comp(node))
     bit = mesh.bit_node
     point(bit, "theta", "M", model.bit.inertia, bha)
-    point(bit, "u", "M", model.bit.mass, bha)
+    mass(bit, model.bit.mass, bha)
 
     td = model.top_drive
     constrained: set[tuple[int, str]] = set()
@@ -284,6 +371,8 @@ def assemble(
                 point(0, "theta", "C", td.kp, ref)
                 point(0, "theta", "K", td.ki, ref)
         constrained.add((0, "u"))
+        constrained.update((0, n) for n in LATERAL_SUPPORT[model.well.lateral_top]
+                           if n in names)
     elif top == "clamped":
         constrained.update((0, n) for n in names)
     elif top == "free":
@@ -293,7 +382,10 @@ def assemble(
         raise ValueError(f"unknown top boundary {top!r}")
     if bottom == "clamped":
         constrained.update((bit, n) for n in names)
-    elif bottom != "free":
+    elif bottom == "free":
+        constrained.update((bit, n) for n in LATERAL_SUPPORT[model.well.lateral_bottom]
+                           if n in names)
+    else:
         raise ValueError(f"unknown bottom boundary {bottom!r}")
     if rock_contact:
         point(bit, "u", "K", model.bit.rock_stiffness, ref)

@@ -18,6 +18,7 @@ class SectionProperties:
 
     torsional_stiffness: float  # G J_p [N*m^2/rad]
     axial_stiffness: float  # E A [N]
+    bending_stiffness: float  # E I = E J_p / 2 [N*m^2]
     rotary_inertia_per_length: float  # rho J_p + tool joints [kg*m]
     mass_per_length: float  # rho A + tool joints [kg/m]
 
@@ -46,6 +47,13 @@ def torsional_impedance(section: PipeSection, mat: Material) -> float:
     return mat.density * jp * torsional_wave_speed(mat)
 
 
+def buoyancy_factor(model: ModelDescription) -> float:
+    """b = 1 - rho_mud / rho_steel (of the first pipe section's material)."""
+    rho = next((model.material_of(s).density for s in model.sections
+                if isinstance(s, PipeSection)), 7850.0)
+    return 1.0 - model.mud_density / rho
+
+
 def pipe_properties(section: PipeSection, model: ModelDescription) -> SectionProperties:
     """Section properties with tool-joint mass smeared over the joint spacing.
 
@@ -62,6 +70,7 @@ def pipe_properties(section: PipeSection, model: ModelDescription) -> SectionPro
     return SectionProperties(
         torsional_stiffness=mat.shear_modulus * jp,
         axial_stiffness=mat.youngs_modulus * a,
+        bending_stiffness=mat.youngs_modulus * jp / 2.0,
         rotary_inertia_per_length=mat.density * jp + tj_inertia,
         mass_per_length=mat.density * a + tj_mass,
     )

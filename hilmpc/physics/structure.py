@@ -43,6 +43,16 @@ class StructuralModel:
             return None
         return np.asarray(self.T[i, :].todense()).ravel()
 
+    def node_rows(self, nodes, name: str) -> np.ndarray:
+        """Rows of T for DOF ``name`` at mesh ``nodes`` (zero rows where it is
+        constrained), shape (len(nodes), n)."""
+        out = np.zeros((len(nodes), self.n))
+        for k, node in enumerate(nodes):
+            i = self.fe.index(int(node), name)
+            if i is not None:
+                out[k] = self.T[i, :].toarray().ravel()
+        return out
+
     def project_matrix(self, A: sp.spmatrix) -> sp.csr_matrix:
         return sp.csr_matrix(self.T.T @ A @ self.T)
 

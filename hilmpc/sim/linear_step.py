@@ -61,6 +61,11 @@ def _sx_sparse_solve(lu, rhs: ca.SX) -> ca.SX:
     return ca.vertcat(*[z[pc[i]] for i in range(n)])
 
 
+def _force(forces: tuple) -> ca.SX:
+    """F f of a (F, f) pair: F a (sparse) n x k matrix, f k symbols."""
+    return ca.mtimes(ca.DM(sp.csc_matrix(forces[0])), forces[1])
+
+
 class _Common:
     n: int
     nxi: int
@@ -69,6 +74,11 @@ class _Common:
         """(dq+, dv+) per unit force along force row k."""
         dv = self.h * self._solve(self.force_rows[k])
         return 0.5 * self.h * dv, dv
+
+    def self_sensitivity(self, rows: np.ndarray) -> np.ndarray:
+        """h r S^-1 r^T for each row r (k x n): the end-of-step speed change of a DOF
+        per unit force held at it over the step."""
+        return np.array([self.h * float(r @ self._solve(r)) for r in rows])
 
 
 class SparseTrapezoid(_Common):
@@ -89,13 +99,23 @@ class SparseTrapezoid(_Common):
     def _solve(self, b: np.ndarray) -> np.ndarray:
         return self.lu.solve(np.asarray(b, dtype=float))
 
-    def free(self, xi: ca.SX) -> ca.SX:
+    def free(self, xi: ca.SX, forces: tuple | None = None) -> ca.SX:
+        """The step without boundary forces; ``forces = (F, f)``: generalised forces
+        F f held over the step besides f0 (F a sparse n x k matrix, f k symbols)."""
         n, h = self.n, self.h
         q, v = xi[:n], xi[n:]
         rhs = (ca.mtimes(ca.DM(self.B), v) - h * ca.mtimes(ca.DM(self.K), q)
                + ca.DM(self.hf0))
+        if forces is not None:
+            rhs = rhs + h * _force(forces)
         v1 = _sx_sparse_solve(self.lu, rhs)
         return ca.vertcat(q + (h / 2) * (v + v1), v1)
+
+    def impulse(self, forces: tuple) -> ca.SX:
+        """State increment of generalised forces F f held over the step (F n x k, f k
+        symbols): dv = h S^-1 F f, dq = h/2 dv."""
+        dv = self.h * _sx_sparse_solve(self.lu, _force(forces))
+        return ca.vertcat(0.5 * self.h * dv, dv)
 
     def delta(self, k: int) -> np.ndarray:
         return np.concatenate(self._unit_qv(k))
@@ -138,8 +158,19 @@ class DenseTransition(_Common):
     def _solve(self, b: np.ndarray) -> np.ndarray:
         return sla.lu_solve(self._S_lu, np.asarray(b, dtype=float))
 
-    def free(self, xi: ca.SX) -> ca.SX:
-        return ca.mtimes(ca.DM(sp.csc_matrix(self.P_t)), xi) + ca.DM(self.c_t)
+    def free(self, xi: ca.SX, forces: tuple | None = None) -> ca.SX:
+        """As :meth:`SparseTrapezoid.free`: the increment of F f is W^-1 [h/2 dv; dv]
+        with dv = h S^-1 F f, one dense nxi x k map."""
+        out = ca.mtimes(ca.DM(sp.csc_matrix(self.P_t)), xi) + ca.DM(self.c_t)
+        return out if forces is None else out + self.impulse(forces)
+
+    def impulse(self, forces: tuple) -> ca.SX:
+        """State increment of generalised forces F f held over the step."""
+        F = np.asarray(sp.csr_matrix(forces[0]).toarray())
+        dv = self.h * sla.lu_solve(self._S_lu, F)
+        E = self.Winv @ np.vstack([0.5 * self.h * dv, dv])
+        E[np.abs(E) < 1e-13 * max(np.abs(E).max(), 1e-300)] = 0.0
+        return ca.mtimes(ca.DM(sp.csc_matrix(E)), forces[1])
 
     def delta(self, k: int) -> np.ndarray:
         return self.Winv @ np.concatenate(self._unit_qv(k))

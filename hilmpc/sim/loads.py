@@ -3,12 +3,12 @@
 In coordinates relative to the reference motion r(t) (rig speed W on every angle, rate
 of penetration on every axial position), the load vector is
 
-    f0 = -C_abs r'  +  b g M_u 1_u  -  WOB e_bit,u (constant WOB)  +  k_r s0 e_bit,u (rock)
+    f0 = -C_abs r'  +  M a_g  -  WOB e_bit,u (constant WOB)  +  k_r s0 e_bit,u (rock)
          + T_motor e_rig,theta (constant-torque drive),
 
 where C_abs are the dampers acting on absolute velocity (Rayleigh, mud drag, bearings),
-b = 1 - rho_mud / rho_steel the buoyancy factor, and s0 the rock-surface offset that
-makes the static contact force equal the target WOB.
+a_g the buoyed gravity field (:func:`gravity_field`; b = 1 - rho_mud / rho_steel), and
+s0 the rock-surface offset that makes the static contact force equal the target WOB.
 
 ``preload`` is the constant part of a port's input (a HIL interface force): it enters
 the static initial state, K q0 = f0 + preload, but not f0, because the port supplies it
@@ -25,8 +25,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from hilmpc.config.schema import Operation, PipeSection
+from hilmpc.config.schema import Operation
 from hilmpc.physics.fe import FESystem
+from hilmpc.physics.sections import buoyancy_factor
 
 
 @dataclass
@@ -52,9 +53,17 @@ def reference_velocity(fe: FESystem, op: Operation) -> np.ndarray:
 
 def buoyancy(fe: FESystem) -> float:
     """b = 1 - rho_mud / rho_steel."""
-    rho = next((fe.model.material_of(s).density for s in fe.model.sections
-                if isinstance(s, PipeSection)), 7850.0)
-    return 1.0 - fe.model.mud_density / rho
+    return buoyancy_factor(fe.model)
+
+
+def gravity_field(fe: FESystem) -> np.ndarray:
+    """The buoyed gravity acceleration on every mesh DOF [m/s^2]: b g cos(i) along the
+    hole (u), -b g sin(i) across it (z, towards the low side), 0 elsewhere; the gravity
+    load is M a (consistent nodal forces and moments)."""
+    g = buoyancy(fe) * fe.model.gravity
+    inc = fe.model.well.inclination
+    per = {"u": g * np.cos(inc), "z": -g * np.sin(inc)}
+    return np.array([per.get(nm, 0.0) for _, nm in fe.all_labels])
 
 
 def operating_loads(fe: FESystem, op: Operation,
@@ -65,10 +74,8 @@ def operating_loads(fe: FESystem, op: Operation,
     c_abs = fe.full_components["string"].C + fe.full_components["bha"].C
     f0 = -(sel @ (c_abs @ r_dot))
     bit = fe.index(fe.mesh.bit_node, "u")
-    if "axial" in fe.dofs:
-        m_full = fe.full_components["string"].M + fe.full_components["bha"].M
-        ones_u = np.array([1.0 if nm == "u" else 0.0 for _, nm in fe.all_labels])
-        f0 = f0 + buoyancy(fe) * fe.model.gravity * (sel @ (m_full @ ones_u))
+    m_full = fe.full_components["string"].M + fe.full_components["bha"].M
+    f0 = f0 + sel @ (m_full @ gravity_field(fe))
     top = fe.index(0, "theta")
     if fe.model.top_drive.kind == "constant_torque" and top is not None:
         f0[top] += fe.model.top_drive.torque

@@ -35,18 +35,33 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
-from hilmpc.config.schema import Operation
-from hilmpc.physics.bitrock import friction_torque_magnitude
+from hilmpc.config.schema import Formation, Operation
+from hilmpc.errors import InputError
+from hilmpc.physics.bitrock import BitRockLaw
+from hilmpc.physics.contact import (
+    WallContacts,
+    contact_loads,
+    friction_forces,
+    normal_forces,
+    slip_velocity,
+    wall_contacts,
+)
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.sim.linear_step import DenseTransition, SparseTrapezoid
-from hilmpc.sim.loads import OperatingLoads, buoyancy, reference_speed, solve_static
+from hilmpc.sim.loads import OperatingLoads, gravity_field, reference_speed, solve_static
 
 FRICTION_ITERATIONS = 12  # contraction d |dT/dw| < 0.5 on the reference: error < 1e-4
 
 SIGNALS = ("omega_rig", "omega_cut", "omega_bit", "torque_bit", "torque_cut", "wob",
            "stick", "u_bit", "v_bit")
 AXIAL_SIGNALS = ("force_cut", "v_cut")  # added when the structure has axial DOFs
+# added on a formation: bit depth [m] and the bending moment of the face pressure [N*m]
+FORMATION_SIGNALS = ("depth", "moment_bit_y", "moment_bit_z")
+# added with lateral DOFs: displacement at the cut [m], largest wall contact force [N] and
+# the number of nodes in contact
+LATERAL_SIGNALS = ("y_cut", "z_cut", "contact_force_max", "contact_nodes")
 
 
 @dataclass(frozen=True)
@@ -87,7 +102,10 @@ class StepFunction:
                  name: str = "theta") -> np.ndarray:
         """Row on the state that reads q ("q") or v ("v") of a physical DOF."""
         row = model.row(point, name)
-        return np.zeros(self.nx) if row is None else self.linear.rows(row, what)
+        out = np.zeros(self.nx)
+        if row is not None:
+            out[:self.linear.nxi] = self.linear.rows(row, what)
+        return out
 
     @property
     def nx(self) -> int:
@@ -96,13 +114,15 @@ class StepFunction:
 
 def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
                dt: float, linear: str = "auto", ports: tuple[Port, ...] = (),
-               bit_friction: bool = True) -> StepFunction:
+               bit_friction: bool = True, formation: Formation | None = None) -> StepFunction:
     """The trapezoid + set-valued friction step of ``model`` at the operating point ``op``.
 
     ``linear``: ``sparse`` (sparse trapezoid on (q, v), for M0), ``dense`` (diagonalised
     transition map, for M1) or ``auto`` (dense below 200 coordinates). ``ports`` add
     inputs ``u`` (one per port) and outputs (see :class:`Port`); ``bit_friction=False``
-    leaves the bit end free (a virtual string whose lower end is the cut).
+    leaves the bit end free (a virtual string whose lower end is the cut). On a
+    ``formation`` the state gains the reference depth z_ref = start + ROP t (the bit's
+    depth is z_ref + u_bit) and the bit torque follows the rocks in contact.
     """
     fe = model.fe
     bit = fe.model.bit
@@ -116,7 +136,16 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         if row is None:
             raise ValueError(f"port {p.point}.{p.name} is a constrained DOF")
         port_rows.append(row)
-    forces = [r for r in (e_t, e_u) if r is not None] + port_rows
+    wc = wall_contacts(fe)
+    e_my, e_mz = (model.row("bit", "ty"), model.row("bit", "tz")) if wc is not None \
+        else (None, None)
+    forces = [r for r in (e_t, e_u) if r is not None]
+    moment_ks = []  # (force index, component) of the bit's bending moment
+    for which, r in enumerate((e_my, e_mz)):
+        if r is not None and formation is not None:
+            moment_ks.append((len(forces), which))
+            forces.append(r)
+    forces += port_rows
     k_t = 0 if e_t is not None else None
     k_u = (1 if e_t is not None else 0) if e_u is not None else None
     k_ports = list(range(len(forces) - len(ports), len(forces)))
@@ -125,10 +154,15 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     lin = (DenseTransition if linear == "dense" else SparseTrapezoid)(
         model.M, model.C, model.K, f0, dt, forces)
 
-    xi = ca.SX.sym("x", lin.nxi)
+    n_depth = 1 if formation is not None else 0
+    x_all = ca.SX.sym("x", lin.nxi + n_depth)
+    xi = x_all[:lin.nxi]
     u = ca.SX.sym("u", len(ports))
-    state = lin.free(xi)
     W = op.rig_speed
+    contact = _wall_normal(model, lin, wc, xi, dt) if wc is not None else None
+    state = lin.free(xi, None if contact is None else contact.forces)
+    if contact is not None:
+        state = state + _wall_friction(contact, wc, lin, state, op)
 
     def read(row: np.ndarray | None, what: str, s):
         if row is None:
@@ -201,18 +235,24 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
 
     # --- bit torque: stick if the holding torque is within the static limit, else
     # implicit slip friction on the slipping branch (monotone fixed-point iteration)
+    law = BitRockLaw(bit, op, formation)
+    depth = 0.0
+    if formation is not None:  # the bit's depth: reference plus its axial motion since t = 0
+        u0 = float(lin.rows(e_u, "q") @ x0) if e_u is not None else 0.0
+        depth = x_all[lin.nxi] + read(e_u, "q", xi) - u0
+
     if bit_friction:
         w_free = W + read(e_t, "v", state)
         d = sensitivity(e_t, "v", k_t)
         t_stop = -w_free / d
-        stick_now = ca.fabs(t_stop) <= friction_torque_magnitude(0.0, wob, bit)
+        stick_now = ca.fabs(t_stop) <= law.torque_magnitude(0.0, wob, depth)
         speed_free = ca.fabs(w_free)
         slip_speed = speed_free
         for _ in range(FRICTION_ITERATIONS):
             slip_speed = ca.fmax(
-                speed_free - d * friction_torque_magnitude(slip_speed, wob, bit), 0.0)
+                speed_free - d * law.torque_magnitude(slip_speed, wob, depth), 0.0)
         t_bit = ca.if_else(stick_now, t_stop,
-                           -ca.sign(w_free) * friction_torque_magnitude(slip_speed, wob, bit))
+                           -ca.sign(w_free) * law.torque_magnitude(slip_speed, wob, depth))
         state, lam = apply(state, lam, t_bit, k_t)
         stick = ca.if_else(stick_now, 1.0, 0.0)
     else:
@@ -230,17 +270,108 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         y += [_interface_effort(model, loads, lin, xi, state, "u"),
               reference_speed(op, "u") + read(model.row("cut", "u"), "v", state)]
         names += list(AXIAL_SIGNALS)
+    if wc is not None:
+        y += [read(model.row("cut", "y"), "q", state), read(model.row("cut", "z"), "q", state),
+              ca.mmax(contact.normal), ca.sum1(ca.if_else(contact.normal > 0, 1.0, 0.0))]
+        names += list(LATERAL_SIGNALS)
+    if formation is not None:
+        moments = law.bending_moment(wob, depth)
+        for k_m, which in moment_ks:
+            state, lam = apply(state, lam, moments[which], k_m)
+        y += [depth, *moments]
+        names += list(FORMATION_SIGNALS)
+        state = ca.vertcat(state, x_all[lin.nxi] + dt * op.rate_of_penetration)
+        x0 = np.append(x0, formation.start_depth)
     for i, p in enumerate(ports):
         if p.kind == "torque":
             y.append(reference_speed(op, p.name) + read(port_rows[i], "v", state))
         else:
             y.append(lam[speed_ports.index(i)])
         names.append(p.output_name)
-    inputs, in_names = ([xi, u], ["x", "u"]) if ports else ([xi], ["x"])
+    inputs, in_names = ([x_all, u], ["x", "u"]) if ports else ([x_all], ["x"])
     fn = ca.Function("drillstring_step", inputs, [state, ca.vertcat(*y)], in_names,
                      ["x_next", "y"])
-    return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=_q_reader(lin, model.n),
+    q_rows = np.pad(_q_reader(lin, model.n), ((0, 0), (0, n_depth)))
+    return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=q_rows,
                         signals=tuple(names), ports=tuple(ports), linear=lin, loads=loads)
+
+
+@dataclass
+class _Contact:
+    """The wall contact of one step: normal forces from the start of the step, and what
+    the friction after the free step needs."""
+
+    forces: tuple  # (F, f) of the normal forces, for the linear step's free part
+    normal: ca.SX  # normal force per contact node [N]
+    direction: tuple  # (n_y, n_z) per node
+    readers: dict  # name -> (rows on the generalised coordinates, reader of v on the state)
+    sensitivity: tuple  # (d_s, d_a): slip speed change per newton at each node
+
+
+def _wall_normal(model: StructuralModel, lin, wc: WallContacts, xi: ca.SX,
+                 dt: float) -> _Contact:
+    """Normal wall forces of every candidate node, evaluated explicitly at the mid-step
+    position predicted from the start of the step, q + h/2 q' (see
+    :mod:`hilmpc.physics.contact`), as generalised forces for the step."""
+    readers = {}
+    for name in ("y", "z", "theta", "u"):
+        rows = model.node_rows(wc.nodes, name)
+        mats = []
+        for what in ("q", "v"):
+            mat = np.array([lin.rows(r, what) for r in rows])
+            mat[np.abs(mat) < 1e-13 * max(np.abs(mat).max(), 1e-300)] = 0.0
+            mats.append(ca.DM(sp.csr_matrix(mat)))
+        readers[name] = (rows, *mats)
+    vy = ca.mtimes(readers["y"][2], xi)
+    vz = ca.mtimes(readers["z"][2], xi)
+    y = ca.mtimes(readers["y"][1], xi) + 0.5 * dt * vy
+    z = ca.mtimes(readers["z"][1], xi) + 0.5 * dt * vz
+    normal, ny, nz = normal_forces(wc, y, z, vy, vz, dt)
+    zero = ca.SX.zeros(len(wc.nodes))
+    f_y, f_z, _, _ = contact_loads(wc, normal, ny, nz, zero, zero)
+    F = np.hstack([readers["y"][0].T, readers["z"][0].T])
+    s_lat = lin.self_sensitivity(readers["y"][0])  # the planes are alike and uncoupled
+    s_rot = lin.self_sensitivity(readers["theta"][0])
+    d_s = s_lat + wc.radius**2 * s_rot
+    d_a = lin.self_sensitivity(readers["u"][0])
+    _check_explicit_contact(wc, s_lat, dt)
+    return _Contact(forces=(F, ca.vertcat(f_y, f_z)), normal=normal, direction=(ny, nz),
+                    readers=readers, sensitivity=(np.maximum(d_s, 1e-30),
+                                                  np.maximum(d_a, 1e-30)))
+
+
+CONTACT_STABILITY = 1.0  # the explicit limit of (h w)^2 / 4 + h c / (2 m)
+
+
+def _check_explicit_contact(wc: WallContacts, s_lat: np.ndarray, dt: float) -> None:
+    """The explicit normal force is stable while (h w)^2 / 4 + h c / (2 m) < 1 at every
+    node, with m = h / d the mass a force at the node moves within one step (d its
+    self-sensitivity) and w^2 = k / m: refuse a wall beyond that, before it diverges."""
+    m = dt / np.maximum(s_lat, 1e-300)
+    load = dt * dt * wc.stiffness / (4 * m) + dt * wc.damping / (2 * m)
+    worst = int(np.argmax(load))
+    if load[worst] > CONTACT_STABILITY:
+        raise InputError(None, "model.well",
+                         f"wall_stiffness / wall_damping too stiff for the time step "
+                         f"{dt:g} s at the node {worst} of the contact set "
+                         f"(explicit-contact load {load[worst]:.2f} > {CONTACT_STABILITY}): "
+                         "lower them or the time step")
+
+
+def _wall_friction(contact: _Contact, wc: WallContacts, lin, state: ca.SX,
+                   op: Operation) -> ca.SX:
+    """State increment of the wall friction, implicit in the end-of-step slip of the
+    free step (:func:`hilmpc.physics.contact.friction_forces`)."""
+    rd = contact.readers
+    ny, nz = contact.direction
+    vy, vz = ca.mtimes(rd["y"][2], state), ca.mtimes(rd["z"][2], state)
+    omega = reference_speed(op, "theta") + ca.mtimes(rd["theta"][2], state)
+    v_ax = reference_speed(op, "u") + ca.mtimes(rd["u"][2], state)
+    v_s, v_a = slip_velocity(wc, ny, nz, vy, vz, omega, v_ax)
+    f_s, f_a = friction_forces(wc, contact.normal, v_s, v_a, *contact.sensitivity)
+    f_y, f_z, torque, f_u = contact_loads(wc, 0.0, ny, nz, f_s, f_a)
+    F = np.hstack([rd[name][0].T for name in ("y", "z", "theta", "u")])
+    return lin.impulse((F, ca.vertcat(f_y, f_z, torque, f_u)))
 
 
 def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) -> np.ndarray:
@@ -270,7 +401,7 @@ def _q_reader(lin, n: int) -> np.ndarray:
 def cut_rows(model: StructuralModel, loads: OperatingLoads, name: str):
     """The string component's rows at the cut for DOF ``name`` on the generalised
     coordinates (rM, rC, rK) and its constant load there f_s,cut (-C_s r' drag and, for
-    ``"u"``, the buoyed weight b g M_s 1_u); None if the structure has no cut."""
+    ``"u"``, the buoyed weight M_s a_g); None if the structure has no cut."""
     fe = model.fe
     cut = fe.index(fe.mesh.cut_node, name)
     if cut is None or fe.mesh.cut_node == 0:
@@ -280,10 +411,7 @@ def cut_rows(model: StructuralModel, loads: OperatingLoads, name: str):
     rows = tuple(np.asarray((A[cut, :] @ T).todense()).ravel()
                  for A in (parts.M, parts.C, parts.K))
     full = fe.full_components["string"]
-    f_s = -(full.C @ loads.r_dot_full)
-    if name == "u":
-        ones_u = np.array([1.0 if nm == "u" else 0.0 for _, nm in fe.all_labels])
-        f_s = f_s + buoyancy(fe) * fe.model.gravity * (full.M @ ones_u)
+    f_s = -(full.C @ loads.r_dot_full) + full.M @ gravity_field(fe)
     return (*rows, float((fe.selection @ f_s)[cut]))
 
 

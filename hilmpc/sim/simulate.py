@@ -34,7 +34,8 @@ def build_model(scenario: Scenario, which: str | None = None,
     sim = scenario.simulation
     fe: FESystem = assemble(scenario.model, dofs=sim.dofs, element_length=sim.element_length,
                             top="drive", bottom="free",
-                            rock_contact=scenario.operation.wob_mode == "axial")
+                            rock_contact=scenario.operation.wob_mode == "axial",
+                            weight_on_bit=scenario.operation.weight_on_bit)
     if (which or sim.model) == "m1":
         return craig_bampton(fe, sim.reduction_cutoff, physical_below_cut=physical_bha)
     return StructuralModel.full(fe)
@@ -71,7 +72,8 @@ def simulate(scenario: Scenario, model: StructuralModel | None = None,
     sim, out = scenario.simulation, scenario.outputs
     model = model or build_model(scenario)
     loads = operating_loads(model.fe, scenario.operation)
-    step = build_step(model, loads, scenario.operation, sim.time_step)
+    step = build_step(model, loads, scenario.operation, sim.time_step,
+                      formation=scenario.formation)
     n_steps = int(round(sim.duration / sim.time_step))
     every = max(1, int(round(out.field_interval / sim.time_step)))
     chunk = every * max(1, 1000 // every)

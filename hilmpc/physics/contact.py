@@ -1,0 +1,133 @@
+"""Borehole-wall contact of the string's nodes (penalty normal force, Coulomb friction).
+
+At a node with lateral displacement (y, z), r = |(y, z)|, the outward normal n = (y, z)/r
+and the radial clearance c (hole diameter minus the local outer diameter, or a
+stabiliser's blade diameter, halved), the wall pushes back with
+
+    N = max(0, k (r - c) + c_w r')  while r > c   (r' = n . (y', z')),
+
+k and c_w being ``well.wall_stiffness`` and ``well.wall_damping`` times the node's
+tributary length (half its two elements). The contact point on the pipe (radius r_p)
+slides over the wall with the circumferential speed v_s = t . (y', z') + r_p omega
+(t = (-n_z, n_y), omega the absolute spin) and the axial speed v_a; Coulomb friction
+|(F_s, F_a)| <= mu N opposes the slip, or holds the contact point still (stick),
+
+giving the lateral force -N n + F_s t, the torque r_p F_s on the spin and the axial
+force F_a. The damper only acts while the spring is compressed and the total never
+pulls (no adhesion). The step evaluates the normal force explicitly, at the mid-step
+state predicted from the start of the step, with the spring as a discrete gradient of
+its potential (see :func:`normal_forces`), so that the step in which contact begins or
+ends does not add energy; that stays stable while h sqrt(k / m_node) < 2, which the
+per-length stiffness makes independent of the mesh (0.39 for 5" pipe at the defaults
+and h = 1 ms). Friction is implicit in the slip (:func:`friction_forces`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from hilmpc.config.schema import PipeSection
+from hilmpc.physics.fe import FESystem
+
+
+@dataclass(frozen=True)
+class WallContacts:
+    """The contact candidates of a structure: every node whose lateral DOFs are free."""
+
+    nodes: np.ndarray  # mesh node indices
+    clearance: np.ndarray  # radial clearance c [m]
+    radius: np.ndarray  # contact radius r_p (outer radius, blade radius) [m]
+    stiffness: np.ndarray  # k [N/m]
+    damping: np.ndarray  # c_w [N*s/m]
+    friction: float  # mu
+
+
+def wall_contacts(fe: FESystem) -> WallContacts | None:
+    """Contact candidates of ``fe`` (None without lateral DOFs)."""
+    if "lateral" not in fe.dofs:
+        return None
+    model, mesh = fe.model, fe.mesh
+    well, hole = model.well, model.hole_diameter
+    n_nodes = len(mesh.x)
+    od = np.zeros(n_nodes)
+    trib = np.zeros(n_nodes)
+    for el in mesh.elements:
+        sec = model.sections[el.section]
+        d = max(sec.outer_diameter, sec.tool_joint_outer_diameter) \
+            if isinstance(sec, PipeSection) else 0.0
+        for node in (el.node, el.node + 1):
+            od[node] = max(od[node], d)
+            trib[node] += 0.5 * el.length
+    for st in model.stabilisers:
+        node = mesh.node_at(st.at)
+        od[node] = max(od[node], st.blade_diameter)
+    nodes = np.array([i for i in range(n_nodes)
+                      if fe.index(i, "y") is not None and fe.index(i, "z") is not None])
+    return WallContacts(nodes=nodes, clearance=0.5 * (hole - od[nodes]),
+                        radius=0.5 * od[nodes], stiffness=well.wall_stiffness * trib[nodes],
+                        damping=well.wall_damping * trib[nodes], friction=well.wall_friction)
+
+
+def _radius(y, z):
+    return ca.sqrt(y * y + z * z + 1e-24)
+
+
+def normal_forces(wc: WallContacts, y, z, vy, vz, h: float = 0.0):
+    """(N, n_y, n_z) per node for column vectors of the mid-step node displacements [m]
+    and velocities [m/s] (CasADi expressions; see the module docstring).
+
+    With the step ``h`` > 0 the spring part is the discrete gradient of the contact
+    potential k max(0, g)^2 / 2 between the gaps g0, g1 at the start and the end of the
+    step predicted from the mid-step state (g -+ h/2 g'): k (max(0, g1)^2 -
+    max(0, g0)^2) / (2 (g1 - g0)). Inside contact that is k g at mid-step; in the step
+    that opens or closes the contact it applies just the energy of the part of the step
+    in contact, so that a step which straddles the onset does not gain energy."""
+    c = ca.DM(wc.clearance)
+    k, cw = ca.DM(wc.stiffness), ca.DM(wc.damping)
+    r = _radius(y, z)
+    ny, nz = y / r, z / r
+    gap = r - c
+    vr = ny * vy + nz * vz
+    spring = k * ca.fmax(gap, 0.0)
+    if h > 0:
+        g0 = _radius(y - 0.5 * h * vy, z - 0.5 * h * vz) - c
+        g1 = _radius(y + 0.5 * h * vy, z + 0.5 * h * vz) - c
+        dg = g1 - g0
+        safe = ca.if_else(ca.fabs(dg) > 1e-12, dg, 1.0)
+        p0, p1 = ca.fmax(g0, 0.0), ca.fmax(g1, 0.0)
+        spring = ca.if_else(ca.fabs(dg) > 1e-12, k * (p1 * p1 - p0 * p0) / (2 * safe), spring)
+    normal = ca.fmax(spring + ca.if_else(gap > 0, cw * vr, 0.0), 0.0)
+    return normal, ny, nz
+
+
+def slip_velocity(wc: WallContacts, ny, nz, vy, vz, omega, v_axial):
+    """(v_s, v_a): circumferential slip t . (y', z') + r_p omega and axial slip of the
+    contact points [m/s]."""
+    return -nz * vy + ny * vz + ca.DM(wc.radius) * omega, v_axial
+
+
+def friction_forces(wc: WallContacts, normal, v_s, v_a, d_s, d_a):
+    """Coulomb friction (F_s, F_a) [N] per node, implicit in the slip like the bit's
+    (:mod:`hilmpc.sim.newmark`): v_s, v_a are the end-of-step slips without friction and
+    d_s, d_a their change per newton of friction at the node itself. The friction that
+    stops the slip, (-v_s / d_s, -v_a / d_a), is applied if its magnitude is within
+    mu N (the contact sticks); else mu N against the free slip. Applied at every node at
+    once, with each node's own sensitivity (the coupling through the neighbours is
+    left out), it cannot drive a slip past zero, which an explicit evaluation does as
+    soon as h r_p^2 mu N / (J_node v) > 2."""
+    limit = wc.friction * normal
+    d_s, d_a = ca.DM(d_s), ca.DM(d_a)
+    hold_s, hold_a = -v_s / d_s, -v_a / d_a
+    stick = hold_s * hold_s + hold_a * hold_a <= limit * limit
+    speed = ca.sqrt(v_s * v_s + v_a * v_a + 1e-30)
+    f_s = ca.if_else(stick, hold_s, -limit * v_s / speed)
+    f_a = ca.if_else(stick, hold_a, -limit * v_a / speed)
+    return f_s, f_a
+
+
+def contact_loads(wc: WallContacts, normal, ny, nz, f_s, f_a):
+    """(f_y, f_z, torque, f_axial) on the nodes: -N n + F_s t, r_p F_s and F_a."""
+    return (-normal * ny - f_s * nz, -normal * nz + f_s * ny, ca.DM(wc.radius) * f_s, f_a)
