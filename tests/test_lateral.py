@@ -104,7 +104,7 @@ def _impact(damping: float, dt: float, v0: float):
     fe = assemble(m, ("torsion", "axial", "lateral"), top="drive")
     op = Operation(rig_speed=0.0, weight_on_bit=1e-6, rate_of_penetration=0.0)
     step = build_step(StructuralModel.full(fe), operating_loads(fe, op), op, dt,
-                      bit_friction=False)
+                      bit_friction=False, linear="sparse")  # state (q, v) physical
     n = fe.n
     ys = np.array([i for i, (_, nm) in enumerate(fe.labels) if nm == "y"])
     x = step.x0.copy()
@@ -167,7 +167,7 @@ def test_friction_holds_the_pipe_up_the_wall():
     fe = assemble(m, ("torsion", "axial", "lateral"), top="drive")
     op = Operation(rig_speed=2 * math.pi, weight_on_bit=1e-6, rate_of_penetration=0.0)
     step = build_step(StructuralModel.full(fe), operating_loads(fe, op), op, 1e-3,
-                      bit_friction=False)
+                      bit_friction=False, linear="sparse")  # state (q, v) physical
     clearance = 0.5 * (m.hole_diameter - PIPE[0])
     phi = math.atan(mu)
     x = step.x0.copy()

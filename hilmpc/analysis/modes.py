@@ -45,8 +45,8 @@ def _eig(K, M, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 def natural_modes(fe: FESystem, count: int = 5) -> Modes:
     """The lowest ``count`` modes of each DOF family of ``fe``."""
-    k = min(fe.n, count * len(fe.dofs) + 4)
-    w2, V = _eig(fe.K, fe.M, k)
+    k = fe.n if fe.n <= DENSE_LIMIT else min(fe.n, count * len(fe.dofs) + 4)
+    w2, V = _eig(fe.K, fe.M, k)  # dense: every mode at once
     while True:
         fams = mode_families(fe, V)
         if all(fams.count(f) >= count for f in fe.dofs) or k >= fe.n:

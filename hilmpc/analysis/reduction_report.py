@@ -2,7 +2,8 @@
 
 The interface transfer function is the driving-point admittance at the cut,
 Y(jw) = w_cut / T_cut = jw e^T (K - w^2 M + jw C)^-1 e, the quantity the HIL actuator
-has to reproduce. M1 is evaluated as a python-control ``StateSpace``; M0 (hundreds of
+has to reproduce (torsional, and with lateral DOFs also lateral: y speed per y force,
+up to half the lateral cut-off; the wall contact, being nonlinear, is not in it). M1 is evaluated as a python-control ``StateSpace``; M0 (hundreds of
 DOFs) by sparse solves at each frequency, wrapped as a ``FrequencyResponseData``.
 """
 
@@ -40,13 +41,27 @@ def frd_sparse(model: StructuralModel, row: np.ndarray, omega: np.ndarray
     return control.frd(resp, omega)
 
 
+def frd_dense(model: StructuralModel, row: np.ndarray, omega: np.ndarray
+              ) -> control.FrequencyResponseData:
+    """jw r^T (K - w^2 M + jw C)^-1 r of a reduced model, by dense solves."""
+    M, C, K = (model.M.toarray(), model.C.toarray(), model.K.toarray())
+    resp = np.array([1j * w * (row @ np.linalg.solve(K - w * w * M + 1j * w * C,
+                                                     row.astype(complex)))
+                     for w in omega])
+    return control.frd(resp, omega)
+
+
 def interface_admittance(m0: StructuralModel, m1: StructuralModel, f_min: float,
-                         f_max: float, points: int = 300):
+                         f_max: float, points: int = 300, name: str = "theta"):
+    """Driving-point admittance at the cut of DOF ``name`` (theta: rad/s per N*m; y:
+    m/s per N, the lateral channel) of both models."""
     omega = 2 * np.pi * np.logspace(np.log10(f_min), np.log10(f_max), points)
-    r0, r1 = m0.row("cut", "theta"), m1.row("cut", "theta")
+    r0, r1 = m0.row("cut", name), m1.row("cut", name)
     y0 = frd_sparse(m0, r0, omega)
-    sys1 = state_space(m1, r1, r1)
-    y1 = control.frd(sys1, omega)
+    if m1.n <= 60:
+        y1 = control.frd(state_space(m1, r1, r1), omega)
+    else:  # python-control's state-space evaluation is O(n^3) per point on 2n states
+        y1 = frd_dense(m1, r1, omega)
     return omega, y0, y1
 
 
@@ -66,21 +81,33 @@ def reduction_error(m0: StructuralModel, m1: StructuralModel, count: int = 5,
         f0 = modes0.of_family(fam, count)
         f1 = np.array([f for f, fm in zip(f1_all, fam_of, strict=True) if fm == fam])[:count]
         k = min(len(f0), len(f1))
-        rel = (f1[:k] - f0[:k]) / f0[:k]
+        stable = f0[:k] > 0  # 0: a mode with negative stiffness (buckled, held by the wall)
+        rel = np.where(stable, (f1[:k] - f0[:k]) / np.where(stable, f0[:k], 1.0), 0.0)
         report["frequencies"][fam] = {
             "m0_hz": f0[:k].tolist(), "m1_hz": f1[:k].tolist(),
-            "relative_error": rel.tolist(), "max_abs_relative_error": float(np.abs(rel).max()),
+            "relative_error": [float(r) if s else None for r, s in zip(rel, stable,
+                                                                      strict=True)],
+            "max_abs_relative_error": float(np.abs(rel[stable]).max()) if stable.any()
+            else None,
+            "unstable_in_m0": int(np.sum(~stable)),
         }
     f_max = f_max or 0.5 * m1.info.get("cutoff_hz", 50.0)
     omega, y0, y1 = interface_admittance(m0, m1, f_min, f_max)
     a0, a1 = y0.complex.ravel(), y1.complex.ravel()
-    report["interface_admittance"] = {
-        "f_min_hz": f_min, "f_max_hz": f_max, "points": len(omega),
-        "relative_l2_error": float(np.linalg.norm(a1 - a0) / np.linalg.norm(a0)),
-        "max_error_over_peak": float(np.abs(a1 - a0).max() / np.abs(a0).max()),
-    }
+    report["interface_admittance"] = _admittance_error(f_min, f_max, omega, a0, a1)
+    if "lateral" in m0.fe.dofs and m1.row("cut", "y") is not None:
+        f_lat = 0.5 * m1.info.get("lateral_cutoff_hz", f_max)
+        om, l0, l1 = interface_admittance(m0, m1, f_min, f_lat, name="y")
+        report["interface_admittance_lateral"] = _admittance_error(
+            f_min, f_lat, om, l0.complex.ravel(), l1.complex.ravel())
     report["_frd"] = (omega, a0, a1)
     return report
+
+
+def _admittance_error(f_min: float, f_max: float, omega, a0, a1) -> dict:
+    return {"f_min_hz": f_min, "f_max_hz": f_max, "points": len(omega),
+            "relative_l2_error": float(np.linalg.norm(a1 - a0) / np.linalg.norm(a0)),
+            "max_error_over_peak": float(np.abs(a1 - a0).max() / np.abs(a0).max())}
 
 
 def _families_reduced(m1: StructuralModel) -> list[str]:

@@ -468,6 +468,13 @@ class Simulation(Strict):
     dofs: list[Dof] = Field(default_factory=lambda: ["torsion", "axial"], min_length=1)
     element_length: PositiveLength | None = None
     reduction_cutoff: PositiveFrequency = 50.0
+    # M1's lateral modes: fixed-interface modes below this [Hz]; and M1's wall contact, at
+    # the stabilisers, the cut and nodes about contact_spacing apart. Measured on
+    # formation_89 against M0 (lateral amplitude at the cut, RMS / peak / RMS above 5 Hz in
+    # the transition): 5 Hz, 100 m: -0.5 / +3 / +1 %; 2 Hz, 250 m: -6 / +17 / +28 %;
+    # 1 Hz, 1000 m misses the wall between the rig and the cut and whirls (wrong)
+    lateral_cutoff: PositiveFrequency = 5.0
+    contact_spacing: PositiveLength = 100.0
     analysis_start: NonNegTime | None = None
     jit: StrictBool = False  # compile the step function to C first (pays off on long runs)
 

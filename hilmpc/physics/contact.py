@@ -45,30 +45,34 @@ class WallContacts:
     friction: float  # mu
 
 
-def wall_contacts(fe: FESystem) -> WallContacts | None:
-    """Contact candidates of ``fe`` (None without lateral DOFs)."""
+def wall_contacts(fe: FESystem, nodes=None) -> WallContacts | None:
+    """Contact candidates of ``fe`` (None without lateral DOFs): every node with free
+    lateral DOFs, or only the given ``nodes`` (M1), each with the stiffness and damping of
+    its own half elements: a coarser set finds the wall at fewer places, it does not
+    make the nodes it keeps stiffer."""
     if "lateral" not in fe.dofs:
         return None
     model, mesh = fe.model, fe.mesh
     well, hole = model.well, model.hole_diameter
     n_nodes = len(mesh.x)
-    od = np.zeros(n_nodes)
-    trib = np.zeros(n_nodes)
+    od, length = np.zeros(n_nodes), np.zeros(n_nodes)
     for el in mesh.elements:
         sec = model.sections[el.section]
         d = max(sec.outer_diameter, sec.tool_joint_outer_diameter) \
             if isinstance(sec, PipeSection) else 0.0
         for node in (el.node, el.node + 1):
             od[node] = max(od[node], d)
-            trib[node] += 0.5 * el.length
+            length[node] += 0.5 * el.length
     for st in model.stabilisers:
         node = mesh.node_at(st.at)
         od[node] = max(od[node], st.blade_diameter)
-    nodes = np.array([i for i in range(n_nodes)
-                      if fe.index(i, "y") is not None and fe.index(i, "z") is not None])
+    free = [i for i in range(n_nodes)
+            if fe.index(i, "y") is not None and fe.index(i, "z") is not None]
+    nodes = np.asarray(sorted(int(i) for i in (free if nodes is None else nodes)))
+    trib = length[nodes]
     return WallContacts(nodes=nodes, clearance=0.5 * (hole - od[nodes]),
-                        radius=0.5 * od[nodes], stiffness=well.wall_stiffness * trib[nodes],
-                        damping=well.wall_damping * trib[nodes], friction=well.wall_friction)
+                        radius=0.5 * od[nodes], stiffness=well.wall_stiffness * trib,
+                        damping=well.wall_damping * trib, friction=well.wall_friction)
 
 
 def _radius(y, z):

@@ -25,6 +25,7 @@ class StructuralModel:
     C: sp.csr_matrix
     K: sp.csr_matrix
     info: dict
+    contact_nodes: np.ndarray | None = None  # wall-contact nodes (None: every node)
 
     @property
     def n(self) -> int:

@@ -30,18 +30,34 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
 
-from hilmpc.physics.fe import FESystem
+from hilmpc.physics.fe import DOF_FAMILIES, FESystem
 from hilmpc.physics.structure import StructuralModel
 
 
-def boundary_dofs(fe: FESystem, physical_below_cut: bool = False) -> list[int]:
+def boundary_dofs(fe: FESystem, physical_below_cut: bool = False,
+                  lateral_nodes=()) -> list[int]:
     """Free DOF indices at the rig, the cut and the bit (kept physical in M1); with
-    ``physical_below_cut`` every DOF of the BHA below the cut as well."""
+    ``physical_below_cut`` every DOF of the BHA below the cut as well; the lateral DOFs
+    of ``lateral_nodes`` (M1's wall-contact nodes)."""
     nodes = {0, fe.mesh.cut_node, fe.mesh.bit_node}
     if physical_below_cut:
         nodes.update(range(fe.mesh.cut_node, fe.mesh.bit_node + 1))
-    return [i for i, (node, _) in enumerate(fe.labels) if node in nodes]
+    lateral = set(int(n) for n in lateral_nodes)
+    return [i for i, (node, nm) in enumerate(fe.labels)
+            if node in nodes or (node in lateral and nm in DOF_FAMILIES["lateral"])]
+
+
+def contact_nodes(fe: FESystem, spacing: float) -> np.ndarray:
+    """M1's wall-contact nodes: the stabilisers, the cut, and mesh nodes about every
+    ``spacing`` metres (ends included), among the nodes with free lateral DOFs."""
+    mesh = fe.mesh
+    free = [i for i in range(len(mesh.x)) if fe.index(i, "y") is not None]
+    chosen = {mesh.node_at(st.at) for st in fe.model.stabilisers} | {mesh.cut_node}
+    for target in np.arange(0.0, mesh.x[-1] + spacing, spacing):
+        chosen.add(min(free, key=lambda i: abs(mesh.x[i] - target)))
+    return np.array(sorted(chosen & set(free)))
 
 
 LOAD_VECTOR_DOFS = ("u",)  # the weight matters statically; see the module docstring
@@ -67,15 +83,60 @@ def _load_vectors(fe: FESystem, I: list[int], lu, M_II, Phi: np.ndarray) -> np.n
     return np.column_stack(out) if out else np.zeros((len(I), 0))
 
 
+def _interior_modes(fe: FESystem, I: list[int], K_II, M_II, cutoff_hz: float,
+                    lateral_cutoff_hz: float):
+    """Fixed-interface modes below the cut-off of their family, found part by part: the
+    uncoupled parts of (K_II, M_II) (the DOF families, the two lateral planes) are solved
+    separately, so that each mode is pure (the planes' modes are degenerate in pairs and
+    a joint solve would mix them) and the reduced model keeps the parts uncoupled."""
+    pattern = (abs(K_II) + abs(M_II)).tocsr()
+    count, part = connected_components(pattern, directed=False)
+    lateral_dof = np.array([fe.labels[i][1] in DOF_FAMILIES["lateral"] for i in I])
+    evals, columns, lateral = [], [], []
+    for c in range(count):
+        idx = np.flatnonzero(part == c)
+        is_lat = bool(lateral_dof[idx[0]])
+        w_max = (2.0 * np.pi * (lateral_cutoff_hz if is_lat else cutoff_hz)) ** 2
+        K_c, M_c = K_II[idx][:, idx], M_II[idx][:, idx]
+        if len(idx) <= 3000:
+            w2, V = sla.eigh(K_c.toarray(), M_c.toarray(), subset_by_value=(-np.inf, w_max))
+        else:  # large meshes: shift-invert Lanczos on the lowest modes
+            w2, V = spla.eigsh(K_c.tocsc(), k=min(len(idx) - 2, 200), M=M_c.tocsc(),
+                               sigma=-1.0)
+            keep = w2 <= w_max
+            w2, V = w2[keep], V[:, keep]
+        full = np.zeros((len(I), V.shape[1]))
+        full[idx] = V
+        evals.append(w2)
+        columns.append(full)
+        lateral += [is_lat] * V.shape[1]
+    order = np.argsort(np.concatenate(evals)) if evals else np.zeros(0, dtype=int)
+    evals = np.concatenate(evals)[order] if evals else np.zeros(0)
+    Phi = np.hstack(columns)[:, order] if columns else np.zeros((len(I), 0))
+    return evals, Phi, np.array(lateral, dtype=bool)[order]
+
+
 def craig_bampton(fe: FESystem, cutoff_hz: float,
-                  physical_below_cut: bool = False) -> StructuralModel:
-    """Reduce ``fe`` keeping fixed-interface modes below ``cutoff_hz`` [Hz].
+                  physical_below_cut: bool = False,
+                  lateral_cutoff_hz: float | None = None,
+                  contact_spacing: float | None = None) -> StructuralModel:
+    """Reduce ``fe`` keeping fixed-interface modes below ``cutoff_hz`` [Hz] (lateral
+    modes below ``lateral_cutoff_hz``, by default the same). The families do not couple
+    in M and K, so each fixed-interface mode belongs to one of them (the one holding its
+    kinetic energy). Modes with negative K (a compressed span beyond buckling, held by
+    the wall contact) are kept: they are the slowest motion of the structure.
 
     ``physical_below_cut`` reduces only the string above the cut and keeps the BHA as it
     is in M0: the HIL reference, "the virtual string coupled directly to the true BHA".
+    With lateral DOFs, M1 meets the wall at :func:`contact_nodes` only (every
+    ``contact_spacing`` metres and the stabilisers), whose lateral DOFs stay physical:
+    reading them and applying their contact forces then costs one entry each, where a
+    modal coordinate would cost a row over all modes at every step.
     """
     n = fe.n
-    B = boundary_dofs(fe, physical_below_cut)
+    wall = contact_nodes(fe, contact_spacing) if contact_spacing and "lateral" in fe.dofs \
+        else np.zeros(0, dtype=int)
+    B = boundary_dofs(fe, physical_below_cut, wall)
     I = [i for i in range(n) if i not in set(B)]
     K, M = fe.K.tocsr(), fe.M.tocsr()
     K_II = K[I][:, I].tocsc()
@@ -83,14 +144,8 @@ def craig_bampton(fe: FESystem, cutoff_hz: float,
     M_II = M[I][:, I]
     lu = spla.splu(K_II)
     Psi = -lu.solve(K_IB.toarray())
-    w_max = (2.0 * np.pi * cutoff_hz) ** 2
-    if len(I) <= 3000:
-        evals, Phi = sla.eigh(K_II.toarray(), M_II.toarray(), subset_by_value=(0.0, w_max))
-    else:  # large meshes: shift-invert Lanczos on the lowest modes
-        k = min(len(I) - 2, 200)
-        evals, Phi = spla.eigsh(K_II, k=k, M=M_II, sigma=0.0)
-        keep = evals <= w_max
-        evals, Phi = evals[keep], Phi[:, keep]
+    lateral_cutoff_hz = cutoff_hz if lateral_cutoff_hz is None else lateral_cutoff_hz
+    evals, Phi, is_lateral = _interior_modes(fe, I, K_II, M_II, cutoff_hz, lateral_cutoff_hz)
     Phi = np.column_stack([Phi, _load_vectors(fe, I, lu, M_II, Phi)])
     nb, nm = len(B), Phi.shape[1]
     T = np.zeros((n, nb + nm))
@@ -109,6 +164,12 @@ def craig_bampton(fe: FESystem, cutoff_hz: float,
         "interior_modes": int(nm),  # fixed-interface modes and static load vectors
         "order": int(nb + nm),
         "m0_order": int(n),
-        "highest_interior_mode_hz": float(np.sqrt(evals.max()) / 2 / np.pi) if nm else 0.0,
+        "highest_interior_mode_hz": float(np.sqrt(max(evals.max(), 0.0)) / 2 / np.pi)
+        if nm else 0.0,
+        "lateral_cutoff_hz": lateral_cutoff_hz,
+        "lateral_modes": int(np.sum(is_lateral)),
+        "unstable_modes": int(np.sum(evals < 0)),
     }
-    return StructuralModel("m1", fe, Ts, proj(fe.M), proj(fe.C), proj(fe.K), info)
+    info["contact_nodes"] = int(len(wall))
+    return StructuralModel("m1", fe, Ts, proj(fe.M), proj(fe.C), proj(fe.K), info,
+                           contact_nodes=wall if len(wall) else None)

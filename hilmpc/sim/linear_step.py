@@ -31,6 +31,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
 
 
 def _sx_sparse_solve(lu, rhs: ca.SX) -> ca.SX:
@@ -188,9 +189,26 @@ class DenseTransition(_Common):
 def _real_block_basis(P: np.ndarray) -> np.ndarray:
     """Real basis in which P is block diagonal (1x1 and 2x2 blocks).
 
-    Falls back to the identity (no transform) if the eigenvector basis is ill conditioned.
+    The uncoupled parts of P (DOF families, the two lateral planes: connected components
+    of its pattern) are diagonalised one by one, so that the basis does not mix them
+    (their modes are often degenerate, the two planes' always) and a physical DOF is
+    read from the states of its own part only. A part whose eigenvector basis is ill
+    conditioned keeps the identity (no transform).
     """
     N = P.shape[0]
+    pattern = sp.csr_matrix(np.abs(P) > 1e-13 * np.abs(P).max())
+    count, part = connected_components(pattern, directed=False)
+    W = np.zeros((N, N))
+    for c in range(count):
+        idx = np.flatnonzero(part == c)
+        W[np.ix_(idx, idx)] = _block_basis(P[np.ix_(idx, idx)])
+    return W
+
+
+def _block_basis(P: np.ndarray) -> np.ndarray:
+    N = P.shape[0]
+    if N == 1:
+        return np.eye(1)
     w, V = sla.eig(P)
     try:
         _, Vr = sla.cdf2rdf(w, V)

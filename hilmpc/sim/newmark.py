@@ -118,7 +118,7 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     """The trapezoid + set-valued friction step of ``model`` at the operating point ``op``.
 
     ``linear``: ``sparse`` (sparse trapezoid on (q, v), for M0), ``dense`` (diagonalised
-    transition map, for M1) or ``auto`` (dense below 200 coordinates). ``ports`` add
+    transition map, for M1) or ``auto`` (dense for M1 and below 200 coordinates). ``ports`` add
     inputs ``u`` (one per port) and outputs (see :class:`Port`); ``bit_friction=False``
     leaves the bit end free (a virtual string whose lower end is the cut). On a
     ``formation`` the state gains the reference depth z_ref = start + ROP t (the bit's
@@ -136,7 +136,7 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         if row is None:
             raise ValueError(f"port {p.point}.{p.name} is a constrained DOF")
         port_rows.append(row)
-    wc = wall_contacts(fe)
+    wc = wall_contacts(fe, model.contact_nodes)
     e_my, e_mz = (model.row("bit", "ty"), model.row("bit", "tz")) if wc is not None \
         else (None, None)
     forces = [r for r in (e_t, e_u) if r is not None]
@@ -150,7 +150,7 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     k_u = (1 if e_t is not None else 0) if e_u is not None else None
     k_ports = list(range(len(forces) - len(ports), len(forces)))
     if linear == "auto":
-        linear = "dense" if model.n < 200 else "sparse"
+        linear = "dense" if model.n < 200 or model.name == "m1" else "sparse"
     lin = (DenseTransition if linear == "dense" else SparseTrapezoid)(
         model.M, model.C, model.K, f0, dt, forces)
 

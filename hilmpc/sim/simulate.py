@@ -37,7 +37,9 @@ def build_model(scenario: Scenario, which: str | None = None,
                             rock_contact=scenario.operation.wob_mode == "axial",
                             weight_on_bit=scenario.operation.weight_on_bit)
     if (which or sim.model) == "m1":
-        return craig_bampton(fe, sim.reduction_cutoff, physical_below_cut=physical_bha)
+        return craig_bampton(fe, sim.reduction_cutoff, physical_below_cut=physical_bha,
+                             lateral_cutoff_hz=sim.lateral_cutoff,
+                             contact_spacing=sim.contact_spacing)
     return StructuralModel.full(fe)
 
 
@@ -50,14 +52,17 @@ def chunked(step: StepFunction, steps: int, every: int, jit: bool = False) -> ca
     ``steps`` must be a multiple of ``every``; ``UNROLL`` steps are fused into one
     function when it divides ``every``.
     """
-    unroll = next(u for u in (UNROLL, 4, 2, 1) if every % u == 0 and steps % u == 0)
+    # compiled, one step per call is as fast, and gcc fails on five fused large steps;
+    # -O1 compiles in half the time of -O2 and ran as fast (formation_89 M1, 9 us/step)
+    unroll = 1 if jit else next(u for u in (UNROLL, 4, 2, 1)
+                                if every % u == 0 and steps % u == 0)
     x = ca.SX.sym("x", step.nx)
     xs, ys = x, []
     for _ in range(unroll):
         xs, y = step.fn(xs)
         ys.append(y)
     opts = ({"jit": True, "compiler": "shell",
-             "jit_options": {"flags": ["-O2"], "verbose": False}} if jit else {})
+             "jit_options": {"flags": ["-O1"], "verbose": False}} if jit else {})
     fused = ca.Function("drillstring_steps", [x], [xs, ca.horzcat(*ys)], opts)
     acc = fused.mapaccum("chunk", steps // unroll)
     x0 = ca.MX.sym("x0", step.nx)
