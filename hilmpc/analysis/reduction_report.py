@@ -3,8 +3,10 @@
 The interface transfer function is the driving-point admittance at the cut,
 Y(jw) = w_cut / T_cut = jw e^T (K - w^2 M + jw C)^-1 e, the quantity the HIL actuator
 has to reproduce (torsional, and with lateral DOFs also lateral: y speed per y force,
-up to half the lateral cut-off; the wall contact, being nonlinear, is not in it). M1 is evaluated as a python-control ``StateSpace``; M0 (hundreds of
-DOFs) by sparse solves at each frequency, wrapped as a ``FrequencyResponseData``.
+up to half the lateral cut-off; the wall contact, being nonlinear, is not in it).
+A small M1 is evaluated as a python-control ``StateSpace``, a larger one (lateral
+modes) by dense solves of its second-order form; M0 (hundreds of DOFs) by sparse solves
+at each frequency, wrapped as a ``FrequencyResponseData``.
 """
 
 from __future__ import annotations
@@ -58,10 +60,9 @@ def interface_admittance(m0: StructuralModel, m1: StructuralModel, f_min: float,
     omega = 2 * np.pi * np.logspace(np.log10(f_min), np.log10(f_max), points)
     r0, r1 = m0.row("cut", name), m1.row("cut", name)
     y0 = frd_sparse(m0, r0, omega)
-    if m1.n <= 60:
-        y1 = control.frd(state_space(m1, r1, r1), omega)
-    else:  # python-control's state-space evaluation is O(n^3) per point on 2n states
-        y1 = frd_dense(m1, r1, omega)
+    # python-control's state-space evaluation costs O((2n)^3) per point: large M1 directly
+    y1 = control.frd(state_space(m1, r1, r1), omega) if m1.n <= 60 else \
+        frd_dense(m1, r1, omega)
     return omega, y0, y1
 
 
