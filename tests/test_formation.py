@@ -113,3 +113,49 @@ def test_torque_and_moment_laws(weighting):
     plain = BitRockLaw(bit, op)
     assert float(plain.torque_magnitude(w, wob)) == pytest.approx(wob * R * mu[1])
     assert plain.bending_moment(wob) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("name", ["formation_45", "formation_89"])
+def test_formation_scenarios_run_from_the_cli(tmp_path, capsys, name):
+    """Both inclination scenarios, shortened and with the interface moved to 1 s: plots
+    and the drilling metrics are written."""
+    import json
+
+    from hilmpc.cli import main
+    from tests.conftest import ROOT
+
+    out = tmp_path / name
+    assert main(["run", str(ROOT / f"scenarios/{name}.toml"), "--out", str(out), "--quiet",
+                 "--model", "m1", "--set", "simulation.duration=3",
+                 "--set", "simulation.analysis_start=1.5",
+                 "--set", "formation.start_depth=0.16" if name == "formation_45" else
+                 "formation.start_depth=0.0547"]) == 0
+    m = json.loads((out / "metrics.json").read_text())["drilling"]
+    assert {p["phase"] for p in m["phases"]} >= {"transition 1"}
+    assert m["bending_moment"]["peak_Nm"] > 0
+    assert m["lateral_cut"]["amplitude_peak_m"] > 0
+    for f in ("drilling.png", "lateral_spectrum.png", "timeseries.csv"):
+        assert (out / f).is_file()
+    capsys.readouterr()
+
+
+def test_m1_follows_m0_through_the_89_deg_shock():
+    """The lateral response at the cut to the shock of the 89 deg interface (met at
+    0.5 s): M1 at its default lateral cut-off and contact spacing against M0, RMS
+    amplitude and RMS above 5 Hz within 10 %."""
+    from hilmpc.analysis.drilling import drilling_metrics
+    from hilmpc.runner import load
+    from hilmpc.sim.simulate import simulate
+    from tests.conftest import ROOT
+
+    out = {}
+    for which in ("m0", "m1"):
+        sc, _ = load(ROOT / "scenarios/formation_89.toml",
+                     {"simulation.model": which, "simulation.duration": 6.0,
+                      "simulation.analysis_start": 3.0, "formation.start_depth": 0.0542})
+        r = simulate(sc, progress=False)
+        out[which] = drilling_metrics(r.t, r.signals, sc.formation, sc.model.bit.diameter)
+    a, b = out["m0"]["lateral_cut"], out["m1"]["lateral_cut"]
+    assert b["amplitude_rms_m"] == pytest.approx(a["amplitude_rms_m"], rel=0.1)
+    assert b["rms_above_5hz_m"] == pytest.approx(a["rms_above_5hz_m"], rel=0.1)
+    assert a["rms_above_5hz_m"] > 1e-5  # the shock does excite the lateral vibration

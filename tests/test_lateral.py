@@ -193,3 +193,23 @@ def test_friction_holds_the_pipe_up_the_wall():
     weight = RHO * area(*PIPE) * 9.81 * L / 2
     assert np.mean(torques) == pytest.approx(PIPE[0] / 2 * weight * mu / math.hypot(1, mu),
                                              rel=1e-2)
+
+
+def test_m1_lateral_modes_and_admittance():
+    """M1 keeps the lateral fixed-interface modes below its lateral cut-off, part by part:
+    its lowest stable lateral frequencies match M0's within 1e-4 and the lateral
+    driving-point admittance at the cut (to half the cut-off) within 3 % (measured 1.7 %
+    on the formation scenarios' string at 5 m elements)."""
+    from hilmpc.analysis.reduction_report import reduction_error
+    from hilmpc.runner import load
+    from hilmpc.sim.simulate import build_model
+
+    sc, _ = load(ROOT / "scenarios/formation_89.toml",
+                 {"simulation.model": "m1", "simulation.element_length": 10.0})
+    m1 = build_model(sc)
+    assert m1.info["lateral_modes"] > 0 and m1.info["contact_nodes"] >= 3
+    rep = reduction_error(StructuralModel.full(m1.fe), m1)
+    lat = rep["frequencies"]["lateral"]
+    assert lat["max_abs_relative_error"] < 1e-4
+    assert rep["interface_admittance_lateral"]["relative_l2_error"] < 0.03
+    assert rep["interface_admittance"]["relative_l2_error"] < 1e-3
