@@ -86,6 +86,10 @@ class SpringSection(Strict):
     axial_stiffness: quantity("stiffness", gt=0) = 1e12
     torsional_damping: NonNegTorsionalDamping = 0.0
     axial_damping: NonNegDamping = 0.0
+    lateral_stiffness: quantity("stiffness", ge=0) = 0.0  # shear spring, both planes
+    lateral_damping: NonNegDamping = 0.0
+    bending_stiffness: NonNegTorsionalStiffness = 0.0  # between the slopes [N*m/rad]
+    bending_damping: NonNegTorsionalDamping = 0.0
     bha: StrictBool = False
 
 
@@ -99,6 +103,8 @@ class Lumped(Strict):
     at: NonNegLength
     inertia: NonNegInertia = 0.0
     mass: NonNegMass = 0.0
+    lateral_mass: NonNegMass | None = None  # lateral DOFs (None: the same as mass)
+    tilt_inertia: NonNegInertia = 0.0  # on the lateral slopes (tilt about y and z)
     torsional_stiffness_to_ground: NonNegTorsionalStiffness = 0.0
     axial_stiffness_to_ground: NonNegStiffness = 0.0
     torsional_damping_to_ground: NonNegTorsionalDamping = 0.0
@@ -335,6 +341,21 @@ class Actuator(Strict):
     force_rate_limit: quantity("force_rate", gt=0) = 50e6
     axial_speed_kp: quantity("damping", gt=0) = 2e5  # axial speed loop (speed command)
     axial_speed_ki: quantity("stiffness", ge=0) = 2e6
+    # lateral channel (simulation.dofs has "lateral"): per lateral axis a force drive
+    # pushing the specimen top sideways and a moment drive tilting it (the bending moment
+    # of the string at the cut), one loop each
+    lateral_mass: quantity("mass", gt=0) | None = None
+    tilt_inertia: quantity("inertia", gt=0) | None = None  # of the tilting head
+    lateral_moment_bandwidth: PositiveFrequency = 100.0
+    lateral_moment_limit: quantity("torque", gt=0) = 20e3
+    lateral_moment_rate_limit: quantity("torque_rate", gt=0) = 2e6
+    tilt_speed_kp: quantity("torsional_damping", gt=0) = 2000.0
+    tilt_speed_ki: quantity("torsional_stiffness", ge=0) = 2e4
+    lateral_force_bandwidth: PositiveFrequency = 100.0
+    lateral_force_limit: quantity("force", gt=0) = 50e3
+    lateral_force_rate_limit: quantity("force_rate", gt=0) = 5e6
+    lateral_speed_kp: quantity("damping", gt=0) = 2e4  # lateral speed loop (speed command)
+    lateral_speed_ki: quantity("stiffness", ge=0) = 2e5
 
 
 class Coupling(Strict):
@@ -344,6 +365,10 @@ class Coupling(Strict):
     torsional_damping: NonNegTorsionalDamping = 0.0
     axial_stiffness: quantity("stiffness", gt=0) | None = None  # axial channel
     axial_damping: NonNegDamping = 0.0
+    lateral_stiffness: quantity("stiffness", gt=0) | None = None  # lateral channel
+    lateral_damping: NonNegDamping = 0.0
+    bending_stiffness: quantity("torsional_stiffness", gt=0) | None = None  # tilt
+    bending_damping: NonNegTorsionalDamping = 0.0
 
 
 class Sensors(Strict):
@@ -355,6 +380,14 @@ class Sensors(Strict):
     axial_speed_noise: quantity("velocity", ge=0) = 0.0
     force_resolution: quantity("force", ge=0) = 0.0
     axial_speed_resolution: quantity("velocity", ge=0) = 0.0
+    lateral_force_noise: quantity("force", ge=0) = 0.0  # lateral channel, each axis
+    lateral_speed_noise: quantity("velocity", ge=0) = 0.0
+    lateral_force_resolution: quantity("force", ge=0) = 0.0
+    lateral_speed_resolution: quantity("velocity", ge=0) = 0.0
+    moment_noise: quantity("torque", ge=0) = 0.0  # lateral channel, bending moment
+    tilt_rate_noise: quantity("angular_velocity", ge=0) = 0.0
+    moment_resolution: quantity("torque", ge=0) = 0.0
+    tilt_rate_resolution: quantity("angular_velocity", ge=0) = 0.0
 
 
 class Delays(Strict):
@@ -578,6 +611,11 @@ class Mismatch(Strict):
     weight_compensation: float = Field(default=0.0, gt=-1.0)
     coupling_axial_stiffness: float = Field(default=0.0, gt=-0.9)
     coupling_axial_damping: float = Field(default=0.0, gt=-1.0)
+    actuator_lateral_mass: float = Field(default=0.0, gt=-0.9)  # lateral channel
+    coupling_lateral_stiffness: float = Field(default=0.0, gt=-0.9)
+    coupling_lateral_damping: float = Field(default=0.0, gt=-1.0)
+    actuator_tilt_inertia: float = Field(default=0.0, gt=-0.9)
+    coupling_bending_stiffness: float = Field(default=0.0, gt=-0.9)
 
 
 class HilPhase(Strict):
@@ -608,8 +646,14 @@ class Hil(Strict):
     mismatch: Mismatch = Field(default_factory=Mismatch)
     divergence_speed: PositiveAngularVelocity = 100.0  # |w| above this: unstable, stop
     divergence_axial_speed: quantity("velocity", gt=0) = 1.0  # |v_bit| above: unstable
+    divergence_lateral_speed: quantity("velocity", gt=0) = 5.0  # |lateral speed at cut|
     mpc_horizon: int = Field(default=20, ge=1, le=200)  # control periods
     mpc_move_weight: float = Field(default=1e-2, ge=0.0)  # r on (u_i - u_{i-1})^2
+    # the lateral channels' (force and moment, limit-scaled like the others): the virtual
+    # string's lateral cut is stiff at the control rate, and a compensation as eager as
+    # the torsional one drives the lateral loop unstable at any delay (measured at 0 ms on
+    # hil_lateral_phases: 1e-2 and 1 diverge, 100 holds)
+    mpc_move_weight_lateral: float = Field(default=100.0, ge=0.0)
     # "qp-osqp" / "qp-qrqp": torque and rate limits as constraints; "unconstrained":
     # closed form, clipped. Measured (benchmarks/bench_controller.py, whole controller
     # step, mean, Kalman estimator): unconstrained 490 us, OSQP 550 us; with the MHE
@@ -621,6 +665,11 @@ class Hil(Strict):
     # error, bearing friction): standard deviation of their change per control period
     observer_offset_torque_noise: quantity("torque", gt=0) = 1.0
     observer_offset_force_noise: quantity("force", gt=0) = 10.0
+    # lateral channel: O3's process noise, the unknown lateral loads on the specimen (a
+    # force at its top, the bending moment at the bit), and the offsets
+    observer_lateral_force_noise: quantity("force", gt=0) = 100.0
+    observer_bit_moment_noise: quantity("torque", gt=0) = 500.0
+    observer_offset_lateral_noise: quantity("force", gt=0) = 1.0
     estimator: Literal["kalman", "mhe"] = "mhe"  # O3
     mhe_horizon: int = Field(default=5, ge=1, le=100)  # control periods in the window
     phases: list[HilPhase] = Field(default_factory=list)
@@ -667,6 +716,24 @@ class Scenario(Strict):
                     raise ValueError("hil.stand.coupling.axial_stiffness: the axial channel "
                                      "(simulation.dofs has 'axial') needs the stand's axial "
                                      "stiffness")
+            if "lateral" in self.simulation.dofs and stand is not None \
+                    and self.hil.mode != "ideal":
+                if stand.actuator.lateral_mass is None:
+                    raise ValueError("hil.stand.actuator.lateral_mass: the lateral channel "
+                                     "(simulation.dofs has 'lateral') needs the lateral "
+                                     "drive's moving mass")
+                if stand.coupling.lateral_stiffness is None:
+                    raise ValueError("hil.stand.coupling.lateral_stiffness: the lateral "
+                                     "channel (simulation.dofs has 'lateral') needs the "
+                                     "stand's lateral stiffness")
+                if stand.actuator.tilt_inertia is None:
+                    raise ValueError("hil.stand.actuator.tilt_inertia: the lateral channel "
+                                     "(simulation.dofs has 'lateral') needs the inertia of "
+                                     "the tilting head")
+                if stand.coupling.bending_stiffness is None:
+                    raise ValueError("hil.stand.coupling.bending_stiffness: the lateral "
+                                     "channel (simulation.dofs has 'lateral') needs the "
+                                     "stand's bending stiffness")
         if self.kind == "frequency_vs_length":
             if self.study is None:
                 raise ValueError("study: a frequency_vs_length scenario needs a [study] table")

@@ -1,7 +1,8 @@
 """M2's drive as seen by the emulator: inner loop, lag and limits, one emulator step.
 
-One channel per interface DOF (torsional: torque [N*m] on the actuator inertia; axial:
-force [N] on the actuator's moving mass), each the same law with its own parameters:
+One channel per interface DOF (torsional: torque [N*m] on the actuator inertia; axial and
+each lateral axis: force [N] on the moving mass; each tilt: bending moment [N*m] on the
+tilting head), each the same law with its own parameters:
 
 Effort command: E_d = command. Speed command: the drive's own PI speed loop on the
 actuator speed, E_d = kp e + ki z, z' = e, e = command - v_act. The drive delivers
@@ -33,16 +34,25 @@ class DriveChannel:
 
 
 def drive_channels(act: Actuator, dofs: tuple[str, ...]) -> list[DriveChannel]:
-    """The drive channels for the interface DOFs (``"theta"``, ``"u"``) in order."""
+    """The drive channels for the interface DOFs (``"theta"``, ``"u"``, ``"y"``, ``"ty"``,
+    ``"z"``, ``"tz"``) in order."""
     out = []
     for dof in dofs:
         if dof == "theta":
             out.append(DriveChannel(act.bandwidth, act.torque_limit, act.torque_rate_limit,
                                     act.speed_kp, act.speed_ki))
-        else:
+        elif dof == "u":
             out.append(DriveChannel(act.force_bandwidth, act.force_limit,
                                     act.force_rate_limit, act.axial_speed_kp,
                                     act.axial_speed_ki))
+        elif dof in ("y", "z"):
+            out.append(DriveChannel(act.lateral_force_bandwidth, act.lateral_force_limit,
+                                    act.lateral_force_rate_limit, act.lateral_speed_kp,
+                                    act.lateral_speed_ki))
+        else:  # "ty", "tz": the bending moment of the tilting head
+            out.append(DriveChannel(act.lateral_moment_bandwidth, act.lateral_moment_limit,
+                                    act.lateral_moment_rate_limit, act.tilt_speed_kp,
+                                    act.tilt_speed_ki))
     return out
 
 

@@ -27,15 +27,12 @@ import numpy as np
 from hilmpc.config.schema import Scenario
 from hilmpc.hil.actuator import actuator_step, drive_channels, initial_drive_state
 from hilmpc.hil.plant import hardware_model, split_at_cut
-from hilmpc.physics.fe import DOF_FAMILIES, assemble
+from hilmpc.physics.fe import DOF_FAMILIES, assemble, buoyed_weight
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.reduction.craig_bampton import craig_bampton
 from hilmpc.sim.loads import buoyancy, operating_loads, reference_speed
-from hilmpc.sim.newmark import AXIAL_SIGNALS, SIGNALS, Port, build_step
+from hilmpc.sim.newmark import Port, build_step
 from hilmpc.sim.simulate import build_model, simulate
-
-_OMEGA_CUT = SIGNALS.index("omega_cut")  # rows of the emulator's outputs
-_V_CUT = len(SIGNALS) + AXIAL_SIGNALS.index("v_cut")
 
 
 @dataclass
@@ -49,15 +46,43 @@ class HilResult:
 
 def interface_dofs(scenario: Scenario) -> tuple[str, ...]:
     """The interface channels: torsional ("theta") always, axial ("u") when the scenario's
-    ``simulation.dofs`` has ``axial``."""
-    return ("theta", "u") if "axial" in scenario.simulation.dofs else ("theta",)
+    ``simulation.dofs`` has ``axial``, the two lateral axes ("y", "z") when it has
+    ``lateral`` (a force on the specimen top through a pin: the bending moment at the cut
+    is not exchanged)."""
+    dofs = scenario.simulation.dofs
+    return ("theta",) + (("u",) if "axial" in dofs else ()) + \
+        (LATERAL_CHANNELS if "lateral" in dofs else ())
 
 
-EFFORT = {"theta": "torque", "u": "force"}  # the effort a channel exchanges
+LATERAL_CHANNELS = ("y", "ty", "z", "tz")
+
+
+EFFORT = {"theta": "torque", "u": "force", "y": "lateral_force_y", "z": "lateral_force_z",
+          "ty": "moment_y", "tz": "moment_z"}  # the effort a channel exchanges
 # per channel: (effort signal, speed signal) of the interface
 CHANNEL_SIGNALS = {"theta": ("interface_torque", "interface_speed"),
-                   "u": ("interface_force", "interface_axial_speed")}
-_FAMILY = {names[0]: family for family, names in DOF_FAMILIES.items()}  # "theta": "torsion"
+                   "u": ("interface_force", "interface_axial_speed"),
+                   "y": ("interface_lateral_force_y", "interface_lateral_speed_y"),
+                   "z": ("interface_lateral_force_z", "interface_lateral_speed_z"),
+                   "ty": ("interface_moment_y", "interface_tilt_rate_y"),
+                   "tz": ("interface_moment_z", "interface_tilt_rate_z")}
+# per channel: the structure's signals of (effort through the cut, speed at the cut)
+CUT_SIGNALS = {"theta": ("torque_cut", "omega_cut"), "u": ("force_cut", "v_cut"),
+               "y": ("force_cut_y", "vy_cut"), "z": ("force_cut_z", "vz_cut"),
+               "ty": ("moment_cut_y", "wy_cut"), "tz": ("moment_cut_z", "wz_cut")}
+# per channel: the virtual string's (cut speed, effort on the specimen)
+SOFTWARE_SIGNALS = {"theta": ("software_cut_speed", "software_cut_torque"),
+                    "u": ("software_cut_axial_speed", "software_cut_force"),
+                    "y": ("software_cut_lateral_speed_y", "software_cut_lateral_force_y"),
+                    "z": ("software_cut_lateral_speed_z", "software_cut_lateral_force_z"),
+                    "ty": ("software_cut_tilt_rate_y", "software_cut_moment_y"),
+                    "tz": ("software_cut_tilt_rate_z", "software_cut_moment_z")}
+_FAMILY = {n: family for family, names in DOF_FAMILIES.items() for n in names}
+
+
+def families(dofs: tuple[str, ...]) -> tuple[str, ...]:
+    """The DOF families of the channels ("theta" -> torsion, "y", "z" -> lateral)."""
+    return tuple(dict.fromkeys(_FAMILY[d] for d in dofs))
 
 
 def reference_speeds(scenario: Scenario, dofs: tuple[str, ...]) -> np.ndarray:
@@ -66,9 +91,13 @@ def reference_speeds(scenario: Scenario, dofs: tuple[str, ...]) -> np.ndarray:
 
 
 def _structure(desc, which: str, cutoff: float, top: str, dofs: tuple[str, ...],
-               rock: bool = False) -> StructuralModel:
-    fe = assemble(desc, tuple(_FAMILY[d] for d in dofs), top=top, bottom="free", rock_contact=rock)
-    return craig_bampton(fe, cutoff) if which == "m1" else StructuralModel.full(fe)
+               rock: bool = False, weight_on_bit: float = 0.0, sim=None) -> StructuralModel:
+    fe = assemble(desc, families(dofs), top=top, bottom="free", rock_contact=rock,
+                  weight_on_bit=weight_on_bit)
+    if which != "m1":
+        return StructuralModel.full(fe)
+    return craig_bampton(fe, cutoff, lateral_cutoff_hz=sim.lateral_cutoff,
+                         contact_spacing=sim.contact_spacing)
 
 
 def interface_preload(scenario: Scenario) -> np.ndarray:
@@ -79,10 +108,12 @@ def interface_preload(scenario: Scenario) -> np.ndarray:
     with a constant WOB and no bit torque, F = -sum f0 over each DOF family (its
     equilibrium as a rigid body)."""
     _, specimen = split_at_cut(scenario.model)
-    fe = assemble(specimen, ("torsion", "axial"), top="free", bottom="free")
+    dofs = interface_dofs(scenario)
+    fe = assemble(specimen, tuple(dict.fromkeys(("torsion", "axial", *families(dofs)))),
+                  top="free", bottom="free")
     f0 = operating_loads(fe, scenario.operation).f0
     return np.array([-float(sum(f0[i] for i, (_, nm) in enumerate(fe.labels) if nm == d))
-                     for d in interface_dofs(scenario)])
+                     for d in dofs])
 
 
 def _preload_at(fe, node: int, efforts: np.ndarray, dofs: tuple[str, ...]) -> np.ndarray:
@@ -98,7 +129,12 @@ def software_string(scenario: Scenario):
     hil, sim = scenario.hil, scenario.simulation
     dofs = interface_dofs(scenario)
     string, _ = split_at_cut(scenario.model)
-    model = _structure(string, sim.model, sim.reduction_cutoff, "drive", dofs)
+    # its geometric stiffness: the axial force at the cut is the WOB less the specimen's
+    # weight, as in the whole string
+    _, specimen = split_at_cut(scenario.model)
+    model = _structure(string, sim.model, sim.reduction_cutoff, "drive", dofs,
+                       weight_on_bit=scenario.operation.weight_on_bit - buoyed_weight(specimen),
+                       sim=sim)
     fe = model.fe
     preload = _preload_at(fe, fe.mesh.cut_node, -interface_preload(scenario), dofs)
     loads = operating_loads(fe, scenario.operation, preload)
@@ -142,7 +178,8 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     desc = specimen if ideal else hardware_model(specimen, hil.stand,
                                                  None if nominal else hil.mismatch)
     rock = scenario.operation.wob_mode == "axial"
-    model = _structure(desc, "m0", 0.0, "free", dofs, rock)
+    model = _structure(desc, "m0", 0.0, "free", dofs, rock,
+                       weight_on_bit=scenario.operation.weight_on_bit)
     fe = model.fe
     axial = "u" in dofs
     f_int = interface_preload(scenario)
@@ -152,11 +189,14 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
         calibrated = 1.0 if nominal else (1.0 + mm.actuator_mass) * (
             1.0 + mm.weight_compensation)
         weight = buoyancy(fe) * scenario.model.gravity * hil.stand.actuator.mass * calibrated
-    offset_np = np.array([0.0, weight][:nc])
+    offset_np = np.array([weight if d == "u" else 0.0 for d in dofs])
     preload = _preload_at(fe, 0, f_int - offset_np, dofs)
     loads = operating_loads(fe, scenario.operation, preload)
+    # the stand drills the real rock: the formation is the true emulator's, the
+    # controller's copy does not know it (its bit loads are O3's process noise)
     step = build_step(model, loads, scenario.operation, h,
-                      ports=tuple(Port("rig", "torque", d) for d in dofs))
+                      ports=tuple(Port("rig", "torque", d) for d in dofs),
+                      formation=None if nominal else scenario.formation)
     x = ca.SX.sym("x", step.nx)
     xa = ca.SX.sym("xa", 2 * nc)
     cmds = ca.SX.sym("cmds", nc, m)
@@ -211,6 +251,17 @@ def _interface(mode: str, names: list[str], Y: np.ndarray, dofs=("theta",)) -> d
                     "interface_force": Y[i["applied_force"]] if ideal else Y[i["force_cut"]],
                     "wob": Y[i["wob"]], "bit_axial_speed": Y[i["v_bit"]],
                     "actuator_force": Y[i["applied_force"]]})
+    for d in LATERAL_CHANNELS:
+        if d in dofs:  # the lateral axes (force and moment each)
+            effort, speed = CHANNEL_SIGNALS[d]
+            out.update({effort: Y[i[f"applied_{EFFORT[d]}"]] if ideal
+                        else Y[i[CUT_SIGNALS[d][0]]],
+                        speed: Y[i[CUT_SIGNALS[d][1]]],
+                        f"actuator_{EFFORT[d]}": Y[i[f"applied_{EFFORT[d]}"]]})
+            if d in ("y", "z"):  # the specimen top's displacement too
+                out[f"interface_lateral_{d}"] = Y[i[f"{d}_cut"]]
+    if "y" in dofs:
+        out["contact_force_max"] = Y[i["contact_force_max"]]
     return out
 
 
@@ -261,7 +312,8 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
     sw_out = np.zeros((2 * nc, n))  # software cut speeds, software efforts on the specimen
     last_sample_time = -np.inf
     speed_rows = [names.index(Port("rig", "torque", d).output_name) for d in dofs]
-    residual = _interface_residual(sw, block, nc) if ideal else None
+    top_rows = [names.index(CUT_SIGNALS[d][1]) for d in dofs]
+    residual = _interface_residual(sw, block, top_rows) if ideal else None
     stable, stopped = True, None
     for k in range(n):
         t_k = k * Tc
@@ -281,11 +333,9 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
         # --- software step
         if ideal:
             command, x_next, x_hw_next, Y = _exact_interface(residual, x_sw, x_hw, xa,
-                                                              command_prev, nc)
+                                                              command_prev, top_rows)
             command_prev = command
-            sw_out[:, k] = np.concatenate([[Y[names.index("omega_cut"), -1]],
-                                           [Y[names.index("v_cut"), -1]] if nc > 1 else [],
-                                           command])
+            sw_out[:, k] = np.concatenate([Y[top_rows, -1], command])
             x_sw, x_hw = x_next, x_hw_next
             hw_hist[:, k:k + 1] = Y
             if not np.all(np.isfinite(Y)):
@@ -316,8 +366,10 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
         if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(x_sw))) or \
                 np.abs(Y[names.index("omega_bit")]).max() > hil.divergence_speed or \
                 np.abs(command[0]) > (hil.divergence_speed if speed_cmd else 1e9) or \
-                (nc > 1 and np.abs(Y[names.index("v_bit")]).max()
-                 > hil.divergence_axial_speed):
+                ("u" in dofs and np.abs(Y[names.index("v_bit")]).max()
+                 > hil.divergence_axial_speed) or \
+                ("y" in dofs and np.abs(Y[[names.index("vy_cut"), names.index("vz_cut")]]
+                                        ).max() > hil.divergence_lateral_speed):
             stable, stopped = False, t_k + Tc
             n = k + 1
             break
@@ -325,13 +377,15 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
     idx = np.arange(1, n + 1) * m - 1
     hw = _interface(hil.mode, names, hw_hist[:, idx], dofs)
     t = Tc * np.arange(1, n + 1)
-    signals = {**hw, "software_cut_speed": sw_out[0, :n], "software_cut_torque": sw_out[nc, :n]}
-    if nc > 1:
-        signals.update(software_cut_axial_speed=sw_out[1, :n],
-                       software_cut_force=sw_out[nc + 1, :n])
+    signals = dict(hw)
+    for c, d in enumerate(dofs):
+        speed, effort = SOFTWARE_SIGNALS[d]
+        signals[speed], signals[effort] = sw_out[c, :n], sw_out[nc + c, :n]
     info = {"mode": hil.mode, "causality": hil.causality, "emulator_step_s": h,
             "substeps": m, "sensor_delay_s": d_sensor, "actuator_delay_s": j_act * h,
-            "channels": ["torsional" if d == "theta" else "axial" for d in dofs],
+            "channels": [{"theta": "torsional", "u": "axial", "y": "lateral force y",
+                          "z": "lateral force z", "ty": "bending moment y",
+                          "tz": "bending moment z"}[d] for d in dofs],
             "software_states": int(sw.nx), "hardware_states": int(hw_step.nx),
             "safe_mode": controller.safe_mode if controller is not None else None,
             "controller_faults": controller.faults if controller is not None else None}
@@ -341,14 +395,19 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
 def sensor_noise(sensors, dofs) -> list:
     """Per channel ((effort noise, resolution), (speed noise, resolution)): standard
     deviations and quantisation steps, SI."""
+    lateral = ((sensors.lateral_force_noise, sensors.lateral_force_resolution),
+               (sensors.lateral_speed_noise, sensors.lateral_speed_resolution))
+    tilt = ((sensors.moment_noise, sensors.moment_resolution),
+            (sensors.tilt_rate_noise, sensors.tilt_rate_resolution))
     table = {"theta": ((sensors.torque_noise, sensors.torque_resolution),
                        (sensors.speed_noise, sensors.speed_resolution)),
              "u": ((sensors.force_noise, sensors.force_resolution),
-                   (sensors.axial_speed_noise, sensors.axial_speed_resolution))}
+                   (sensors.axial_speed_noise, sensors.axial_speed_resolution)),
+             "y": lateral, "z": lateral, "ty": tilt, "tz": tilt}
     return [table[d] for d in dofs]
 
 
-def _exact_interface(fn: ca.Function, x_sw, x_hw, xa, guess: np.ndarray, nc: int,
+def _exact_interface(fn: ca.Function, x_sw, x_hw, xa, guess: np.ndarray, top_rows: list,
                      tol: float = 1e-9, iterations: int = 8):
     """Ideal coupling: the interface efforts E (torque, force) that give both sides the
     same cut speeds at the end of the step (no delay, no stand). Both sides are affine in
@@ -358,23 +417,24 @@ def _exact_interface(fn: ca.Function, x_sw, x_hw, xa, guess: np.ndarray, nc: int
     for _ in range(iterations):
         r, J, xs, xh, Y = (np.asarray(v) for v in fn(x_sw, x_hw, xa, E))
         r = r.ravel()
-        scale = 1.0 + np.abs(Y[[_OMEGA_CUT] + ([_V_CUT] if nc > 1 else []), -1])
+        scale = 1.0 + np.abs(Y[top_rows, -1])
         if np.all(np.abs(r) < tol * scale):
             break
         E = E - np.linalg.solve(J, r)
     return E, xs.ravel(), xh.ravel(), Y
 
 
-def _interface_residual(sw, block, nc: int) -> ca.Function:
-    """(x_sw, x_hw, xa, E) -> (speed mismatch r(E), dr/dE, x_sw+, x_hw+, Y)."""
+def _interface_residual(sw, block, top_rows: list) -> ca.Function:
+    """(x_sw, x_hw, xa, E) -> (speed mismatch r(E), dr/dE, x_sw+, x_hw+, Y); ``top_rows``:
+    the rows of the block's outputs with the specimen-top speeds of the channels."""
+    nc = len(top_rows)
     xs = ca.SX.sym("xs", sw.nx)
     xh = ca.SX.sym("xh", block.size1_in(0))
     xa = ca.SX.sym("xa", block.size1_in(1))
     E = ca.SX.sym("E", nc)
     xs1, ys = sw.fn(xs, -E)
     xh1, _, Y = block(xh, xa, E)
-    rows = [_OMEGA_CUT, _V_CUT][:nc]
-    r = ys[ys.size1() - nc:] - ca.vertcat(*[Y[i, -1] for i in rows])
+    r = ys[ys.size1() - nc:] - ca.vertcat(*[Y[i, -1] for i in top_rows])
     return ca.Function("interface_residual", [xs, xh, xa, E],
                        [r, ca.jacobian(r, E), xs1, xh1, Y])
 

@@ -55,6 +55,17 @@ def first_cycle_end(t: np.ndarray, omega_bit: np.ndarray) -> float:
     return float(starts[1]) if len(starts) > 1 else float(t[-1])
 
 
+def lateral_j2(y_ref, z_ref, y, z) -> dict:
+    """The lateral displacement at the actuator position (the cut) against the reference:
+    J2 of the displacement vector, RMS|(y, z) - (y, z)_ref| / RMS|(y, z)_ref|, and J2 and
+    J3 of the amplitude a = |(y, z)|."""
+    err = np.sqrt(np.mean((y - y_ref) ** 2 + (z - z_ref) ** 2))
+    ref = np.sqrt(np.mean(y_ref**2 + z_ref**2))
+    return {"J2_vector": float(err / ref) if ref > 0 else None,
+            **{f"{k}_amplitude": v for k, v in j_scores(np.hypot(y_ref, z_ref),
+                                                        np.hypot(y, z)).items()}}
+
+
 def fidelity(hil, ref, analysis_start: float) -> dict:
     """All fidelity figures of one HIL run against its reference (SimulationResult)."""
     n = len(hil.t)
@@ -95,6 +106,20 @@ def fidelity(hil, ref, analysis_start: float) -> dict:
             "interface_axial_speed": j_scores_dynamic(r["v_cut"][win],
                                                       s["interface_axial_speed"][win]),
             "wob": j_scores_dynamic(r["wob"][win], s["wob"][win])})
+    if "interface_lateral_y" in s and "y_cut" in r:  # the lateral channel
+        for d in ("y", "z"):
+            out["tracking"][f"interface_lateral_force_{d}"] = {
+                "J1_s": tracking_lag(t, s[f"software_cut_lateral_force_{d}"],
+                                     s[f"interface_lateral_force_{d}"]),
+                **j_scores(s[f"software_cut_lateral_force_{d}"],
+                           s[f"interface_lateral_force_{d}"])}
+        out["global"]["lateral_cut"] = lateral_j2(r["y_cut"][win], r["z_cut"][win],
+                                                  s["interface_lateral_y"][win],
+                                                  s["interface_lateral_z"][win])
+        out["whole_run"] = {"window_s": [0.0, float(t[-1])],
+                            "lateral_cut": lateral_j2(r["y_cut"], r["z_cut"],
+                                                      s["interface_lateral_y"],
+                                                      s["interface_lateral_z"])}
     if hil.stable and t[-1] > analysis_start:
         f_h = stick_slip_metrics(t, s["bit_speed"], s["bit_torque"], s["stick"],
                                  analysis_start)

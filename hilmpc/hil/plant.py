@@ -48,7 +48,9 @@ def split_at_cut(model: ModelDescription) -> tuple[ModelDescription, ModelDescri
         "name": f"{model.name}-virtual-string", "sections": upper, "bit": no_bit_mass,
         "lumped": [lp for lp in model.lumped if lp.at < cut - 1e-9],
         "stabilisers": [st for st in model.stabilisers if st.at < cut - 1e-9],
-        "cut_position": None})
+        "cut_position": None,
+        # its lower end is the cut, laterally free (the BHA, not the hole, continues it)
+        "well": model.well.model_copy(update={"lateral_bottom": "free"})})
     specimen = model.model_copy(update={
         "name": f"{model.name}-specimen", "sections": lower,
         "lumped": [lp.model_copy(update={"at": lp.at - cut}) for lp in model.lumped
@@ -62,8 +64,8 @@ def split_at_cut(model: ModelDescription) -> tuple[ModelDescription, ModelDescri
 
 def hardware_model(specimen: ModelDescription, stand: TestStand,
                    mismatch=None) -> ModelDescription:
-    """Actuator inertia (and axial moving mass) at the top, the stand coupling as a
-    spring, then the specimen.
+    """Actuator inertia (and the axial and lateral moving masses) at the top, the stand
+    coupling as a spring (shear and bending laterally), then the specimen.
 
     ``mismatch`` (relative deviations, :class:`hilmpc.config.schema.Mismatch`) turns the
     nominal stand into the "true" one of the emulator.
@@ -78,11 +80,22 @@ def hardware_model(specimen: ModelDescription, stand: TestStand,
         torsional_damping=cp.torsional_damping * scale("coupling_damping"),
         **({} if cp.axial_stiffness is None else {
             "axial_stiffness": cp.axial_stiffness * scale("coupling_axial_stiffness"),
-            "axial_damping": cp.axial_damping * scale("coupling_axial_damping")}))
+            "axial_damping": cp.axial_damping * scale("coupling_axial_damping")}),
+        **({} if cp.lateral_stiffness is None else {
+            "lateral_stiffness": cp.lateral_stiffness * scale("coupling_lateral_stiffness"),
+            "lateral_damping": cp.lateral_damping * scale("coupling_lateral_damping"),
+            "bending_stiffness": (cp.bending_stiffness or 0.0)
+            * scale("coupling_bending_stiffness"),
+            "bending_damping": cp.bending_damping}))
     shifted = [s.model_copy(update={"bha": i == 0}) for i, s in enumerate(specimen.sections)]
     mass = (stand.actuator.mass or 0.0) * scale("actuator_mass")
+    lateral = stand.actuator.lateral_mass
     lumped = [Lumped(name="actuator", at=0.0,
-                     inertia=stand.actuator.inertia * scale("actuator_inertia"), mass=mass)]
+                     inertia=stand.actuator.inertia * scale("actuator_inertia"), mass=mass,
+                     lateral_mass=None if lateral is None else
+                     lateral * scale("actuator_lateral_mass"),
+                     tilt_inertia=(stand.actuator.tilt_inertia or 0.0)
+                     * scale("actuator_tilt_inertia"))]
     lumped += [lp.model_copy(update={"at": lp.at + COUPLING_LENGTH}) for lp in specimen.lumped]
     stabs = [Stabiliser(**{**st.model_dump(), "at": st.at + COUPLING_LENGTH})
              for st in specimen.stabilisers]

@@ -3,9 +3,12 @@ delay, O2 stand compensation, all on the controller's nominal copy of the hardwa
 (M2 actuator + M3 coupling + specimen with the nominal bit law; the *same* FE model and
 step function as the emulator, with nominal parameters).
 
-One or two channels, the same code with stacked rows: torsional (coupling torque and
-specimen-top speed measured, actuator torque commanded) and, when the scenario has the
-axial DOFs, axial (coupling force and axial speed measured, actuator force commanded).
+One to four channels, the same code with stacked rows: torsional (coupling torque and
+specimen-top speed measured, actuator torque commanded); when the scenario has the axial
+DOFs, axial (coupling force and axial speed measured, actuator force commanded); with the
+lateral DOFs, the two lateral axes (coupling force and specimen-top lateral speed
+measured, lateral actuator force commanded; the unknown bit load is the bit's bending
+moment).
 Each control period k (time t_k = k T_c), with the measurements sampled at
 t_s = t_k - tau_s (placed at their sample time):
 
@@ -57,9 +60,14 @@ import numpy as np
 from hilmpc.config.schema import Scenario
 from hilmpc.control.estimation import MovingHorizonEstimator, steady_kalman
 from hilmpc.hil.actuator import drive_channels
-from hilmpc.hil.cosim import reference_speeds, sensor_noise
+from hilmpc.hil.cosim import CUT_SIGNALS, LATERAL_CHANNELS, reference_speeds, sensor_noise
 from hilmpc.sim.newmark import Port, cut_rows
 
+# per channel: the unknown bit load O3 treats as process noise
+# (the lateral loads, wall contact and the bit's bending moment, as a force at the
+# specimen top and the moment at the bit)
+DISTURBANCE = {"theta": "bit_theta", "u": "bit_u", "y": "cut_y", "z": "cut_z",
+               "ty": "bit_ty", "tz": "bit_tz"}
 NIS_WINDOW = 200  # samples
 NIS_LIMIT = 5000.0  # measured on the lab stand, 200-sample means: healthy runs 60 (no
 # mismatch) to 380 (+-20 % stand mismatch); a torque sensor stuck at +5 kN m 7e5, a speed
@@ -79,10 +87,8 @@ class PredictiveController:
         self.ref_speed = reference_speeds(scenario, dofs)
         self.effort0 = np.asarray(emu.xa0[0::2], float).copy()  # drives' initial efforts
         stand = hil.stand
-        effort_names = {"theta": "torque_cut", "u": "force_cut"}
-        top_names = {"theta": "omega_cut", "u": "v_cut"}
-        i_e = [names.index(effort_names[d]) for d in dofs]
-        i_top = [names.index(top_names[d]) for d in dofs]
+        i_e = [names.index(CUT_SIGNALS[d][0]) for d in dofs]
+        i_top = [names.index(CUT_SIGNALS[d][1]) for d in dofs]
         i_act = [names.index(Port("rig", "torque", d).output_name) for d in dofs]
         # the observer's state: the structure's x and the effort offsets d at the
         # actuator (constant, estimated: offset-free estimation)
@@ -114,18 +120,23 @@ class PredictiveController:
         rows += [step.read_row(model, "cut", "v", d) for d in dofs]
         C = np.hstack([np.vstack(rows), np.zeros((2 * nc, nc))])
         self.y_offset = np.concatenate([offsets, self.ref_speed])
-        # process noise: the unknown bit torque (and bit axial force), as impulses, and
-        # the random walk of the offsets
-        k_forces = [0] + ([1] if "u" in dofs else [])  # linear part's bit force rows
-        noise = [hil.observer_bit_torque_noise, hil.observer_bit_force_noise][:nc]
+        # process noise: the unknown bit torque (bit axial force, bit bending moments), as
+        # impulses, and the random walk of the offsets
+        k_forces = [step.force_index[DISTURBANCE[d]] for d in dofs]
+        noise = [{"theta": hil.observer_bit_torque_noise, "u": hil.observer_bit_force_noise,
+                  "y": hil.observer_lateral_force_noise, "z": hil.observer_lateral_force_noise
+                  }.get(d, hil.observer_bit_moment_noise) for d in dofs]
         Bw = np.vstack([np.column_stack([m * step.linear.delta(k) for k in k_forces]),
                         np.zeros((nc, nc))])
         Bw = np.hstack([Bw, np.vstack([np.zeros((nx, nc)), np.eye(nc)])])
-        walk = [hil.observer_offset_torque_noise, hil.observer_offset_force_noise][:nc]
+        walk = [{"theta": hil.observer_offset_torque_noise,
+                 "u": hil.observer_offset_force_noise}.get(d, hil.observer_offset_lateral_noise)
+                for d in dofs]
         Qw = np.diag(np.square(noise + walk))
         Q = Bw @ Qw @ Bw.T + 1e-12 * np.eye(nx + nc)
         # sensor noise as R, with floors (N*m, rad/s; N, m/s) that keep it invertible
-        floors = {"theta": (1.0, 1e-3), "u": (10.0, 1e-5)}
+        floors = {"theta": (1.0, 1e-3), "u": (10.0, 1e-5), "y": (1.0, 1e-6), "z": (1.0, 1e-6),
+                  "ty": (1.0, 1e-6), "tz": (1.0, 1e-6)}
         noise_of = sensor_noise(stand.sensors, dofs)
         r_eff = [max(n[0][0], floors[d][0]) ** 2 for n, d in zip(noise_of, dofs, strict=True)]
         r_spd = [max(n[1][0], floors[d][1]) ** 2 for n, d in zip(noise_of, dofs, strict=True)]
@@ -145,8 +156,11 @@ class PredictiveController:
         if hil.estimator == "mhe":
             bit = scenario.model.bit
             t_static = op.weight_on_bit * 0.5 * bit.diameter * bit.friction.static_friction
-            bound = np.concatenate([[2 * t_static, 10 * op.weight_on_bit][:nc],
-                                    np.full(nc, np.inf)])
+            # the moment of the WOB at the bit's edge bounds the bending moment
+            limits = {"theta": 2 * t_static, "u": 10 * op.weight_on_bit,
+                      "y": op.weight_on_bit, "z": op.weight_on_bit}
+            bound = np.concatenate([[limits.get(d, op.weight_on_bit * bit.diameter)
+                                     for d in dofs], np.full(nc, np.inf)])
             self.mhe = MovingHorizonEstimator(
                 A, Bw, C, Qw, R, P_post + 1e-9 * np.eye(nx + nc), hil.mhe_horizon,
                 w_bounds=(np.tile(-bound, hil.mhe_horizon), np.tile(bound, hil.mhe_horizon)))
@@ -177,10 +191,14 @@ class PredictiveController:
         D1 = np.eye(N) - np.eye(N, k=-1)
         D = np.kron(np.eye(nc), D1)
         self._scale = scale
-        self.mpc_gain_full = np.linalg.solve(Gs.T @ Gs + move_weight * D.T @ D, Gs.T)
+        # move weight per channel (the lateral channels' own, see Hil.mpc_move_weight_lateral)
+        weights = np.repeat([hil.mpc_move_weight_lateral if d in LATERAL_CHANNELS
+                             else move_weight for d in dofs], N)
+        DWD = D.T @ (weights[:, None] * D)
+        self.mpc_gain_full = np.linalg.solve(Gs.T @ Gs + DWD, Gs.T)
         self.horizon = N
         self.G = Gs
-        self.H = 2.0 * (Gs.T @ Gs + move_weight * D.T @ D)
+        self.H = 2.0 * (Gs.T @ Gs + DWD)
         self.A_qp = np.vstack([np.eye(nc * N), D])
         self.solver = hil.mpc_solver
         self._setup_qp()

@@ -241,20 +241,48 @@ def beam_matrices(ei: float, m: float, h: float, axial_force: float,
 
 
 def _lateral_element(sec, model, h, lumped, axial_force=0.0):
-    if isinstance(sec, SpringSection):
-        raise InputError(None, "simulation.dofs", "lateral DOFs need pipe sections; "
-                         f"the spring section {sec.name!r} has no bending stiffness")
+    K, M, C = np.zeros((8, 8)), np.zeros((8, 8)), np.zeros((8, 8))
+    if isinstance(sec, SpringSection):  # a shear and a bending spring in each plane
+        if sec.lateral_stiffness <= 0:
+            raise InputError(None, "simulation.dofs",
+                             f"lateral DOFs need a lateral_stiffness of the spring section "
+                             f"{sec.name!r}")
+        pairs = (((0, 4), sec.lateral_stiffness, sec.lateral_damping),
+                 ((2, 6), sec.lateral_stiffness, sec.lateral_damping),
+                 ((1, 5), sec.bending_stiffness, sec.bending_damping),
+                 ((3, 7), sec.bending_stiffness, sec.bending_damping))
+        for idx, k, c in pairs:
+            for mat, v in ((K, k), (C, c)):
+                mat[np.ix_(idx, idx)] = v * np.array([[1.0, -1.0], [-1.0, 1.0]])
+        return K, M, C
     p = pipe_properties(sec, model)
     Kp, Mp = beam_matrices(p.bending_stiffness, p.mass_per_length, h, axial_force, lumped)
-    K, M = np.zeros((8, 8)), np.zeros((8, 8))
     for plane in ((0, 1, 4, 5), (2, 3, 6, 7)):  # [y1 ty1 z1 tz1 y2 ty2 z2 tz2]
         K[np.ix_(plane, plane)] = Kp
         M[np.ix_(plane, plane)] = Mp
-    return K, M, np.zeros((8, 8))
+    return K, M, C
 
 
 ELEMENTS: dict[str, ElementFn] = {"torsion": _torsion_element, "axial": _axial_element,
                                   "lateral": _lateral_element}
+
+
+def buoyed_weight(model: ModelDescription) -> float:
+    """The buoyed weight of the whole structure along the hole [N]:
+    b g cos(i) (pipe masses + lumped and stabiliser masses + bit)."""
+    mesh = build_mesh(model)
+    return float(static_axial_force(model, mesh, 0.0)[0] + _half_top_weight(model, mesh))
+
+
+def _half_top_weight(model: ModelDescription, mesh: Mesh) -> float:
+    el = mesh.elements[0]
+    sec = model.sections[el.section]
+    m = 0.0 if isinstance(sec, SpringSection) else \
+        pipe_properties(sec, model).mass_per_length * el.length
+    point = sum(lp.mass for lp in model.lumped if mesh.node_at(lp.at) == 0) + \
+        sum(st.mass for st in model.stabilisers if mesh.node_at(st.at) == 0)
+    return buoyancy_factor(model) * model.gravity * math.cos(model.well.inclination) * (
+        0.5 * m + point)
 
 
 def static_axial_force(model: ModelDescription, mesh: Mesh,
@@ -340,14 +368,18 @@ def assemble(
         if name in names and value:
             builder.add(which, [gidx(node, name)], np.array([[value]]))
 
-    def mass(node: int, value: float, builder: _Builder) -> None:
-        for name in ("u", "y", "z"):
-            point(node, name, "M", value, builder)
+    def mass(node: int, value: float, builder: _Builder, lateral: float | None = None
+             ) -> None:
+        point(node, "u", "M", value, builder)
+        for name in ("y", "z"):
+            point(node, name, "M", value if lateral is None else lateral, builder)
 
     for lp in model.lumped:
         node = mesh.node_at(lp.at)
         point(node, "theta", "M", lp.inertia, comp(node))
-        mass(node, lp.mass, comp(node))
+        mass(node, lp.mass, comp(node), lp.lateral_mass)
+        point(node, "ty", "M", lp.tilt_inertia, comp(node))
+        point(node, "tz", "M", lp.tilt_inertia, comp(node))
         point(node, "theta", "C", lp.torsional_damping_to_ground, comp(node))
         point(node, "u", "C", lp.axial_damping_to_ground, comp(node))
         point(node, "theta", "K", lp.torsional_stiffness_to_ground, ref)
@@ -399,6 +431,14 @@ def assemble(
     _add_viscous(model, mesh, names, gidx, components)
 
     all_labels = [(node, nm) for node in range(len(mesh.x)) for nm in names]
+    # a slope that nothing touches (a spring section without bending stiffness ends in a
+    # pin) is no DOF
+    touched = np.zeros(n_all, dtype=bool)
+    for p in components.values():
+        for A in (p.M, p.C, p.K):
+            touched |= np.asarray(abs(A).sum(axis=1)).ravel() > 0
+    constrained.update(lab for i, lab in enumerate(all_labels)
+                       if lab[1] in ("ty", "tz") and not touched[i])
     free = [i for i, lab in enumerate(all_labels) if lab not in constrained]
     sel = sp.csr_matrix((np.ones(len(free)), (np.arange(len(free)), free)),
                         shape=(len(free), n_all))

@@ -31,7 +31,7 @@ cancelled by a consistent correction (the bit lifts off).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -59,16 +59,22 @@ SIGNALS = ("omega_rig", "omega_cut", "omega_bit", "torque_bit", "torque_cut", "w
 AXIAL_SIGNALS = ("force_cut", "v_cut")  # added when the structure has axial DOFs
 # added on a formation: bit depth [m] and the bending moment of the face pressure [N*m]
 FORMATION_SIGNALS = ("depth", "moment_bit_y", "moment_bit_z")
-# added with lateral DOFs: displacement at the cut [m], largest wall contact force [N] and
-# the number of nodes in contact
-LATERAL_SIGNALS = ("y_cut", "z_cut", "contact_force_max", "contact_nodes")
+# added with lateral DOFs: displacement at the cut [m], largest wall contact force [N], the
+# number of nodes in contact, the lateral force through the cut [N] (momentum balance of
+# the part above, as for torque and axial force; wall contact at the cut node itself is
+# not in it), the lateral speeds at the cut [m/s], the bending moments through the cut
+# [N*m] (conjugate to the slopes ty = dy/dx, tz = dz/dx) and the slope rates [rad/s]
+LATERAL_SIGNALS = ("y_cut", "z_cut", "contact_force_max", "contact_nodes", "force_cut_y",
+                   "force_cut_z", "vy_cut", "vz_cut", "moment_cut_y", "moment_cut_z",
+                   "wy_cut", "wz_cut")
 
 
 @dataclass(frozen=True)
 class Port:
     """An interface DOF with an external input each step.
 
-    ``torque``: the input is a torque [N*m] (on an axial DOF ``name = "u"``: a force [N])
+    ``torque``: the input is a torque [N*m] (on an axial DOF ``name = "u"`` or a lateral
+    one, ``"y"``/``"z"``: a force [N])
     applied at the DOF (held over the step), the output is the DOF's absolute speed at
     the end of the step. ``speed``: the input is the absolute speed [rad/s or m/s] the DOF
     must have at the end of the step (a kinematic constraint, solved exactly), the output
@@ -84,6 +90,12 @@ class Port:
     def output_name(self) -> str:
         if self.name == "u":
             return f"port_{self.point}_" + ("axial_speed" if self.kind == "torque" else "force")
+        if self.name in ("y", "z"):
+            return f"port_{self.point}_lateral_" + \
+                ("speed" if self.kind == "torque" else "force") + f"_{self.name}"
+        if self.name in ("ty", "tz"):
+            return f"port_{self.point}_tilt_" + \
+                ("rate" if self.kind == "torque" else "moment") + f"_{self.name[1]}"
         return f"port_{self.point}_" + ("speed" if self.kind == "torque" else "torque")
 
 
@@ -97,6 +109,9 @@ class StepFunction:
     ports: tuple[Port, ...] = ()
     linear: object = None  # the linear part (rows(), delta()) for observers
     loads: OperatingLoads | None = None  # the loads it was built with
+    # the linear part's force rows at the bit (bit_theta, bit_u, bit_ty, bit_tz) and the
+    # cut (cut_y, cut_z): the index k of linear.delta(k)
+    force_index: dict = field(default_factory=dict)
 
     def read_row(self, model: StructuralModel, point: str, what: str,
                  name: str = "theta") -> np.ndarray:
@@ -140,11 +155,21 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     e_my, e_mz = (model.row("bit", "ty"), model.row("bit", "tz")) if wc is not None \
         else (None, None)
     forces = [r for r in (e_t, e_u) if r is not None]
+    force_index = {name: k for k, name in enumerate(
+        [n for n, r in (("bit_theta", e_t), ("bit_u", e_u)) if r is not None])}
     moment_ks = []  # (force index, component) of the bit's bending moment
     for which, r in enumerate((e_my, e_mz)):
-        if r is not None and formation is not None:
-            moment_ks.append((len(forces), which))
+        if r is not None:  # also without a formation: an observer's disturbance input
+            force_index[("bit_ty", "bit_tz")[which]] = len(forces)
+            if formation is not None:
+                moment_ks.append((len(forces), which))
             forces.append(r)
+    if wc is not None and fe.mesh.cut_node > 0:  # disturbance inputs: lateral loads at the cut
+        for name in ("y", "z"):
+            r = model.row("cut", name)
+            if r is not None:
+                force_index[f"cut_{name}"] = len(forces)
+                forces.append(r)
     forces += port_rows
     k_t = 0 if e_t is not None else None
     k_u = (1 if e_t is not None else 0) if e_u is not None else None
@@ -272,7 +297,14 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         names += list(AXIAL_SIGNALS)
     if wc is not None:
         y += [read(model.row("cut", "y"), "q", state), read(model.row("cut", "z"), "q", state),
-              ca.mmax(contact.normal), ca.sum1(ca.if_else(contact.normal > 0, 1.0, 0.0))]
+              ca.mmax(contact.normal), ca.sum1(ca.if_else(contact.normal > 0, 1.0, 0.0)),
+              _interface_effort(model, loads, lin, xi, state, "y"),
+              _interface_effort(model, loads, lin, xi, state, "z"),
+              read(model.row("cut", "y"), "v", state), read(model.row("cut", "z"), "v", state),
+              _interface_effort(model, loads, lin, xi, state, "ty"),
+              _interface_effort(model, loads, lin, xi, state, "tz"),
+              read(model.row("cut", "ty"), "v", state),
+              read(model.row("cut", "tz"), "v", state)]
         names += list(LATERAL_SIGNALS)
     if formation is not None:
         moments = law.bending_moment(wob, depth)
@@ -280,20 +312,22 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
             state, lam = apply(state, lam, moments[which], k_m)
         y += [depth, *moments]
         names += list(FORMATION_SIGNALS)
-        state = ca.vertcat(state, x_all[lin.nxi] + dt * op.rate_of_penetration)
-        x0 = np.append(x0, formation.start_depth)
     for i, p in enumerate(ports):
         if p.kind == "torque":
             y.append(reference_speed(op, p.name) + read(port_rows[i], "v", state))
         else:
             y.append(lam[speed_ports.index(i)])
         names.append(p.output_name)
+    if formation is not None:  # the reference depth advances at the ROP
+        state = ca.vertcat(state, x_all[lin.nxi] + dt * op.rate_of_penetration)
+        x0 = np.append(x0, formation.start_depth)
     inputs, in_names = ([x_all, u], ["x", "u"]) if ports else ([x_all], ["x"])
     fn = ca.Function("drillstring_step", inputs, [state, ca.vertcat(*y)], in_names,
                      ["x_next", "y"])
     q_rows = np.pad(_q_reader(lin, model.n), ((0, 0), (0, n_depth)))
     return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=q_rows,
-                        signals=tuple(names), ports=tuple(ports), linear=lin, loads=loads)
+                        signals=tuple(names), ports=tuple(ports), linear=lin, loads=loads,
+                        force_index=force_index)
 
 
 @dataclass
