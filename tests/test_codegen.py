@@ -341,3 +341,21 @@ def test_udp_link_paced_to_the_wall_clock(torsion):
     proc.communicate(timeout=10)
     assert wall >= 0.299 and np.all(np.isfinite(cmds))
     assert link.counters.received_setpoints == 300
+
+
+def test_lateral_channel_equivalence(tmp_path):
+    """Five channels (torsion, lateral force and bending moment in two planes): the
+    generated project builds warning-free and replays the Python controller. Over 0.2 s:
+    in this loop the rounding differences between C and Python grow about tenfold every
+    35 periods (measured: 2e-11 at 150, 7e-7 at 285 periods), through the virtual
+    string's stiff lateral cut (1.9e5 N*m*s/rad per period in tilt against 635 in
+    torsion), while the torsional loops stay at 1e-12 over 2000."""
+    sc = _scenario("hil_lateral_phases", **{"simulation.duration": 0.2,
+                                            "simulation.analysis_start": 0.1})
+    project = tmp_path / "lateral"
+    summary = generate(sc, project)
+    assert summary["channels"] == 5
+    build(project, cflags="-O2 -Werror", target="hilmpc_replay")
+    _, rec = record(sc)
+    c = _replay(project, rec)
+    assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
