@@ -654,6 +654,10 @@ class Hil(Strict):
     # the torsional one drives the lateral loop unstable at any delay (measured at 0 ms on
     # hil_lateral_phases: 1e-2 and 1 diverge, 100 holds)
     mpc_move_weight_lateral: float = Field(default=100.0, ge=0.0)
+    # the lateral channels' position correction of the virtual string's cut, v = v_hat +
+    # (q_top - q_cut) / lateral_position_time (0: none). Measured on hil_lateral_phases at
+    # 20 ms (3 s, Kalman): none 1.39, 20 ms 0.34, 5 ms 0.34 (J2 of the lateral displacement)
+    lateral_position_time: NonNegTime = 0.01
     # "qp-osqp" / "qp-qrqp": torque and rate limits as constraints; "unconstrained":
     # closed form, clipped. Measured (benchmarks/bench_controller.py, whole controller
     # step, mean, Kalman estimator): unconstrained 490 us, OSQP 550 us; with the MHE

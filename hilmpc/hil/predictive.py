@@ -207,6 +207,23 @@ class PredictiveController:
         # stacked channel-major: [effort 0 over N, effort 1 over N]
         self.free_fn = ca.Function("free_response", [x, xa, cmd, w0],
                                    [ca.vec(ca.horzcat(*[y[:nc] for y in Y_free]).T)])
+        # the virtual string's cut follows the predicted top speeds; on the lateral
+        # channels with a correction towards the predicted top position,
+        # v = v_hat + (q_top - q_cut) / tau: the string's lateral cut is so stiff that
+        # speed errors integrated into a position mismatch become large forces
+        xp_s, xsw_s, w_s = (ca.SX.sym(n, k) for n, k in (("xp", nx), ("x_sw", software_step.nx),
+                                                          ("w_hat", nc)))
+        corr = []
+        for d in dofs:
+            if d in LATERAL_CHANNELS and hil.lateral_position_time > 0:
+                r_hw = np.concatenate([step.read_row(model, "cut", "q", d), np.zeros(nc)])
+                r_sw = software_step.read_row(software_step.model, "cut", "q", d)
+                corr.append((ca.mtimes(ca.DM(r_hw).T, xp_s) - ca.mtimes(ca.DM(r_sw).T, xsw_s))
+                            / hil.lateral_position_time)
+            else:
+                corr.append(ca.SX(0))
+        self.string_input = ca.Function("string_input", [xp_s, xsw_s, w_s],
+                                        [w_s + ca.vertcat(*corr)])
         self._predict_fns: dict[int, ca.Function] = {}
         self._traj_fns: dict[int, ca.Function] = {}
         self._lookahead_fns: dict[int, ca.Function] = {}
@@ -398,7 +415,7 @@ class PredictiveController:
             t_prev = ca.SX.sym("t_prev", nc)
             xp, xap, wp, y = self._predictor(n)(x, xa, w, cmds)
             w_hat = y[nc:2 * nc]
-            x_sw1, ys = self.sw.fn(x_sw, w_hat)
+            x_sw1, ys = self.sw.fn(x_sw, self.string_input(xp, x_sw, w_hat))
             t_des = -ys[ys.size1() - nc:]
             free = self.free_fn(xp, xap, t_prev, wp)
             self._lookahead_fns[n] = ca.Function(f"lookahead_{n}",
@@ -486,7 +503,7 @@ class PredictiveController:
         else:  # no delay to cross: the estimate itself (never the raw measurement)
             xp = self.x_obs
             w_hat = self._output(xp)[nc:]
-            x_next, ys = self.sw.fn(self.x_sw, w_hat)
+            x_next, ys = self.sw.fn(self.x_sw, self.string_input(xp, self.x_sw, w_hat))
             t_des = -ys.full().ravel()[-nc:]
             free = self.free_fn(xp, self.xa_obs, self.T_prev, self.w_obs).full().ravel()
         # O2: MPC over the horizon from the predicted state (free response + G du)

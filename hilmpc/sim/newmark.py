@@ -109,6 +109,7 @@ class StepFunction:
     ports: tuple[Port, ...] = ()
     linear: object = None  # the linear part (rows(), delta()) for observers
     loads: OperatingLoads | None = None  # the loads it was built with
+    model: StructuralModel | None = None  # the structure it steps
     # the linear part's force rows at the bit (bit_theta, bit_u, bit_ty, bit_tz) and the
     # cut (cut_y, cut_z): the index k of linear.delta(k)
     force_index: dict = field(default_factory=dict)
@@ -327,7 +328,7 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     q_rows = np.pad(_q_reader(lin, model.n), ((0, 0), (0, n_depth)))
     return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=q_rows,
                         signals=tuple(names), ports=tuple(ports), linear=lin, loads=loads,
-                        force_index=force_index)
+                        force_index=force_index, model=model)
 
 
 @dataclass
