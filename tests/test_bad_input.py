@@ -251,3 +251,24 @@ def test_bad_formation_input(write, capsys, edit, key, problem):
     out = Path(s).parent / "out"
     check_error(capsys, ["run", str(s), "--out", str(out)], "s.toml", key, problem)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("stand_edit,key,problem", [
+    (('lateral_mass = "100 kg"', ""), "actuator.lateral_mass", "lateral drive's moving mass"),
+    (('tilt_inertia = "20 kg*m^2"', ""), "actuator.tilt_inertia", "tilting head"),
+    (('lateral_stiffness = "5e7 N/m"', ""), "coupling.lateral_stiffness",
+     "lateral stiffness"),
+    (('bending_stiffness = "5e6 N*m/rad"', ""), "coupling.bending_stiffness",
+     "bending stiffness"),
+])
+def test_bad_lateral_hil_input(write, capsys, stand_edit, key, problem):
+    """A lateral HIL run needs the stand's lateral drive, tilting head and couplings."""
+    write("m.toml", (ROOT / "models/reference_string.toml").read_text())
+    stand = (ROOT / "models/stands/lab_stand.toml").read_text()
+    assert stand_edit[0] in stand
+    write("stand.toml", stand.replace(*stand_edit))
+    s = write("s.toml", AXIAL_HIL.format(operation='wob_mode = "constant"').replace(
+        'dofs = ["torsion", "axial"]', 'dofs = ["torsion", "lateral"]'))
+    check_error(capsys, ["run", str(s), "--out", str(Path(s).parent / "out")], "stand.toml",
+                key, problem)
+    assert not (Path(s).parent / "out").exists()
