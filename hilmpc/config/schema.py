@@ -679,6 +679,17 @@ class Hil(Strict):
     phases: list[HilPhase] = Field(default_factory=list)
 
 
+# what a HIL channel needs of the stand file: (table, key, what it is)
+STAND_NEEDS = {
+    "axial": (("actuator", "mass", "the axial drive's moving mass"),
+              ("coupling", "axial_stiffness", "the stand's axial stiffness")),
+    "lateral": (("actuator", "lateral_mass", "the lateral drive's moving mass"),
+                ("coupling", "lateral_stiffness", "the stand's lateral stiffness"),
+                ("actuator", "tilt_inertia", "the inertia of the tilting head"),
+                ("coupling", "bending_stiffness", "the stand's bending stiffness")),
+}
+
+
 class Scenario(Strict):
     hilmpc_version: str | None = None
     name: str
@@ -707,37 +718,17 @@ class Scenario(Strict):
             if not 0 < self.model.cut < self.model.total_length:
                 raise ValueError("model.cut_position: the cut must lie inside the string")
             stand = self.hil.stand
-            if "axial" in self.simulation.dofs and stand is not None \
-                    and self.hil.mode != "ideal":
-                if self.operation.wob_mode != "axial":
+            if stand is not None and self.hil.mode != "ideal":
+                if "axial" in self.simulation.dofs and self.operation.wob_mode != "axial":
                     raise ValueError("operation.wob_mode: the axial HIL channel needs "
                                      "'axial' (the specimen rests on the rock)")
-                if stand.actuator.mass is None:
-                    raise ValueError("hil.stand.actuator.mass: the axial channel "
-                                     "(simulation.dofs has 'axial') needs the axial drive's "
-                                     "moving mass")
-                if stand.coupling.axial_stiffness is None:
-                    raise ValueError("hil.stand.coupling.axial_stiffness: the axial channel "
-                                     "(simulation.dofs has 'axial') needs the stand's axial "
-                                     "stiffness")
-            if "lateral" in self.simulation.dofs and stand is not None \
-                    and self.hil.mode != "ideal":
-                if stand.actuator.lateral_mass is None:
-                    raise ValueError("hil.stand.actuator.lateral_mass: the lateral channel "
-                                     "(simulation.dofs has 'lateral') needs the lateral "
-                                     "drive's moving mass")
-                if stand.coupling.lateral_stiffness is None:
-                    raise ValueError("hil.stand.coupling.lateral_stiffness: the lateral "
-                                     "channel (simulation.dofs has 'lateral') needs the "
-                                     "stand's lateral stiffness")
-                if stand.actuator.tilt_inertia is None:
-                    raise ValueError("hil.stand.actuator.tilt_inertia: the lateral channel "
-                                     "(simulation.dofs has 'lateral') needs the inertia of "
-                                     "the tilting head")
-                if stand.coupling.bending_stiffness is None:
-                    raise ValueError("hil.stand.coupling.bending_stiffness: the lateral "
-                                     "channel (simulation.dofs has 'lateral') needs the "
-                                     "stand's bending stiffness")
+                for family, needs in STAND_NEEDS.items():
+                    if family not in self.simulation.dofs:
+                        continue
+                    for part, key, what in needs:
+                        if getattr(getattr(stand, part), key) is None:
+                            raise ValueError(f"hil.stand.{part}.{key}: the {family} channel "
+                                             f"(simulation.dofs has '{family}') needs {what}")
         if self.kind == "frequency_vs_length":
             if self.study is None:
                 raise ValueError("study: a frequency_vs_length scenario needs a [study] table")
