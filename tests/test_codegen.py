@@ -87,16 +87,21 @@ def test_warning_free_with_clang(torsion, tmp_path):
     assert "warning" not in proc.stderr
 
 
-@pytest.mark.parametrize("estimator", ["kalman", "mhe"])
-def test_two_channel_equivalence(tmp_path, estimator):
-    sc = _scenario("hil_axial_phases", **{"hil.estimator": estimator})
-    project = tmp_path / "axial"
+def _equivalence(tmp_path, name: str, channels: int, **extra) -> float:
+    """Generate, build (-Werror) and replay a scenario's controller against Python."""
+    sc = _scenario(name, **extra)
+    project = tmp_path / name
     summary = generate(sc, project)
-    assert summary["channels"] == 2
+    assert summary["channels"] == channels
     build(project, cflags="-O2 -Werror", target="hilmpc_replay")
     _, rec = record(sc)
-    c = _replay(project, rec)
-    assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
+    return _relative_error(_replay(project, rec), np.array(rec.outputs))
+
+
+@pytest.mark.parametrize("estimator", ["kalman", "mhe"])
+def test_two_channel_equivalence(tmp_path, estimator):
+    assert _equivalence(tmp_path, "hil_axial_phases", 2, **{"hil.estimator": estimator}) \
+        <= 1e-6
 
 
 def test_software_in_the_loop_gives_the_python_run(torsion):
@@ -350,12 +355,5 @@ def test_lateral_channel_equivalence(tmp_path):
     35 periods (measured: 2e-11 at 150, 7e-7 at 285 periods), through the virtual
     string's stiff lateral cut (1.9e5 N*m*s/rad per period in tilt against 635 in
     torsion), while the torsional loops stay at 1e-12 over 2000."""
-    sc = _scenario("hil_lateral_phases", **{"simulation.duration": 0.2,
-                                            "simulation.analysis_start": 0.1})
-    project = tmp_path / "lateral"
-    summary = generate(sc, project)
-    assert summary["channels"] == 5
-    build(project, cflags="-O2 -Werror", target="hilmpc_replay")
-    _, rec = record(sc)
-    c = _replay(project, rec)
-    assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
+    assert _equivalence(tmp_path, "hil_lateral_phases", 5, **{
+        "simulation.duration": 0.2, "simulation.analysis_start": 0.1}) <= 1e-6

@@ -55,7 +55,6 @@ from hilmpc.physics.sections import buoyancy_factor, pipe_properties
 # Per-node DOF names of each family, in the order they appear in the global vector.
 DOF_FAMILIES: dict[str, tuple[str, ...]] = {"torsion": ("theta",), "axial": ("u",),
                                             "lateral": ("y", "ty", "z", "tz")}
-LATERAL_PLANES = (("y", "ty"), ("z", "tz"))  # (displacement, slope) of each plane
 # lateral DOFs a support holds (``well.lateral_top`` / ``lateral_bottom``)
 LATERAL_SUPPORT = {"fixed": ("y", "ty", "z", "tz"), "pinned": ("y", "z"), "free": ()}
 
@@ -267,30 +266,10 @@ ELEMENTS: dict[str, ElementFn] = {"torsion": _torsion_element, "axial": _axial_e
                                   "lateral": _lateral_element}
 
 
-def buoyed_weight(model: ModelDescription) -> float:
-    """The buoyed weight of the whole structure along the hole [N]:
-    b g cos(i) (pipe masses + lumped and stabiliser masses + bit)."""
-    mesh = build_mesh(model)
-    return float(static_axial_force(model, mesh, 0.0)[0] + _half_top_weight(model, mesh))
-
-
-def _half_top_weight(model: ModelDescription, mesh: Mesh) -> float:
-    el = mesh.elements[0]
-    sec = model.sections[el.section]
-    m = 0.0 if isinstance(sec, SpringSection) else \
-        pipe_properties(sec, model).mass_per_length * el.length
-    point = sum(lp.mass for lp in model.lumped if mesh.node_at(lp.at) == 0) + \
-        sum(st.mass for st in model.stabilisers if mesh.node_at(st.at) == 0)
-    return buoyancy_factor(model) * model.gravity * math.cos(model.well.inclination) * (
-        0.5 * m + point)
-
-
-def static_axial_force(model: ModelDescription, mesh: Mesh,
-                       weight_on_bit: float) -> np.ndarray:
-    """N at the middle of every element [N], tension positive: the buoyed weight of all
-    that hangs below, along the hole (times the cosine of the inclination), less the WOB."""
-    g = buoyancy_factor(model) * model.gravity * math.cos(model.well.inclination)
-    point = np.zeros(len(mesh.x))  # point masses at the nodes [kg]
+def _masses(model: ModelDescription, mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """(point masses at the nodes, mass of each element) [kg] (lumped, stabilisers, bit;
+    pipe elements, springs massless)."""
+    point = np.zeros(len(mesh.x))
     for lp in model.lumped:
         point[mesh.node_at(lp.at)] += lp.mass
     for st in model.stabilisers:
@@ -299,10 +278,31 @@ def static_axial_force(model: ModelDescription, mesh: Mesh,
     m_el = np.array([0.0 if isinstance(model.sections[el.section], SpringSection) else
                      pipe_properties(model.sections[el.section], model).mass_per_length
                      * el.length for el in mesh.elements])
+    return point, m_el
+
+
+def _buoyed_gravity(model: ModelDescription) -> float:
+    """b g cos(i): the buoyed gravity along the hole [m/s^2]."""
+    return buoyancy_factor(model) * model.gravity * math.cos(model.well.inclination)
+
+
+def buoyed_weight(model: ModelDescription) -> float:
+    """The buoyed weight of the whole structure along the hole [N]:
+    b g cos(i) (pipe masses + lumped and stabiliser masses + bit)."""
+    point, m_el = _masses(model, build_mesh(model))
+    return float(_buoyed_gravity(model) * (point.sum() + m_el.sum()))
+
+
+def static_axial_force(model: ModelDescription, mesh: Mesh,
+                       weight_on_bit: float) -> np.ndarray:
+    """N at the middle of every element [N], tension positive: the buoyed weight of all
+    that hangs below, along the hole (times the cosine of the inclination), less the WOB."""
+    point, m_el = _masses(model, mesh)
     point_below = np.cumsum(point[::-1])[::-1]  # at node i and below
     el_below = np.concatenate([np.cumsum(m_el[::-1])[::-1][1:], [0.0]])  # below element k
     nodes = np.array([el.node for el in mesh.elements])
-    return g * (point_below[nodes + 1] + el_below + 0.5 * m_el) - weight_on_bit
+    return _buoyed_gravity(model) * (point_below[nodes + 1] + el_below + 0.5 * m_el) \
+        - weight_on_bit
 
 
 def rayleigh_coefficients(ratio: float, f1: float, f2: float) -> tuple[float, float]:
