@@ -348,12 +348,29 @@ def test_udp_link_paced_to_the_wall_clock(torsion):
     assert link.counters.received_setpoints == 300
 
 
-def test_lateral_channel_equivalence(tmp_path):
-    """Five channels (torsion, lateral force and bending moment in two planes): the
-    generated project builds warning-free and replays the Python controller. Over 0.2 s:
-    in this loop the rounding differences between C and Python grow about tenfold every
-    35 periods (measured: 2e-11 at 150, 7e-7 at 285 periods), through the virtual
-    string's stiff lateral cut (1.9e5 N*m*s/rad per period in tilt against 635 in
-    torsion), while the torsional loops stay at 1e-12 over 2000."""
-    assert _equivalence(tmp_path, "hil_lateral_phases", 5, **{
-        "simulation.duration": 0.2, "simulation.analysis_start": 0.1}) <= 1e-6
+def test_lateral_channel_equivalence_and_rig_link(tmp_path):
+    """Five channels (torsion, lateral force and bending moment in two planes) and the
+    rock load cell's two bit moments: the generated project builds warning-free and
+    replays the Python controller; the rig program, with the five channel slots and the
+    loads in its datagrams, runs the same loop over UDP. Over 0.2 s: in this loop the
+    rounding differences between C and Python grow about tenfold every 35 periods
+    (measured: 2e-11 at 150, 7e-7 at 285 periods), through the virtual string's stiff
+    lateral cut (1.9e5 N*m*s/rad per period in tilt against 635 in torsion), while the
+    torsional loops stay at 1e-12 over 2000."""
+    sc = _scenario("hil_lateral_phases", **{"simulation.duration": 0.2,
+                                            "simulation.analysis_start": 0.1})
+    project = tmp_path / "lateral"
+    summary = generate(sc, project)
+    assert summary["channels"] == 5
+    build(project, cflags="-O2 -Werror", target="hilmpc_replay")
+    build(project, cflags="-O2 -Werror", target="hilmpc_rig")
+    python_run, rec = record(sc)
+    inputs = np.array(rec.inputs)
+    assert inputs.shape[1] == 2 + 2 * 5 + 2  # the loads are recorded and replayed
+    assert _relative_error(_replay(project, rec), np.array(rec.outputs)) <= 1e-6
+    udp, counters, rig = _udp_run(sc, project)
+    assert rig["received"] == 200 and rig["malformed"] == 0 and counters.missing_periods == 0
+    for key in ("interface_lateral_force_y", "interface_moment_z", "actuator_lateral_force_z",
+                "bit_speed"):
+        assert _relative_error(udp.signals[key][:, None], python_run.signals[key][:, None]) \
+            <= 1e-6, key

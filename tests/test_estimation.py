@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hilmpc.control.estimation import MovingHorizonEstimator, steady_kalman
+from hilmpc.control.estimation import MovingHorizonEstimator, information, steady_kalman
 
 
 def system(seed=0, nx=4):
@@ -70,3 +70,25 @@ def test_bounds_are_honoured():
     z, ok = mhe.solve(np.zeros(4), np.full((5, 2), 5.0))
     assert ok
     assert np.all(np.abs(z[4:]) <= 0.01 + 1e-6)
+
+
+def test_information_of_a_covariance_over_many_units():
+    """P^-1 for the MHE's arrival cost: the exact inverse of a well-conditioned P; for a
+    P spanning 1e-14 m^2 and 1e4 N^2 whose correlation is singular to rounding (two
+    states measured as one), a symmetric positive definite matrix that is still the
+    inverse on the well-determined directions."""
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(6, 6))
+    P = X @ X.T + 6 * np.eye(6)
+    np.testing.assert_allclose(information(P) @ P, np.eye(6), atol=1e-10)
+    scale = np.array([1e-7, 1e-7, 1e2, 1e2, 1.0, 1e-3])
+    C = np.zeros((6, 6))
+    C[:2, :2] = 2.0  # states 0 and 1 perfectly correlated: P singular
+    Y = rng.normal(size=(4, 4))
+    C[2:, 2:] = Y @ Y.T + np.eye(4)
+    P = scale[:, None] * C * scale[None, :]
+    inv = information(P)
+    np.testing.assert_allclose(inv, inv.T, rtol=0, atol=1e-12 * np.abs(inv).max())
+    assert np.linalg.eigvalsh(inv / np.outer(1 / scale, 1 / scale)).min() > 0
+    # on the directions P resolves (states 2..5) it is the inverse
+    np.testing.assert_allclose(inv[2:, 2:] @ P[2:, 2:], np.eye(4), atol=1e-9)

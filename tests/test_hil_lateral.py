@@ -1,10 +1,10 @@
 """The lateral HIL channel: force and bending moment per lateral plane at the cut.
 
 What is covered: the ideal coupling reproduces the all-software reference's lateral
-displacement at the actuator position (the cut); a force alone (no moment) does not,
-which is why the channel exchanges both; the uncompensated stand and the predictive
-coupling over 20 ms run stable. The predictive coupling does not reach the lateral
-fidelity of the torsional channel (issue [D] notes): its J2 is measured, not asserted."""
+displacement at the actuator position (the cut); the uncompensated stand and the
+predictive coupling over 20 ms run stable, and the predictive one, with the rock load
+cell's bending moments held in its model, reaches the issue's figure (J2 <= 10 %) through
+the 89 deg shock; the load cell's readings reach the model, a bad one does not."""
 
 import numpy as np
 import pytest
@@ -42,12 +42,39 @@ def test_ideal_coupling_reproduces_the_lateral_reference(lateral):
 
 
 def test_naive_and_predictive_lateral_couplings_run_stable(lateral):
+    """Both stable; the predictive coupling over 20 ms follows the lateral displacement at
+    the cut through the shock within J2 10 % (the issue's figure; measured 0.038 over
+    0-2.45 s, the uncompensated stand without delay 0.35, the predictive without the load
+    cell 0.31)."""
     sc, phases, ref = lateral
+    from hilmpc.hil.predictive import PredictiveController
+
+    j2, box = {}, {}
+
+    def factory(*args):
+        box["ctl"] = PredictiveController(*args)
+        return box["ctl"]
+
     for name in ("2_stand_elasticity", "4_predictive"):
         s = phases[name].model_copy(deep=True)
         s.hil.estimator = "kalman"
-        res = run_hil(s)
+        res = run_hil(s, controller_factory=factory)
         f = fidelity(res, ref, 1.5)
         assert res.stable, name
         assert not res.info["safe_mode"], name
-        assert np.isfinite(f["whole_run"]["lateral_cut"]["J2_vector"]), name
+        j2[name] = f["global"]["lateral_cut"]["J2_vector"]
+    assert j2["4_predictive"] <= 0.10
+    assert j2["4_predictive"] < 0.5 * j2["2_stand_elasticity"]
+    # the load cell's readings are the model's bit moments; a non-finite one is rejected
+    ctl = box["ctl"]
+    assert ctl.held == ("bit_ty", "bit_tz")
+    k = len(ctl.commands)
+    t = k * ctl.Tc
+    efforts, speeds = ctl._output(ctl.x_obs)[:5], ctl._output(ctl.x_obs)[5:]
+    ctl.step(t, t - 0.01, efforts, speeds, [120.0, -80.0])
+    assert np.array_equal(ctl.x_obs[ctl._i_held], [120.0, -80.0])
+    faults = ctl.faults
+    ctl.step(t + ctl.Tc, t + ctl.Tc - 0.01, efforts, speeds, [np.nan, 5.0])
+    assert ctl.faults == faults + 1
+    # the last good reading stays (the filter moves it by 1e-6 N*m per period at most)
+    np.testing.assert_allclose(ctl.x_obs[ctl._i_held], [120.0, -80.0], atol=1e-3)

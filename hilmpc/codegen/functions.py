@@ -77,10 +77,8 @@ def controller_functions(ctl) -> list[ca.Function]:
     w_hat = ca.SX.sym("w_hat", nc)
     x_sw = ca.SX.sym("x_sw", nsw)
     t_prev = ca.SX.sym("T_prev", nc)
-    x_sw1, ys = ctl.sw.fn(x_sw, ctl.string_input(x, x_sw, w_hat))
-    free = ctl.free_fn(x, xa, t_prev, w)
     tail = ca.Function("hm_tail", [x, xa, w, w_hat, x_sw, t_prev],
-                       [x_sw1, -ys[ys.size1() - nc:], free],
+                       ctl.tail(x, xa, w, w_hat, x_sw, t_prev),
                        ["xp", "xap", "wp", "w_hat", "x_sw", "T_prev"],
                        ["x_sw_next", "T_des", "free"])
 

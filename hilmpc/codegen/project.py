@@ -93,7 +93,8 @@ def _config_header(ctl, scenario: Scenario, sizes: dict) -> str:
     periods = math.ceil((hil.stand.delays.sensor + hil.stand.delays.jitter) * hil.controller_rate)
     hist = ctl.n_a + periods + 8
     rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", ctl.x_obs.size), ("NXA", ctl.xa_obs.size),
-            ("NSW", ctl.x_sw.size), ("HORIZON", ctl.horizon), ("NZ", ctl.nc * ctl.horizon),
+            ("NSW", ctl.x_sw.size), ("NL", len(ctl.held)), ("HORIZON", ctl.horizon),
+            ("NZ", ctl.nc * ctl.horizon),
             ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW),
             ("MHE", int(ctl.mhe is not None)),
             ("MHE_N", ctl.mhe.N if ctl.mhe is not None else 1),

@@ -16,26 +16,31 @@ _D = ctypes.POINTER(ctypes.c_double)
 class CController:
     """The generated controller of ``project`` (built: ``libhilmpc.so`` present)."""
 
-    def __init__(self, project: Path, nc: int):
+    def __init__(self, project: Path, nc: int, held: tuple[str, ...] = ()):
         self.lib = ctypes.CDLL(str(Path(project) / "libhilmpc.so"))
         self.lib.hilmpc_controller_size.restype = ctypes.c_ulong
         self.lib.hilmpc_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
                                          _D, _D, _D, _D, _D]
+        self.lib.hilmpc_set_loads.argtypes = [ctypes.c_void_p, _D]
         self.lib.hilmpc_faults.restype = ctypes.c_long
         self.lib.hilmpc_qp_calls.restype = ctypes.c_long
         self.mem = ctypes.create_string_buffer(int(self.lib.hilmpc_controller_size()))
         code = self.lib.hilmpc_init(self.mem, None)
         if code != 0:
             raise RuntimeError(f"hilmpc_init failed ({code})")
-        self.nc = nc
+        self.nc, self.held = nc, held  # held: the measured bit loads (rock load cell)
         self._buf = [np.zeros(nc) for _ in range(5)]
+        self._loads = np.zeros(max(len(held), 1))
         self.status: list[int] = []
 
     def reset(self) -> None:
         self.lib.hilmpc_reset(self.mem)
 
-    def step(self, t_k: float, t_sample: float, efforts, speeds):
+    def step(self, t_k: float, t_sample: float, efforts, speeds, loads=None):
         e, s, cmd, sh, des = self._buf
+        if self.held and loads is not None:
+            self._loads[:] = loads
+            self.lib.hilmpc_set_loads(self.mem, self._loads.ctypes.data_as(_D))
         e[:] = np.atleast_1d(efforts)
         s[:] = np.atleast_1d(speeds)
         ptr = [a.ctypes.data_as(_D) for a in (e, s, cmd, sh, des)]
@@ -54,25 +59,26 @@ class CController:
 def c_controller_factory(project: Path):
     """A ``run_hil`` controller factory that runs the compiled controller."""
     def factory(scenario, software_step, emulator):
-        from hilmpc.hil.cosim import interface_dofs
+        from hilmpc.hil.cosim import held_loads, interface_dofs
 
-        return CController(project, len(interface_dofs(scenario)))
+        return CController(project, len(interface_dofs(scenario)), held_loads(scenario))
     return factory
 
 
 class Recorder:
-    """Wraps a controller; keeps each step's inputs (t_k, t_sample, efforts, speeds) and
-    outputs (commands, predicted speeds, desired efforts)."""
+    """Wraps a controller; keeps each step's inputs (t_k, t_sample, efforts, speeds[,
+    loads]) and outputs (commands, predicted speeds, desired efforts)."""
 
     def __init__(self, inner):
         self.inner = inner
         self.inputs: list[np.ndarray] = []
         self.outputs: list[np.ndarray] = []
 
-    def step(self, t_k, t_sample, efforts, speeds):
-        out = self.inner.step(t_k, t_sample, efforts, speeds)
+    def step(self, t_k, t_sample, efforts, speeds, loads=None):
+        out = self.inner.step(t_k, t_sample, efforts, speeds, loads)
         self.inputs.append(np.concatenate([[t_k, t_sample], np.atleast_1d(efforts),
-                                           np.atleast_1d(speeds)]))
+                                           np.atleast_1d(speeds),
+                                           [] if loads is None else np.atleast_1d(loads)]))
         self.outputs.append(np.concatenate([np.atleast_1d(v) for v in out]))
         return out
 

@@ -388,6 +388,12 @@ class Sensors(Strict):
     tilt_rate_noise: quantity("angular_velocity", ge=0) = 0.0
     moment_resolution: quantity("torque", ge=0) = 0.0
     tilt_rate_resolution: quantity("angular_velocity", ge=0) = 0.0
+    # the rock sample on a load cell (lateral channel): the bending moments the rock exerts
+    # on the bit, both lateral axes, are measured (with the sensor delay) and go to the
+    # predictive controller, whose model holds them as known loads
+    rock_load_cell: bool = False
+    bit_moment_noise: quantity("torque", ge=0) = 0.0
+    bit_moment_resolution: quantity("torque", ge=0) = 0.0
 
 
 class Delays(Strict):

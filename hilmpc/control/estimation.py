@@ -41,6 +41,19 @@ def steady_kalman(A, C, Q, R) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return L, P, (np.eye(A.shape[0]) - L @ C) @ P
 
 
+def information(P: np.ndarray, floor: float = 1e-12) -> np.ndarray:
+    """P^-1 of a covariance whose states span many units (rad, m, N): with D = diag(P)^-1/2
+    the correlation D P D is inverted through its eigenvalues, those below ``floor``
+    raised to it, so that the result is symmetric positive definite even when P is
+    numerically singular (a direct inverse of a P of condition 1e20 is not)."""
+    P = 0.5 * (np.asarray(P, float) + np.asarray(P, float).T)
+    var = np.diag(P)
+    d = np.where(var > 0, 1.0 / np.sqrt(np.where(var > 0, var, 1.0)), 1.0)
+    w, V = np.linalg.eigh(d[:, None] * P * d[None, :])
+    inv = (V / np.maximum(w, floor)) @ V.T
+    return 0.5 * (inv + inv.T) * d[:, None] * d[None, :]
+
+
 class MovingHorizonEstimator:
     def __init__(self, A, B_w, C, Q_w, R, P_arrival, horizon: int,
                  w_bounds: tuple[float, float] | None = None):
@@ -63,7 +76,7 @@ class MovingHorizonEstimator:
             self.Gam.append(g)
         M = np.vstack([np.hstack([C @ self.Phi[j], C @ self.Gam[j]])
                        for j in range(1, horizon + 1)])  # stacked outputs from z
-        Pinv = np.linalg.inv(P_arrival)
+        Pinv = information(P_arrival)
         Qinv = np.kron(np.eye(horizon), np.linalg.inv(np.atleast_2d(Q_w)))
         Rinv = np.kron(np.eye(horizon), np.linalg.inv(R))
         self.M, self.Rinv, self.Pinv = M, Rinv, Pinv

@@ -55,6 +55,11 @@ def interface_dofs(scenario: Scenario) -> tuple[str, ...]:
 
 
 LATERAL_CHANNELS = ("y", "ty", "z", "tz")
+# bit loads the controller's copy of the hardware takes as inputs, held over a block, when
+# the stand measures them (``sensors.rock_load_cell``): the bending moments of the rock at
+# the bit (the formation is the true emulator's only), and the signals that measure them
+HELD_LOADS = ("bit_ty", "bit_tz")
+LOAD_SIGNALS = {"bit_ty": "moment_bit_y", "bit_tz": "moment_bit_z"}
 
 
 EFFORT = {"theta": "torque", "u": "force", "y": "lateral_force_y", "z": "lateral_force_z",
@@ -78,6 +83,16 @@ SOFTWARE_SIGNALS = {"theta": ("software_cut_speed", "software_cut_torque"),
                     "ty": ("software_cut_tilt_rate_y", "software_cut_moment_y"),
                     "tz": ("software_cut_tilt_rate_z", "software_cut_moment_z")}
 _FAMILY = {n: family for family, names in DOF_FAMILIES.items() for n in names}
+
+
+def held_loads(scenario: Scenario) -> tuple[str, ...]:
+    """The bit loads the predictive controller's model takes as measured inputs: the
+    bending moments of the rock (``HELD_LOADS``) when the scenario has the lateral DOFs
+    and its stand a rock load cell; none otherwise."""
+    hil = scenario.hil
+    measured = hil.mode != "ideal" and hil.stand is not None and \
+        hil.stand.sensors.rock_load_cell
+    return HELD_LOADS if measured and "lateral" in scenario.simulation.dofs else ()
 
 
 def families(dofs: tuple[str, ...]) -> tuple[str, ...]:
@@ -153,6 +168,7 @@ class EmulatorBlock(NamedTuple):
     model: StructuralModel  # the structure behind ``step``
     xa0: np.ndarray  # initial drive states [E, z] per channel
     dofs: tuple[str, ...] = ("theta",)
+    held: tuple[str, ...] = ()  # the bit loads of the nominal block's input d after the offsets
 
 
 def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
@@ -164,8 +180,11 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     copy assumes the nominal mass), and starts holding the static interface force, so
     that the run starts in the reference's static state.
     ``nominal``: the controller's own copy (nominal stand parameters, no mismatch), which
-    the predictive controller runs ahead of the rig; it takes one more input, offsets d
-    added to the efforts at the actuator (estimated by O3).
+    the predictive controller runs ahead of the rig; it takes one more input d (estimated
+    by O3): offsets added to the efforts at the actuator, one per channel, then the bit
+    loads of ``HELD_LOADS`` the structure has when the stand measures them (the bit's
+    bending moments with the lateral DOFs and ``sensors.rock_load_cell``), held over the
+    block and applied as the formation's are in the true emulator.
     """
     hil = scenario.hil
     dofs = interface_dofs(scenario)
@@ -199,6 +218,7 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
                       formation=None if nominal else scenario.formation)
     x = ca.SX.sym("x", step.nx)
     xa = ca.SX.sym("xa", 2 * nc)
+    held = held_loads(scenario) if nominal else ()  # the measured bit loads it holds
     cmds = ca.SX.sym("cmds", nc, m)
     sig = {name: i for i, name in enumerate(step.signals)}
     speed_rows = [sig[Port("rig", "torque", d).output_name] for d in dofs]
@@ -216,7 +236,9 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
         for c, ch in enumerate(channels):
             xa0[2 * c:2 * c + 2] = initial_drive_state(f_int[c], ch, kinds)
         w_act_sym = ca.SX.sym("w0", nc)  # actuator speeds at the end of the previous block
-        d_sym = ca.SX.sym("d", nc)  # effort offsets (the controller's model only)
+        # effort offsets, then held bit loads (the controller's model only)
+        d_sym = ca.SX.sym("d", nc + len(held))
+        held_delta = [ca.DM(step.linear.delta(step.force_index[k])) for k in held]
         w_prev = w_act_sym
         for j in range(m):
             new_xa, efforts = [], []
@@ -226,14 +248,16 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
                 efforts.append(e)
             xas = ca.vertcat(*new_xa)
             applied = ca.vertcat(*efforts)
-            xs, y = step.fn(xs, applied - offset + (d_sym if nominal else 0.0))
+            xs, y = step.fn(xs, applied - offset + (d_sym[:nc] if nominal else 0.0))
+            for j, delta in enumerate(held_delta):  # as the formation's loads are applied
+                xs = xs + delta * d_sym[nc + j]
             w_prev = ca.vertcat(*[y[r] for r in speed_rows])
             ys.append(ca.vertcat(y, applied))
     names = [*step.signals, *[f"applied_{EFFORT[d]}" for d in dofs]]
     inputs = [x, xa, cmds] + ([] if ideal else [w_act_sym]) + \
         ([d_sym] if nominal and not ideal else [])
     fn = ca.Function("emulator_block", inputs, [xs, xas, ca.horzcat(*ys)])
-    return EmulatorBlock(fn, step, names, m, h, model, xa0, dofs)
+    return EmulatorBlock(fn, step, names, m, h, model, xa0, dofs, held)
 
 
 def _interface(mode: str, names: list[str], Y: np.ndarray, dofs=("theta",)) -> dict:
@@ -343,7 +367,9 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
                 break
             continue
         if controller is not None:
-            command, w_hat, e_des = controller.step(t_k, t_s, efforts_m, speeds_m)
+            held = getattr(controller, "held", ())  # the rock load cell's loads, if any
+            loads = [_measured_loads(held, names, hw_hist, j, sensors, rng)] if held else []
+            command, w_hat, e_des = controller.step(t_k, t_s, efforts_m, speeds_m, *loads)
             sw_out[:, k] = np.concatenate([w_hat, e_des])
             x_next = x_sw
         elif speed_cmd:
@@ -437,6 +463,19 @@ def _interface_residual(sw, block, top_rows: list) -> ca.Function:
     r = ys[ys.size1() - nc:] - ca.vertcat(*[Y[i, -1] for i in top_rows])
     return ca.Function("interface_residual", [xs, xh, xa, E],
                        [r, ca.jacobian(r, E), xs1, xh1, Y])
+
+
+def _measured_loads(held: tuple[str, ...], names: list[str], hw_hist: np.ndarray, j: int,
+                    sensors, rng) -> np.ndarray:
+    """The rock-sample load cell's reading of the bit loads ``held`` (``HELD_LOADS``) at
+    emulator step j (the sample), with its noise and resolution; zero before the first
+    sample and for a load the hardware does not have (no formation: no rock moment)."""
+    out = np.zeros(len(held))
+    for i, k in enumerate(held):
+        if j >= 0 and LOAD_SIGNALS[k] in names:
+            out[i] = hw_hist[names.index(LOAD_SIGNALS[k]), j]
+        out[i] = _measure(out[i], sensors.bit_moment_noise, sensors.bit_moment_resolution, rng)
+    return out
 
 
 def _measure(value: float, noise: float, resolution: float, rng) -> float:

@@ -68,6 +68,9 @@ from hilmpc.sim.newmark import Port, cut_rows
 # specimen top and the moment at the bit)
 DISTURBANCE = {"theta": "bit_theta", "u": "bit_u", "y": "cut_y", "z": "cut_z",
                "ty": "bit_ty", "tz": "bit_tz"}
+# random walk of the measured bit loads per period [N*m]: they change only with their
+# reading, which overwrites them; the tiny walk keeps the MHE's noise weights finite
+HELD_WALK = 1e-6
 NIS_WINDOW = 200  # samples
 NIS_LIMIT = 5000.0  # measured on the lab stand, 200-sample means: healthy runs 60 (no
 # mismatch) to 380 (+-20 % stand mismatch); a torque sensor stuck at +5 kN m 7e5, a speed
@@ -90,10 +93,15 @@ class PredictiveController:
         i_e = [names.index(CUT_SIGNALS[d][0]) for d in dofs]
         i_top = [names.index(CUT_SIGNALS[d][1]) for d in dofs]
         i_act = [names.index(Port("rig", "torque", d).output_name) for d in dofs]
-        # the observer's state: the structure's x and the effort offsets d at the
-        # actuator (constant, estimated: offset-free estimation)
+        # the observer's state: the structure's x, the effort offsets d at the actuator
+        # (constant, estimated: offset-free estimation) and, when the stand measures them,
+        # the bit loads (the bending moments of the rock, which the nominal model does not
+        # know): set from each sample, held in between and across the prediction
         nx = step.nx
-        x = ca.SX.sym("x", nx + nc)
+        nd = nc + len(emu.held)  # offsets and held loads
+        self.held = emu.held
+        self._i_held = np.arange(nx + nc, nx + nd)
+        x = ca.SX.sym("x", nx + nd)
         xa = ca.SX.sym("xa", 2 * nc)
         cmd = ca.SX.sym("cmd", nc)
         w0 = ca.SX.sym("w0", nc)
@@ -102,7 +110,17 @@ class PredictiveController:
         y_end = ca.vertcat(*[Y[i, -1] for i in i_e + i_top + i_act])  # efforts, tops, acts
         self.block = ca.Function("model_block", [x, xa, cmd, w0], [xs, xas, y_end])
         # --- O3 gain: linearise the block at the initial steady state
-        x0 = np.concatenate([step.x0, np.zeros(nc)])
+        x0 = np.concatenate([step.x0, np.zeros(nd)])
+        # position-correction rows (:attr:`string_input`): q_top / tau of the observer's
+        # state and q_cut / tau of the virtual string's, on the lateral channels
+        tau = hil.lateral_position_time
+        lateral = [d in LATERAL_CHANNELS and tau > 0 for d in dofs]
+        self._pos_hw = np.array([
+            np.concatenate([step.read_row(model, "cut", "q", d), np.zeros(nd)]) / tau if lat
+            else np.zeros(nx + nd) for d, lat in zip(dofs, lateral, strict=True)])
+        self._pos_sw = np.array([software_step.read_row(software_step.model, "cut", "q", d)
+                                 / tau if lat else np.zeros(software_step.nx)
+                                 for d, lat in zip(dofs, lateral, strict=True)])
         lin_fn = ca.Function("AB", [x, xa, cmd, w0],
                              [ca.jacobian(xs, x), ca.jacobian(xs, xa), ca.jacobian(xas, xa),
                               ca.jacobian(xs, cmd), ca.jacobian(xas, cmd),
@@ -118,22 +136,22 @@ class PredictiveController:
             rows.append(-(step.linear.rows(rC, "v") + step.linear.rows(rK, "q")))
             offsets.append(f_cut)
         rows += [step.read_row(model, "cut", "v", d) for d in dofs]
-        C = np.hstack([np.vstack(rows), np.zeros((2 * nc, nc))])
+        C = np.hstack([np.vstack(rows), np.zeros((2 * nc, nd))])
         self.y_offset = np.concatenate([offsets, self.ref_speed])
         # process noise: the unknown bit torque (bit axial force, bit bending moments), as
-        # impulses, and the random walk of the offsets
+        # impulses, and the random walks of the offsets and of the held bit loads
         k_forces = [step.force_index[DISTURBANCE[d]] for d in dofs]
         noise = [{"theta": hil.observer_bit_torque_noise, "u": hil.observer_bit_force_noise,
                   "y": hil.observer_lateral_force_noise, "z": hil.observer_lateral_force_noise
                   }.get(d, hil.observer_bit_moment_noise) for d in dofs]
         Bw = np.vstack([np.column_stack([m * step.linear.delta(k) for k in k_forces]),
-                        np.zeros((nc, nc))])
-        Bw = np.hstack([Bw, np.vstack([np.zeros((nx, nc)), np.eye(nc)])])
+                        np.zeros((nd, nc))])
+        Bw = np.hstack([Bw, np.vstack([np.zeros((nx, nd)), np.eye(nd)])])
         walk = [{"theta": hil.observer_offset_torque_noise,
                  "u": hil.observer_offset_force_noise}.get(d, hil.observer_offset_lateral_noise)
-                for d in dofs]
+                for d in dofs] + [HELD_WALK] * len(emu.held)
         Qw = np.diag(np.square(noise + walk))
-        Q = Bw @ Qw @ Bw.T + 1e-12 * np.eye(nx + nc)
+        Q = Bw @ Qw @ Bw.T + 1e-12 * np.eye(nx + nd)
         # sensor noise as R, with floors (N*m, rad/s; N, m/s) that keep it invertible
         floors = {"theta": (1.0, 1e-3), "u": (10.0, 1e-5), "y": (1.0, 1e-6), "z": (1.0, 1e-6),
                   "ty": (1.0, 1e-6), "tz": (1.0, 1e-6)}
@@ -160,29 +178,18 @@ class PredictiveController:
             limits = {"theta": 2 * t_static, "u": 10 * op.weight_on_bit,
                       "y": op.weight_on_bit, "z": op.weight_on_bit}
             bound = np.concatenate([[limits.get(d, op.weight_on_bit * bit.diameter)
-                                     for d in dofs], np.full(nc, np.inf)])
+                                     for d in dofs], np.full(nd, np.inf)])
             self.mhe = MovingHorizonEstimator(
-                A, Bw, C, Qw, R, P_post + 1e-9 * np.eye(nx + nc), hil.mhe_horizon,
+                A, Bw, C, Qw, R, P_post + 1e-9 * np.eye(nx + nd), hil.mhe_horizon,
                 w_bounds=(np.tile(-bound, hil.mhe_horizon), np.tile(bound, hil.mhe_horizon)))
             self.window: list[tuple[int, np.ndarray, float]] = []  # (sample, y, fraction)
             self.mhe_start = None  # (j, x, xa, w) at the window start
         # --- O2: block impulse response of the coupling efforts to command moves
-        nx = nx + nc
+        nx = nx + nd
         Af = np.block([[Axx, Axa], [np.zeros((2 * nc, nx)), Aaa]])
         Bf = np.vstack([Bx, Ba])  # (nx + 2 nc, nc)
-        c_state, d_cmd = Ce[:, :nx + 2 * nc], Ce[:, nx + 2 * nc:]
         N = horizon
-        steps = np.zeros((N, nc, nc))  # efforts at period i per unit step held from 0
-        z = np.zeros((nx + 2 * nc, nc))
-        for i in range(N):
-            steps[i] = c_state @ z + d_cmd
-            z = Af @ z + Bf
-        # G[(a, i), (b, j)]: effort a at period i per unit move of command b at period j
-        G = np.zeros((nc * N, nc * N))
-        for i in range(N):
-            for j in range(i + 1):
-                blk = steps[i - j] - (steps[i - j - 1] if i - j - 1 >= 0 else 0.0)
-                G[i::N, j::N] = blk
+        G = _move_response(Af, Bf, Ce, N)
         self.limit = np.array([ch.limit for ch in drive_channels(stand.actuator, dofs)])
         self.rate = np.array([ch.rate_limit for ch in
                               drive_channels(stand.actuator, dofs)]) * self.Tc
@@ -202,28 +209,15 @@ class PredictiveController:
         self.A_qp = np.vstack([np.eye(nc * N), D])
         self.solver = hil.mpc_solver
         self._setup_qp()
-        # fused CasADi functions: free response over the horizon, prediction over the delay
-        *_, Y_free = self._rollout(x, xa, w0, [cmd] * N)
-        # stacked channel-major: [effort 0 over N, effort 1 over N]
-        self.free_fn = ca.Function("free_response", [x, xa, cmd, w0],
-                                   [ca.vec(ca.horzcat(*[y[:nc] for y in Y_free]).T)])
         # the virtual string's cut follows the predicted top speeds; on the lateral
         # channels with a correction towards the predicted top position,
         # v = v_hat + (q_top - q_cut) / tau: the string's lateral cut is so stiff that
         # speed errors integrated into a position mismatch become large forces
         xp_s, xsw_s, w_s = (ca.SX.sym(n, k) for n, k in (("xp", nx), ("x_sw", software_step.nx),
                                                           ("w_hat", nc)))
-        corr = []
-        for d in dofs:
-            if d in LATERAL_CHANNELS and hil.lateral_position_time > 0:
-                r_hw = np.concatenate([step.read_row(model, "cut", "q", d), np.zeros(nc)])
-                r_sw = software_step.read_row(software_step.model, "cut", "q", d)
-                corr.append((ca.mtimes(ca.DM(r_hw).T, xp_s) - ca.mtimes(ca.DM(r_sw).T, xsw_s))
-                            / hil.lateral_position_time)
-            else:
-                corr.append(ca.SX(0))
-        self.string_input = ca.Function("string_input", [xp_s, xsw_s, w_s],
-                                        [w_s + ca.vertcat(*corr)])
+        self.string_input = ca.Function(
+            "string_input", [xp_s, xsw_s, w_s],
+            [w_s + ca.mtimes(ca.DM(self._pos_hw), xp_s) - ca.mtimes(ca.DM(self._pos_sw), xsw_s)])
         self._predict_fns: dict[int, ca.Function] = {}
         self._traj_fns: dict[int, ca.Function] = {}
         self._lookahead_fns: dict[int, ca.Function] = {}
@@ -232,6 +226,7 @@ class PredictiveController:
         self.j_obs = 0  # observer time = j_obs * Tc
         self.j_corrected = 0
         self.sw, self.x_sw = software_step, software_step.x0.copy()
+        self.tail = self._tail_function(x0.size, software_step.nx)
         self.n_a = int(round((stand.delays.actuator + hil.compute_delay) / self.Tc))
         self.commands: list[np.ndarray] = []  # issued at tick i, lands at (i + n_a) Tc
         self.nis: list[float] = []
@@ -239,6 +234,22 @@ class PredictiveController:
         self.safe_mode = False
         self.T_prev = self.effort0.copy()
         self.faults = 0
+
+    def _tail_function(self, nx: int, nsw: int) -> ca.Function:
+        """(xp, xap, wp, w_hat, x_sw, T_prev) -> (x_sw+, T_des, free): the virtual string's
+        step on the predicted top motion (T_des: its efforts on the specimen), and the
+        MPC's free response from the predicted state, the coupling efforts over the
+        horizon with the commands held at T_prev, channel-major."""
+        nc, N = self.nc, self.horizon
+        xp, w, t_prev = ca.SX.sym("xp", nx), ca.SX.sym("wp", nc), ca.SX.sym("T_prev", nc)
+        xap, w_hat, x_sw = ca.SX.sym("xap", 2 * nc), ca.SX.sym("w_hat", nc), ca.SX.sym("x_sw", nsw)
+        x_sw1, ys = self.sw.fn(x_sw, self.string_input(xp, x_sw, w_hat))
+        *_, Y = self._rollout(xp, xap, w, [t_prev] * N)
+        free = ca.vec(ca.horzcat(*[y[:nc] for y in Y]).T)
+        return ca.Function("tail", [xp, xap, w, w_hat, x_sw, t_prev],
+                           [x_sw1, -ys[ys.size1() - nc:], free],
+                           ["xp", "xap", "wp", "w_hat", "x_sw", "T_prev"],
+                           ["x_sw_next", "T_des", "free"])
 
     def _ramp_down(self) -> np.ndarray:
         """Safe setpoint: the last commands moved towards zero at the drives' rate limits."""
@@ -415,9 +426,7 @@ class PredictiveController:
             t_prev = ca.SX.sym("t_prev", nc)
             xp, xap, wp, y = self._predictor(n)(x, xa, w, cmds)
             w_hat = y[nc:2 * nc]
-            x_sw1, ys = self.sw.fn(x_sw, self.string_input(xp, x_sw, w_hat))
-            t_des = -ys[ys.size1() - nc:]
-            free = self.free_fn(xp, xap, t_prev, wp)
+            x_sw1, t_des, free = self.tail(xp, xap, wp, w_hat, x_sw, t_prev)
             self._lookahead_fns[n] = ca.Function(f"lookahead_{n}",
                                                  [x, xa, w, cmds, x_sw, t_prev],
                                                  [xp, w_hat, x_sw1, t_des, free])
@@ -429,10 +438,11 @@ class PredictiveController:
         xn, xan, wn, y = self._predictor(j1 - j0)(x, xa, w, self._applied_range(j0, j1 - j0))
         return xn.full().ravel(), xan.full().ravel(), wn.full().ravel(), y.full().ravel()
 
-    def step(self, t_k: float, t_sample: float, efforts_meas, speeds_meas
+    def step(self, t_k: float, t_sample: float, efforts_meas, speeds_meas, loads_meas=None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(commands, predicted cut speeds, desired interface efforts), one per channel;
-        measurements: coupling efforts [N*m, N] and top speeds [rad/s, m/s]."""
+        measurements: coupling efforts [N*m, N] and top speeds [rad/s, m/s], and the bit
+        loads of :attr:`held` [N*m] when the stand measures them."""
         nc = self.nc
         efforts_meas = np.atleast_1d(np.asarray(efforts_meas, float))
         speeds_meas = np.atleast_1d(np.asarray(speeds_meas, float))
@@ -492,6 +502,13 @@ class PredictiveController:
                 self._mhe_update(j_s, y, frac)
             else:
                 self.x_obs = self.x_obs + K @ innovation
+        # the measured bit loads: held from their sample on (a bad reading keeps the last)
+        if self.held and loads_meas is not None:
+            loads_meas = np.asarray(loads_meas, float)
+            if np.all(np.isfinite(loads_meas)):
+                self.x_obs[self._i_held] = loads_meas
+            else:
+                self.faults += 1
         # O1: predict to the landing time of the command computed now; the virtual string
         # follows the predicted cut speeds; the free response over the MPC horizon from
         # the predicted state: one fused CasADi call
@@ -503,9 +520,8 @@ class PredictiveController:
         else:  # no delay to cross: the estimate itself (never the raw measurement)
             xp = self.x_obs
             w_hat = self._output(xp)[nc:]
-            x_next, ys = self.sw.fn(self.x_sw, self.string_input(xp, self.x_sw, w_hat))
-            t_des = -ys.full().ravel()[-nc:]
-            free = self.free_fn(xp, self.xa_obs, self.T_prev, self.w_obs).full().ravel()
+            x_next, t_des, free = (v.full().ravel() for v in self.tail(
+                xp, self.xa_obs, self.w_obs, w_hat, self.x_sw, self.T_prev))
         # O2: MPC over the horizon from the predicted state (free response + G du)
         cmd = self._solve_mpc(np.repeat(t_des, self.horizon) - free)
         if not (np.all(np.isfinite(cmd)) and np.all(np.isfinite(w_hat))
@@ -517,3 +533,22 @@ class PredictiveController:
         self.commands.append(cmd)
         self.T_prev = cmd
         return cmd.copy(), w_hat, t_des
+
+
+def _move_response(Af: np.ndarray, Bf: np.ndarray, Cy: np.ndarray, N: int) -> np.ndarray:
+    """Block-Toeplitz response matrix of outputs to command moves over N periods,
+    channel-major: M[(a, i), (b, j)] = output a at the end of period i per unit move of
+    command b at period j, from the linearised period map z+ = Af z + Bf u and the output
+    y = Cy [z; u] (Cy = [C_state, D_cmd]) at the end of a period."""
+    n_out, nz = Cy.shape[0], Af.shape[0]
+    nu = Bf.shape[1]
+    steps = np.zeros((N, n_out, nu))  # outputs at period i per unit step held from 0
+    z = np.zeros((nz, nu))
+    for i in range(N):
+        steps[i] = Cy[:, :nz] @ z + Cy[:, nz:]
+        z = Af @ z + Bf
+    M = np.zeros((n_out * N, nu * N))
+    for i in range(N):
+        for j in range(i + 1):
+            M[i::N, j::N] = steps[i - j] - (steps[i - j - 1] if i - j - 1 >= 0 else 0.0)
+    return M

@@ -6,13 +6,15 @@ before it:
 
     header (16 B): magic u32 "HMPC" | version u16 = 1 | type u16 | seq u32 | nc u16 |
                    flags/status u16
-    measurement (type 1, stand -> rig, 68 B): header | t_k f64 | t_sample f64 |
-                   efforts f64[2] | speeds f64[2] | crc u32
-    setpoint    (type 2, rig -> stand, 76 B): header (status) | t_k f64 | command f64[2] |
-                   speed_hat f64[2] | effort_des f64[2] | crc u32
+    measurement (type 1, stand -> rig, 36 + 16 S + 8 L B): header | t_k f64 |
+                   t_sample f64 | efforts f64[S] | speeds f64[S] | loads f64[L] | crc u32
+    setpoint    (type 2, rig -> stand, 28 + 24 S B): header (status) | t_k f64 |
+                   command f64[S] | speed_hat f64[S] | effort_des f64[S] | crc u32
     bye         (type 3, stand -> rig, 20 B): header | crc u32
 
-seq is the control tick k (t_k = k T_c); unused channel slots are zero. The stand sends
+with S = max(nc, 2) channel slots (68 and 76 B for one or two channels) and L the bit
+loads of the rock load cell (the lateral channel with ``sensors.rock_load_cell``: 2; else
+0). seq is the control tick k (t_k = k T_c); unused channel slots are zero. The stand sends
 the measurement of tick k and waits up to ``timeout_s`` for the setpoint of tick k.
 Malformed datagrams (size, magic, version, type, CRC) and setpoints of another tick (late,
 duplicated, reordered) are counted and dropped. A period without a valid setpoint holds
@@ -37,19 +39,32 @@ import numpy as np
 MAGIC, VERSION = 0x43504D48, 1
 MEASUREMENT, SETPOINT, BYE = 1, 2, 3
 _HEAD = struct.Struct("<IHHIHH")
-_MEAS = struct.Struct("<IHHIHH6d")
-_SETP = struct.Struct("<IHHIHH7d")
+
+
+def slots(nc: int) -> int:
+    """Channel slots of the datagrams: nc, at least two."""
+    return max(nc, 2)
+
+
+def _measurement_struct(nc: int, nl: int) -> struct.Struct:
+    return struct.Struct(f"<IHHIHH{2 + 2 * slots(nc) + nl}d")
+
+
+def _setpoint_struct(nc: int) -> struct.Struct:
+    return struct.Struct(f"<IHHIHH{1 + 3 * slots(nc)}d")
 
 
 def _with_crc(body: bytes) -> bytes:
     return body + struct.pack("<I", zlib.crc32(body))
 
 
-def pack_measurement(seq: int, t_k: float, t_sample: float, efforts, speeds) -> bytes:
-    e, s = np.zeros(2), np.zeros(2)
-    e[:len(efforts)], s[:len(speeds)] = efforts, speeds
-    return _with_crc(_MEAS.pack(MAGIC, VERSION, MEASUREMENT, seq, len(efforts), 0, t_k,
-                                t_sample, *e, *s))
+def pack_measurement(seq: int, t_k: float, t_sample: float, efforts, speeds,
+                     loads=()) -> bytes:
+    nc = len(efforts)
+    e, s = np.zeros(slots(nc)), np.zeros(slots(nc))
+    e[:nc], s[:nc] = efforts, speeds
+    return _with_crc(_measurement_struct(nc, len(loads)).pack(
+        MAGIC, VERSION, MEASUREMENT, seq, nc, 0, t_k, t_sample, *e, *s, *loads))
 
 
 def pack_bye() -> bytes:
@@ -58,15 +73,17 @@ def pack_bye() -> bytes:
 
 def unpack_setpoint(data: bytes, nc: int):
     """(seq, status, command, speed_hat, effort_des) or None if malformed."""
-    if len(data) != _SETP.size + 4:
+    layout, S = _setpoint_struct(nc), slots(nc)
+    if len(data) != layout.size + 4:
         return None
     body, (crc,) = data[:-4], struct.unpack("<I", data[-4:])
     if zlib.crc32(body) != crc:
         return None
-    magic, version, kind, seq, n, status, t_k, *v = _SETP.unpack(body)
+    magic, version, kind, seq, n, status, t_k, *v = layout.unpack(body)
     if magic != MAGIC or version != VERSION or kind != SETPOINT or n != nc:
         return None
-    return seq, status, np.array(v[0:nc]), np.array(v[2:2 + nc]), np.array(v[4:4 + nc])
+    return (seq, status, np.array(v[0:nc]), np.array(v[S:S + nc]),
+            np.array(v[2 * S:2 * S + nc]))
 
 
 @dataclass
@@ -103,12 +120,13 @@ class UdpLink:
     def __init__(self, scenario, address: tuple[str, int], faults: LinkFaults | None = None,
                  timeout_s: float = 0.02, watchdog_s: float = 0.02, realtime: bool = False):
         from hilmpc.hil.actuator import drive_channels
-        from hilmpc.hil.cosim import interface_dofs, interface_preload
+        from hilmpc.hil.cosim import held_loads, interface_dofs, interface_preload
 
         hil = scenario.hil
         self.Tc = 1.0 / hil.controller_rate
         dofs = interface_dofs(scenario)
         self.nc = len(dofs)
+        self.held = held_loads(scenario)  # the rock load cell's loads, sent along
         self.rate = np.array([c.rate_limit for c in drive_channels(hil.stand.actuator, dofs)]
                              ) * self.Tc
         self.last = interface_preload(scenario).astype(float)
@@ -135,7 +153,7 @@ class UdpLink:
         c = self.counters
         return c.malformed_setpoints + c.late_or_duplicate_setpoints + c.missing_periods
 
-    def step(self, t_k: float, t_sample: float, efforts, speeds):
+    def step(self, t_k: float, t_sample: float, efforts, speeds, loads=None):
         if self.stopped:  # latched: the actuator ramps down and stays stopped
             self._ramp()
             return self.last.copy(), self.speed_hat.copy(), self.effort_des.copy()
@@ -150,7 +168,8 @@ class UdpLink:
             elif wait < -0.1 * self.Tc:
                 self.counters.overruns += 1
         self._send(pack_measurement(k, t_k, t_sample, np.atleast_1d(efforts),
-                                    np.atleast_1d(speeds)))
+                                    np.atleast_1d(speeds),
+                                    () if loads is None else np.atleast_1d(loads)))
         got = self._receive(k)
         if got is not None and self.rng.random() < self.injected.drop_setpoint:
             self.counters.dropped_setpoints += 1

@@ -83,6 +83,9 @@ typedef struct {
     double nis[HILMPC_NIS_WINDOW];
     long n_nis;
     int safe_mode;
+    /* measured bit loads (rock load cell), set before a step, held in the model */
+    double loads[HILMPC_NL > 0 ? HILMPC_NL : 1];
+    int loads_new;
     /* moving-horizon estimator: the window's samples and start, the re-simulated window */
     long win_j[HILMPC_MHE_N];
     double win_y[HILMPC_MHE_N][HILMPC_NY];
@@ -120,6 +123,12 @@ void hilmpc_reset(hilmpc_controller *c);
 int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double *efforts,
                 const double *speeds, double *command, double *speed_hat,
                 double *effort_des);
+
+/* The rock load cell's reading of the bit loads (HILMPC_NL of them: the bending moments
+ * about y and z [N*m]) sampled with the measurements of the next hilmpc_step, which
+ * holds them in its model from then on; call it before each step. Without a load cell
+ * (HILMPC_NL 0) it does nothing. A non-finite reading is rejected (counted as a fault). */
+void hilmpc_set_loads(hilmpc_controller *c, const double *loads);
 
 /* For foreign-function callers (Python ctypes): the struct's size and its counters. */
 unsigned long hilmpc_controller_size(void);

@@ -28,7 +28,7 @@ int main(int argc, char **argv) {
         return 2;
     }
     long cap = 1024, n = 0;
-    int width = 2 + 2 * HILMPC_NC;
+    int width = 2 + 2 * HILMPC_NC + HILMPC_NL;
     double *rec = malloc((size_t)cap * (size_t)width * sizeof(double));
     while (rec) {
         if (n == cap) {
@@ -60,6 +60,7 @@ int main(int argc, char **argv) {
         const double *row = &rec[r * width];
         struct timespec a, b;
         clock_gettime(CLOCK_MONOTONIC, &a);
+        if (HILMPC_NL > 0) hilmpc_set_loads(&ctl, row + 2 + 2 * HILMPC_NC);
         hilmpc_step(&ctl, row[0], row[1], row + 2, row + 2 + HILMPC_NC, cmd, NULL, NULL);
         clock_gettime(CLOCK_MONOTONIC, &b);
         times[s] = (double)(b.tv_sec - a.tv_sec) * 1e6 + (double)(b.tv_nsec - a.tv_nsec) * 1e-3;

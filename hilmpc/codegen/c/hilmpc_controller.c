@@ -68,6 +68,13 @@ void hilmpc_reset(hilmpc_controller *c) {
     c->faults = c->mpc_failures = c->qp_calls = c->mhe_qp_calls = 0;
     c->n_win = c->mhe_j0 = 0;
     c->mhe_started = c->mhe_irregular = 0;
+    memset(c->loads, 0, sizeof c->loads);
+    c->loads_new = 0;
+}
+
+void hilmpc_set_loads(hilmpc_controller *c, const double *loads) {
+    for (int i = 0; i < HILMPC_NL; ++i) c->loads[i] = loads[i];
+    c->loads_new = HILMPC_NL > 0;
 }
 
 int hilmpc_init(hilmpc_controller *c, const hilmpc_params *p) {
@@ -384,6 +391,16 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
             }
         }
         c->P_is_post = 1;
+    }
+    /* the measured bit loads: held from their sample on (a bad reading keeps the last) */
+    if (c->loads_new) {
+        c->loads_new = 0;
+        if (all_finite(c->loads, HILMPC_NL)) {
+            for (int i = 0; i < HILMPC_NL; ++i) c->x_obs[NX - HILMPC_NL + i] = c->loads[i];
+        } else {
+            c->faults++;
+            status |= HILMPC_REJECTED_MEASUREMENT;
+        }
     }
     /* O1: predict to the landing time of the command computed now */
     long n_ahead = k + p->n_a - c->j_obs;

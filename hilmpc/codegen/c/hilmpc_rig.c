@@ -28,8 +28,11 @@
 #define T_MEAS 1u
 #define T_SETPOINT 2u
 #define T_BYE 3u
-#define MEAS_SIZE 68   /* header 16 + t_k, t_sample, efforts[2], speeds[2] + crc 4 */
-#define SETP_SIZE 76   /* header 16 + t_k, command[2], speed_hat[2], effort_des[2] + crc */
+#define SLOTS (HILMPC_NC > 2 ? HILMPC_NC : 2) /* channel slots: nc, at least two */
+/* header 16 + t_k, t_sample, efforts[SLOTS], speeds[SLOTS], loads[NL] + crc 4 */
+#define MEAS_SIZE (36 + 16 * SLOTS + 8 * HILMPC_NL)
+/* header 16 + t_k, command[SLOTS], speed_hat[SLOTS], effort_des[SLOTS] + crc 4 */
+#define SETP_SIZE (28 + 24 * SLOTS)
 
 static hilmpc_controller ctl;
 
@@ -137,17 +140,19 @@ int main(int argc, char **argv) {
         received++;
         stale = 0;
         double t_k = get_f64(buf + 16), t_s = get_f64(buf + 24);
-        double eff[HILMPC_NC], spd[HILMPC_NC];
+        double eff[HILMPC_NC], spd[HILMPC_NC], loads[HILMPC_NL > 0 ? HILMPC_NL : 1];
         for (int i = 0; i < HILMPC_NC; ++i) {
             eff[i] = get_f64(buf + 32 + 8 * i);
-            spd[i] = get_f64(buf + 48 + 8 * i);
+            spd[i] = get_f64(buf + 32 + 8 * SLOTS + 8 * i);
         }
+        for (int i = 0; i < HILMPC_NL; ++i) loads[i] = get_f64(buf + 32 + 16 * SLOTS + 8 * i);
         for (long s = last_seq + 1; s < seq; ++s) { /* lost measurements: keep time */
             gaps++;
             hilmpc_step(&ctl, t_k - (double)(seq - s) * ctl.p.Tc, NAN, nan_in, nan_in, cmd,
                         NULL, NULL);
         }
         last_seq = seq;
+        if (HILMPC_NL > 0) hilmpc_set_loads(&ctl, loads);
         int status = hilmpc_step(&ctl, t_k, t_s, eff, spd, cmd, sh, des);
         memset(out, 0, sizeof out);
         put_u32(out, MAGIC);
@@ -159,8 +164,8 @@ int main(int argc, char **argv) {
         put_f64(out + 16, t_k);
         for (int i = 0; i < HILMPC_NC; ++i) {
             put_f64(out + 24 + 8 * i, cmd[i]);
-            put_f64(out + 40 + 8 * i, sh[i]);
-            put_f64(out + 56 + 8 * i, des[i]);
+            put_f64(out + 24 + 8 * SLOTS + 8 * i, sh[i]);
+            put_f64(out + 24 + 16 * SLOTS + 8 * i, des[i]);
         }
         put_u32(out + SETP_SIZE - 4, crc32(out, SETP_SIZE - 4));
         sendto(fd, out, sizeof out, 0, (struct sockaddr *)&from, flen);
