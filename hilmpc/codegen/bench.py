@@ -1,13 +1,18 @@
 """``hilmpc bench``: the compiled controller's step time on a recorded scenario, beside the
-Python controller's on the same steps.
+Python controller's on the same scenario.
 
 The scenario's predictive controller (its estimator, qrqp MPC: what the C reproduces)
-runs once in Python in the HIL loop; each step's measurements are recorded
-and the Python step is timed. The generated project is built with its default flags and
-``hilmpc_bench`` replays the recording from the start (after ``hilmpc_reset``) until at
+runs once in Python in the HIL loop, each step timed. The generated project is built
+with its default flags and runs the same scenario in the loop (software in the loop,
+:class:`hilmpc.codegen.sil.CController`), each step's measurements recorded; then
+``hilmpc_bench`` replays that recording from the start (after ``hilmpc_reset``) until at
 least ``steps`` steps have run, timing each ``hilmpc_step`` with the monotonic clock. The
-two timings come from one run on one machine: compare their ratio, not absolute numbers
-across machines.
+recording is the C controller's own loop, so the replay retraces it exactly: a replay of
+the Python controller's recording would not, where the loop amplifies the rounding
+differences (the lateral channel: tenfold every 35 periods, and the controller fed
+measurements that no longer answer its commands soon leaves the loop's normal
+operation). The two timings come from one run on one machine: compare their ratio, not
+absolute numbers across machines.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from hilmpc.codegen.project import build, controller_scenario, generate
-from hilmpc.codegen.sil import record
+from hilmpc.codegen.sil import c_controller_factory, record
 from hilmpc.config.schema import Scenario
 
 
@@ -41,12 +46,14 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None)
     """Time the C and the Python controller of ``scenario`` (see the module docstring)."""
     sc = controller_scenario(scenario)
     py_times: list[float] = []
-    result, rec = record(sc, _timed_factory(py_times))
+    result, _ = record(sc, _timed_factory(py_times))
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(workdir) if workdir else Path(tmp)
         project = root / "c_controller"
         summary = generate(sc, project)
+        build(project, target="libhilmpc.so")
         build(project, target="hilmpc_bench")
+        c_result, rec = record(sc, c_controller_factory(project))
         rec.write_inputs(project / "recorded.txt")
         proc = subprocess.run([str(project / "hilmpc_bench"), str(project / "recorded.txt"),
                                str(steps)], capture_output=True, text=True, check=True)
@@ -56,7 +63,7 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None)
     period_us = 1e6 / sc.hil.controller_rate
     return {
         "scenario": sc.name, "problem": summary, "recorded_steps": len(rec.inputs),
-        "stable": result.stable,
+        "stable": result.stable, "c_loop_stable": c_result.stable,
         "c": {"steps": int(c["steps"]), "mean_us": c["mean_us"], "p50_us": c["p50_us"],
               "p99_us": c["p99_us"], "p999_us": c["p999_us"], "max_us": c["max_us"]},
         "python": {"steps": int(py.size), "mean_us": float(py.mean()),
@@ -80,7 +87,7 @@ def format_report(r: dict) -> str:
         f"  C      ({c['steps']} steps): mean {c['mean_us']:.1f} us, p50 {c['p50_us']:.1f}, "
         f"p99 {c['p99_us']:.1f}, p99.9 {c['p999_us']:.1f}, max {c['max_us']:.1f} us",
         f"  Python ({py['steps']} steps): mean {py['mean_us']:.0f} us, p99 "
-        f"{py['p99_us']:.0f} us; ratio of means {r['ratio_mean_python_to_c']:.0f}x",
+        f"{py['p99_us']:.0f} us; ratio of means {r['ratio_mean_python_to_c']:.1f}x",
         f"  control period {r['control_period_us']:.0f} us: p99.9 is "
         f"{100 * r['p999_fraction_of_period']:.1f} % of it; "
         + ("the worst step fits" if r["fits_period"] else "the worst step does NOT fit"),

@@ -30,6 +30,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from hilmpc.hil.predictive import QRQP_OPTIONS
+
 
 def controller_functions(ctl) -> list[ca.Function]:
     """The ``hm_*`` functions of a Kalman-estimator PredictiveController ``ctl``."""
@@ -85,7 +87,7 @@ def controller_functions(ctl) -> list[ca.Function]:
     Aq = ca.DM(ctl.A_qp)
     H = ca.MX.sym("H", nz, nz)  # run-time parameter (move weight)
     qp = ca.conic("hm_qp", "qrqp", {"h": ca.Sparsity.dense(nz, nz), "a": Aq.sparsity()},
-                  {"print_iter": False, "print_header": False, "error_on_fail": False})
+                  QRQP_OPTIONS)
     q, lba, uba, z0 = (ca.MX.sym(n, s) for n, s in (("q", nz), ("lba", 2 * nz),
                                                       ("uba", 2 * nz), ("x0", nz)))
     sol = qp(h=H, g=q, a=Aq, lba=lba, uba=uba, x0=z0)

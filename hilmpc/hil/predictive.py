@@ -71,6 +71,12 @@ DISTURBANCE = {"theta": "bit_theta", "u": "bit_u", "y": "cut_y", "z": "cut_z",
 # random walk of the measured bit loads per period [N*m]: they change only with their
 # reading, which overwrites them; the tiny walk keeps the MHE's noise weights finite
 HELD_WALK = 1e-6
+# the O2 QP by CasADi's qrqp (Python and the generated C): its iterations bounded, so that
+# a step's time is bounded; a QP not solved within them falls back to the clipped closed
+# form (a fault). One iteration of the dense 100-variable five-channel QP takes about
+# 5 ms in C, of the 20-variable torsional one about 0.1 ms
+QRQP_OPTIONS = {"print_iter": False, "print_header": False, "error_on_fail": False,
+                "max_iter": 50}
 NIS_WINDOW = 200  # samples
 NIS_LIMIT = 5000.0  # measured on the lab stand, 200-sample means: healthy runs 60 (no
 # mismatch) to 380 (+-20 % stand mismatch); a torque sensor stuck at +5 kN m 7e5, a speed
@@ -330,8 +336,7 @@ class PredictiveController:
         elif self.solver == "qp-qrqp":
             H, A = ca.DM(self.H), ca.DM(self.A_qp)
             self.qp = ca.conic("o2", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
-                               {"print_iter": False, "print_header": False,
-                                "error_on_fail": False})
+                               QRQP_OPTIONS)
             self._H, self._A = H, A
         self.mpc_failures = 0
         self.qp_calls = 0  # solves the constraints made necessary

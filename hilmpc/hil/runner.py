@@ -74,10 +74,13 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python") -> dict:
 
 def _plot(panels, ref, path: Path, title: str) -> None:
     """One row per run: bit and cut speed against the reference; with the axial channel a
-    second column, the WOB against the reference's."""
-    axial = "wob" in panels[0][1].signals
-    fig, axes = plt.subplots(len(panels), 2 if axial else 1,
-                             figsize=(16 if axial else 11, 2.6 * len(panels) + 0.6),
+    column with the WOB against the reference's, with the lateral channel one with the
+    lateral displacement at the cut (both planes) against the reference's."""
+    columns = ["speed"] + (["wob"] if "wob" in panels[0][1].signals else []) + \
+        (["lateral"] if "interface_lateral_y" in panels[0][1].signals else [])
+    fig, axes = plt.subplots(len(panels), len(columns),
+                             figsize=(11 if len(columns) == 1 else 5.5 * len(columns) + 5,
+                                      2.6 * len(panels) + 0.6),
                              sharex=True, squeeze=False)
     for row, (name, res) in zip(axes, panels, strict=True):
         ax = row[0]
@@ -92,15 +95,26 @@ def _plot(panels, ref, path: Path, title: str) -> None:
         ax.set_ylim(-0.3 * lim, lim)
         ax.set_ylabel("speed [rad/s]")
         ax.grid(alpha=0.3)
-        if axial:
-            ax = row[1]
-            wob = ref.signals["wob"] / 1e3
-            ax.plot(ref.t, wob, color="0.6", lw=2.0, label="reference WOB")
-            ax.plot(res.t, res.signals["wob"] / 1e3, lw=1.0, label="HIL WOB")
-            span = float(wob.max() - wob.min())
-            ax.set_ylim(wob.min() - 0.5 * span, wob.max() + 0.5 * span)
-            ax.set_ylabel("WOB [kN]")
-            ax.set_title(f"{name}: axial channel", fontsize=9)
+        for ax, col in zip(row[1:], columns[1:], strict=True):
+            if col == "wob":
+                wob = ref.signals["wob"] / 1e3
+                ax.plot(ref.t, wob, color="0.6", lw=2.0, label="reference WOB")
+                ax.plot(res.t, res.signals["wob"] / 1e3, lw=1.0, label="HIL WOB")
+                span = float(wob.max() - wob.min())
+                ax.set_ylim(wob.min() - 0.5 * span, wob.max() + 0.5 * span)
+                ax.set_ylabel("WOB [kN]")
+                ax.set_title(f"{name}: axial channel", fontsize=9)
+            else:
+                for d, color in (("y", "C0"), ("z", "C1")):
+                    ax.plot(ref.t, 1e3 * ref.signals[f"{d}_cut"], color=color, lw=2.5,
+                            alpha=0.35, label=f"reference {d}")
+                    ax.plot(res.t, 1e3 * res.signals[f"interface_lateral_{d}"], color=color,
+                            lw=1.0, label=f"HIL {d}")
+                span = 1e3 * float(max(np.abs(ref.signals["y_cut"]).max(),
+                                       np.abs(ref.signals["z_cut"]).max(), 1e-6))
+                ax.set_ylim(-1.5 * span, 1.5 * span)
+                ax.set_ylabel("lateral at the cut [mm]")
+                ax.set_title(f"{name}: lateral channel", fontsize=9)
             ax.grid(alpha=0.3)
     for ax in axes[0]:
         ax.legend(loc="upper right", fontsize=8)
