@@ -43,9 +43,9 @@ def test_ideal_coupling_reproduces_the_lateral_reference(lateral):
 
 def test_naive_and_predictive_lateral_couplings_run_stable(lateral):
     """Both stable; the predictive coupling over 20 ms follows the lateral displacement at
-    the cut through the shock within J2 10 % (the issue's figure; measured 0.038 over
+    the cut through the shock within J2 10 % (the issue's figure; measured 0.027 over
     0-2.45 s, the uncompensated stand without delay 0.35, the predictive without the load
-    cell 0.31)."""
+    cell 0.32)."""
     sc, phases, ref = lateral
     from hilmpc.hil.predictive import PredictiveController
 

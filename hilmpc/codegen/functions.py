@@ -17,8 +17,9 @@ Functions (prefix ``hm_``; nx: observer state with the offset states, nc channel
 * ``hm_kf_correct(x, xa, w, cmd, P, y, frac, R) -> (x+, P+, nis)``: the Kalman correction
   with the sample at fraction ``frac`` of the period after the observer's time
   (C_eff = (1 - f) C + f C A), and the normalised innovation squared.
-* ``hm_tail(xp, xap, wp, w_hat, x_sw, T_prev) -> (x_sw+, T_des, free)``: the virtual
-  string's step on the predicted cut speeds and the MPC's free response.
+* ``hm_tail(xp, xap, wp, x_sw, T_prev) -> (x_sw+, T_des, free)``: the MPC's free
+  response and the virtual string's step on the top motion it predicts at the end of
+  the landing period.
 * ``hm_mpc_qp(q, lba, uba, x0, H) -> delta``: the O2 QP in scaled moves (CasADi qrqp, the
   ``mpc_solver = "qp-qrqp"`` of the Python controller).
 * ``hm_mhe_qp(g, lbx, ubx, H) -> z`` (``estimator = "mhe"``): the window QP with the
@@ -76,12 +77,11 @@ def controller_functions(ctl) -> list[ca.Function]:
          ca.mtimes([innovation.T, S_inv, innovation])],
         ["x", "xa", "w", "cmd", "P", "y", "frac", "R"], ["x_next", "P_next", "nis"])
 
-    w_hat = ca.SX.sym("w_hat", nc)
     x_sw = ca.SX.sym("x_sw", nsw)
     t_prev = ca.SX.sym("T_prev", nc)
-    tail = ca.Function("hm_tail", [x, xa, w, w_hat, x_sw, t_prev],
-                       ctl.tail(x, xa, w, w_hat, x_sw, t_prev),
-                       ["xp", "xap", "wp", "w_hat", "x_sw", "T_prev"],
+    tail = ca.Function("hm_tail", [x, xa, w, x_sw, t_prev],
+                       ctl.tail(x, xa, w, x_sw, t_prev),
+                       ["xp", "xap", "wp", "x_sw", "T_prev"],
                        ["x_sw_next", "T_des", "free"])
 
     Aq = ca.DM(ctl.A_qp)

@@ -658,10 +658,10 @@ class Hil(Strict):
     # the lateral channels' (force and moment, limit-scaled like the others): the virtual
     # string's lateral cut is stiff at the control rate, and a compensation as eager as
     # the torsional one drives the lateral loop unstable at any delay (measured at 0 ms on
-    # hil_lateral_phases: 1e-2 and 1 diverge, 100 holds). At 20 ms with the rock load
-    # cell, J2 at the cut through the shock / whole run: 20: 1.2 / 1.7, 40: 0.40 / 0.50,
-    # 60: 0.034 / 0.29, 100: 0.038 / 0.38, 300: 0.058 / 0.63 (the cliff below 50)
-    mpc_move_weight_lateral: float = Field(default=100.0, ge=0.0)
+    # hil_lateral_phases: 1e-2 and 1 diverge). At 20 ms with the rock load cell, J2 at the
+    # cut through the shock / whole 6 s run: 3: 0.94 / 1.9, 10: 0.39 / 0.50, 20: 0.024 /
+    # 0.17, 30: 0.025 / 0.10, 50: 0.028 / 0.17, 100: 0.035 / 0.35 (the cliff below 15)
+    mpc_move_weight_lateral: float = Field(default=30.0, ge=0.0)
     # the lateral channels' position correction of the virtual string's cut, v = v_hat +
     # (q_top - q_cut) / lateral_position_time (0: none). Measured on hil_lateral_phases at
     # 20 ms (3 s, Kalman): none 1.39, 20 ms 0.34, 5 ms 0.34 (J2 of the lateral displacement)

@@ -25,8 +25,9 @@ t_s = t_k - tau_s (placed at their sample time):
   covariance, the window start moved on to the smoothed estimate (arrival update).
 * O1 (prediction): the estimate is propagated across the whole loop delay
   tau_s + tau_a with the commands already sent, to the time t_k + tau_a at which the
-  command computed now lands. The virtual string (M1), its cut following the predicted
-  specimen-top speeds, gives the efforts T_des the specimen must feel then.
+  command computed now lands. The virtual string (M1), its cut following the
+  specimen-top motion predicted to the end of that period (one more period along the
+  free response below), gives the efforts T_des the specimen must feel then.
 * O2 (stand compensation): MPC over N control periods from the predicted state. The
   coupling efforts over the horizon are the nonlinear model's free response (commands
   held at T_prev) plus G du, G the impulse-response (block Toeplitz) matrix of the
@@ -242,19 +243,26 @@ class PredictiveController:
         self.faults = 0
 
     def _tail_function(self, nx: int, nsw: int) -> ca.Function:
-        """(xp, xap, wp, w_hat, x_sw, T_prev) -> (x_sw+, T_des, free): the virtual string's
-        step on the predicted top motion (T_des: its efforts on the specimen), and the
-        MPC's free response from the predicted state, the coupling efforts over the
-        horizon with the commands held at T_prev, channel-major."""
+        """(xp, xap, wp, x_sw, T_prev) -> (x_sw+, T_des, free): from the state predicted to
+        the landing time of the command, the MPC's free response (the coupling efforts over
+        the horizon with the commands held at T_prev, channel-major) and the virtual
+        string's step over the landing period, its cut following the top motion of that
+        free response at the end of the period (T_des: the string's efforts on the
+        specimen). The string's speed port imposes the cut speed at the end of its step:
+        fed the top speed at the start of the period instead, the string lags the specimen
+        by one period, an explicit exchange that the stiff lateral cut turns unstable
+        unless the lateral move weight is high (measured on hil_lateral_phases at 20 ms,
+        J2 at the cut over the shock / whole run with move weight 30: 0.38 / 0.58 with
+        the lag, 0.025 / 0.10 without)."""
         nc, N = self.nc, self.horizon
         xp, w, t_prev = ca.SX.sym("xp", nx), ca.SX.sym("wp", nc), ca.SX.sym("T_prev", nc)
-        xap, w_hat, x_sw = ca.SX.sym("xap", 2 * nc), ca.SX.sym("w_hat", nc), ca.SX.sym("x_sw", nsw)
-        x_sw1, ys = self.sw.fn(x_sw, self.string_input(xp, x_sw, w_hat))
-        *_, Y = self._rollout(xp, xap, w, [t_prev] * N)
+        xap, x_sw = ca.SX.sym("xap", 2 * nc), ca.SX.sym("x_sw", nsw)
+        X, _, _, Y = self._rollout(xp, xap, w, [t_prev] * N)
+        x_sw1, ys = self.sw.fn(x_sw, self.string_input(X[0], x_sw, Y[0][nc:2 * nc]))
         free = ca.vec(ca.horzcat(*[y[:nc] for y in Y]).T)
-        return ca.Function("tail", [xp, xap, w, w_hat, x_sw, t_prev],
+        return ca.Function("tail", [xp, xap, w, x_sw, t_prev],
                            [x_sw1, -ys[ys.size1() - nc:], free],
-                           ["xp", "xap", "wp", "w_hat", "x_sw", "T_prev"],
+                           ["xp", "xap", "wp", "x_sw", "T_prev"],
                            ["x_sw_next", "T_des", "free"])
 
     def _ramp_down(self) -> np.ndarray:
@@ -431,7 +439,7 @@ class PredictiveController:
             t_prev = ca.SX.sym("t_prev", nc)
             xp, xap, wp, y = self._predictor(n)(x, xa, w, cmds)
             w_hat = y[nc:2 * nc]
-            x_sw1, t_des, free = self.tail(xp, xap, wp, w_hat, x_sw, t_prev)
+            x_sw1, t_des, free = self.tail(xp, xap, wp, x_sw, t_prev)
             self._lookahead_fns[n] = ca.Function(f"lookahead_{n}",
                                                  [x, xa, w, cmds, x_sw, t_prev],
                                                  [xp, w_hat, x_sw1, t_des, free])
@@ -526,7 +534,7 @@ class PredictiveController:
             xp = self.x_obs
             w_hat = self._output(xp)[nc:]
             x_next, t_des, free = (v.full().ravel() for v in self.tail(
-                xp, self.xa_obs, self.w_obs, w_hat, self.x_sw, self.T_prev))
+                xp, self.xa_obs, self.w_obs, self.x_sw, self.T_prev))
         # O2: MPC over the horizon from the predicted state (free response + G du)
         cmd = self._solve_mpc(np.repeat(t_des, self.horizon) - free)
         if not (np.all(np.isfinite(cmd)) and np.all(np.isfinite(w_hat))

@@ -418,8 +418,8 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
         call(c, hm_output);
         for (int i = 0; i < NC; ++i) w_hat[i] = ym[NC + i];
     }
-    c->arg[0] = c->xp; c->arg[1] = c->xap; c->arg[2] = c->wp; c->arg[3] = w_hat;
-    c->arg[4] = c->x_sw; c->arg[5] = c->T_prev;
+    c->arg[0] = c->xp; c->arg[1] = c->xap; c->arg[2] = c->wp; c->arg[3] = c->x_sw;
+    c->arg[4] = c->T_prev;
     c->res[0] = c->x_sw_next; c->res[1] = c->t_des; c->res[2] = c->free_resp;
     call(c, hm_tail);
     /* O2: MPC from the predicted state */
