@@ -8,7 +8,8 @@ or bad samples, the innovation monitor, the unconstrained MPC shortcut, the fall
 the hand-written ``c/hilmpc_controller.c``, a line-by-line mirror of
 ``PredictiveController.step`` with ``estimator = "kalman"``.
 
-Functions (prefix ``hm_``; nx: observer state with the offset states, nc channels):
+Functions (prefix ``hm_``; nx: observer state with the offset states and the held bit
+loads, nc channels):
 
 * ``hm_advance(x, xa, w, cmd) -> (x+, xa+, w+, y)``: one control period of the nominal
   stand model, y = (coupling efforts, top speeds, actuator speeds).

@@ -46,9 +46,8 @@ class HilResult:
 
 def interface_dofs(scenario: Scenario) -> tuple[str, ...]:
     """The interface channels: torsional ("theta") always, axial ("u") when the scenario's
-    ``simulation.dofs`` has ``axial``, the two lateral axes ("y", "z") when it has
-    ``lateral`` (a force on the specimen top through a pin: the bending moment at the cut
-    is not exchanged)."""
+    ``simulation.dofs`` has ``axial``, and per lateral plane the force and the bending
+    moment at the cut ("y", "ty", "z", "tz") when it has ``lateral``."""
     dofs = scenario.simulation.dofs
     return ("theta",) + (("u",) if "axial" in dofs else ()) + \
         (LATERAL_CHANNELS if "lateral" in dofs else ())
@@ -75,13 +74,11 @@ CHANNEL_SIGNALS = {"theta": ("interface_torque", "interface_speed"),
 CUT_SIGNALS = {"theta": ("torque_cut", "omega_cut"), "u": ("force_cut", "v_cut"),
                "y": ("force_cut_y", "vy_cut"), "z": ("force_cut_z", "vz_cut"),
                "ty": ("moment_cut_y", "wy_cut"), "tz": ("moment_cut_z", "wz_cut")}
-# per channel: the virtual string's (cut speed, effort on the specimen)
-SOFTWARE_SIGNALS = {"theta": ("software_cut_speed", "software_cut_torque"),
-                    "u": ("software_cut_axial_speed", "software_cut_force"),
-                    "y": ("software_cut_lateral_speed_y", "software_cut_lateral_force_y"),
-                    "z": ("software_cut_lateral_speed_z", "software_cut_lateral_force_z"),
-                    "ty": ("software_cut_tilt_rate_y", "software_cut_moment_y"),
-                    "tz": ("software_cut_tilt_rate_z", "software_cut_moment_z")}
+# per channel: the virtual string's (cut speed, effort on the specimen), named after the
+# interface's ("interface_speed" -> "software_cut_speed")
+SOFTWARE_SIGNALS = {d: tuple("software_cut_" + n.removeprefix("interface_")
+                             for n in (speed, effort))
+                    for d, (effort, speed) in CHANNEL_SIGNALS.items()}
 _FAMILY = {n: family for family, names in DOF_FAMILIES.items() for n in names}
 
 
@@ -249,8 +246,8 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
             xas = ca.vertcat(*new_xa)
             applied = ca.vertcat(*efforts)
             xs, y = step.fn(xs, applied - offset + (d_sym[:nc] if nominal else 0.0))
-            for j, delta in enumerate(held_delta):  # as the formation's loads are applied
-                xs = xs + delta * d_sym[nc + j]
+            for i, delta in enumerate(held_delta):  # as the formation's loads are applied
+                xs = xs + delta * d_sym[nc + i]
             w_prev = ca.vertcat(*[y[r] for r in speed_rows])
             ys.append(ca.vertcat(y, applied))
     names = [*step.signals, *[f"applied_{EFFORT[d]}" for d in dofs]]
@@ -367,7 +364,7 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
                 break
             continue
         if controller is not None:
-            held = getattr(controller, "held", ())  # the rock load cell's loads, if any
+            held = controller.held  # the rock load cell's loads, if any
             loads = [_measured_loads(held, names, hw_hist, j, sensors, rng)] if held else []
             command, w_hat, e_des = controller.step(t_k, t_s, efforts_m, speeds_m, *loads)
             sw_out[:, k] = np.concatenate([w_hat, e_des])

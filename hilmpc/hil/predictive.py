@@ -3,12 +3,13 @@ delay, O2 stand compensation, all on the controller's nominal copy of the hardwa
 (M2 actuator + M3 coupling + specimen with the nominal bit law; the *same* FE model and
 step function as the emulator, with nominal parameters).
 
-One to four channels, the same code with stacked rows: torsional (coupling torque and
+One to six channels, the same code with stacked rows: torsional (coupling torque and
 specimen-top speed measured, actuator torque commanded); when the scenario has the axial
 DOFs, axial (coupling force and axial speed measured, actuator force commanded); with the
-lateral DOFs, the two lateral axes (coupling force and specimen-top lateral speed
-measured, lateral actuator force commanded; the unknown bit load is the bit's bending
-moment).
+lateral DOFs, per lateral plane the force and the bending moment (coupling force and
+moment, specimen-top lateral speed and tilt rate measured, the lateral drive's force and
+the tilting head's moment commanded; the rock's bending moments at the bit, when the
+stand's rock load cell measures them, are loads held in the model).
 Each control period k (time t_k = k T_c), with the measurements sampled at
 t_s = t_k - tau_s (placed at their sample time):
 
@@ -522,9 +523,10 @@ class PredictiveController:
                 self.x_obs[self._i_held] = loads_meas
             else:
                 self.faults += 1
-        # O1: predict to the landing time of the command computed now; the virtual string
-        # follows the predicted cut speeds; the free response over the MPC horizon from
-        # the predicted state: one fused CasADi call
+        # O1: predict to the landing time of the command computed now; the free response
+        # over the MPC horizon from the predicted state and the virtual string's step on
+        # its motion at the end of the landing period (:meth:`_tail_function`): one fused
+        # CasADi call
         n_ahead = k + self.n_a - self.j_obs
         if n_ahead > 0:
             xp, w_hat, x_next, t_des, free = (v.full().ravel() for v in self._lookahead(
