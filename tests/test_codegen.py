@@ -366,7 +366,8 @@ def test_lateral_channel_equivalence_and_rig_link(tmp_path):
     build(project, cflags="-O2 -Werror", target="hilmpc_rig")
     python_run, rec = record(sc)
     inputs = np.array(rec.inputs)
-    assert inputs.shape[1] == 2 + 2 * 5 + 2  # the loads are recorded and replayed
+    # the load cell: two bit moments, torque and weight on bit, recorded and replayed
+    assert inputs.shape[1] == 2 + 2 * 5 + 4
     assert _relative_error(_replay(project, rec), np.array(rec.outputs)) <= 1e-6
     udp, counters, rig = _udp_run(sc, project)
     assert rig["received"] == 200 and rig["malformed"] == 0 and counters.missing_periods == 0

@@ -33,6 +33,7 @@ import casadi as ca
 import numpy as np
 
 from hilmpc.hil.predictive import QRQP_OPTIONS
+from hilmpc.sim.newmark import ROCK_INPUTS
 
 
 def controller_functions(ctl) -> list[ca.Function]:
@@ -43,9 +44,12 @@ def controller_functions(ctl) -> list[ca.Function]:
     xa = ca.SX.sym("xa", nxa)
     w = ca.SX.sym("w", nc)
     cmd = ca.SX.sym("cmd", nc)
-    x1, xa1, y = ctl.block(x, xa, cmd, w)
-    advance = ca.Function("hm_advance", [x, xa, w, cmd], [x1, xa1, y[2 * nc:], y],
-                          ["x", "xa", "w", "cmd"], ["x_next", "xa_next", "w_next", "y"])
+    nr = len(ROCK_INPUTS)
+    rock = ca.SX.sym("rock", nr)
+    x1, xa1, y = ctl.block(x, xa, cmd, w, rock)
+    advance = ca.Function("hm_advance", [x, xa, w, cmd, rock], [x1, xa1, y[2 * nc:], y],
+                          ["x", "xa", "w", "cmd", "rock"],
+                          ["x_next", "xa_next", "w_next", "y"])
     C, offset = ca.DM(ctl.C), ca.DM(ctl.y_offset)
     output = ca.Function("hm_output", [x], [ca.mtimes(C, x) + offset], ["x"], ["y"])
 
@@ -62,10 +66,10 @@ def controller_functions(ctl) -> list[ca.Function]:
     D = ca.diag(d)
     inverse = ca.Function("hm_inverse", [S_sym],
                           [ca.mtimes([D, ca.inv(ca.mtimes([D, S_sym, D])), D])])
-    xm, xam, wm, cm = (ca.MX.sym(n, s) for n, s in (("x", nx), ("xa", nxa), ("w", nc),
-                                                      ("cmd", nc)))
+    xm, xam, wm, cm, rm = (ca.MX.sym(n, s) for n, s in (
+        ("x", nx), ("xa", nxa), ("w", nc), ("cmd", nc), ("rock", nr)))
     ym, frac = ca.MX.sym("y", ny), ca.MX.sym("frac")
-    x_one = advance(xm, xam, wm, cm)[0]
+    x_one = advance(xm, xam, wm, cm, rm)[0]
     y_hat = (1 - frac) * output(xm) + frac * output(x_one)
     C_eff = (1 - frac) * C + frac * ca.mtimes(C, A)
     S = ca.mtimes([C_eff, P, C_eff.T]) + R
@@ -73,16 +77,16 @@ def controller_functions(ctl) -> list[ca.Function]:
     innovation = ym - y_hat
     K = ca.mtimes([P, C_eff.T, S_inv])
     correct = ca.Function(
-        "hm_kf_correct", [xm, xam, wm, cm, P, ym, frac, R],
+        "hm_kf_correct", [xm, xam, wm, cm, P, ym, frac, R, rm],
         [xm + ca.mtimes(K, innovation), P - ca.mtimes([K, C_eff, P]),
          ca.mtimes([innovation.T, S_inv, innovation])],
-        ["x", "xa", "w", "cmd", "P", "y", "frac", "R"], ["x_next", "P_next", "nis"])
+        ["x", "xa", "w", "cmd", "P", "y", "frac", "R", "rock"], ["x_next", "P_next", "nis"])
 
     x_sw = ca.SX.sym("x_sw", nsw)
     t_prev = ca.SX.sym("T_prev", nc)
-    tail = ca.Function("hm_tail", [x, xa, w, x_sw, t_prev],
-                       ctl.tail(x, xa, w, x_sw, t_prev),
-                       ["xp", "xap", "wp", "x_sw", "T_prev"],
+    tail = ca.Function("hm_tail", [x, xa, w, x_sw, t_prev, rock],
+                       ctl.tail(x, xa, w, x_sw, t_prev, rock),
+                       ["xp", "xap", "wp", "x_sw", "T_prev", "rock"],
                        ["x_sw_next", "T_des", "free"])
 
     Aq = ca.DM(ctl.A_qp)
@@ -95,6 +99,8 @@ def controller_functions(ctl) -> list[ca.Function]:
     mpc = ca.Function("hm_mpc_qp", [q, lba, uba, z0, H], [sol["x"]],
                       ["q", "lba", "uba", "x0", "H"], ["delta"])
     functions = [advance, output, predict, correct, tail, mpc]
+    if ctl.identifier is not None:  # the bit-rock law's identification
+        functions.append(_renamed(ctl.identifier.update, "hm_rock_update"))
     if ctl.mhe is not None:
         nze = ctl.mhe.H.shape[0]
         He = ca.MX.sym("H", nze, nze)
@@ -106,6 +112,12 @@ def controller_functions(ctl) -> list[ca.Function]:
         functions.append(ca.Function("hm_mhe_qp", [g, lbx, ubx, He], [sol["x"]],
                                      ["g", "lbx", "ubx", "H"], ["z"]))
     return functions
+
+
+def _renamed(f: ca.Function, name: str) -> ca.Function:
+    """``f`` under another name (the generated C symbol)."""
+    args = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    return ca.Function(name, args, f(*args), f.name_in(), f.name_out())
 
 
 def work_sizes(functions: list[ca.Function]) -> dict[str, int]:
@@ -127,7 +139,14 @@ def default_parameters(ctl, scenario) -> dict[str, np.ndarray | float | int]:
         "x0": ctl.x_obs, "xa0": ctl.xa_obs, "w0": ctl.w_obs, "P0": ctl.P,
         "P_prior_ss": ctl.P_prior, "P_post_ss": ctl.P_post, "K_ss": ctl.L,
         "S_inv_ss": ctl.S_inv_ss, "Q": ctl.Q, "R": ctl.R, "H": ctl.H, "x_sw0": ctl.x_sw,
+        "law0": ctl.law, **(rock_parameters(ctl.identifier) if ctl.identifier is not None
+                            else {}),
         **(mhe_parameters(ctl.mhe) if ctl.mhe is not None else {})}
+
+
+def rock_parameters(identifier) -> dict:
+    """The identifier's initial state: the prior law, its covariance, the classifier."""
+    return {"theta0": identifier.theta0, "P_theta0": identifier.P0, "mem0": identifier.mem0}
 
 
 BIG = 1e300  # an infinite bound in the C parameters

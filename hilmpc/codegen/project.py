@@ -85,6 +85,11 @@ def _params_source(params: dict) -> str:
             text += _c_array(params[key], key)
         text += _c_array(np.asarray(params["mhe_H"]).ravel(order="F"), "mhe_H")
     text += _c_array(params["x_sw0"], "x_sw0")
+    text += _c_array(params["law0"], "law0")
+    if "theta0" in params:
+        text += _c_array(params["theta0"], "theta0")
+        text += _c_array(np.asarray(params["P_theta0"]).ravel(order="F"), "P_theta0")
+        text += _c_array(params["mem0"], "mem0")
     return text + "};\n"
 
 
@@ -93,7 +98,11 @@ def _config_header(ctl, scenario: Scenario, sizes: dict) -> str:
     periods = math.ceil((hil.stand.delays.sensor + hil.stand.delays.jitter) * hil.controller_rate)
     hist = ctl.n_a + periods + 8
     rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", ctl.x_obs.size), ("NXA", ctl.xa_obs.size),
-            ("NSW", ctl.x_sw.size), ("NL", len(ctl.held)), ("HORIZON", ctl.horizon),
+            ("NSW", ctl.x_sw.size), ("NL", len(ctl.held) + len(ctl.rock_signals)),
+            ("NH", len(ctl.held)), ("NR", len(ctl.rock_signals)),
+            ("ROCK_ID", int(ctl.identifier is not None)),
+            ("MEAS_TORQUE", int(ctl.measured_torque)),
+            ("TQ_HIST", ctl.n_hist), ("HORIZON", ctl.horizon),
             ("NZ", ctl.nc * ctl.horizon),
             ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW),
             ("MHE", int(ctl.mhe is not None)),

@@ -16,7 +16,8 @@ _D = ctypes.POINTER(ctypes.c_double)
 class CController:
     """The generated controller of ``project`` (built: ``libhilmpc.so`` present)."""
 
-    def __init__(self, project: Path, nc: int, held: tuple[str, ...] = ()):
+    def __init__(self, project: Path, nc: int, held: tuple[str, ...] = (),
+                 rock_signals: tuple[str, ...] = ()):
         self.lib = ctypes.CDLL(str(Path(project) / "libhilmpc.so"))
         self.lib.hilmpc_controller_size.restype = ctypes.c_ulong
         self.lib.hilmpc_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
@@ -28,9 +29,10 @@ class CController:
         code = self.lib.hilmpc_init(self.mem, None)
         if code != 0:
             raise RuntimeError(f"hilmpc_init failed ({code})")
-        self.nc, self.held = nc, held  # held: the measured bit loads (rock load cell)
+        # the rock load cell's readings: bit loads held in the model, law readings
+        self.nc, self.held, self.rock_signals = nc, held, rock_signals
         self._buf = [np.zeros(nc) for _ in range(5)]
-        self._loads = np.zeros(max(len(held), 1))
+        self._loads = np.zeros(max(len(held) + len(rock_signals), 1))
         self.status: list[int] = []
 
     def reset(self) -> None:
@@ -38,7 +40,7 @@ class CController:
 
     def step(self, t_k: float, t_sample: float, efforts, speeds, loads=None):
         e, s, cmd, sh, des = self._buf
-        if self.held and loads is not None:
+        if (self.held or self.rock_signals) and loads is not None:
             self._loads[:] = loads
             self.lib.hilmpc_set_loads(self.mem, self._loads.ctypes.data_as(_D))
         e[:] = np.atleast_1d(efforts)
@@ -59,9 +61,10 @@ class CController:
 def c_controller_factory(project: Path):
     """A ``run_hil`` controller factory that runs the compiled controller."""
     def factory(scenario, software_step, emulator):
-        from hilmpc.hil.cosim import held_loads, interface_dofs
+        from hilmpc.hil.cosim import held_loads, interface_dofs, rock_readings
 
-        return CController(project, len(interface_dofs(scenario)), held_loads(scenario))
+        return CController(project, len(interface_dofs(scenario)), held_loads(scenario),
+                           rock_readings(scenario))
     return factory
 
 

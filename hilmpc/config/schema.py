@@ -394,6 +394,18 @@ class Sensors(Strict):
     rock_load_cell: bool = False
     bit_moment_noise: quantity("torque", ge=0) = 0.0
     bit_moment_resolution: quantity("torque", ge=0) = 0.0
+    # the same load cell measures the torque and the weight on bit (the rock's reaction),
+    # sampled with the other measurements: the predictive controller identifies the
+    # bit-rock law from them (:mod:`hilmpc.control.rock_identification`)
+    bit_torque_noise: quantity("torque", ge=0) = 0.0
+    bit_torque_resolution: quantity("torque", ge=0) = 0.0
+    wob_noise: quantity("force", ge=0) = 0.0
+    wob_resolution: quantity("force", ge=0) = 0.0
+    # optional near-bit speed sensor (an encoder on the bit sub), sampled with the others;
+    # without it the identification takes the observer's estimate of the bit speed
+    bit_speed_sensor: bool = False
+    bit_speed_noise: quantity("angular_velocity", ge=0) = 0.0
+    bit_speed_resolution: quantity("angular_velocity", ge=0) = 0.0
 
 
 class Delays(Strict):
@@ -624,6 +636,17 @@ class Mismatch(Strict):
     coupling_bending_stiffness: float = Field(default=0.0, gt=-0.9)
 
 
+class RockMismatch(Strict):
+    """The true rock on the stand relative to the law it is described with (the model's
+    ``bit.friction`` or each ``[formation]`` layer's): 0.2 = +20 %. The stand and the
+    reference drill the true rock; the predictive controller starts from its prior
+    (``hil.rock_prior``, default the described law) and is told nothing of this."""
+
+    static_friction: float = Field(default=0.0, gt=-0.9)
+    kinetic_friction: float = Field(default=0.0, gt=-0.9)
+    decay: float = Field(default=0.0, gt=-0.9)  # -0.5: x0.5, 1.0: x2
+
+
 class HilPhase(Strict):
     """One configuration of a phased HIL figure (DESIGN.md §1)."""
 
@@ -650,6 +673,13 @@ class Hil(Strict):
     compute_delay: NonNegTime = 0.0
     seed: int = 0
     mismatch: Mismatch = Field(default_factory=Mismatch)
+    # the rock: the true one relative to its description (stand and reference), and the
+    # predictive controller's prior belief of the bit law (default: the model's bit law)
+    rock_mismatch: RockMismatch = Field(default_factory=RockMismatch)
+    rock_prior: FallingFriction | None = None
+    # online identification of the bit-rock law from the rock load cell (torque and WOB
+    # on bit): "on" (default when the stand measures them) or "off" (the prior is kept)
+    rock_identification: Literal["on", "off"] = "on"
     divergence_speed: PositiveAngularVelocity = 100.0  # |w| above this: unstable, stop
     divergence_axial_speed: quantity("velocity", gt=0) = 1.0  # |v_bit| above: unstable
     divergence_lateral_speed: quantity("velocity", gt=0) = 5.0  # |lateral speed at cut|

@@ -27,11 +27,13 @@ import numpy as np
 from hilmpc.config.schema import Scenario
 from hilmpc.hil.actuator import actuator_step, drive_channels, initial_drive_state
 from hilmpc.hil.plant import hardware_model, split_at_cut
+from hilmpc.hil.rock import believed_rock, true_rock
+from hilmpc.physics.bitrock import BitRockLaw
 from hilmpc.physics.fe import DOF_FAMILIES, assemble, buoyed_weight
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.reduction.craig_bampton import craig_bampton
 from hilmpc.sim.loads import buoyancy, operating_loads, reference_speed
-from hilmpc.sim.newmark import Port, build_step
+from hilmpc.sim.newmark import ROCK_INPUTS, Port, build_step
 from hilmpc.sim.simulate import build_model, simulate
 
 
@@ -90,6 +92,17 @@ def held_loads(scenario: Scenario) -> tuple[str, ...]:
     measured = hil.mode != "ideal" and hil.stand is not None and \
         hil.stand.sensors.rock_load_cell
     return HELD_LOADS if measured and "lateral" in scenario.simulation.dofs else ()
+
+
+def rock_readings(scenario: Scenario) -> tuple[str, ...]:
+    """The emulator signals the rock load cell gives the predictive controller besides the
+    bending moments (:func:`held_loads`): the torque and the weight on bit when the stand
+    has a load cell, then the bit speed when it has a near-bit speed sensor."""
+    hil = scenario.hil
+    if hil.mode == "ideal" or hil.stand is None or not hil.stand.sensors.rock_load_cell:
+        return ()
+    return ("torque_bit", "wob") + (("omega_bit",) if hil.stand.sensors.bit_speed_sensor
+                                    else ())
 
 
 def families(dofs: tuple[str, ...]) -> tuple[str, ...]:
@@ -157,7 +170,8 @@ def software_string(scenario: Scenario):
 
 
 class EmulatorBlock(NamedTuple):
-    fn: ca.Function  # (x, xa, cmds[nc, m][, w0[nc]]) -> (x+, xa+, Y[:, m])
+    # (x, xa, cmds[nc, m][, w0[nc][, d, rock]]) -> (x+, xa+, Y[:, m])
+    fn: ca.Function
     step: object  # the structure's StepFunction
     names: list[str]  # rows of Y
     substeps: int
@@ -183,6 +197,8 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     bending moments with the lateral DOFs and ``sensors.rock_load_cell``), held over the
     block and applied as the formation's are in the true emulator.
     """
+    # the stand drills the true rock; the controller's copy starts from its prior
+    scenario = believed_rock(scenario) if nominal else true_rock(scenario)
     hil = scenario.hil
     dofs = interface_dofs(scenario)
     nc = len(dofs)
@@ -210,9 +226,10 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     loads = operating_loads(fe, scenario.operation, preload)
     # the stand drills the real rock: the formation is the true emulator's, the
     # controller's copy does not know it (its bit loads are O3's process noise)
+    rock_in = nominal and not ideal  # the controller's law: run-time parameters
     step = build_step(model, loads, scenario.operation, h,
                       ports=tuple(Port("rig", "torque", d) for d in dofs),
-                      formation=None if nominal else scenario.formation)
+                      formation=None if nominal else scenario.formation, rock_input=rock_in)
     x = ca.SX.sym("x", step.nx)
     xa = ca.SX.sym("xa", 2 * nc)
     held = held_loads(scenario) if nominal else ()  # the measured bit loads it holds
@@ -235,6 +252,8 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
         w_act_sym = ca.SX.sym("w0", nc)  # actuator speeds at the end of the previous block
         # effort offsets, then held bit loads (the controller's model only)
         d_sym = ca.SX.sym("d", nc + len(held))
+        r_sym = ca.SX.sym("rock", len(ROCK_INPUTS))
+        rock_arg = [r_sym] if rock_in else []
         held_delta = [ca.DM(step.linear.delta(step.force_index[k])) for k in held]
         w_prev = w_act_sym
         for j in range(m):
@@ -245,14 +264,15 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
                 efforts.append(e)
             xas = ca.vertcat(*new_xa)
             applied = ca.vertcat(*efforts)
-            xs, y = step.fn(xs, applied - offset + (d_sym[:nc] if nominal else 0.0))
+            xs, y = step.fn(xs, applied - offset + (d_sym[:nc] if nominal else 0.0),
+                            *rock_arg)
             for i, delta in enumerate(held_delta):  # as the formation's loads are applied
                 xs = xs + delta * d_sym[nc + i]
             w_prev = ca.vertcat(*[y[r] for r in speed_rows])
             ys.append(ca.vertcat(y, applied))
     names = [*step.signals, *[f"applied_{EFFORT[d]}" for d in dofs]]
     inputs = [x, xa, cmds] + ([] if ideal else [w_act_sym]) + \
-        ([d_sym] if nominal and not ideal else [])
+        ([d_sym, r_sym] if nominal and not ideal else [])
     fn = ca.Function("emulator_block", inputs, [xs, xas, ca.horzcat(*ys)])
     return EmulatorBlock(fn, step, names, m, h, model, xa0, dofs, held)
 
@@ -319,6 +339,7 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
     speed_cmd = hil.causality == "speed"
     effort0 = interface_preload(scenario)
     noise = sensor_noise(sensors, dofs) if sensors is not None else []
+    initial = initial_readings(scenario)
 
     x_sw, x_hw, xa = sw.x0.copy(), hw_step.x0.copy(), emu.xa0.copy()
     command_prev = effort0.copy()
@@ -364,8 +385,10 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
                 break
             continue
         if controller is not None:
-            held = controller.held  # the rock load cell's loads, if any
-            loads = [_measured_loads(held, names, hw_hist, j, sensors, rng)] if held else []
+            # the rock load cell's readings, if any
+            readings = tuple(controller.held) + tuple(controller.rock_signals)
+            loads = [_measured_loads(readings, names, hw_hist, j, sensors, rng,
+                                     initial)] if readings else []
             command, w_hat, e_des = controller.step(t_k, t_s, efforts_m, speeds_m, *loads)
             sw_out[:, k] = np.concatenate([w_hat, e_des])
             x_next = x_sw
@@ -462,17 +485,38 @@ def _interface_residual(sw, block, top_rows: list) -> ca.Function:
                        [r, ca.jacobian(r, E), xs1, xh1, Y])
 
 
-def _measured_loads(held: tuple[str, ...], names: list[str], hw_hist: np.ndarray, j: int,
-                    sensors, rng) -> np.ndarray:
-    """The rock-sample load cell's reading of the bit loads ``held`` (``HELD_LOADS``) at
-    emulator step j (the sample), with its noise and resolution; zero before the first
-    sample and for a load the hardware does not have (no formation: no rock moment)."""
-    out = np.zeros(len(held))
-    for i, k in enumerate(held):
-        if j >= 0 and LOAD_SIGNALS[k] in names:
-            out[i] = hw_hist[names.index(LOAD_SIGNALS[k]), j]
-        out[i] = _measure(out[i], sensors.bit_moment_noise, sensors.bit_moment_resolution, rng)
+def _measured_loads(readings: tuple[str, ...], names: list[str], hw_hist: np.ndarray,
+                    j: int, sensors, rng, initial: dict) -> np.ndarray:
+    """The rock-sample load cell's readings at emulator step j (the sample), with their
+    noise and resolution: the bit loads of ``HELD_LOADS`` (zero for a load the hardware
+    does not have: no formation, no rock moment), the torque and weight on bit, the bit
+    speed (:func:`rock_readings`). Before the first sample: ``initial``, the hardware's
+    initial state (:func:`initial_readings`)."""
+    noise = {"torque_bit": (sensors.bit_torque_noise, sensors.bit_torque_resolution),
+             "wob": (sensors.wob_noise, sensors.wob_resolution),
+             "omega_bit": (sensors.bit_speed_noise, sensors.bit_speed_resolution)}
+    out = np.zeros(len(readings))
+    for i, k in enumerate(readings):
+        signal = LOAD_SIGNALS.get(k, k)
+        if j >= 0 and signal in names:
+            out[i] = hw_hist[names.index(signal), j]
+        elif j < 0:
+            out[i] = initial.get(k, 0.0)
+        out[i] = _measure(out[i], *noise.get(k, (sensors.bit_moment_noise,
+                                                 sensors.bit_moment_resolution)), rng)
     return out
+
+
+def initial_readings(scenario: Scenario) -> dict[str, float]:
+    """The rock load cell's readings in the hardware's initial state (steady rotation at
+    the rig speed under the WOB, on the true rock at its start depth): what it measured
+    before the run's first sample."""
+    sc = true_rock(scenario)
+    op = sc.operation
+    law = BitRockLaw(sc.model.bit, op, sc.formation)
+    depth = sc.formation.start_depth if sc.formation is not None else 0.0
+    return {"torque_bit": float(law.torque_magnitude(op.rig_speed, op.weight_on_bit, depth)),
+            "wob": op.weight_on_bit, "omega_bit": op.rig_speed}
 
 
 def _measure(value: float, noise: float, resolution: float, rng) -> float:
@@ -487,7 +531,7 @@ def run_reference(scenario: Scenario):
     """The same scenario with the string coupled directly to the true BHA and bit: the
     virtual string's model (M0 or M1) above the cut, the BHA as the emulator has it."""
     hil = scenario.hil
-    ref = scenario.model_copy(deep=True)
+    ref = true_rock(scenario).model_copy(deep=True)
     ref.simulation.time_step = 1.0 / hil.controller_rate
     ref.kind = "simulation"
     return simulate(ref, build_model(ref, physical_bha=True), progress=False)

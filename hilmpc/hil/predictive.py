@@ -61,9 +61,17 @@ import numpy as np
 
 from hilmpc.config.schema import Scenario
 from hilmpc.control.estimation import MovingHorizonEstimator, steady_kalman
+from hilmpc.control.rock_identification import RockIdentifier
 from hilmpc.hil.actuator import drive_channels
-from hilmpc.hil.cosim import CUT_SIGNALS, LATERAL_CHANNELS, reference_speeds, sensor_noise
-from hilmpc.sim.newmark import Port, cut_rows
+from hilmpc.hil.cosim import (
+    CUT_SIGNALS,
+    LATERAL_CHANNELS,
+    reference_speeds,
+    rock_readings,
+    sensor_noise,
+)
+from hilmpc.hil.rock import prior_friction
+from hilmpc.sim.newmark import ROCK_INPUTS, Port, cut_rows
 
 # per channel: the unknown bit load O3 treats as process noise
 # (the lateral loads, wall contact and the bit's bending moment, as a force at the
@@ -79,6 +87,9 @@ HELD_WALK = 1e-6
 # 5 ms in C, of the 20-variable torsional one about 0.1 ms
 QRQP_OPTIONS = {"print_iter": False, "print_header": False, "error_on_fail": False,
                 "max_iter": 50}
+# O3 propagates the observer to each sample with the bit torque the rock load cell
+# measured (in place of the law) when the stand measures it
+MEASURED_TORQUE_OBSERVER = True
 NIS_WINDOW = 200  # samples
 NIS_LIMIT = 5000.0  # measured on the lab stand, 200-sample means: healthy runs 60 (no
 # mismatch) to 380 (+-20 % stand mismatch); a torque sensor stuck at +5 kN m 7e5, a speed
@@ -113,10 +124,26 @@ class PredictiveController:
         xa = ca.SX.sym("xa", 2 * nc)
         cmd = ca.SX.sym("cmd", nc)
         w0 = ca.SX.sym("w0", nc)
-        xs, xas, Y = block(x[:nx], xa, ca.repmat(cmd, 1, m), w0, x[nx:])
+        rock = ca.SX.sym("rock", len(ROCK_INPUTS))  # the bit law's run-time parameters
+        xs, xas, Y = block(x[:nx], xa, ca.repmat(cmd, 1, m), w0, x[nx:], rock)
         xs = ca.vertcat(xs, x[nx:])
         y_end = ca.vertcat(*[Y[i, -1] for i in i_e + i_top + i_act])  # efforts, tops, acts
-        self.block = ca.Function("model_block", [x, xa, cmd, w0], [xs, xas, y_end])
+        self.block = ca.Function("model_block", [x, xa, cmd, w0, rock], [xs, xas, y_end])
+        # --- the bit-rock law: the prior, identified online from the rock load cell
+        prior = prior_friction(scenario)
+        self.law = np.array([prior.static_friction, prior.kinetic_friction, prior.decay])
+        self.rock_signals = rock_readings(scenario)
+        self.measured_torque = "torque_bit" in self.rock_signals and MEASURED_TORQUE_OBSERVER
+        self.identifier = None
+        if "torque_bit" in self.rock_signals and hil.rock_identification == "on":
+            self.identifier = RockIdentifier(
+                prior, 0.5 * scenario.model.bit.diameter, op.weight_on_bit,
+                np.concatenate([step.read_row(model, "bit", "v"), np.zeros(nd)]),
+                op.rig_speed, speed_sensor="omega_bit" in self.rock_signals)
+            self.theta = self.identifier.theta0.copy()
+            self.P_theta = self.identifier.P0.copy()
+            self.mem = self.identifier.mem0.copy()
+
         # --- O3 gain: linearise the block at the initial steady state
         x0 = np.concatenate([step.x0, np.zeros(nd)])
         # position-correction rows (:attr:`string_input`): q_top / tau of the observer's
@@ -129,12 +156,12 @@ class PredictiveController:
         self._pos_sw = np.array([software_step.read_row(software_step.model, "cut", "q", d)
                                  / tau if lat else np.zeros(software_step.nx)
                                  for d, lat in zip(dofs, lateral, strict=True)])
-        lin_fn = ca.Function("AB", [x, xa, cmd, w0],
+        lin_fn = ca.Function("AB", [x, xa, cmd, w0, rock],
                              [ca.jacobian(xs, x), ca.jacobian(xs, xa), ca.jacobian(xas, xa),
                               ca.jacobian(xs, cmd), ca.jacobian(xas, cmd),
                               ca.jacobian(y_end[:nc], ca.vertcat(x, xa, cmd))])
         Axx, Axa, Aaa, Bx, Ba, Ce = (np.asarray(v) for v in lin_fn(
-            x0, emu.xa0, self.effort0, self.ref_speed))
+            x0, emu.xa0, self.effort0, self.ref_speed, self.rock_prediction()))
         A = Axx
         # measurement rows: instantaneous coupling efforts (the string component's cut
         # rows: elastic + damping forces of the massless coupling), then top speeds
@@ -242,6 +269,13 @@ class PredictiveController:
         self.safe_mode = False
         self.T_prev = self.effort0.copy()
         self.faults = 0
+        # the last sample the law was identified from: the first is the load cell's
+        # reading of the initial state (before the run's first sample), at j = 0
+        self.j_identified = -1
+        # the measured bit torques of the last n_hist samples (a ring by sample index)
+        self.n_hist = max(self.n_a, 1) + (hil.mhe_horizon if self.mhe is not None else 0) + 2
+        self._tq_j = np.full(self.n_hist, -1, dtype=np.int64)
+        self._tq_v = np.zeros(self.n_hist)
 
     def _tail_function(self, nx: int, nsw: int) -> ca.Function:
         """(xp, xap, wp, x_sw, T_prev) -> (x_sw+, T_des, free): from the state predicted to
@@ -258,12 +292,13 @@ class PredictiveController:
         nc, N = self.nc, self.horizon
         xp, w, t_prev = ca.SX.sym("xp", nx), ca.SX.sym("wp", nc), ca.SX.sym("T_prev", nc)
         xap, x_sw = ca.SX.sym("xap", 2 * nc), ca.SX.sym("x_sw", nsw)
-        X, _, _, Y = self._rollout(xp, xap, w, [t_prev] * N)
+        rock = ca.SX.sym("rock", len(ROCK_INPUTS))
+        X, _, _, Y = self._rollout(xp, xap, w, [t_prev] * N, [rock] * N)
         x_sw1, ys = self.sw.fn(x_sw, self.string_input(X[0], x_sw, Y[0][nc:2 * nc]))
         free = ca.vec(ca.horzcat(*[y[:nc] for y in Y]).T)
-        return ca.Function("tail", [xp, xap, w, x_sw, t_prev],
+        return ca.Function("tail", [xp, xap, w, x_sw, t_prev, rock],
                            [x_sw1, -ys[ys.size1() - nc:], free],
-                           ["xp", "xap", "wp", "x_sw", "T_prev"],
+                           ["xp", "xap", "wp", "x_sw", "T_prev", "rock"],
                            ["x_sw_next", "T_des", "free"])
 
     def _ramp_down(self) -> np.ndarray:
@@ -280,11 +315,14 @@ class PredictiveController:
             return []
         if n not in self._traj_fns:
             xs, xas, ws, cmds = self._symbols(n)
-            X, XA, WW, _ = self._rollout(xs, xas, ws, [cmds[:, i] for i in range(n)])
-            self._traj_fns[n] = ca.Function(f"trajectory_{n}", [xs, xas, ws, cmds],
+            rocks = ca.SX.sym("rocks", len(ROCK_INPUTS), n)
+            X, XA, WW, _ = self._rollout(xs, xas, ws, [cmds[:, i] for i in range(n)],
+                                         [rocks[:, i] for i in range(n)])
+            self._traj_fns[n] = ca.Function(f"trajectory_{n}", [xs, xas, ws, cmds, rocks],
                                             [ca.horzcat(*X), ca.horzcat(*XA),
                                              ca.horzcat(*WW)])
-        X, XA, WW = (v.full() for v in self._traj_fns[n](x, xa, w, self._applied_range(j0, n)))
+        X, XA, WW = (v.full() for v in self._traj_fns[n](
+            x, xa, w, self._applied_range(j0, n), self._rock_range(j0, n)))
         return [(X[:, i], XA[:, i], WW[:, i]) for i in range(n)]
 
     def _mhe_update(self, j_s: int, y: np.ndarray, frac: float = 0.0) -> None:
@@ -407,12 +445,13 @@ class PredictiveController:
         return (ca.SX.sym("x", self.x_obs.size), ca.SX.sym("xa", 2 * nc),
                 ca.SX.sym("w", nc), ca.SX.sym("cmds", nc, n))
 
-    def _rollout(self, x, xa, w, cmds: list):
-        """The nominal model over len(cmds) periods (symbolic): the states, drive states,
-        actuator speeds and outputs after each period."""
+    def _rollout(self, x, xa, w, cmds: list, rocks: list):
+        """The nominal model over len(cmds) periods (symbolic), with the bit law's inputs
+        ``rocks`` per period: the states, drive states, actuator speeds and outputs after
+        each period."""
         X, XA, WW, Y = [], [], [], []
-        for c in cmds:
-            x, xa, y = self.block(x, xa, c, w)
+        for c, r in zip(cmds, rocks, strict=True):
+            x, xa, y = self.block(x, xa, c, w, r)
             w = y[2 * self.nc:]
             X.append(x)
             XA.append(xa)
@@ -421,47 +460,87 @@ class PredictiveController:
         return X, XA, WW, Y
 
     def _predictor(self, n: int) -> ca.Function:
-        """(x, xa, w, cmds[nc, n]) -> (x, xa, w, y) after n periods, one fused function."""
+        """(x, xa, w, cmds[nc, n], rocks[5, n]) -> (x, xa, w, y) after n periods, one
+        fused function."""
         if n not in self._predict_fns:
             x, xa, w, cmds = self._symbols(n)
-            X, XA, WW, Y = self._rollout(x, xa, w, [cmds[:, i] for i in range(n)])
-            self._predict_fns[n] = ca.Function(f"predict_{n}", [x, xa, w, cmds],
+            rocks = ca.SX.sym("rocks", len(ROCK_INPUTS), n)
+            X, XA, WW, Y = self._rollout(x, xa, w, [cmds[:, i] for i in range(n)],
+                                         [rocks[:, i] for i in range(n)])
+            self._predict_fns[n] = ca.Function(f"predict_{n}", [x, xa, w, cmds, rocks],
                                                [X[-1], XA[-1], WW[-1], Y[-1]])
         return self._predict_fns[n]
 
     def _lookahead(self, n: int) -> ca.Function:
-        """(x, xa, w, cmds[nc, n], x_sw, T_prev) -> (x_pred, w_hat, x_sw+, T_des, free):
-        O1 over n periods, the virtual string's step on the predicted cut speeds, and the
-        MPC's free response from the predicted state, fused."""
+        """(x, xa, w, cmds[nc, n], x_sw, T_prev, rock) -> (x_pred, w_hat, x_sw+, T_des,
+        free): O1 over n periods with the bit law ``rock``, the virtual string's step on
+        the predicted cut speeds, and the MPC's free response from the predicted state,
+        fused."""
         if n not in self._lookahead_fns:
             nc = self.nc
             x, xa, w, cmds = self._symbols(n)
             x_sw = ca.SX.sym("x_sw", self.x_sw.size)
             t_prev = ca.SX.sym("t_prev", nc)
-            xp, xap, wp, y = self._predictor(n)(x, xa, w, cmds)
+            rock = ca.SX.sym("rock", len(ROCK_INPUTS))
+            xp, xap, wp, y = self._predictor(n)(x, xa, w, cmds, ca.repmat(rock, 1, n))
             w_hat = y[nc:2 * nc]
-            x_sw1, t_des, free = self.tail(xp, xap, wp, x_sw, t_prev)
+            x_sw1, t_des, free = self.tail(xp, xap, wp, x_sw, t_prev, rock)
             self._lookahead_fns[n] = ca.Function(f"lookahead_{n}",
-                                                 [x, xa, w, cmds, x_sw, t_prev],
+                                                 [x, xa, w, cmds, x_sw, t_prev, rock],
                                                  [xp, w_hat, x_sw1, t_des, free])
         return self._lookahead_fns[n]
+
+    def rock_prediction(self) -> np.ndarray:
+        """The bit law's inputs of a prediction: the identified law (the prior until the
+        identification starts), no measured torque."""
+        return np.concatenate([self.law, [0.0, 0.0]])
+
+    def _rock_input(self, j: int) -> np.ndarray:
+        """The bit law's inputs of the observer's period [j Tc, (j+1) Tc): the torque the
+        load cell measured at its end when the observer takes it
+        (``MEASURED_TORQUE_OBSERVER``), the law otherwise."""
+        i = (j + 1) % self.n_hist
+        if j + 1 < 0 or self._tq_j[i] != j + 1:
+            return self.rock_prediction()
+        return np.concatenate([self.law, [self._tq_v[i], 1.0]])
+
+    def _rock_range(self, j0: int, n: int) -> np.ndarray:
+        return np.column_stack([self._rock_input(j) for j in range(j0, j0 + n)])
 
     def _advance(self, x, xa, w, j0: int, j1: int):
         if j1 <= j0:
             return x, xa, w, None
-        xn, xan, wn, y = self._predictor(j1 - j0)(x, xa, w, self._applied_range(j0, j1 - j0))
+        xn, xan, wn, y = self._predictor(j1 - j0)(x, xa, w, self._applied_range(j0, j1 - j0),
+                                                  self._rock_range(j0, j1 - j0))
         return xn.full().ravel(), xan.full().ravel(), wn.full().ravel(), y.full().ravel()
 
     def step(self, t_k: float, t_sample: float, efforts_meas, speeds_meas, loads_meas=None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(commands, predicted cut speeds, desired interface efforts), one per channel;
-        measurements: coupling efforts [N*m, N] and top speeds [rad/s, m/s], and the bit
-        loads of :attr:`held` [N*m] when the stand measures them."""
+        measurements: coupling efforts [N*m, N] and top speeds [rad/s, m/s], and the rock
+        load cell's readings when the stand has one: the bit loads of :attr:`held` [N*m],
+        then :attr:`rock_signals` (torque [N*m] and weight on bit [N], bit speed [rad/s]
+        with the near-bit sensor)."""
         nc = self.nc
         efforts_meas = np.atleast_1d(np.asarray(efforts_meas, float))
         speeds_meas = np.atleast_1d(np.asarray(speeds_meas, float))
         k = int(round(t_k / self.Tc))
         j_s = max(0, int(math.floor(t_sample / self.Tc + 1e-9)))
+        rock = None
+        if loads_meas is not None:
+            loads_meas = np.atleast_1d(np.asarray(loads_meas, float))
+            if loads_meas.size != len(self.held) + len(self.rock_signals):
+                raise ValueError(f"the rock load cell gives {len(self.held)} held loads "
+                                 f"{self.held} and {len(self.rock_signals)} readings "
+                                 f"{self.rock_signals}, not {loads_meas.size} values")
+        if loads_meas is not None and self.rock_signals:
+            rock = loads_meas[len(self.held):]
+            loads_meas = loads_meas[:len(self.held)] if self.held else None
+            if not np.all(np.isfinite(rock)):
+                self.faults += 1
+                rock = None
+            elif self.measured_torque and j_s > self.j_obs:  # the observer's bit load
+                self._tq_j[j_s % self.n_hist], self._tq_v[j_s % self.n_hist] = j_s, rock[0]
         # O3: advance the observer to the sample time and correct it; a non-finite
         # measurement is rejected (counted) and the model alone carries the estimate
         valid = bool(np.all(np.isfinite(efforts_meas)) and np.all(np.isfinite(speeds_meas)))
@@ -489,7 +568,8 @@ class PredictiveController:
             frac = min(max(t_sample / self.Tc - j_s, 0.0), 1.0)
             y_hat, C_eff = self._output(self.x_obs), self.C
             if frac > 1e-9:
-                x1, _, _ = self.block(self.x_obs, self.xa_obs, self._applied(j_s), self.w_obs)
+                x1, _, _ = self.block(self.x_obs, self.xa_obs, self._applied(j_s), self.w_obs,
+                                      self.rock_prediction())
                 y_hat = (1 - frac) * y_hat + frac * self._output(x1.full().ravel())
                 C_eff = (1 - frac) * self.C + frac * (self.C @ self.A)
             if self.steady and frac <= 1e-9 and not self.P_is_post:
@@ -516,6 +596,14 @@ class PredictiveController:
                 self._mhe_update(j_s, y, frac)
             else:
                 self.x_obs = self.x_obs + K @ innovation
+        # the bit-rock law, identified from the new sample (and the corrected state)
+        if self.identifier is not None and rock is not None and j_s == self.j_corrected \
+                and j_s > self.j_identified:
+            self.j_identified = j_s
+            theta, P, mem, law = self.identifier.update(self.theta, self.P_theta, self.mem,
+                                                        rock, self.x_obs)
+            self.theta, self.mem = theta.full().ravel(), mem.full().ravel()
+            self.P_theta, self.law = P.full(), law.full().ravel()
         # the measured bit loads: held from their sample on (a bad reading keeps the last)
         if self.held and loads_meas is not None:
             loads_meas = np.asarray(loads_meas, float)
@@ -531,12 +619,13 @@ class PredictiveController:
         if n_ahead > 0:
             xp, w_hat, x_next, t_des, free = (v.full().ravel() for v in self._lookahead(
                 n_ahead)(self.x_obs, self.xa_obs, self.w_obs,
-                         self._applied_range(self.j_obs, n_ahead), self.x_sw, self.T_prev))
+                         self._applied_range(self.j_obs, n_ahead), self.x_sw, self.T_prev,
+                         self.rock_prediction()))
         else:  # no delay to cross: the estimate itself (never the raw measurement)
             xp = self.x_obs
             w_hat = self._output(xp)[nc:]
             x_next, t_des, free = (v.full().ravel() for v in self.tail(
-                xp, self.xa_obs, self.w_obs, self.x_sw, self.T_prev))
+                xp, self.xa_obs, self.w_obs, self.x_sw, self.T_prev, self.rock_prediction()))
         # O2: MPC over the horizon from the predicted state (free response + G du)
         cmd = self._solve_mpc(np.repeat(t_des, self.horizon) - free)
         if not (np.all(np.isfinite(cmd)) and np.all(np.isfinite(w_hat))

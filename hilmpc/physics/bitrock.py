@@ -33,18 +33,21 @@ def friction_coefficient(omega, friction: FallingFriction):
         -f.decay * ca.fabs(omega) / f.reference_speed)
 
 
-def friction_torque_magnitude(omega, wob, bit: Bit):
+def friction_torque_magnitude(omega, wob, bit: Bit, friction=None):
     """|T_bit| = WOB R mu(w) [N*m] of the bit's own rock while slipping; at w = 0 the
-    static limit."""
-    return wob * (0.5 * bit.diameter) * friction_coefficient(omega, bit.friction)
+    static limit. ``friction``: a law in place of the bit's (any object with the
+    attributes of :class:`FallingFriction`, also CasADi symbols: run-time parameters)."""
+    return wob * (0.5 * bit.diameter) * friction_coefficient(
+        omega, bit.friction if friction is None else friction)
 
 
 class BitRockLaw:
-    """Bit torque and bending moment of a bit on one rock (the bit's own friction law)
-    or on a formation (see the module docstring)."""
+    """Bit torque and bending moment of a bit on one rock (the bit's own friction law,
+    or ``friction`` in its place) or on a formation (see the module docstring)."""
 
-    def __init__(self, bit: Bit, op: Operation, formation: Formation | None = None):
-        self.bit, self.formation = bit, formation
+    def __init__(self, bit: Bit, op: Operation, formation: Formation | None = None,
+                 friction=None):
+        self.bit, self.formation, self.friction = bit, formation, friction
         self.R = 0.5 * bit.diameter
         self.cut_per_rev = 2 * math.pi * op.rate_of_penetration / op.rig_speed \
             if op.rig_speed else 0.0
@@ -56,7 +59,7 @@ class BitRockLaw:
         """|T_bit| [N*m] while slipping at the bit speed ``omega``; the static limit at 0."""
         R = self.R
         if self.formation is None:
-            return friction_torque_magnitude(omega, wob, self.bit)
+            return friction_torque_magnitude(omega, wob, self.bit, self.friction)
         face = self.face(depth)
         weights = face.fractions if self.formation.torque_weighting == "area" \
             else face.shares

@@ -12,10 +12,12 @@ before it:
                    command f64[S] | speed_hat f64[S] | effort_des f64[S] | crc u32
     bye         (type 3, stand -> rig, 20 B): header | crc u32
 
-with S = max(nc, 2) channel slots (68 and 76 B for one or two channels) and L the bit
-loads of the rock load cell (the lateral channel with ``sensors.rock_load_cell``: 2; else
-0). seq is the control tick k (t_k = k T_c); unused channel slots are zero. The stand sends
-the measurement of tick k and waits up to ``timeout_s`` for the setpoint of tick k.
+with S = max(nc, 2) channel slots (68 and 76 B for one or two channels without a rock
+load cell) and L the readings of the rock load cell (``sensors.rock_load_cell``: the two
+bending moments with the lateral channel, then torque and weight on bit, then the bit
+speed with ``sensors.bit_speed_sensor``; else 0). seq is the control tick k
+(t_k = k T_c); unused channel slots are zero. The stand sends the measurement of tick k
+and waits up to ``timeout_s`` for the setpoint of tick k.
 Malformed datagrams (size, magic, version, type, CRC) and setpoints of another tick (late,
 duplicated, reordered) are counted and dropped. A period without a valid setpoint holds
 the last setpoint; after ``watchdog_s`` without one the stand's watchdog ramps every
@@ -120,13 +122,14 @@ class UdpLink:
     def __init__(self, scenario, address: tuple[str, int], faults: LinkFaults | None = None,
                  timeout_s: float = 0.02, watchdog_s: float = 0.02, realtime: bool = False):
         from hilmpc.hil.actuator import drive_channels
-        from hilmpc.hil.cosim import held_loads, interface_dofs, interface_preload
+        from hilmpc.hil.cosim import held_loads, interface_dofs, interface_preload, rock_readings
 
         hil = scenario.hil
         self.Tc = 1.0 / hil.controller_rate
         dofs = interface_dofs(scenario)
         self.nc = len(dofs)
-        self.held = held_loads(scenario)  # the rock load cell's loads, sent along
+        # the rock load cell's readings, sent along
+        self.held, self.rock_signals = held_loads(scenario), rock_readings(scenario)
         self.rate = np.array([c.rate_limit for c in drive_channels(hil.stand.actuator, dofs)]
                              ) * self.Tc
         self.last = interface_preload(scenario).astype(float)
@@ -153,6 +156,12 @@ class UdpLink:
         c = self.counters
         return c.malformed_setpoints + c.late_or_duplicate_setpoints + c.missing_periods
 
+    def _readings(self, loads) -> np.ndarray:
+        """The load-cell slots of a measurement: ``loads``, or NaN (no reading, which the
+        rig rejects and counts) when the caller has none."""
+        n = len(self.held) + len(self.rock_signals)
+        return np.full(n, np.nan) if loads is None else np.atleast_1d(loads)
+
     def step(self, t_k: float, t_sample: float, efforts, speeds, loads=None):
         if self.stopped:  # latched: the actuator ramps down and stays stopped
             self._ramp()
@@ -169,7 +178,7 @@ class UdpLink:
                 self.counters.overruns += 1
         self._send(pack_measurement(k, t_k, t_sample, np.atleast_1d(efforts),
                                     np.atleast_1d(speeds),
-                                    () if loads is None else np.atleast_1d(loads)))
+                                    self._readings(loads)))
         got = self._receive(k)
         if got is not None and self.rng.random() < self.injected.drop_setpoint:
             self.counters.dropped_setpoints += 1

@@ -130,7 +130,8 @@ class StepFunction:
 
 def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
                dt: float, linear: str = "auto", ports: tuple[Port, ...] = (),
-               bit_friction: bool = True, formation: Formation | None = None) -> StepFunction:
+               bit_friction: bool = True, formation: Formation | None = None,
+               rock_input: bool = False) -> StepFunction:
     """The trapezoid + set-valued friction step of ``model`` at the operating point ``op``.
 
     ``linear``: ``sparse`` (sparse trapezoid on (q, v), for M0), ``dense`` (diagonalised
@@ -139,6 +140,10 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     leaves the bit end free (a virtual string whose lower end is the cut). On a
     ``formation`` the state gains the reference depth z_ref = start + ROP t (the bit's
     depth is z_ref + u_bit) and the bit torque follows the rocks in contact.
+    ``rock_input``: the bit law's parameters are a run-time input ``rock`` =
+    (mu_s, mu_c, decay, T_meas, use_meas) (:data:`ROCK_INPUTS`; the law's shape and its
+    reference speed stay the bit's): with use_meas = 1 the bit carries the torque T_meas
+    [N*m, the rock's reaction, as the signal ``torque_bit``] in place of the law.
     """
     fe = model.fe
     bit = fe.model.bit
@@ -261,7 +266,10 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
 
     # --- bit torque: stick if the holding torque is within the static limit, else
     # implicit slip friction on the slipping branch (monotone fixed-point iteration)
-    law = BitRockLaw(bit, op, formation)
+    rock = ca.SX.sym("rock", len(ROCK_INPUTS)) if rock_input else None
+    friction = None if rock is None else _SymbolicFriction(
+        rock[0], rock[1], rock[2], bit.friction.reference_speed)
+    law = BitRockLaw(bit, op, formation, friction)
     depth = 0.0
     if formation is not None:  # the bit's depth: reference plus its axial motion since t = 0
         u0 = float(lin.rows(e_u, "q") @ x0) if e_u is not None else 0.0
@@ -279,8 +287,11 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
                 speed_free - d * law.torque_magnitude(slip_speed, wob, depth), 0.0)
         t_bit = ca.if_else(stick_now, t_stop,
                            -ca.sign(w_free) * law.torque_magnitude(slip_speed, wob, depth))
-        state, lam = apply(state, lam, t_bit, k_t)
         stick = ca.if_else(stick_now, 1.0, 0.0)
+        if rock is not None:  # the measured torque in place of the law
+            t_bit = ca.if_else(rock[4] > 0.5, -rock[3], t_bit)
+            stick = ca.if_else(rock[4] > 0.5, 0.0, stick)
+        state, lam = apply(state, lam, t_bit, k_t)
     else:
         t_bit, stick = ca.SX(0), ca.SX(0)
 
@@ -323,12 +334,28 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         state = ca.vertcat(state, x_all[lin.nxi] + dt * op.rate_of_penetration)
         x0 = np.append(x0, formation.start_depth)
     inputs, in_names = ([x_all, u], ["x", "u"]) if ports else ([x_all], ["x"])
+    if rock is not None:
+        inputs, in_names = inputs + [rock], in_names + ["rock"]
     fn = ca.Function("drillstring_step", inputs, [state, ca.vertcat(*y)], in_names,
                      ["x_next", "y"])
     q_rows = np.pad(_q_reader(lin, model.n), ((0, 0), (0, n_depth)))
     return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=q_rows,
                         signals=tuple(names), ports=tuple(ports), linear=lin, loads=loads,
                         force_index=force_index, model=model)
+
+
+# the run-time rock input of a step built with ``rock_input`` (see :func:`build_step`)
+ROCK_INPUTS = ("static_friction", "kinetic_friction", "decay", "torque_meas", "use_meas")
+
+
+@dataclass
+class _SymbolicFriction:
+    """A falling-friction law with run-time (symbolic) parameters."""
+
+    static_friction: ca.SX
+    kinetic_friction: ca.SX
+    decay: ca.SX
+    reference_speed: float
 
 
 @dataclass

@@ -62,6 +62,13 @@ typedef struct {
     double mhe_lo[HILMPC_NZE], mhe_hi[HILMPC_NZE];
     double mhe_H[HILMPC_NZE * HILMPC_NZE];
     double x_sw0[HILMPC_NSW];        /* virtual string */
+    /* the bit-rock law (mu_s, mu_c, decay): the prior; with the identification
+     * (HILMPC_ROCK_ID = 1) its initial estimate, covariance (column-major) and the
+     * stick/slip classifier's state (stuck, peak, breakaways) */
+    double law0[3];
+#if HILMPC_ROCK_ID
+    double theta0[3], P_theta0[9], mem0[3];
+#endif
 } hilmpc_params;
 
 extern const hilmpc_params hilmpc_default_params;
@@ -86,6 +93,12 @@ typedef struct {
     /* measured bit loads (rock load cell), set before a step, held in the model */
     double loads[HILMPC_NL > 0 ? HILMPC_NL : 1];
     int loads_new;
+    /* the bit-rock law: in use (law), identified (theta, P_theta, mem); the measured bit
+     * torques of the last samples, the observer's bit load (ring, by sample index) */
+    double law[3], theta[3], P_theta[9], mem[3];
+    long j_identified;
+    long tq_j[HILMPC_TQ_HIST];
+    double tq_v[HILMPC_TQ_HIST];
     /* moving-horizon estimator: the window's samples and start, the re-simulated window */
     long win_j[HILMPC_MHE_N];
     double win_y[HILMPC_MHE_N][HILMPC_NY];
@@ -124,10 +137,13 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
                 const double *speeds, double *command, double *speed_hat,
                 double *effort_des);
 
-/* The rock load cell's reading of the bit loads (HILMPC_NL of them: the bending moments
- * about y and z [N*m]) sampled with the measurements of the next hilmpc_step, which
- * holds them in its model from then on; call it before each step. Without a load cell
- * (HILMPC_NL 0) it does nothing. A non-finite reading is rejected (counted as a fault). */
+/* The rock load cell's readings (HILMPC_NL of them) sampled with the measurements of the
+ * next hilmpc_step; call it before each step. First the HILMPC_NH bit loads held in the
+ * model (the bending moments about y and z [N*m], lateral channels), then the HILMPC_NR
+ * readings of the bit-rock law: torque on bit [N*m] and weight on bit [N] (and the bit
+ * speed [rad/s] with a near-bit sensor), from which the step identifies the law and with
+ * which its observer loads the bit. Without a load cell (HILMPC_NL 0) it does nothing.
+ * A non-finite reading is rejected (counted as a fault). */
 void hilmpc_set_loads(hilmpc_controller *c, const double *loads);
 
 /* For foreign-function callers (Python ctypes): the struct's size and its counters. */

@@ -70,6 +70,31 @@ void hilmpc_reset(hilmpc_controller *c) {
     c->mhe_started = c->mhe_irregular = 0;
     memset(c->loads, 0, sizeof c->loads);
     c->loads_new = 0;
+    memcpy(c->law, p->law0, sizeof c->law);
+#if HILMPC_ROCK_ID
+    memcpy(c->theta, p->theta0, sizeof c->theta);
+    memcpy(c->P_theta, p->P_theta0, sizeof c->P_theta);
+    memcpy(c->mem, p->mem0, sizeof c->mem);
+#endif
+    c->j_identified = -1;
+    for (int i = 0; i < HILMPC_TQ_HIST; ++i) c->tq_j[i] = -1;
+}
+
+/* The bit law's inputs of a prediction: the law in use, no measured torque. */
+static void rock_prediction(const hilmpc_controller *c, double *rock) {
+    rock[0] = c->law[0]; rock[1] = c->law[1]; rock[2] = c->law[2];
+    rock[3] = 0.0; rock[4] = 0.0;
+}
+
+/* The bit law's inputs of the observer's period [j Tc, (j+1) Tc): the torque measured at
+ * its end, if recorded, else the law (PredictiveController._rock_input). */
+static void rock_input(const hilmpc_controller *c, long j, double *rock) {
+    rock_prediction(c, rock);
+    long i = (j + 1) % HILMPC_TQ_HIST;
+    if (j + 1 >= 0 && c->tq_j[i] == j + 1) {
+        rock[3] = c->tq_v[i];
+        rock[4] = 1.0;
+    }
 }
 
 void hilmpc_set_loads(hilmpc_controller *c, const double *loads) {
@@ -102,11 +127,12 @@ static void push_command(hilmpc_controller *c, const double *cmd) {
     c->n_commands++;
 }
 
-/* One period of the nominal model, in place on (x, xa, w); y gets its outputs. */
+/* One period of the nominal model with the bit law's inputs rock, in place on
+ * (x, xa, w); y gets its outputs. */
 static void advance(hilmpc_controller *c, double *x, double *xa, double *w,
-                    const double *cmd, double *y) {
+                    const double *cmd, const double *rock, double *y) {
     double x1[NX], xa1[NXA], w1[NC];
-    c->arg[0] = x; c->arg[1] = xa; c->arg[2] = w; c->arg[3] = cmd;
+    c->arg[0] = x; c->arg[1] = xa; c->arg[2] = w; c->arg[3] = cmd; c->arg[4] = rock;
     c->res[0] = x1; c->res[1] = xa1; c->res[2] = w1; c->res[3] = y;
     call(c, hm_advance);
     memcpy(x, x1, sizeof x1);
@@ -144,16 +170,19 @@ static int mhe_update(hilmpc_controller *c, long j_s, const double *y, int *stat
     if (c->n_win < N) return 0;
     for (long j = j_begin + 1; j <= j_s; ++j)
         if (c->win_j[j % N] != j) return -1; /* not one sample per period */
-    double y_last[3 * NC];
-    for (long j = c->mhe_j0; j < j_begin; ++j) /* move the start up to the window start */
-        advance(c, c->mhe_x0, c->mhe_xa0, c->mhe_w0, applied(c, j, status), y_last);
+    double y_last[3 * NC], rock[5];
+    for (long j = c->mhe_j0; j < j_begin; ++j) { /* move the start up to the window start */
+        rock_input(c, j, rock);
+        advance(c, c->mhe_x0, c->mhe_xa0, c->mhe_w0, applied(c, j, status), rock, y_last);
+    }
     if (c->mhe_j0 < j_begin) c->mhe_j0 = j_begin;
     /* traj[i]: the state after i + 1 periods from the window start */
     double x[NX], xa[NXA], w[NC];
     memcpy(x, c->mhe_x0, sizeof x); memcpy(xa, c->mhe_xa0, sizeof xa);
     memcpy(w, c->mhe_w0, sizeof w);
     for (int i = 0; i <= N; ++i) {
-        advance(c, x, xa, w, applied(c, c->mhe_j0 + i, status), y_last);
+        rock_input(c, c->mhe_j0 + i, rock);
+        advance(c, x, xa, w, applied(c, c->mhe_j0 + i, status), rock, y_last);
         memcpy(c->traj_x[i], x, sizeof x);
         memcpy(c->traj_xa[i], xa, sizeof xa);
         memcpy(c->traj_w[i], w, sizeof w);
@@ -293,10 +322,23 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
                 double *effort_des) {
     const hilmpc_params *p = &c->p;
     int status = 0;
-    double y_last[3 * NC], cmd[NC], nis = 0.0;
+    double y_last[3 * NC], cmd[NC], nis = 0.0, rock[5];
     long k = lround(t_k / p->Tc);
     long j_s = (long)floor(t_sample / p->Tc + 1e-9);
     if (j_s < 0) j_s = 0;
+    /* the rock load cell's law readings (after the held loads): a bad one is rejected;
+     * a good one's torque loads the observer's bit over the period ending at its sample */
+    int rock_ok = 0;
+    if (HILMPC_NR > 0 && c->loads_new) {
+        rock_ok = all_finite(c->loads + HILMPC_NH, HILMPC_NR);
+        if (!rock_ok) {
+            c->faults++;
+            status |= HILMPC_REJECTED_MEASUREMENT;
+        } else if (HILMPC_MEAS_TORQUE && j_s > c->j_obs) {
+            c->tq_j[j_s % HILMPC_TQ_HIST] = j_s;
+            c->tq_v[j_s % HILMPC_TQ_HIST] = c->loads[HILMPC_NH];
+        }
+    }
     /* O3: advance the observer to the sample time; reject a non-finite measurement */
     int valid = all_finite(efforts, NC) && all_finite(speeds, NC) && isfinite(t_sample);
     if (!valid) {
@@ -313,8 +355,10 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
             }
         } /* else: P_post_ss predicts to P_prior_ss */
         c->P_is_post = 0;
-        for (long j = c->j_obs; j < j_s; ++j)
-            advance(c, c->x_obs, c->xa_obs, c->w_obs, applied(c, j, &status), y_last);
+        for (long j = c->j_obs; j < j_s; ++j) {
+            rock_input(c, j, rock);
+            advance(c, c->x_obs, c->xa_obs, c->w_obs, applied(c, j, &status), rock, y_last);
+        }
         c->j_obs = j_s;
     }
     if (c->safe_mode) {
@@ -347,7 +391,8 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
             leave_steady(c);
             c->arg[0] = c->x_obs; c->arg[1] = c->xa_obs; c->arg[2] = c->w_obs;
             c->arg[3] = applied(c, j_s, &status); c->arg[4] = c->P; c->arg[5] = c->ymeas;
-            c->arg[6] = &frac; c->arg[7] = p->R;
+            rock_prediction(c, rock);
+            c->arg[6] = &frac; c->arg[7] = p->R; c->arg[8] = rock;
             c->res[0] = c->x_new; c->res[1] = c->P_new; c->res[2] = &nis;
             call(c, hm_kf_correct);
         }
@@ -392,14 +437,30 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
         }
         c->P_is_post = 1;
     }
+#if HILMPC_ROCK_ID
+    /* the bit-rock law, identified from the new sample (and the corrected state) */
+    if (rock_ok && j_s == c->j_corrected && j_s > c->j_identified) {
+        double th1[3], P1[9], mem1[3];
+        c->j_identified = j_s;
+        c->arg[0] = c->theta; c->arg[1] = c->P_theta; c->arg[2] = c->mem;
+        c->arg[3] = c->loads + HILMPC_NH; c->arg[4] = c->x_obs;
+        c->res[0] = th1; c->res[1] = P1; c->res[2] = mem1; c->res[3] = c->law;
+        call(c, hm_rock_update);
+        memcpy(c->theta, th1, sizeof th1);
+        memcpy(c->P_theta, P1, sizeof P1);
+        memcpy(c->mem, mem1, sizeof mem1);
+    }
+#endif
     /* the measured bit loads: held from their sample on (a bad reading keeps the last) */
     if (c->loads_new) {
         c->loads_new = 0;
-        if (all_finite(c->loads, HILMPC_NL)) {
-            for (int i = 0; i < HILMPC_NL; ++i) c->x_obs[NX - HILMPC_NL + i] = c->loads[i];
-        } else {
-            c->faults++;
-            status |= HILMPC_REJECTED_MEASUREMENT;
+        if (HILMPC_NH > 0) {
+            if (all_finite(c->loads, HILMPC_NH)) {
+                for (int i = 0; i < HILMPC_NH; ++i) c->x_obs[NX - HILMPC_NH + i] = c->loads[i];
+            } else {
+                c->faults++;
+                status |= HILMPC_REJECTED_MEASUREMENT;
+            }
         }
     }
     /* O1: predict to the landing time of the command computed now */
@@ -408,9 +469,10 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
     memcpy(c->xap, c->xa_obs, sizeof c->xap);
     memcpy(c->wp, c->w_obs, sizeof c->wp);
     double w_hat[NC];
+    rock_prediction(c, rock);
     if (n_ahead > 0) {
         for (long i = 0; i < n_ahead; ++i)
-            advance(c, c->xp, c->xap, c->wp, applied(c, c->j_obs + i, &status), c->y);
+            advance(c, c->xp, c->xap, c->wp, applied(c, c->j_obs + i, &status), rock, c->y);
         for (int i = 0; i < NC; ++i) w_hat[i] = c->y[NC + i];
     } else { /* no delay to cross: the estimate itself */
         double ym[2 * NC];
@@ -419,7 +481,7 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
         for (int i = 0; i < NC; ++i) w_hat[i] = ym[NC + i];
     }
     c->arg[0] = c->xp; c->arg[1] = c->xap; c->arg[2] = c->wp; c->arg[3] = c->x_sw;
-    c->arg[4] = c->T_prev;
+    c->arg[4] = c->T_prev; c->arg[5] = rock;
     c->res[0] = c->x_sw_next; c->res[1] = c->t_des; c->res[2] = c->free_resp;
     call(c, hm_tail);
     /* O2: MPC from the predicted state */

@@ -1,0 +1,142 @@
+"""Online identification of the bit-rock law from the rock sample's load cell (O3).
+
+The law's shape is the project's falling friction (DESIGN.md §3),
+
+    mu(w) = mu_c + (mu_s - mu_c) exp(-gamma |w| / nu_f),
+
+and its parameters theta = (mu_s, mu_c, gamma) are estimated while the stand drills,
+from the load cell's torque and weight on bit, mu_m = |T_bit| / (WOB R), and the bit
+speed w (the near-bit sensor's, or the observer's estimate). Each sample is classified
+from the bit speed: stuck (|w| < ``stick_speed``), breaking away (the first sample
+after a stick) or slipping (|w| > 2 ``stick_speed``):
+
+* slipping: the torque is the law, mu_m = mu(w): an extended-Kalman update of theta with
+  the law's gradient H = (e, 1 - e, -(mu_s - mu_c) e |w| / nu_f), e = exp(-gamma |w| / nu_f);
+* stuck: the torque is a reaction, any value below WOB R mu_s: nothing about the slip
+  branch, only the lower bound mu_s >= mu_m; the stick's peak is kept;
+* breaking away: the stick's peak torque is the static friction, mu_s = max(peak, mu_m):
+  an update with H = (1, 0, 0). A stick that ends with the torque fallen more than
+  ``breakaway_drop`` below its peak did not break away at the static limit (its torque
+  was a reaction that unloaded): it says nothing of mu_s.
+
+Between samples theta walks (process noise ``walk`` per sample), so that the estimate
+follows a formation change. The estimate is kept inside ``bounds`` and mu_c <= mu_s.
+
+What the prediction across the loop delay (O1) and the MPC's free response use
+(``law``): the identified theta, except while the bit sticks with a torque already above
+the identified static friction by more than twice the breakaway noise (the belief is
+refuted, the bit holds more than was thought): then mu_s = (1 + ``hold_margin``) times
+the stick's peak, so that the prediction keeps the bit stuck instead of breaking it free
+every period (a premature
+predicted breakaway rings the coupling and frees the real bit early; a late one is
+corrected by the next samples).
+
+Everything is one CasADi function (:attr:`RockIdentifier.update`), evaluated by the
+Python controller and generated into the C controller alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from hilmpc.config.schema import FallingFriction
+
+THETA = ("static_friction", "kinetic_friction", "decay")
+MEMORY = ("stuck", "peak", "breakaways")  # the classifier's state
+ITERATIONS = 3  # of the iterated update
+
+
+@dataclass(frozen=True)
+class IdentifierSettings:
+    """Tuning of :class:`RockIdentifier` (SI, friction coefficients dimensionless)."""
+
+    stick_speed: float = 0.2  # [rad/s] |w| below: stuck
+    slip_noise: float = 0.003 # std of mu_m about the law while slipping
+    breakaway_noise: float = 0.003  # std of the peak about mu_s
+    walk: float = 2e-4  # std of the change of mu_s, mu_c per sample (gamma: x gamma_0 / mu)
+    prior_spread: float = 0.3  # relative std of the prior
+    hold_margin: float = 0.05  # relative margin above a stick's peak (see the docstring)
+    min_wob_fraction: float = 0.05  # samples with WOB below this x nominal are skipped
+    breakaway_drop: float = 0.2  # relative torque drop from the peak that still is one
+
+
+class RockIdentifier:
+    """Recursive estimator of the falling-friction law (module docstring).
+
+    ``omega_row``: the row on the observer state that reads the bit speed relative to
+    ``reference_speed`` (the observer's estimate), used when ``speed_sensor`` is False;
+    with it the reading's third entry is the measured bit speed [rad/s]."""
+
+    def __init__(self, prior: FallingFriction, bit_radius: float, weight_on_bit: float,
+                 omega_row: np.ndarray, reference_speed: float, speed_sensor: bool = False,
+                 settings: IdentifierSettings | None = None):
+        s = self.settings = settings or IdentifierSettings()
+        self.speed_sensor = speed_sensor
+        p0 = np.array([prior.static_friction, prior.kinetic_friction, prior.decay])
+        self.theta0 = p0
+        spread = s.prior_spread * p0
+        self.P0 = np.diag(np.square(spread))
+        self.mem0 = np.zeros(len(MEMORY))
+        scale = np.array([1.0, 1.0, prior.decay / max(prior.static_friction, 1e-6)])
+        self.Q = np.diag(np.square(s.walk * scale))
+        self.lo = np.array([0.02, 0.02, 0.05 * prior.decay])
+        self.hi = np.array([3.0, 3.0, 20.0 * prior.decay])
+        nu = prior.reference_speed
+        n_read = 3 if speed_sensor else 2
+        self.n_readings = n_read
+
+        th = ca.SX.sym("theta", 3)
+        P = ca.SX.sym("P", 3, 3)
+        mem = ca.SX.sym("mem", len(MEMORY))
+        reading = ca.SX.sym("reading", n_read)
+        x = ca.SX.sym("x", omega_row.size)
+        omega = reading[2] if speed_sensor else \
+            reference_speed + ca.mtimes(ca.DM(omega_row).T, x)
+        wob = reading[1]
+        ok = wob > s.min_wob_fraction * weight_on_bit
+        mu_m = ca.fabs(reading[0]) / (ca.fmax(wob, 1e-9) * bit_radius)
+        speed = ca.fabs(omega)
+        stuck_prev = mem[0] > 0.5
+        stuck_now = speed < s.stick_speed
+        # a stick ends: a breakaway from the static limit if the torque stays near the
+        # peak (the law just above zero speed); a torque that collapsed instead means
+        # the reaction unloaded (a rebound, or a misclassified sample): not a breakaway
+        released = ca.logic_and(stuck_prev, ca.logic_not(stuck_now))
+        breakaway = ca.logic_and(released, mu_m >= (1.0 - s.breakaway_drop) * mem[1])
+        slipping = speed > 2.0 * s.stick_speed
+        peak = ca.if_else(stuck_now, ca.if_else(stuck_prev, ca.fmax(mem[1], mu_m), mu_m),
+                          ca.if_else(breakaway, ca.fmax(mem[1], mu_m), mem[1]))
+        r = ca.if_else(breakaway, s.breakaway_noise ** 2, s.slip_noise ** 2)
+        use = ca.if_else(ca.logic_and(ok, ca.logic_or(breakaway, slipping)), 1.0, 0.0)
+        Pp = P + ca.DM(self.Q)
+        z = ca.if_else(breakaway, peak, mu_m)
+        # iterated extended Kalman update (Gauss-Newton on the law's exponential; the
+        # plain one needs many samples when the prior's decay is far off)
+        th_i = th
+        for _ in range(ITERATIONS):
+            e = ca.exp(-th_i[2] * speed / nu)
+            H = ca.if_else(breakaway, ca.DM([[1.0, 0.0, 0.0]]),
+                           ca.horzcat(e, 1.0 - e, -(th_i[0] - th_i[1]) * e * speed / nu))
+            h = ca.if_else(breakaway, th_i[0], th_i[1] + (th_i[0] - th_i[1]) * e)
+            S = ca.mtimes([H, Pp, H.T]) + r
+            K = ca.mtimes(Pp, H.T) / S
+            th_i = th + use * K * (z - h - ca.mtimes(H, th - th_i))
+        th1 = th_i
+        P1 = Pp - use * ca.mtimes([K, H, Pp])
+        P1 = 0.5 * (P1 + P1.T)
+        th1 = ca.fmin(ca.fmax(th1, ca.DM(self.lo)), ca.DM(self.hi))
+        th1 = ca.vertcat(th1[0], ca.fmin(th1[1], th1[0]), th1[2])
+        stuck1 = ca.if_else(ok, ca.if_else(stuck_now, 1.0, 0.0), mem[0])
+        peak1 = ca.if_else(ok, peak, mem[1])
+        count = mem[2] + ca.if_else(ca.logic_and(ok, breakaway), 1.0, 0.0)
+        mem1 = ca.vertcat(stuck1, peak1, count)
+        refuted = ca.logic_and(stuck1 > 0.5, peak1 > th1[0] + 2.0 * s.breakaway_noise)
+        law_pred = ca.vertcat(ca.if_else(refuted, (1.0 + s.hold_margin) * peak1, th1[0]),
+                              th1[1], th1[2])
+        self.update = ca.Function("rock_update", [th, P, mem, reading, x],
+                                  [th1, P1, mem1, law_pred],
+                                  ["theta", "P", "mem", "reading", "x"],
+                                  ["theta_next", "P_next", "mem_next", "law"])

@@ -1,0 +1,65 @@
+"""The rock on the stand and the controller's belief of it are two different things.
+
+The scenario describes the rock the stand drills: the model's ``bit.friction`` law, or
+the ``[formation]`` layers. ``hil.rock_mismatch`` scales every law parameter of that
+description (relative, like the stand's ``hil.mismatch``):
+
+    mu_s,true = (1 + m_s) mu_s,   mu_c,true = (1 + m_c) mu_c,   gamma_true = (1 + m_g) gamma.
+
+The emulated stand and the all-software reference drill the true rock
+(:func:`true_rock`). The predictive controller's copy of the hardware starts from its
+prior (:func:`believed_rock`: ``hil.rock_prior``, default the described bit law) and
+knows no formation; it learns the law online (:mod:`hilmpc.control.rock_identification`).
+"""
+
+from __future__ import annotations
+
+from hilmpc.config.schema import FallingFriction, RockMismatch, Scenario
+from hilmpc.errors import InputError
+
+
+def scaled_friction(law: FallingFriction, m: RockMismatch, where: str) -> FallingFriction:
+    """The law with every parameter scaled by its relative mismatch; a scaled law whose
+    kinetic friction exceeds its static friction (no falling branch left) is refused."""
+    mu_s = law.static_friction * (1.0 + m.static_friction)
+    mu_c = law.kinetic_friction * (1.0 + m.kinetic_friction)
+    if mu_c > mu_s:
+        raise InputError(None, "hil.rock_mismatch",
+                         f"the true rock of {where} would have kinetic friction "
+                         f"{mu_c:.4g} above its static friction {mu_s:.4g}")
+    return law.model_copy(update={"static_friction": mu_s, "kinetic_friction": mu_c,
+                                  "decay": law.decay * (1.0 + m.decay)})
+
+
+def true_rock(scenario: Scenario) -> Scenario:
+    """A copy of ``scenario`` whose bit law and formation layers are the true rock's."""
+    hil = scenario.hil
+    m = hil.rock_mismatch if hil is not None else RockMismatch()
+    if m == RockMismatch():
+        return scenario
+    sc = scenario.model_copy(deep=True)
+    sc.model.bit.friction = scaled_friction(sc.model.bit.friction, m, "model.bit.friction")
+    if sc.formation is not None:
+        for i, layer in enumerate(sc.formation.layers):
+            layer.friction = scaled_friction(layer.friction, m,
+                                             f"formation.layers[{i}].friction")
+    return sc
+
+
+def prior_friction(scenario: Scenario) -> FallingFriction:
+    """The controller's prior of the bit law: ``hil.rock_prior`` or the model's law."""
+    hil = scenario.hil
+    prior = hil.rock_prior if hil is not None else None
+    return prior if prior is not None else scenario.model.bit.friction
+
+
+def believed_rock(scenario: Scenario) -> Scenario:
+    """A copy of ``scenario`` with the controller's prior as the bit law (no formation:
+    the controller is not told of one)."""
+    prior = prior_friction(scenario)
+    if prior is scenario.model.bit.friction and scenario.formation is None:
+        return scenario
+    sc = scenario.model_copy(deep=True)
+    sc.model.bit.friction = prior.model_copy()
+    sc.formation = None
+    return sc
