@@ -72,7 +72,27 @@ def _run_point(doc: dict, file: str, origins: dict, out: str) -> dict:
 def row_metrics(metrics: dict) -> dict:
     """The table columns of one point: stick-slip features, or HIL stability and fidelity."""
     if "runs" in metrics:
-        r = next(iter(metrics["runs"].values()))
+        runs = metrics["runs"]
+        # the predictive run is the point's figure; an uncompensated phase beside it
+        # (hil.phases) gives the floor to beat on the same rock
+        r = next((v for v in runs.values() if v.get("mode") == "predictive"),
+                 next(iter(runs.values())))
+        naive = next((v for v in runs.values() if v.get("mode") == "naive"), None)
+        rock = r.get("info", {}).get("rock") or {}
+        ident = r.get("identification") or {}
+        extra = {}
+        if naive is not None:
+            extra.update(uncompensated_J2_bit_speed=naive["global"]["bit_speed"]["J2"],
+                         uncompensated_J2_interface_torque=naive["global"]
+                         ["interface_torque"]["J2"])
+        if "static_friction" in rock.get("true", {}):
+            extra.update({f"true_{k}": rock["true"][k] for k in
+                          ("static_friction", "kinetic_friction", "decay")})
+        if rock.get("identified"):
+            extra.update({f"identified_{k}": v for k, v in rock["identified"].items()})
+            extra.update({k: ident.get(k) for k in (
+                "static_friction_relative_error_max_after",
+                "kinetic_friction_relative_error_max_after") if k in ident})
         return {"stable": r["stable"], "stopped_at_s": r["stopped_at_s"],
                 "global_J2_bit_speed": r["global"]["bit_speed"]["J2"],
                 "global_J2_interface_torque": r["global"]["interface_torque"]["J2"],
@@ -84,7 +104,7 @@ def row_metrics(metrics: dict) -> dict:
                 **({"global_J2dyn_interface_force":
                     r["global"]["interface_force"]["J2_dynamic"],
                     "global_J2dyn_wob": r["global"]["wob"]["J2_dynamic"]}
-                   if "wob" in r["global"] else {})}
+                   if "wob" in r["global"] else {}), **extra}
     ss = metrics["stick_slip"]
     row = {m: ss.get(m) for m in TABLE_METRICS}
     row["real_time_factor"] = metrics["performance"]["real_time_factor"]

@@ -161,12 +161,25 @@ analysis_start = "1 s"
      "hil.emulator_substeps", "must be >="),
     ('stand = "badstand.toml"', "badstand.toml", "coupling.torsional_stiffness",
      "required value is missing"),
+    # the rock: its mismatch, the controller's prior and the load cell (issue [E])
+    ('stand = "stand.toml"\n[hil.rock_mismatch]\nstatic_friction = -0.3\n'
+     'kinetic_friction = 0.3', "s.toml", "hil.rock_mismatch", "above its static friction"),
+    ('stand = "stand.toml"\n[hil.rock_mismatch]\ndecay = -0.95', "s.toml",
+     "hil.rock_mismatch.decay", "must be >"),
+    ('stand = "stand.toml"\nrock_prior = {static_friction = 0.3, kinetic_friction = 0.5}',
+     "s.toml", "hil.rock_prior", "must not exceed"),
+    ('stand = "stand.toml"\nrock_identification = "maybe"', "s.toml",
+     "hil.rock_identification", "on"),
+    ('stand = "sensorstand.toml"', "sensorstand.toml", "sensors.bit_torque_noise",
+     "must be >= 0"),
 ])
 def test_bad_hil_input(write, capsys, hil, file, key, problem):
     write("m.toml", model_text())
     write("stand.toml", (ROOT / "models/stands/lab_stand.toml").read_text())
     write("badstand.toml", (ROOT / "models/stands/lab_stand.toml").read_text().replace(
         'torsional_stiffness = "2e5 N*m/rad"', ""))
+    write("sensorstand.toml", (ROOT / "models/stands/lab_stand.toml").read_text().replace(
+        'bit_torque_noise = "5 N*m"', 'bit_torque_noise = "-5 N*m"'))
     s = write("s.toml", HIL.format(hil=hil))
     check_error(capsys, ["run", str(s), "--out", str(Path(s).parent / "out")], file, key,
                 problem)

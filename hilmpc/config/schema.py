@@ -655,6 +655,7 @@ class HilPhase(Strict):
     causality: Literal["torque", "speed"] | None = None
     actuator_delay: NonNegTime | None = None
     sensor_delay: NonNegTime | None = None
+    rock_identification: Literal["on", "off"] | None = None  # predictive: see Hil
 
 
 class Hil(Strict):
@@ -749,6 +750,8 @@ class Scenario(Strict):
         if self.operation.wob_mode == "axial" and "axial" not in self.simulation.dofs:
             raise ValueError(
                 "operation.wob_mode: 'axial' needs 'axial' in simulation.dofs")
+        if self.hil is not None:
+            self._check_true_rock()
         if self.kind == "hil":
             if self.hil is None or (self.hil.stand is None and self.hil.mode != "ideal"):
                 raise ValueError("hil.stand: a hil scenario needs a test stand (hil.stand = "
@@ -774,3 +777,18 @@ class Scenario(Strict):
                 raise ValueError(
                     f"study.section: the model has {len(self.model.sections)} sections")
         return self
+
+    def _check_true_rock(self) -> None:
+        """The true rock (``hil.rock_mismatch`` applied) must keep a falling law."""
+        m = self.hil.rock_mismatch
+        laws = [("model.bit.friction", self.model.bit.friction)]
+        if self.formation is not None:
+            laws += [(f"formation.layers[{i}].friction", lay.friction)
+                     for i, lay in enumerate(self.formation.layers)]
+        for where, law in laws:
+            mu_s = law.static_friction * (1.0 + m.static_friction)
+            mu_c = law.kinetic_friction * (1.0 + m.kinetic_friction)
+            if mu_c > mu_s:
+                raise ValueError(f"hil.rock_mismatch: the true rock of {where} would have "
+                                 f"kinetic friction {mu_c:.4g} above its static friction "
+                                 f"{mu_s:.4g}")

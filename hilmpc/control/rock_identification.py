@@ -10,8 +10,11 @@ speed w (the near-bit sensor's, or the observer's estimate). Each sample is clas
 from the bit speed: stuck (|w| < ``stick_speed``), breaking away (the first sample
 after a stick) or slipping (|w| > 2 ``stick_speed``):
 
-* slipping: the torque is the law, mu_m = mu(w): an extended-Kalman update of theta with
-  the law's gradient H = (e, 1 - e, -(mu_s - mu_c) e |w| / nu_f), e = exp(-gamma |w| / nu_f);
+* slipping: the torque is the law, mu_m = mu(w): an iterated extended-Kalman update of
+  (mu_c, gamma) with the law's gradient H = (0, 1 - e, -(mu_s - mu_c) e |w| / nu_f),
+  e = exp(-gamma |w| / nu_f), and mu_s >= mu_m (the law falls). mu_s itself is not fitted
+  to the slip branch: that is an extrapolation to zero speed, where the law is steepest
+  (measured: from the first 30 ms of slip it gave 1.23 for a true 0.96);
 * stuck: the torque is a reaction, any value below WOB R mu_s: nothing about the slip
   branch, only the lower bound mu_s >= mu_m; the stick's peak is kept;
 * breaking away: the stick's peak torque is the static friction, mu_s = max(peak, mu_m):
@@ -47,6 +50,10 @@ from hilmpc.config.schema import FallingFriction
 THETA = ("static_friction", "kinetic_friction", "decay")
 MEMORY = ("stuck", "peak", "breakaways")  # the classifier's state
 ITERATIONS = 3  # of the iterated update
+DECAY_WALK = 3  # the decay's walk relative to the frictions' (scaled by gamma_0 / mu_s0):
+# a walk as small as theirs left it 10 % off after two cycles of exact synthetic data,
+# 10 times theirs let it wander in the closed loop (two channels: mu_c ran to its bound)
+
 
 
 @dataclass(frozen=True)
@@ -58,7 +65,7 @@ class IdentifierSettings:
     breakaway_noise: float = 0.003  # std of the peak about mu_s
     walk: float = 2e-4  # std of the change of mu_s, mu_c per sample (gamma: x gamma_0 / mu)
     prior_spread: float = 0.3  # relative std of the prior
-    hold_margin: float = 0.05  # relative margin above a stick's peak (see the docstring)
+    hold_margin: float = 0.01  # relative margin above a stick's peak (see the docstring)
     min_wob_fraction: float = 0.05  # samples with WOB below this x nominal are skipped
     breakaway_drop: float = 0.2  # relative torque drop from the peak that still is one
 
@@ -80,7 +87,7 @@ class RockIdentifier:
         spread = s.prior_spread * p0
         self.P0 = np.diag(np.square(spread))
         self.mem0 = np.zeros(len(MEMORY))
-        scale = np.array([1.0, 1.0, prior.decay / max(prior.static_friction, 1e-6)])
+        scale = np.array([1.0, 1.0, DECAY_WALK * prior.decay / max(prior.static_friction, 1e-6)])
         self.Q = np.diag(np.square(s.walk * scale))
         self.lo = np.array([0.02, 0.02, 0.05 * prior.decay])
         self.hi = np.array([3.0, 3.0, 20.0 * prior.decay])
@@ -119,12 +126,16 @@ class RockIdentifier:
         for _ in range(ITERATIONS):
             e = ca.exp(-th_i[2] * speed / nu)
             H = ca.if_else(breakaway, ca.DM([[1.0, 0.0, 0.0]]),
-                           ca.horzcat(e, 1.0 - e, -(th_i[0] - th_i[1]) * e * speed / nu))
+                           ca.horzcat(0.0, 1.0 - e,
+                                      -(th_i[0] - th_i[1]) * e * speed / nu))
             h = ca.if_else(breakaway, th_i[0], th_i[1] + (th_i[0] - th_i[1]) * e)
             S = ca.mtimes([H, Pp, H.T]) + r
             K = ca.mtimes(Pp, H.T) / S
             th_i = th + use * K * (z - h - ca.mtimes(H, th - th_i))
-        th1 = th_i
+        # a slipping bit's torque is below its static limit (the law falls): a lower
+        # bound on mu_s
+        th1 = ca.vertcat(ca.if_else(ca.logic_and(ok, slipping), ca.fmax(th_i[0], mu_m),
+                                    th_i[0]), th_i[1], th_i[2])
         P1 = Pp - use * ca.mtimes([K, H, Pp])
         P1 = 0.5 * (P1 + P1.T)
         th1 = ca.fmin(ca.fmax(th1, ca.DM(self.lo)), ca.DM(self.hi))

@@ -27,7 +27,7 @@ import numpy as np
 from hilmpc.config.schema import Scenario
 from hilmpc.hil.actuator import actuator_step, drive_channels, initial_drive_state
 from hilmpc.hil.plant import hardware_model, split_at_cut
-from hilmpc.hil.rock import believed_rock, true_rock
+from hilmpc.hil.rock import believed_rock, prior_friction, true_rock
 from hilmpc.physics.bitrock import BitRockLaw
 from hilmpc.physics.fe import DOF_FAMILIES, assemble, buoyed_weight
 from hilmpc.physics.structure import StructuralModel
@@ -357,6 +357,8 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
     top_rows = [names.index(CUT_SIGNALS[d][1]) for d in dofs]
     residual = _interface_residual(sw, block, top_rows) if ideal else None
     stable, stopped = True, None
+    identifying = controller is not None and getattr(controller, "identifier", None) is not None
+    laws = np.full((3, n), np.nan)  # the law the controller predicts with, per period
     for k in range(n):
         t_k = k * Tc
         # --- measurement sampled at t_k - delay (emulator resolution), noise, quantisation
@@ -391,6 +393,8 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
                                      initial)] if readings else []
             command, w_hat, e_des = controller.step(t_k, t_s, efforts_m, speeds_m, *loads)
             sw_out[:, k] = np.concatenate([w_hat, e_des])
+            if identifying:
+                laws[:, k] = controller.theta
             x_next = x_sw
         elif speed_cmd:
             x_next, y = sw.fn(x_sw, -efforts_m)
@@ -427,6 +431,9 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
     for c, d in enumerate(dofs):
         speed, effort = SOFTWARE_SIGNALS[d]
         signals[speed], signals[effort] = sw_out[c, :n], sw_out[nc + c, :n]
+    if identifying:  # the identified law (dimensionless), per period
+        for i, name in enumerate(IDENTIFIED_SIGNALS):
+            signals[name] = laws[i, :n]
     info = {"mode": hil.mode, "causality": hil.causality, "emulator_step_s": h,
             "substeps": m, "sensor_delay_s": d_sensor, "actuator_delay_s": j_act * h,
             "channels": [{"theta": "torsional", "u": "axial", "y": "lateral force y",
@@ -434,8 +441,33 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
                           "tz": "bending moment z"}[d] for d in dofs],
             "software_states": int(sw.nx), "hardware_states": int(hw_step.nx),
             "safe_mode": controller.safe_mode if controller is not None else None,
-            "controller_faults": controller.faults if controller is not None else None}
+            "controller_faults": controller.faults if controller is not None else None,
+            "rock": rock_summary(scenario, controller)}
     return HilResult(t=t, signals=signals, stable=stable, stopped_at=stopped, info=info)
+
+
+IDENTIFIED_SIGNALS = ("identified_static_friction", "identified_kinetic_friction",
+                      "identified_decay")
+
+
+def rock_summary(scenario: Scenario, controller) -> dict:
+    """The true rock's law (bit law or formation layers), the controller's prior, and, when
+    it identifies the law, its estimate at the end and the breakaways it saw."""
+    truth = true_rock(scenario)
+    out: dict = {"true": truth.model.bit.friction.model_dump()}
+    if truth.formation is not None:
+        out["true"] = {"formation": [lay.friction.model_dump()
+                                     for lay in truth.formation.layers]}
+    if controller is None:
+        return out
+    out["prior"] = prior_friction(scenario).model_dump()
+    identifier = getattr(controller, "identifier", None)
+    out["identification"] = identifier is not None
+    if identifier is not None:
+        out["identified"] = dict(zip(("static_friction", "kinetic_friction", "decay"),
+                                     map(float, controller.theta), strict=True))
+        out["breakaways"] = int(controller.mem[2])
+    return out
 
 
 def sensor_noise(sensors, dofs) -> list:

@@ -49,10 +49,29 @@ def tracking_lag(t: np.ndarray, command: np.ndarray, measured: np.ndarray,
     return best_lag * dt
 
 
-def first_cycle_end(t: np.ndarray, omega_bit: np.ndarray) -> float:
-    """End of the reference's first stick-slip cycle (start of its second)."""
+def first_cycle_end(t: np.ndarray, omega_bit: np.ndarray, cycle: int = 1) -> float:
+    """End of the reference's ``cycle``-th stick-slip cycle (start of the next)."""
     starts = _cycle_starts(t, omega_bit)
-    return float(starts[1]) if len(starts) > 1 else float(t[-1])
+    return float(starts[cycle]) if len(starts) > cycle else float(t[-1])
+
+
+def identification_errors(hil, ref) -> dict | None:
+    """The identified bit law against the true one (a single rock): relative errors of
+    static and kinetic friction and decay at the end of the run, and their largest
+    magnitude after the end of the reference's second stick-slip cycle."""
+    rock = hil.info.get("rock") or {}
+    truth = rock.get("true", {})
+    if not rock.get("identified") or "formation" in truth:
+        return None
+    t_2 = first_cycle_end(ref.t, ref.signals["omega_bit"], cycle=2)
+    after = hil.t >= t_2
+    out: dict = {"after_s": t_2}
+    for key in ("static_friction", "kinetic_friction", "decay"):
+        err = hil.signals[f"identified_{key}"] / truth[key] - 1.0
+        out[f"{key}_relative_error_end"] = float(err[-1])
+        out[f"{key}_relative_error_max_after"] = float(np.max(np.abs(err[after]))) \
+            if after.any() else None
+    return out
 
 
 def lateral_j2(y_ref, z_ref, y, z) -> dict:
@@ -120,6 +139,9 @@ def fidelity(hil, ref, analysis_start: float) -> dict:
                             "lateral_cut": lateral_j2(r["y_cut"], r["z_cut"],
                                                       s["interface_lateral_y"],
                                                       s["interface_lateral_z"])}
+    ident = identification_errors(hil, ref)
+    if ident is not None:
+        out["identification"] = ident
     if hil.stable and t[-1] > analysis_start:
         f_h = stick_slip_metrics(t, s["bit_speed"], s["bit_torque"], s["stick"],
                                  analysis_start)

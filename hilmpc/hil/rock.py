@@ -15,20 +15,15 @@ knows no formation; it learns the law online (:mod:`hilmpc.control.rock_identifi
 from __future__ import annotations
 
 from hilmpc.config.schema import FallingFriction, RockMismatch, Scenario
-from hilmpc.errors import InputError
 
 
-def scaled_friction(law: FallingFriction, m: RockMismatch, where: str) -> FallingFriction:
-    """The law with every parameter scaled by its relative mismatch; a scaled law whose
-    kinetic friction exceeds its static friction (no falling branch left) is refused."""
-    mu_s = law.static_friction * (1.0 + m.static_friction)
-    mu_c = law.kinetic_friction * (1.0 + m.kinetic_friction)
-    if mu_c > mu_s:
-        raise InputError(None, "hil.rock_mismatch",
-                         f"the true rock of {where} would have kinetic friction "
-                         f"{mu_c:.4g} above its static friction {mu_s:.4g}")
-    return law.model_copy(update={"static_friction": mu_s, "kinetic_friction": mu_c,
-                                  "decay": law.decay * (1.0 + m.decay)})
+def scaled_friction(law: FallingFriction, m: RockMismatch) -> FallingFriction:
+    """The law with every parameter scaled by its relative mismatch (that the scaled law
+    still falls, kinetic <= static friction, the scenario's validation has checked)."""
+    return law.model_copy(update={
+        "static_friction": law.static_friction * (1.0 + m.static_friction),
+        "kinetic_friction": law.kinetic_friction * (1.0 + m.kinetic_friction),
+        "decay": law.decay * (1.0 + m.decay)})
 
 
 def true_rock(scenario: Scenario) -> Scenario:
@@ -38,11 +33,10 @@ def true_rock(scenario: Scenario) -> Scenario:
     if m == RockMismatch():
         return scenario
     sc = scenario.model_copy(deep=True)
-    sc.model.bit.friction = scaled_friction(sc.model.bit.friction, m, "model.bit.friction")
+    sc.model.bit.friction = scaled_friction(sc.model.bit.friction, m)
     if sc.formation is not None:
-        for i, layer in enumerate(sc.formation.layers):
-            layer.friction = scaled_friction(layer.friction, m,
-                                             f"formation.layers[{i}].friction")
+        for layer in sc.formation.layers:
+            layer.friction = scaled_friction(layer.friction, m)
     return sc
 
 

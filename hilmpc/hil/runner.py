@@ -28,6 +28,8 @@ def _phases(scenario: Scenario) -> list[tuple[str, Scenario]]:
         sc.hil.mode = ph.mode
         if ph.causality:
             sc.hil.causality = ph.causality
+        if ph.rock_identification:
+            sc.hil.rock_identification = ph.rock_identification
         if sc.hil.stand is not None:
             if ph.actuator_delay is not None:
                 sc.hil.stand.delays.actuator = ph.actuator_delay
@@ -69,7 +71,70 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python") -> dict:
     write_csv(out / "timeseries_reference.csv",
               {"t_s": ref.t, **{k: v for k, v in ref.signals.items()}})
     _plot(panels, ref, out / "hil.png", scenario.name)
+    identified = [(n, r) for n, r in panels if "identified_static_friction" in r.signals]
+    if identified:
+        _plot_identification(identified, ref, out / "rock_identification.png",
+                             scenario.name, scenario)
     return metrics
+
+
+def _true_laws(scenario: Scenario) -> list[tuple[str, tuple[float, float, float]]]:
+    """(label, (mu_s, mu_c, decay)) of the true rock: the bit law, or per formation layer
+    the law the load cell sees, mu + cutting torque / (WOB R) (the cutting torque is a
+    constant at constant ROP and WOB: it shifts both friction coefficients)."""
+    from hilmpc.hil.rock import true_rock
+
+    sc = true_rock(scenario)
+    if sc.formation is None:
+        f = sc.model.bit.friction
+        return [("true rock", (f.static_friction, f.kinetic_friction, f.decay))]
+    op, R = sc.operation, 0.5 * sc.model.bit.diameter
+    delta = 2 * np.pi * op.rate_of_penetration / op.rig_speed if op.rig_speed else 0.0
+    out = []
+    for i, lay in enumerate(sc.formation.layers):
+        shift = 0.5 * R * R * delta * lay.strength / (op.weight_on_bit * R)
+        f = lay.friction
+        out.append((lay.name or f"layer {i}", (f.static_friction + shift,
+                                               f.kinetic_friction + shift, f.decay)))
+    return out
+
+
+def _plot_identification(panels, ref, path: Path, title: str, scenario: Scenario) -> None:
+    """The identified bit law against the truth over time, one column per run: static and
+    kinetic friction, the decay of the falling branch, and the bit speed (the breakaways
+    that reveal the static friction) against the reference's."""
+    fig, axes = plt.subplots(3, len(panels), figsize=(6.5 * len(panels) + 1, 8.5),
+                             sharex=True, squeeze=False)
+    truths = _true_laws(scenario)
+    rpm = 60.0 / (2.0 * np.pi)
+    for col, (name, res) in enumerate(panels):
+        ax_mu, ax_decay, ax_speed = axes[:, col]
+        for key, label, color in (("static", "static", "C3"), ("kinetic", "kinetic", "C0")):
+            ax_mu.plot(res.t, res.signals[f"identified_{key}_friction"], color=color, lw=1.2,
+                       label=f"identified {label}")
+        ax_decay.plot(res.t, res.signals["identified_decay"], color="C2", lw=1.2,
+                      label="identified decay")
+        for k, (label, (mu_s, mu_c, decay)) in enumerate(truths):
+            style = dict(ls=("--", ":", "-.")[k % 3], lw=1.0)
+            ax_mu.axhline(mu_s, color="C3", **style, label=f"{label}: static {mu_s:.3g}")
+            ax_mu.axhline(mu_c, color="C0", **style, label=f"{label}: kinetic {mu_c:.3g}")
+            ax_decay.axhline(decay, color="C2", **style, label=f"{label}: {decay:.3g}")
+        ax_mu.set_ylabel("friction coefficient [-]")
+        ax_decay.set_ylabel("decay of the falling branch [-]")
+        ax_mu.set_title(f"{name}: bit-rock law identified from the rock load cell",
+                        fontsize=9)
+        ax_speed.plot(ref.t, rpm * ref.signals["omega_bit"], color="0.6", lw=2.0,
+                      label="reference")
+        ax_speed.plot(res.t, rpm * res.signals["bit_speed"], lw=1.0, label="HIL")
+        ax_speed.set_ylabel("bit speed [rpm]")
+        ax_speed.set_xlabel("time [s]")
+        for ax in (ax_mu, ax_decay, ax_speed):
+            ax.grid(alpha=0.3)
+            ax.legend(loc="upper right", fontsize=7)
+    fig.suptitle(f"{title}: identified bit-rock law against the true rock")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def _plot(panels, ref, path: Path, title: str) -> None:

@@ -1,0 +1,164 @@
+"""Issue [E], the rock is unknown: the true rock and the controller's belief are separate,
+the rock load cell measures torque and weight on bit, the controller identifies the law
+online, and the predictive coupling stays faithful on a rock it was not told about."""
+
+import math
+
+import numpy as np
+import pytest
+
+from hilmpc.config.loader import load_scenario
+from hilmpc.config.schema import FallingFriction
+from hilmpc.control.rock_identification import RockIdentifier
+from hilmpc.hil.cosim import initial_readings, rock_readings, run_hil, run_reference
+from hilmpc.hil.fidelity import fidelity
+from hilmpc.hil.predictive import PredictiveController
+from hilmpc.hil.rock import prior_friction, true_rock
+from hilmpc.physics.bitrock import friction_coefficient
+from tests.conftest import ROOT
+
+# the issue's hardest combination: static +20 %, kinetic -20 %, decay x2
+COMBINED = {"hil.rock_mismatch.static_friction": 0.2,
+            "hil.rock_mismatch.kinetic_friction": -0.2, "hil.rock_mismatch.decay": 1.0}
+
+
+def predictive(duration: float = 5.0, **extra):
+    """The predictive phase of hil_phases (20 ms loop delay)."""
+    return load_scenario(ROOT / "scenarios/hil_phases.toml", {
+        "simulation.duration": duration, "simulation.analysis_start": 0.5 * duration,
+        "hil.mode": "predictive", "hil.stand.delays.sensor": 0.010,
+        "hil.stand.delays.actuator": 0.009, **extra})
+
+
+def test_true_rock_and_belief_are_separate():
+    """The mismatch scales the true law (stand and reference), not the controller's prior;
+    ``rock_prior`` is the controller's belief alone."""
+    sc = predictive(**COMBINED)
+    law = sc.model.bit.friction
+    truth = true_rock(sc).model.bit.friction
+    assert (truth.static_friction, truth.kinetic_friction, truth.decay) == pytest.approx(
+        (1.2 * law.static_friction, 0.8 * law.kinetic_friction, 2.0 * law.decay))
+    assert prior_friction(sc) == law  # the controller starts from the file's law
+    # the stand's load cell reads the true rock before the first sample
+    W, wob, R = sc.operation.rig_speed, sc.operation.weight_on_bit, 0.5 * sc.model.bit.diameter
+    assert initial_readings(sc)["torque_bit"] == pytest.approx(
+        wob * R * float(friction_coefficient(W, truth)), rel=1e-12)
+    # the reference drills the true rock: its slipping bit's torque in the first period
+    ref = run_reference(predictive(0.05, **COMBINED))
+    omega, torque = ref.signals["omega_bit"][0], ref.signals["torque_bit"][0]
+    mu = torque / (wob * R)
+    assert mu == pytest.approx(float(friction_coefficient(omega, truth)), rel=1e-3)
+    assert abs(mu - float(friction_coefficient(omega, law))) > 0.05
+    # the controller's own prior, set apart from the truth
+    believed = FallingFriction(static_friction=0.7, kinetic_friction=0.45, decay=1.2,
+                               reference_speed=3.0)
+    sc2 = predictive(**COMBINED)
+    sc2.hil.rock_prior = believed
+    from hilmpc.hil.cosim import emulator, software_string
+
+    ctl = PredictiveController(sc2, software_string(sc2)[0], emulator)
+    np.testing.assert_array_equal(ctl.law, [0.7, 0.45, 1.2])
+    assert true_rock(sc2).model.bit.friction == truth
+
+
+def test_rock_load_cell_readings_and_their_bad_input():
+    """The lab stand's load cell gives torque and WOB with its noise and resolution; a
+    non-finite reading is rejected and counted, a reading of the wrong size refused."""
+    sc = predictive(0.1)
+    assert rock_readings(sc) == ("torque_bit", "wob")
+    seen = []
+
+    class Recording(PredictiveController):
+        def step(self, t_k, t_s, efforts, speeds, loads=None):
+            seen.append(np.array(loads))
+            return super().step(t_k, t_s, efforts, speeds, loads)
+
+    res = run_hil(sc, controller_factory=Recording)
+    loads = np.array(seen)
+    assert loads.shape == (100, 2)
+    s = sc.hil.stand.sensors
+    assert np.all(np.abs(loads[:, 0] / s.bit_torque_resolution
+                         - np.round(loads[:, 0] / s.bit_torque_resolution)) < 1e-9)
+    wob_error = loads[:, 1] - sc.operation.weight_on_bit  # constant WOB: noise only
+    assert 0.5 * s.wob_noise < np.std(wob_error) < 2.0 * s.wob_noise
+    assert res.info["controller_faults"] == 0
+    # bad readings, on a controller built for the scenario
+    from hilmpc.hil.cosim import emulator, software_string
+
+    ctl = PredictiveController(sc, software_string(sc)[0], emulator)
+    y = ctl._output(ctl.x_obs)
+    ctl.step(0.0, -0.01, y[:1], y[1:], [6680.0, 1e5])
+    law, faults = ctl.law.copy(), ctl.faults
+    ctl.step(1e-3, -0.009, y[:1], y[1:], [np.nan, 1e5])
+    assert ctl.faults == faults + 1
+    np.testing.assert_array_equal(ctl.law, law)
+    with pytest.raises(ValueError, match="readings"):
+        ctl.step(2e-3, -0.008, y[:1], y[1:], [6680.0])
+
+
+def _synthetic_cycles(truth: FallingFriction, wob: float, R: float, cycles: int,
+                      rebound: bool = False):
+    """Load-cell readings (torque, WOB, bit speed) of stick-slip cycles on the law
+    ``truth``: a slip decelerating from 20 rad/s to rest, a stick whose reaction torque
+    ramps up to the static limit, the breakaway and the acceleration back to 20 rad/s.
+    ``rebound``: each stick first unloads (a reaction that falls, as after an impact)."""
+    def slip(omegas):
+        return [(wob * R * float(friction_coefficient(w, truth)), wob, w) for w in omegas]
+
+    limit = wob * R * truth.static_friction
+    out = []
+    for _ in range(cycles):
+        out += slip(np.linspace(20.0, 0.3, 200))
+        if rebound:  # a short stick, released with its reaction fallen (a sample that
+            # reads 0.3 rad/s: neither a breakaway nor a slip sample)
+            out += [(0.9 * limit, wob, 0.0)] * 5 + [(0.4 * limit, wob, 0.3)]
+        out += [(t, wob, 0.0) for t in np.linspace(0.3 * limit, 0.99995 * limit, 500)]
+        out += slip(np.linspace(0.3, 20.0, 100))
+    return out
+
+
+@pytest.mark.parametrize("rebound", [False, True])
+def test_identification_recovers_a_known_law(rebound):
+    """The identifier alone on synthetic readings of a known law (prior: the reference
+    string's): static friction from the breakaway peaks, kinetic friction and decay from
+    the slip branch, each within 2 % after two cycles; a stick released with its torque
+    fallen (a rebound) is not taken as a breakaway."""
+    prior = FallingFriction(static_friction=0.8, kinetic_friction=0.5, decay=0.9,
+                            reference_speed=3.0)
+    truth = FallingFriction(static_friction=0.96, kinetic_friction=0.4, decay=1.8,
+                            reference_speed=3.0)
+    wob, R = 1e5, 0.108
+    ident = RockIdentifier(prior, R, wob, np.zeros(1), 2 * math.pi, speed_sensor=True)
+    theta, P, mem = ident.theta0, ident.P0, ident.mem0
+    for reading in _synthetic_cycles(truth, wob, R, 2, rebound):
+        theta, P, mem, law = ident.update(theta, P, mem, reading, [0.0])
+    theta, mem = theta.full().ravel(), mem.full().ravel()
+    np.testing.assert_allclose(theta, [0.96, 0.4, 1.8], rtol=0.02)
+    assert mem[2] == 2  # breakaways: the rebounds are not counted
+    # a reaction above the identified static limit is not predicted to break the bit free
+    stuck = (0.99 * wob * R * 1.1, wob, 0.0)
+    _, _, mem_s, law = ident.update([0.96, 0.4, 1.8], P, [1.0, 1.05, 2.0], stuck, [0.0])
+    assert float(law[0]) > 1.08
+
+
+def test_predictive_coupling_on_an_unknown_rock():
+    """The issue's combined mismatch (static +20 %, kinetic -20 %, decay x2) at 20 ms, over
+    the first stick-slip cycle: with the identification the bit-speed J2 is within 3 %
+    (121 % without it, over 12 s) and better than the uncompensated stand without delay;
+    the identified static and kinetic friction end within 5 % of the truth."""
+    ref = run_reference(predictive(**COMBINED))
+    on = run_hil(predictive(**COMBINED))
+    f_on = fidelity(on, ref, 2.5)
+    off = fidelity(run_hil(predictive(**COMBINED, **{"hil.rock_identification": "off"})),
+                   ref, 2.5)
+    naive = fidelity(run_hil(predictive(**COMBINED, **{
+        "hil.mode": "naive", "hil.stand.delays.sensor": 0.0,
+        "hil.stand.delays.actuator": 0.0})), ref, 2.5)
+    assert f_on["stable"] and not on.info["safe_mode"]
+    j2 = f_on["global"]["bit_speed"]["J2"]
+    assert j2 <= 0.03
+    assert j2 < 0.5 * naive["global"]["bit_speed"]["J2"]
+    assert off["global"]["bit_speed"]["J2"] > 3 * j2
+    truth = on.info["rock"]["true"]
+    for key in ("static_friction", "kinetic_friction"):
+        assert on.info["rock"]["identified"][key] == pytest.approx(truth[key], rel=0.05)
