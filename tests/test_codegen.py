@@ -63,8 +63,9 @@ def test_equivalence_with_the_python_controller(torsion):
     assert np.all(c[:, -1] == 0)  # nominal status on every step
 
 
-def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, tmp_path):
-    _, project, rec = torsion
+def _sanitized_replay(project: Path, tmp_path: Path, rec) -> np.ndarray:
+    """The replay of ``rec`` by a copy of ``project`` built with ASan and UBSan (any
+    report aborts)."""
     san = tmp_path / "sanitized"
     shutil.copytree(project, san)
     subprocess.run(["make", "-s", "-C", str(san), "clean"], check=True)
@@ -72,7 +73,12 @@ def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, t
           extra_env={"LDFLAGS": "-fsanitize=address,undefined"})
     env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
            "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
-    c = _replay(san, rec, env)
+    return _replay(san, rec, env)
+
+
+def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, tmp_path):
+    _, project, rec = torsion
+    c = _sanitized_replay(project, tmp_path, rec)
     assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
 
 
@@ -375,3 +381,28 @@ def test_lateral_channel_equivalence_and_rig_link(tmp_path):
                 "bit_speed"):
         assert _relative_error(udp.signals[key][:, None], python_run.signals[key][:, None]) \
             <= 1e-6, key
+
+
+def test_rock_identification_in_c_equals_python(tmp_path):
+    """Issue [E]: on a rock the controller was not told of (the issue's combined case:
+    static friction +20 %, kinetic -20 %, decay x2), MHE estimator, over the first
+    breakaway (2.5 s): the bit law's parameters are run-time inputs of the generated
+    functions, the identification (hm_rock_update) and the observer's measured bit load
+    run in C as in Python (<= 1e-6), also under ASan/UBSan."""
+    sc = _scenario("hil_phases", **{
+        "hil.estimator": "mhe", "simulation.duration": 2.5,
+        "hil.rock_mismatch.static_friction": 0.2, "hil.rock_mismatch.kinetic_friction": -0.2,
+        "hil.rock_mismatch.decay": 1.0})
+    project = tmp_path / "rock"
+    generate(sc, project)
+    header = (project / "src" / "hilmpc_config.h").read_text()
+    assert "#define HILMPC_ROCK_ID 1" in header and "#define HILMPC_NR 2" in header
+    build(project, cflags="-O2 -Werror", target="hilmpc_replay")
+    _, rec = record(sc)
+    ctl = rec.inner
+    assert ctl.mem[2] >= 1  # a breakaway was seen, the law moved off the prior
+    assert ctl.law[0] == pytest.approx(0.96, rel=0.02)
+    py = np.array(rec.outputs)
+    c = _replay(project, rec)
+    assert _relative_error(c, py) <= 1e-6 and np.all(c[:, -1] == 0)
+    assert _relative_error(_sanitized_replay(project, tmp_path, rec), py) <= 1e-6

@@ -32,7 +32,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from hilmpc.hil.predictive import QRQP_OPTIONS
+from hilmpc.control.stand_mpc import QRQP_OPTIONS
 from hilmpc.sim.newmark import ROCK_INPUTS
 
 
@@ -89,7 +89,7 @@ def controller_functions(ctl) -> list[ca.Function]:
                        ["xp", "xap", "wp", "x_sw", "T_prev", "rock"],
                        ["x_sw_next", "T_des", "free"])
 
-    Aq = ca.DM(ctl.A_qp)
+    Aq = ca.DM(ctl.o2.A_qp)
     H = ca.MX.sym("H", nz, nz)  # run-time parameter (move weight)
     qp = ca.conic("hm_qp", "qrqp", {"h": ca.Sparsity.dense(nz, nz), "a": Aq.sparsity()},
                   QRQP_OPTIONS)
@@ -133,12 +133,13 @@ def default_parameters(ctl, scenario) -> dict[str, np.ndarray | float | int]:
     hil = scenario.hil
     return {
         "Tc": ctl.Tc, "n_a": ctl.n_a, "nis_limit": float(ctl.nis_limit_total),
+        "blind_time": ctl.blind_time, "max_gap": ctl.max_gap,
         "constrained": int(hil.mpc_solver != "unconstrained"),
         "limit": ctl.limit, "rate": ctl.rate, "effort0": ctl.effort0,
-        "scale": ctl._scale, "mpc_gain": ctl.mpc_gain_full, "G": ctl.G,
+        "scale": ctl.o2.scale, "mpc_gain": ctl.o2.gain, "G": ctl.o2.G,
         "x0": ctl.x_obs, "xa0": ctl.xa_obs, "w0": ctl.w_obs, "P0": ctl.P,
         "P_prior_ss": ctl.P_prior, "P_post_ss": ctl.P_post, "K_ss": ctl.L,
-        "S_inv_ss": ctl.S_inv_ss, "Q": ctl.Q, "R": ctl.R, "H": ctl.H, "x_sw0": ctl.x_sw,
+        "S_inv_ss": ctl.S_inv_ss, "Q": ctl.Q, "R": ctl.R, "H": ctl.o2.H, "x_sw0": ctl.x_sw,
         "law0": ctl.law, **(rock_parameters(ctl.identifier) if ctl.identifier is not None
                             else {}),
         **(mhe_parameters(ctl.mhe) if ctl.mhe is not None else {})}

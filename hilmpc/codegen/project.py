@@ -28,7 +28,7 @@ import numpy as np
 from hilmpc.codegen.functions import controller_functions, default_parameters, work_sizes
 from hilmpc.config.schema import Scenario
 from hilmpc.errors import InputError
-from hilmpc.hil.predictive import NIS_WINDOW
+from hilmpc.hil.predictive import HELD_LIMIT, NIS_WINDOW
 
 TEMPLATES = Path(__file__).with_name("c")
 
@@ -68,6 +68,8 @@ def _params_source(params: dict) -> str:
     out.append(f"    .Tc = {params['Tc']:.17g},")
     out.append(f"    .n_a = {int(params['n_a'])},")
     out.append(f"    .nis_limit = {params['nis_limit']:.17g},")
+    out.append(f"    .blind_time = {params['blind_time']:.17g},")
+    out.append(f"    .max_gap = {int(params['max_gap'])},")
     out.append(f"    .constrained = {int(params['constrained'])},")
     text = "\n".join(out) + "\n"
     for key in ("limit", "rate", "effort0", "scale"):
@@ -96,7 +98,7 @@ def _params_source(params: dict) -> str:
 def _config_header(ctl, scenario: Scenario, sizes: dict) -> str:
     hil = scenario.hil
     periods = math.ceil((hil.stand.delays.sensor + hil.stand.delays.jitter) * hil.controller_rate)
-    hist = ctl.n_a + periods + 8
+    hist = ctl.n_a + periods + ctl.max_gap + 8  # the commands a gap up to max_gap needs
     rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", ctl.x_obs.size), ("NXA", ctl.xa_obs.size),
             ("NSW", ctl.x_sw.size), ("NL", len(ctl.held) + len(ctl.rock_signals)),
             ("NH", len(ctl.held)), ("NR", len(ctl.rock_signals)),
@@ -104,7 +106,7 @@ def _config_header(ctl, scenario: Scenario, sizes: dict) -> str:
             ("MEAS_TORQUE", int(ctl.measured_torque)),
             ("TQ_HIST", ctl.n_hist), ("HORIZON", ctl.horizon),
             ("NZ", ctl.nc * ctl.horizon),
-            ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW),
+            ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW), ("HELD_LIMIT", HELD_LIMIT),
             ("MHE", int(ctl.mhe is not None)),
             ("MHE_N", ctl.mhe.N if ctl.mhe is not None else 1),
             ("NZE", ctl.mhe.H.shape[0] if ctl.mhe is not None else 1),

@@ -61,7 +61,7 @@ class CController:
 def c_controller_factory(project: Path):
     """A ``run_hil`` controller factory that runs the compiled controller."""
     def factory(scenario, software_step, emulator):
-        from hilmpc.hil.cosim import held_loads, interface_dofs, rock_readings
+        from hilmpc.hil.channels import held_loads, interface_dofs, rock_readings
 
         return CController(project, len(interface_dofs(scenario)), held_loads(scenario),
                            rock_readings(scenario))

@@ -713,6 +713,9 @@ class Hil(Strict):
     observer_lateral_force_noise: quantity("force", gt=0) = 100.0
     observer_bit_moment_noise: quantity("torque", gt=0) = 500.0
     observer_offset_lateral_noise: quantity("force", gt=0) = 1.0
+    # the predictive controller runs blind when no good sample (finite, in time) has come
+    # for this long: it enters safe mode (ramps every command to zero, latched)
+    blind_time: quantity("time", gt=0) = 0.1
     estimator: Literal["kalman", "mhe"] = "mhe"  # O3
     mhe_horizon: int = Field(default=5, ge=1, le=100)  # control periods in the window
     phases: list[HilPhase] = Field(default_factory=list)

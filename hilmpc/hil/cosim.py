@@ -26,13 +26,28 @@ import numpy as np
 
 from hilmpc.config.schema import Scenario
 from hilmpc.hil.actuator import actuator_step, drive_channels, initial_drive_state
+from hilmpc.hil.channels import (  # noqa: F401 (the channel tables, also from here)
+    CHANNEL_SIGNALS,
+    CUT_SIGNALS,
+    EFFORT,
+    HELD_LOADS,
+    LATERAL_CHANNELS,
+    LOAD_SIGNALS,
+    SOFTWARE_SIGNALS,
+    families,
+    held_loads,
+    interface_dofs,
+    reference_speeds,
+    rock_readings,
+    sensor_noise,
+)
 from hilmpc.hil.plant import hardware_model, split_at_cut
 from hilmpc.hil.rock import believed_rock, prior_friction, true_rock
 from hilmpc.physics.bitrock import BitRockLaw
-from hilmpc.physics.fe import DOF_FAMILIES, assemble, buoyed_weight
+from hilmpc.physics.fe import assemble, buoyed_weight
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.reduction.craig_bampton import craig_bampton
-from hilmpc.sim.loads import buoyancy, operating_loads, reference_speed
+from hilmpc.sim.loads import buoyancy, operating_loads
 from hilmpc.sim.newmark import ROCK_INPUTS, Port, build_step
 from hilmpc.sim.simulate import build_model, simulate
 
@@ -44,75 +59,6 @@ class HilResult:
     stable: bool
     stopped_at: float | None
     info: dict = field(default_factory=dict)
-
-
-def interface_dofs(scenario: Scenario) -> tuple[str, ...]:
-    """The interface channels: torsional ("theta") always, axial ("u") when the scenario's
-    ``simulation.dofs`` has ``axial``, and per lateral plane the force and the bending
-    moment at the cut ("y", "ty", "z", "tz") when it has ``lateral``."""
-    dofs = scenario.simulation.dofs
-    return ("theta",) + (("u",) if "axial" in dofs else ()) + \
-        (LATERAL_CHANNELS if "lateral" in dofs else ())
-
-
-LATERAL_CHANNELS = ("y", "ty", "z", "tz")
-# bit loads the controller's copy of the hardware takes as inputs, held over a block, when
-# the stand measures them (``sensors.rock_load_cell``): the bending moments of the rock at
-# the bit (the formation is the true emulator's only), and the signals that measure them
-HELD_LOADS = ("bit_ty", "bit_tz")
-LOAD_SIGNALS = {"bit_ty": "moment_bit_y", "bit_tz": "moment_bit_z"}
-
-
-EFFORT = {"theta": "torque", "u": "force", "y": "lateral_force_y", "z": "lateral_force_z",
-          "ty": "moment_y", "tz": "moment_z"}  # the effort a channel exchanges
-# per channel: (effort signal, speed signal) of the interface
-CHANNEL_SIGNALS = {"theta": ("interface_torque", "interface_speed"),
-                   "u": ("interface_force", "interface_axial_speed"),
-                   "y": ("interface_lateral_force_y", "interface_lateral_speed_y"),
-                   "z": ("interface_lateral_force_z", "interface_lateral_speed_z"),
-                   "ty": ("interface_moment_y", "interface_tilt_rate_y"),
-                   "tz": ("interface_moment_z", "interface_tilt_rate_z")}
-# per channel: the structure's signals of (effort through the cut, speed at the cut)
-CUT_SIGNALS = {"theta": ("torque_cut", "omega_cut"), "u": ("force_cut", "v_cut"),
-               "y": ("force_cut_y", "vy_cut"), "z": ("force_cut_z", "vz_cut"),
-               "ty": ("moment_cut_y", "wy_cut"), "tz": ("moment_cut_z", "wz_cut")}
-# per channel: the virtual string's (cut speed, effort on the specimen), named after the
-# interface's ("interface_speed" -> "software_cut_speed")
-SOFTWARE_SIGNALS = {d: tuple("software_cut_" + n.removeprefix("interface_")
-                             for n in (speed, effort))
-                    for d, (effort, speed) in CHANNEL_SIGNALS.items()}
-_FAMILY = {n: family for family, names in DOF_FAMILIES.items() for n in names}
-
-
-def held_loads(scenario: Scenario) -> tuple[str, ...]:
-    """The bit loads the predictive controller's model takes as measured inputs: the
-    bending moments of the rock (``HELD_LOADS``) when the scenario has the lateral DOFs
-    and its stand a rock load cell; none otherwise."""
-    hil = scenario.hil
-    measured = hil.mode != "ideal" and hil.stand is not None and \
-        hil.stand.sensors.rock_load_cell
-    return HELD_LOADS if measured and "lateral" in scenario.simulation.dofs else ()
-
-
-def rock_readings(scenario: Scenario) -> tuple[str, ...]:
-    """The emulator signals the rock load cell gives the predictive controller besides the
-    bending moments (:func:`held_loads`): the torque and the weight on bit when the stand
-    has a load cell, then the bit speed when it has a near-bit speed sensor."""
-    hil = scenario.hil
-    if hil.mode == "ideal" or hil.stand is None or not hil.stand.sensors.rock_load_cell:
-        return ()
-    return ("torque_bit", "wob") + (("omega_bit",) if hil.stand.sensors.bit_speed_sensor
-                                    else ())
-
-
-def families(dofs: tuple[str, ...]) -> tuple[str, ...]:
-    """The DOF families of the channels ("theta" -> torsion, "y", "z" -> lateral)."""
-    return tuple(dict.fromkeys(_FAMILY[d] for d in dofs))
-
-
-def reference_speeds(scenario: Scenario, dofs: tuple[str, ...]) -> np.ndarray:
-    """The reference speeds of the channels (rig speed, ROP)."""
-    return np.array([reference_speed(scenario.operation, d) for d in dofs])
 
 
 def _structure(desc, which: str, cutoff: float, top: str, dofs: tuple[str, ...],
@@ -468,21 +414,6 @@ def rock_summary(scenario: Scenario, controller) -> dict:
                                      map(float, controller.theta), strict=True))
         out["breakaways"] = int(controller.mem[2])
     return out
-
-
-def sensor_noise(sensors, dofs) -> list:
-    """Per channel ((effort noise, resolution), (speed noise, resolution)): standard
-    deviations and quantisation steps, SI."""
-    lateral = ((sensors.lateral_force_noise, sensors.lateral_force_resolution),
-               (sensors.lateral_speed_noise, sensors.lateral_speed_resolution))
-    tilt = ((sensors.moment_noise, sensors.moment_resolution),
-            (sensors.tilt_rate_noise, sensors.tilt_rate_resolution))
-    table = {"theta": ((sensors.torque_noise, sensors.torque_resolution),
-                       (sensors.speed_noise, sensors.speed_resolution)),
-             "u": ((sensors.force_noise, sensors.force_resolution),
-                   (sensors.axial_speed_noise, sensors.axial_speed_resolution)),
-             "y": lateral, "z": lateral, "ty": tilt, "tz": tilt}
-    return [table[d] for d in dofs]
 
 
 def _exact_interface(fn: ca.Function, x_sw, x_hw, xa, guess: np.ndarray, top_rows: list,

@@ -29,18 +29,17 @@ t_s = t_k - tau_s (placed at their sample time):
   command computed now lands. The virtual string (M1), its cut following the
   specimen-top motion predicted to the end of that period (one more period along the
   free response below), gives the efforts T_des the specimen must feel then.
-* O2 (stand compensation): MPC over N control periods from the predicted state. The
-  coupling efforts over the horizon are the nonlinear model's free response (commands
-  held at T_prev) plus G du, G the impulse-response (block Toeplitz) matrix of the
-  linearised block from commands to coupling efforts (CasADi Jacobians). In each
-  channel's units scaled by its limit s_c, it minimises
-      sum_c,i ((T_c,i - T_des,c) / s_c)^2 + r sum_c,i ((u_c,i - u_c,i-1) / s_c)^2,
-  u_c,-1 = T_prev,c, subject to |u_c,i| <= s_c and |u_c,i - u_c,i-1| <= (dT/dt)_max,c T_c:
-  a dense QP in n_c N variables, warm-started (``qp-osqp``: OSQP; ``qp-qrqp``: CasADi's
-  qrqp), or without the constraints in closed form, clipped (``unconstrained``). A failed
-  QP falls back to the clipped closed form and counts a fault. A one-step inversion rings the
-  actuator-coupling mode (50 Hz, ~8 % damping on the lab stand): the horizon must span
-  its period.
+* O2 (stand compensation): the MPC over N control periods from the predicted state,
+  :class:`hilmpc.control.stand_mpc.StandCompensator` (its free response here, from the
+  nonlinear model; a failed QP counts a fault).
+
+The bit-rock law (O3 and O1): the controller's copy of the hardware takes the law's
+parameters as run-time inputs (:data:`hilmpc.sim.newmark.ROCK_INPUTS`). When the stand's
+rock load cell measures torque and weight on bit, O3 propagates the observer with the
+measured bit torque in place of the law and identifies the law from the readings
+(:class:`hilmpc.control.rock_identification.RockIdentifier`); O1 and the free response
+predict with the identified law (the prior, ``hil.rock_prior`` or the model's bit law,
+until then).
 
 Faults are handled on the rig path, never passed to the actuator: a non-finite
 measurement is rejected (the model carries the estimate until the next good sample), and
@@ -62,8 +61,9 @@ import numpy as np
 from hilmpc.config.schema import Scenario
 from hilmpc.control.estimation import MovingHorizonEstimator, steady_kalman
 from hilmpc.control.rock_identification import RockIdentifier
+from hilmpc.control.stand_mpc import StandCompensator, move_response
 from hilmpc.hil.actuator import drive_channels
-from hilmpc.hil.cosim import (
+from hilmpc.hil.channels import (
     CUT_SIGNALS,
     LATERAL_CHANNELS,
     reference_speeds,
@@ -81,15 +81,13 @@ DISTURBANCE = {"theta": "bit_theta", "u": "bit_u", "y": "cut_y", "z": "cut_z",
 # random walk of the measured bit loads per period [N*m]: they change only with their
 # reading, which overwrites them; the tiny walk keeps the MHE's noise weights finite
 HELD_WALK = 1e-6
-# the O2 QP by CasADi's qrqp (Python and the generated C): its iterations bounded, so that
-# a step's time is bounded; a QP not solved within them falls back to the clipped closed
-# form (a fault). One iteration of the dense 100-variable five-channel QP takes about
-# 5 ms in C, of the 20-variable torsional one about 0.1 ms
-QRQP_OPTIONS = {"print_iter": False, "print_header": False, "error_on_fail": False,
-                "max_iter": 50}
 # O3 propagates the observer to each sample with the bit torque the rock load cell
 # measured (in place of the law) when the stand measures it
 MEASURED_TORQUE_OBSERVER = True
+# the door and the wedges (issue [J]): a clock beyond this many periods is not a clock; a
+# result held (non-finite) for longer than HELD_LIMIT periods in a row enters safe mode
+MAX_TICKS = 1e12
+HELD_LIMIT = 20
 NIS_WINDOW = 200  # samples
 NIS_LIMIT = 5000.0  # measured on the lab stand, 200-sample means: healthy runs 60 (no
 # mismatch) to 380 (+-20 % stand mismatch); a torque sensor stuck at +5 kN m 7e5, a speed
@@ -223,27 +221,15 @@ class PredictiveController:
         nx = nx + nd
         Af = np.block([[Axx, Axa], [np.zeros((2 * nc, nx)), Aaa]])
         Bf = np.vstack([Bx, Ba])  # (nx + 2 nc, nc)
-        N = horizon
-        G = _move_response(Af, Bf, Ce, N)
-        self.limit = np.array([ch.limit for ch in drive_channels(stand.actuator, dofs)])
-        self.rate = np.array([ch.rate_limit for ch in
-                              drive_channels(stand.actuator, dofs)]) * self.Tc
-        scale = np.repeat(self.limit, N)  # per-channel scaling of efforts and moves
-        Gs = G / scale[:, None] * scale[None, :]  # in scaled units
-        D1 = np.eye(N) - np.eye(N, k=-1)
-        D = np.kron(np.eye(nc), D1)
-        self._scale = scale
+        N = self.horizon = horizon
+        channels = drive_channels(stand.actuator, dofs)
+        self.limit = np.array([ch.limit for ch in channels])
+        self.rate = np.array([ch.rate_limit for ch in channels]) * self.Tc
         # move weight per channel (the lateral channels' own, see Hil.mpc_move_weight_lateral)
-        weights = np.repeat([hil.mpc_move_weight_lateral if d in LATERAL_CHANNELS
-                             else move_weight for d in dofs], N)
-        DWD = D.T @ (weights[:, None] * D)
-        self.mpc_gain_full = np.linalg.solve(Gs.T @ Gs + DWD, Gs.T)
-        self.horizon = N
-        self.G = Gs
-        self.H = 2.0 * (Gs.T @ Gs + DWD)
-        self.A_qp = np.vstack([np.eye(nc * N), D])
-        self.solver = hil.mpc_solver
-        self._setup_qp()
+        self.o2 = StandCompensator(
+            move_response(Af, Bf, Ce, N), self.limit, self.rate,
+            np.array([hil.mpc_move_weight_lateral if d in LATERAL_CHANNELS else move_weight
+                      for d in dofs]), N, hil.mpc_solver)
         # the virtual string's cut follows the predicted top speeds; on the lateral
         # channels with a correction towards the predicted top position,
         # v = v_hat + (q_top - q_cut) / tau: the string's lateral cut is so stiff that
@@ -269,6 +255,21 @@ class PredictiveController:
         self.safe_mode = False
         self.T_prev = self.effort0.copy()
         self.faults = 0
+        self.time_faults = 0  # rejected clocks and sample times
+        self.clamps = 0  # commands the last line limited
+        self.held_periods = 0
+        self.k_last: int | None = None
+        self.t_sample_last = -math.inf
+        self.t_good = 0.0  # time of the last good sample (the start counts as one)
+        self.blind_time = hil.blind_time
+        if hil.blind_time <= stand.delays.sensor + stand.delays.jitter + 2 * self.Tc:
+            from hilmpc.errors import InputError
+
+            raise InputError(None, "hil.blind_time", f"{hil.blind_time:g} s must exceed the "
+                             "sensor delay and jitter by two control periods (every sample "
+                             "would be too old)")
+        # the longest gap of samples the observer bridges (beyond it: blind, safe mode)
+        self.max_gap = int(math.ceil(hil.blind_time / self.Tc)) + 2
         # the last sample the law was identified from: the first is the load cell's
         # reading of the initial state (before the run's first sample), at j = 0
         self.j_identified = -1
@@ -369,66 +370,12 @@ class PredictiveController:
         """Measured outputs of a state: coupling efforts, then absolute top speeds."""
         return self.C @ x + self.y_offset
 
-    def _setup_qp(self) -> None:
-        nz = self.nc * self.horizon
-        if self.solver == "qp-osqp":
-            import osqp
-            import scipy.sparse as sp
-
-            self.qp = osqp.OSQP()
-            self.qp.setup(P=sp.csc_matrix(np.triu(self.H)), q=np.zeros(nz),
-                          A=sp.csc_matrix(self.A_qp), l=-np.ones(2 * nz), u=np.ones(2 * nz),
-                          verbose=False, warm_starting=True, polishing=False,
-                          eps_abs=1e-6, eps_rel=1e-6, max_iter=400)
-        elif self.solver == "qp-qrqp":
-            H, A = ca.DM(self.H), ca.DM(self.A_qp)
-            self.qp = ca.conic("o2", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
-                               QRQP_OPTIONS)
-            self._H, self._A = H, A
-        self.mpc_failures = 0
-        self.qp_calls = 0  # solves the constraints made necessary
-        self._x_warm = np.zeros(nz)
-
-    def _shift(self, delta: np.ndarray) -> np.ndarray:
-        """Warm start for the next period: each channel's moves shifted by one."""
-        d = delta.reshape(self.nc, self.horizon)
-        return np.concatenate([d[:, 1:], d[:, -1:]], axis=1).ravel()
-
     def _solve_mpc(self, error: np.ndarray) -> np.ndarray:
-        """First commands of the O2 MPC for the free-response error T_des - T_c,free
-        (stacked channel-major, physical units)."""
-        N, sc = self.horizon, self._scale
-        e = error / sc
-        delta_u = self.mpc_gain_full @ e  # scaled moves
-        first = delta_u[::N] * self.limit
-        closed = np.clip(self.T_prev + first, -self.limit, self.limit)
-        if self.solver == "unconstrained":
-            return closed
-        prev = np.repeat(self.T_prev / self.limit, N)
-        lo = np.concatenate([-1.0 - prev, np.repeat(-self.rate / self.limit, N)])
-        hi = np.concatenate([1.0 - prev, np.repeat(self.rate / self.limit, N)])
-        # convex QP: the unconstrained minimiser, if feasible, is the optimum
-        c = self.A_qp @ delta_u
-        if np.all(c >= lo) and np.all(c <= hi):
-            self._x_warm = self._shift(delta_u)
-            return self.T_prev + first
-        self.qp_calls += 1
-        q = -2.0 * self.G.T @ e
-        if self.solver == "qp-osqp":
-            self.qp.update(q=q, l=lo, u=hi)
-            res = self.qp.solve(raise_error=False)
-            ok = res.info.status_val in (1, 2)  # solved, solved inaccurate
-            delta = res.x
-        else:
-            sol = self.qp(h=self._H, g=q, a=self._A, lba=lo, uba=hi, x0=self._x_warm)
-            ok = bool(self.qp.stats()["success"])
-            delta = np.asarray(sol["x"]).ravel()
-        if not ok or delta is None or not np.all(np.isfinite(delta)):
-            self.mpc_failures += 1
+        """O2: the first commands for the free-response error (a failed QP counts)."""
+        cmd, solved = self.o2.solve(error, self.T_prev)
+        if not solved:
             self.faults += 1
-            return closed
-        self._x_warm = self._shift(delta)
-        return np.clip(self.T_prev + delta[::N] * self.limit, -self.limit, self.limit)
+        return cmd
 
     def _applied(self, j: int) -> np.ndarray:
         """Commands acting on the rig during period [j Tc, (j+1) Tc)."""
@@ -522,10 +469,33 @@ class PredictiveController:
         then :attr:`rock_signals` (torque [N*m] and weight on bit [N], bit speed [rad/s]
         with the near-bit sensor)."""
         nc = self.nc
+        nan = np.full(nc, np.nan)
         efforts_meas = np.atleast_1d(np.asarray(efforts_meas, float))
         speeds_meas = np.atleast_1d(np.asarray(speeds_meas, float))
-        k = int(round(t_k / self.Tc))
-        j_s = max(0, int(math.floor(t_sample / self.Tc + 1e-9)))
+        # --- the door: the controller's clock must advance; the sample must lie in
+        # [t_k - blind_time, t_k] and not before the previous one (else it is rejected)
+        k_f = t_k / self.Tc if math.isfinite(t_k) else math.nan
+        if not (math.isfinite(k_f) and abs(k_f) < MAX_TICKS) or \
+                (self.k_last is not None and round(k_f) <= self.k_last):
+            self.faults += 1
+            self.time_faults += 1
+            return self._hold(), nan, np.zeros(nc)
+        k = self.k_last = int(round(k_f))
+        fresh = math.isfinite(t_sample) and t_k - self.blind_time <= t_sample <= t_k + 1e-9 \
+            and t_sample >= self.t_sample_last
+        if not fresh:
+            self.faults += 1
+            self.time_faults += 1
+        else:
+            self.t_sample_last = t_sample
+        j_s = max(0, int(math.floor(t_sample / self.Tc + 1e-9))) if fresh else self.j_obs
+        # running blind (no good sample for longer than blind_time), or a gap too long to
+        # bridge: safe mode, before any work that would grow with the gap
+        if not self.safe_mode and (t_k - self.t_good > self.blind_time
+                                   or j_s - self.j_obs > self.max_gap):
+            self._enter_safe_mode()
+        if self.safe_mode:
+            return self._ramp_down(), nan, np.zeros(nc)
         rock = None
         if loads_meas is not None:
             loads_meas = np.atleast_1d(np.asarray(loads_meas, float))
@@ -543,9 +513,12 @@ class PredictiveController:
                 self._tq_j[j_s % self.n_hist], self._tq_v[j_s % self.n_hist] = j_s, rock[0]
         # O3: advance the observer to the sample time and correct it; a non-finite
         # measurement is rejected (counted) and the model alone carries the estimate
-        valid = bool(np.all(np.isfinite(efforts_meas)) and np.all(np.isfinite(speeds_meas)))
-        if not valid:
+        valid = fresh and bool(np.all(np.isfinite(efforts_meas))
+                               and np.all(np.isfinite(speeds_meas)))
+        if fresh and not valid:
             self.faults += 1
+        if valid:
+            self.t_good = t_sample
         if j_s > self.j_obs:
             if self.steady and self.P_is_post and j_s - self.j_obs == 1:
                 self.P = self.P_prior  # the Riccati prediction of P_post
@@ -557,9 +530,6 @@ class PredictiveController:
             self.x_obs, self.xa_obs, self.w_obs, _ = self._advance(
                 self.x_obs, self.xa_obs, self.w_obs, self.j_obs, j_s)
             self.j_obs = j_s
-        nan = np.full(nc, np.nan)
-        if self.safe_mode:
-            return self._ramp_down(), nan, np.zeros(nc)
         if valid and j_s == self.j_obs and j_s > self.j_corrected:
             self.j_corrected = j_s  # each sample corrects the estimate once
             y = np.concatenate([efforts_meas, speeds_meas])
@@ -581,8 +551,7 @@ class PredictiveController:
             self.nis.append(float(innovation @ S_inv @ innovation))
             if len(self.nis) >= NIS_WINDOW and \
                     float(np.mean(self.nis[-NIS_WINDOW:])) > self.nis_limit_total:
-                self.safe_mode = True
-                self.faults += 1
+                self._enter_safe_mode()
                 return self._ramp_down(), nan, np.zeros(nc)
             # the covariance recursion does not depend on the estimate: kept in both modes
             # (for the innovation test, and as the filter's when estimator = "kalman")
@@ -611,6 +580,10 @@ class PredictiveController:
                 self.x_obs[self._i_held] = loads_meas
             else:
                 self.faults += 1
+        # a non-finite estimate or covariance (an overflow): safe mode, never a wedge
+        if not (np.all(np.isfinite(self.x_obs)) and np.all(np.isfinite(self.P))):
+            self._enter_safe_mode()
+            return self._ramp_down(), nan, np.zeros(nc)
         # O1: predict to the landing time of the command computed now; the free response
         # over the MPC horizon from the predicted state and the virtual string's step on
         # its motion at the end of the landing period (:meth:`_tail_function`): one fused
@@ -631,28 +604,37 @@ class PredictiveController:
         if not (np.all(np.isfinite(cmd)) and np.all(np.isfinite(w_hat))
                 and np.all(np.isfinite(xp))):
             self.faults += 1
-            self.commands.append(self.T_prev.copy())
-            return self.T_prev.copy(), w_hat, t_des  # hold the last finite commands
+            return self._hold(), w_hat, t_des  # hold the last finite commands
+        self.held_periods = 0
         self.x_sw = np.asarray(x_next, float).ravel()
+        cmd = self._limited(cmd)
         self.commands.append(cmd)
         self.T_prev = cmd
         return cmd.copy(), w_hat, t_des
 
+    def _limited(self, cmd: np.ndarray) -> np.ndarray:
+        """The last line of every step: the command never moves faster than the drive's
+        rate limit from the last one sent nor beyond its amplitude limit (whatever came
+        before: a fallback, stale history, a recovered estimator); each clamp counted."""
+        out = np.clip(np.clip(cmd, self.T_prev - self.rate, self.T_prev + self.rate),
+                      -self.limit, self.limit)
+        if np.any(np.abs(out - cmd) > 1e-9 * self.limit):
+            self.clamps += 1
+        return out
 
-def _move_response(Af: np.ndarray, Bf: np.ndarray, Cy: np.ndarray, N: int) -> np.ndarray:
-    """Block-Toeplitz response matrix of outputs to command moves over N periods,
-    channel-major: M[(a, i), (b, j)] = output a at the end of period i per unit move of
-    command b at period j, from the linearised period map z+ = Af z + Bf u and the output
-    y = Cy [z; u] (Cy = [C_state, D_cmd]) at the end of a period."""
-    n_out, nz = Cy.shape[0], Af.shape[0]
-    nu = Bf.shape[1]
-    steps = np.zeros((N, n_out, nu))  # outputs at period i per unit step held from 0
-    z = np.zeros((nz, nu))
-    for i in range(N):
-        steps[i] = Cy[:, :nz] @ z + Cy[:, nz:]
-        z = Af @ z + Bf
-    M = np.zeros((n_out * N, nu * N))
-    for i in range(N):
-        for j in range(i + 1):
-            M[i::N, j::N] = steps[i - j] - (steps[i - j - 1] if i - j - 1 >= 0 else 0.0)
-    return M
+    def _hold(self) -> np.ndarray:
+        """Hold the last command for this period (a bad clock or a non-finite result);
+        held for longer than ``HELD_LIMIT`` periods in a row: safe mode."""
+        self.held_periods += 1
+        if self.held_periods > HELD_LIMIT:
+            self._enter_safe_mode()
+        if self.safe_mode:  # in safe mode the ramp goes on, whatever the clock says
+            return self._ramp_down()
+        self.commands.append(self.T_prev.copy())
+        return self.T_prev.copy()
+
+    def _enter_safe_mode(self) -> None:
+        """Leave the loop for good: from now on every command ramps to zero (latched)."""
+        if not self.safe_mode:
+            self.safe_mode = True
+            self.faults += 1

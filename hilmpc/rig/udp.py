@@ -122,7 +122,8 @@ class UdpLink:
     def __init__(self, scenario, address: tuple[str, int], faults: LinkFaults | None = None,
                  timeout_s: float = 0.02, watchdog_s: float = 0.02, realtime: bool = False):
         from hilmpc.hil.actuator import drive_channels
-        from hilmpc.hil.cosim import held_loads, interface_dofs, interface_preload, rock_readings
+        from hilmpc.hil.channels import held_loads, interface_dofs, rock_readings
+        from hilmpc.hil.cosim import interface_preload
 
         hil = scenario.hil
         self.Tc = 1.0 / hil.controller_rate

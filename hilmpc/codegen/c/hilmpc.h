@@ -18,7 +18,8 @@ extern "C" {
 #define HILMPC_REJECTED_MEASUREMENT 1 /* a non-finite measurement was ignored */
 #define HILMPC_QP_FALLBACK 2          /* the MPC QP failed: clipped closed form sent */
 #define HILMPC_HELD 4                 /* a non-finite result: the last command held */
-#define HILMPC_SAFE_MODE 8            /* estimator divergence: ramping to zero */
+#define HILMPC_SAFE_MODE 8            /* safe mode (estimator divergence or overflow, running
+                                       * blind, held too long): ramping to zero, latched */
 #define HILMPC_STALE_HISTORY 16       /* a command older than the history was needed */
 #define HILMPC_MHE_FALLBACK 32        /* an off-grid or missing sample: the moving-horizon
                                          estimator gave way to the Kalman filter for good */
@@ -35,6 +36,8 @@ typedef struct {
     double Tc;                       /* control period [s] */
     int n_a;                         /* actuator + compute delay [periods] */
     double nis_limit;                /* innovation monitor limit (window mean) */
+    double blind_time;               /* no good sample for longer [s]: safe mode */
+    long max_gap;                    /* a sample gap longer [periods]: safe mode */
     int constrained;                 /* 1: limits as QP constraints, 0: clipped */
     double limit[HILMPC_NC];         /* effort limits */
     double rate[HILMPC_NC];          /* effort change limits per period */
@@ -111,6 +114,10 @@ typedef struct {
     double mhe_zq[HILMPC_NZE];
     /* counters */
     long faults, mpc_failures, qp_calls, mhe_qp_calls;
+    /* the door (clock and sample times) and the last line (rate and amplitude limits) */
+    long time_faults, clamps, held_periods, k_last;
+    int has_k_last;
+    double t_sample_last, t_good;
     /* work arrays of the generated functions */
     const double *arg[HILMPC_SZ_ARG];
     double *res[HILMPC_SZ_RES];
@@ -150,6 +157,8 @@ void hilmpc_set_loads(hilmpc_controller *c, const double *loads);
 unsigned long hilmpc_controller_size(void);
 long hilmpc_faults(const hilmpc_controller *c);
 long hilmpc_qp_calls(const hilmpc_controller *c);
+long hilmpc_time_faults(const hilmpc_controller *c); /* rejected clocks / sample times */
+long hilmpc_clamps(const hilmpc_controller *c);      /* commands the rate/amplitude limited */
 int hilmpc_in_safe_mode(const hilmpc_controller *c);
 
 #ifdef __cplusplus

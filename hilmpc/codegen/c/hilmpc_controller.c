@@ -26,7 +26,9 @@ static int all_finite(const double *v, int n) {
 }
 
 static int params_valid(const hilmpc_params *p) {
-    if (!(p->Tc > 0.0) || !isfinite(p->Tc) || p->n_a < 0 || !isfinite(p->nis_limit))
+    if (!(p->Tc > 0.0) || !isfinite(p->Tc) || p->n_a < 0 || !isfinite(p->nis_limit) ||
+        !(p->blind_time > 0.0) || !isfinite(p->blind_time) || p->max_gap < 1 ||
+        p->max_gap + p->n_a + 8 > HILMPC_HIST)
         return 0;
     for (int i = 0; i < NC; ++i)
         if (!(p->limit[i] > 0.0) || !(p->rate[i] > 0.0) || !isfinite(p->limit[i]) ||
@@ -50,6 +52,8 @@ static int params_valid(const hilmpc_params *p) {
 unsigned long hilmpc_controller_size(void) { return (unsigned long)sizeof(hilmpc_controller); }
 long hilmpc_faults(const hilmpc_controller *c) { return c->faults; }
 long hilmpc_qp_calls(const hilmpc_controller *c) { return c->qp_calls; }
+long hilmpc_time_faults(const hilmpc_controller *c) { return c->time_faults; }
+long hilmpc_clamps(const hilmpc_controller *c) { return c->clamps; }
 int hilmpc_in_safe_mode(const hilmpc_controller *c) { return c->safe_mode; }
 
 void hilmpc_reset(hilmpc_controller *c) {
@@ -66,6 +70,10 @@ void hilmpc_reset(hilmpc_controller *c) {
     c->n_commands = c->n_nis = 0;
     c->safe_mode = 0;
     c->faults = c->mpc_failures = c->qp_calls = c->mhe_qp_calls = 0;
+    c->time_faults = c->clamps = c->held_periods = c->k_last = 0;
+    c->has_k_last = 0;
+    c->t_sample_last = -INFINITY;
+    c->t_good = 0.0;
     c->n_win = c->mhe_j0 = 0;
     c->mhe_started = c->mhe_irregular = 0;
     memset(c->loads, 0, sizeof c->loads);
@@ -246,6 +254,52 @@ static void ramp_down(hilmpc_controller *c, double *command) {
     push_command(c, c->T_prev);
 }
 
+/* Leave the loop for good: every command from now on ramps to zero (latched). */
+static void enter_safe_mode(hilmpc_controller *c) {
+    if (!c->safe_mode) {
+        c->safe_mode = 1;
+        c->faults++;
+    }
+}
+
+static int safe_step(hilmpc_controller *c, double *command, double *speed_hat,
+                     double *effort_des, int status) {
+    ramp_down(c, command);
+    for (int i = 0; i < NC; ++i) {
+        if (speed_hat) speed_hat[i] = NAN;
+        if (effort_des) effort_des[i] = 0.0;
+    }
+    return status | HILMPC_SAFE_MODE;
+}
+
+/* Hold the last command for this period; held longer than HILMPC_HELD_LIMIT periods in
+ * a row: safe mode (PredictiveController._hold). */
+static int hold(hilmpc_controller *c, double *command, int status) {
+    c->held_periods++;
+    if (c->held_periods > HILMPC_HELD_LIMIT) enter_safe_mode(c);
+    if (c->safe_mode) { /* in safe mode the ramp goes on, whatever the clock says */
+        ramp_down(c, command);
+        return status | HILMPC_SAFE_MODE;
+    }
+    push_command(c, c->T_prev);
+    memcpy(command, c->T_prev, NC * sizeof(double));
+    return status | HILMPC_HELD;
+}
+
+/* The last line: never faster than the rate limit from the last command sent, never
+ * beyond the amplitude limit (PredictiveController._limited); each clamp counted. */
+static void limited(hilmpc_controller *c, double *cmd) {
+    int clamped = 0;
+    for (int i = 0; i < NC; ++i) {
+        double lo = c->T_prev[i] - c->p.rate[i], hi = c->T_prev[i] + c->p.rate[i];
+        double v = cmd[i] < lo ? lo : (cmd[i] > hi ? hi : cmd[i]);
+        v = clip(v, c->p.limit[i]);
+        if (fabs(v - cmd[i]) > 1e-9 * c->p.limit[i]) clamped = 1;
+        cmd[i] = v;
+    }
+    c->clamps += clamped;
+}
+
 /* Leave the steady mode: store the covariance it stood for. */
 static void leave_steady(hilmpc_controller *c) {
     if (!c->steady) return;
@@ -323,9 +377,39 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
     const hilmpc_params *p = &c->p;
     int status = 0;
     double y_last[3 * NC], cmd[NC], nis = 0.0, rock[5];
-    long k = lround(t_k / p->Tc);
-    long j_s = (long)floor(t_sample / p->Tc + 1e-9);
-    if (j_s < 0) j_s = 0;
+    /* the door: the clock must advance; the sample must lie in [t_k - blind_time, t_k]
+     * and not before the previous one (PredictiveController.step) */
+    double k_f = isfinite(t_k) ? t_k / p->Tc : NAN;
+    if (!(isfinite(k_f) && fabs(k_f) < 1e12) ||
+        (c->has_k_last && (long)llround(k_f) <= c->k_last)) {
+        c->faults++;
+        c->time_faults++;
+        for (int i = 0; i < NC; ++i) {
+            if (speed_hat) speed_hat[i] = NAN;
+            if (effort_des) effort_des[i] = 0.0;
+        }
+        return hold(c, command, status);
+    }
+    long k = (long)llround(k_f);
+    c->k_last = k;
+    c->has_k_last = 1;
+    int fresh = isfinite(t_sample) && t_sample >= t_k - p->blind_time &&
+                t_sample <= t_k + 1e-9 && t_sample >= c->t_sample_last;
+    if (!fresh) {
+        c->faults++;
+        c->time_faults++;
+    } else {
+        c->t_sample_last = t_sample;
+    }
+    long j_s = c->j_obs;
+    if (fresh) {
+        j_s = (long)floor(t_sample / p->Tc + 1e-9);
+        if (j_s < 0) j_s = 0;
+    }
+    /* running blind, or a gap too long to bridge: safe mode before any work */
+    if (!c->safe_mode && (t_k - c->t_good > p->blind_time || j_s - c->j_obs > p->max_gap))
+        enter_safe_mode(c);
+    if (c->safe_mode) return safe_step(c, command, speed_hat, effort_des, status);
     /* the rock load cell's law readings (after the held loads): a bad one is rejected;
      * a good one's torque loads the observer's bit over the period ending at its sample */
     int rock_ok = 0;
@@ -340,11 +424,10 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
         }
     }
     /* O3: advance the observer to the sample time; reject a non-finite measurement */
-    int valid = all_finite(efforts, NC) && all_finite(speeds, NC) && isfinite(t_sample);
-    if (!valid) {
-        c->faults++;
-        status |= HILMPC_REJECTED_MEASUREMENT;
-    }
+    int valid = fresh && all_finite(efforts, NC) && all_finite(speeds, NC);
+    if (!valid) status |= HILMPC_REJECTED_MEASUREMENT;
+    if (fresh && !valid) c->faults++;
+    if (valid) c->t_good = t_sample;
     if (j_s > c->j_obs) {
         if (!(c->steady && c->P_is_post && j_s - c->j_obs == 1)) {
             leave_steady(c);
@@ -360,14 +443,6 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
             advance(c, c->x_obs, c->xa_obs, c->w_obs, applied(c, j, &status), rock, y_last);
         }
         c->j_obs = j_s;
-    }
-    if (c->safe_mode) {
-        ramp_down(c, command);
-        for (int i = 0; i < NC; ++i) {
-            if (speed_hat) speed_hat[i] = NAN;
-            if (effort_des) effort_des[i] = 0.0;
-        }
-        return status | HILMPC_SAFE_MODE;
     }
     if (valid && j_s == c->j_obs && j_s > c->j_corrected) {
         c->j_corrected = j_s;
@@ -402,14 +477,8 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
             double sum = 0.0;
             for (int i = 0; i < HILMPC_NIS_WINDOW; ++i) sum += c->nis[i];
             if (sum / HILMPC_NIS_WINDOW > p->nis_limit) {
-                c->safe_mode = 1;
-                c->faults++;
-                ramp_down(c, command);
-                for (int i = 0; i < NC; ++i) {
-                    if (speed_hat) speed_hat[i] = NAN;
-                    if (effort_des) effort_des[i] = 0.0;
-                }
-                return status | HILMPC_SAFE_MODE;
+                enter_safe_mode(c);
+                return safe_step(c, command, speed_hat, effort_des, status);
             }
         }
         if (!steady) memcpy(c->P, c->P_new, sizeof c->P);
@@ -463,6 +532,11 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
             }
         }
     }
+    /* a non-finite estimate or covariance (an overflow): safe mode, never a wedge */
+    if (!all_finite(c->x_obs, NX) || (!c->steady && !all_finite(c->P, NX * NX))) {
+        enter_safe_mode(c);
+        return safe_step(c, command, speed_hat, effort_des, status);
+    }
     /* O1: predict to the landing time of the command computed now */
     long n_ahead = k + p->n_a - c->j_obs;
     memcpy(c->xp, c->x_obs, sizeof c->xp);
@@ -493,11 +567,11 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
     }
     if (!all_finite(cmd, NC) || !all_finite(w_hat, NC) || !all_finite(c->xp, NX)) {
         c->faults++;
-        push_command(c, c->T_prev);
-        memcpy(command, c->T_prev, sizeof cmd);
-        return status | HILMPC_HELD;
+        return hold(c, command, status);
     }
+    c->held_periods = 0;
     memcpy(c->x_sw, c->x_sw_next, sizeof c->x_sw);
+    limited(c, cmd);
     push_command(c, cmd);
     memcpy(c->T_prev, cmd, sizeof cmd);
     memcpy(command, cmd, sizeof cmd);

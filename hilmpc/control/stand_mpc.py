@@ -1,0 +1,130 @@
+"""O2, stand compensation: the MPC that makes the coupling efforts follow the virtual
+string's demand over N control periods, from the state predicted across the loop delay.
+
+The coupling efforts over the horizon are the nonlinear model's free response (commands
+held at T_prev) plus G du, G the impulse-response (block Toeplitz) matrix of the
+linearised period map from commands to coupling efforts (:func:`move_response`). In each
+channel's units scaled by its limit s_c, it minimises
+
+    sum_c,i ((T_c,i - T_des,c) / s_c)^2 + r_c sum_c,i ((u_c,i - u_c,i-1) / s_c)^2,
+
+u_c,-1 = T_prev,c, subject to |u_c,i| <= s_c and |u_c,i - u_c,i-1| <= (dT/dt)_max,c T_c:
+a dense QP in n_c N variables, warm-started (``qp-osqp``: OSQP; ``qp-qrqp``: CasADi's
+qrqp, iterations bounded), or without the constraints in closed form, clipped
+(``unconstrained``). The feasible unconstrained minimiser is the QP's optimum (convex),
+so the QP is solved only when a limit binds. A failed QP falls back to the clipped
+closed form and counts a failure. A one-step inversion rings the actuator-coupling mode
+(50 Hz, ~8 % damping on the lab stand): the horizon must span its period.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+# the O2 QP by CasADi's qrqp (Python and the generated C): its iterations bounded, so that
+# a step's time is bounded; a QP not solved within them falls back to the clipped closed
+# form (a fault). One iteration of the dense 100-variable five-channel QP takes about
+# 5 ms in C, of the 20-variable torsional one about 0.1 ms
+QRQP_OPTIONS = {"print_iter": False, "print_header": False, "error_on_fail": False,
+                "max_iter": 50}
+
+
+def move_response(Af: np.ndarray, Bf: np.ndarray, Cy: np.ndarray, N: int) -> np.ndarray:
+    """Block-Toeplitz response matrix of outputs to command moves over N periods,
+    channel-major: M[(a, i), (b, j)] = output a at the end of period i per unit move of
+    command b at period j, from the linearised period map z+ = Af z + Bf u and the output
+    y = Cy [z; u] (Cy = [C_state, D_cmd]) at the end of a period."""
+    n_out, nz = Cy.shape[0], Af.shape[0]
+    nu = Bf.shape[1]
+    steps = np.zeros((N, n_out, nu))  # outputs at period i per unit step held from 0
+    z = np.zeros((nz, nu))
+    for i in range(N):
+        steps[i] = Cy[:, :nz] @ z + Cy[:, nz:]
+        z = Af @ z + Bf
+    M = np.zeros((n_out * N, nu * N))
+    for i in range(N):
+        for j in range(i + 1):
+            M[i::N, j::N] = steps[i - j] - (steps[i - j - 1] if i - j - 1 >= 0 else 0.0)
+    return M
+
+
+class StandCompensator:
+    """The O2 MPC (module docstring) of ``nc`` channels over ``horizon`` periods.
+
+    ``G``: the impulse response of the coupling efforts to command moves (physical units,
+    :func:`move_response`); ``limit``, ``rate``: each channel's effort limit and its change
+    per period; ``weights``: the move weight r_c per channel."""
+
+    def __init__(self, G: np.ndarray, limit: np.ndarray, rate: np.ndarray,
+                 weights: np.ndarray, horizon: int, solver: str):
+        nc, N = limit.size, horizon
+        self.nc, self.horizon, self.solver = nc, N, solver
+        self.limit, self.rate = np.asarray(limit, float), np.asarray(rate, float)
+        scale = np.repeat(self.limit, N)  # per-channel scaling of efforts and moves
+        Gs = G / scale[:, None] * scale[None, :]  # in scaled units
+        D = np.kron(np.eye(nc), np.eye(N) - np.eye(N, k=-1))
+        DWD = D.T @ (np.repeat(weights, N)[:, None] * D)
+        self.scale = scale
+        self.gain = np.linalg.solve(Gs.T @ Gs + DWD, Gs.T)  # unconstrained minimiser
+        self.G = Gs
+        self.H = 2.0 * (Gs.T @ Gs + DWD)
+        self.A_qp = np.vstack([np.eye(nc * N), D])
+        nz = nc * N
+        if solver == "qp-osqp":
+            import osqp
+            import scipy.sparse as sp
+
+            self.qp = osqp.OSQP()
+            self.qp.setup(P=sp.csc_matrix(np.triu(self.H)), q=np.zeros(nz),
+                          A=sp.csc_matrix(self.A_qp), l=-np.ones(2 * nz), u=np.ones(2 * nz),
+                          verbose=False, warm_starting=True, polishing=False,
+                          eps_abs=1e-6, eps_rel=1e-6, max_iter=400)
+        elif solver == "qp-qrqp":
+            H, A = ca.DM(self.H), ca.DM(self.A_qp)
+            self.qp = ca.conic("o2", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
+                               QRQP_OPTIONS)
+            self._H, self._A = H, A
+        self.failures = 0
+        self.qp_calls = 0  # solves the constraints made necessary
+        self._x_warm = np.zeros(nz)
+
+    def _shift(self, delta: np.ndarray) -> np.ndarray:
+        """Warm start for the next period: each channel's moves shifted by one."""
+        d = delta.reshape(self.nc, self.horizon)
+        return np.concatenate([d[:, 1:], d[:, -1:]], axis=1).ravel()
+
+    def solve(self, error: np.ndarray, T_prev: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(first commands, solved) of the MPC for the free-response error
+        T_des - T_c,free (stacked channel-major, physical units) after the commands
+        T_prev; not solved: the clipped closed form (a failure)."""
+        N = self.horizon
+        e = error / self.scale
+        delta_u = self.gain @ e  # scaled moves
+        first = delta_u[::N] * self.limit
+        closed = np.clip(T_prev + first, -self.limit, self.limit)
+        if self.solver == "unconstrained":
+            return closed, True
+        prev = np.repeat(T_prev / self.limit, N)
+        lo = np.concatenate([-1.0 - prev, np.repeat(-self.rate / self.limit, N)])
+        hi = np.concatenate([1.0 - prev, np.repeat(self.rate / self.limit, N)])
+        c = self.A_qp @ delta_u
+        if np.all(c >= lo) and np.all(c <= hi):
+            self._x_warm = self._shift(delta_u)
+            return T_prev + first, True
+        self.qp_calls += 1
+        q = -2.0 * self.G.T @ e
+        if self.solver == "qp-osqp":
+            self.qp.update(q=q, l=lo, u=hi)
+            res = self.qp.solve(raise_error=False)
+            ok = res.info.status_val in (1, 2)  # solved, solved inaccurate
+            delta = res.x
+        else:
+            sol = self.qp(h=self._H, g=q, a=self._A, lba=lo, uba=hi, x0=self._x_warm)
+            ok = bool(self.qp.stats()["success"])
+            delta = np.asarray(sol["x"]).ravel()
+        if not ok or delta is None or not np.all(np.isfinite(delta)):
+            self.failures += 1
+            return closed, False
+        self._x_warm = self._shift(delta)
+        return np.clip(T_prev + delta[::N] * self.limit, -self.limit, self.limit), True
