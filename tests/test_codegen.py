@@ -406,3 +406,44 @@ def test_rock_identification_in_c_equals_python(tmp_path):
     c = _replay(project, rec)
     assert _relative_error(c, py) <= 1e-6 and np.all(c[:, -1] == 0)
     assert _relative_error(_sanitized_replay(project, tmp_path, rec), py) <= 1e-6
+
+
+def test_rig_survives_a_forged_sequence_jump(torsion):
+    """Issue [J]: one valid measurement with seq 0xFFFFFFFF made the rig step 4.3e9
+    missing periods (it stopped answering). It now steps a gap only up to max_gap
+    periods: the answer comes at once, the controller judges its clock t_k (here the
+    next period: it runs on, its command within the rate limit), and a duplicate of the
+    forged seq is dropped."""
+    import socket
+    import time
+
+    from hilmpc.rig.udp import pack_measurement, unpack_setpoint
+
+    sc, project, _ = torsion
+    proc, port = _rig(project)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.settimeout(2.0)
+    loads = [6680.0, sc.operation.weight_on_bit]
+    w, tc = sc.operation.rig_speed, 1.0 / sc.hil.controller_rate
+    try:
+        answers = []
+        for k, seq in enumerate([0, 1, 2, 0xFFFFFFFF, 0xFFFFFFFF + 0]):
+            t0 = time.monotonic()
+            sock.sendto(pack_measurement(seq, k * tc, k * tc - 0.01, [0.0], [w], loads),
+                        ("127.0.0.1", port))
+            if k == 4:  # a duplicate of the forged seq: dropped, no answer
+                with pytest.raises(TimeoutError):
+                    sock.settimeout(0.2)
+                    sock.recvfrom(4096)
+                break
+            got = unpack_setpoint(sock.recvfrom(4096)[0], 1)
+            answers.append((got, time.monotonic() - t0))
+        (_, _, c2, *_), _ = answers[2]
+        (seq, status, c3, *_), wall = answers[3]
+        assert seq == 0xFFFFFFFF and wall < 1.0
+        assert not status & 8  # not in safe mode: the clock went on normally
+        assert abs(c3[0] - c2[0]) <= sc.hil.stand.actuator.torque_rate_limit * tc * (1 + 1e-9)
+    finally:
+        sock.close()
+        proc.kill()
+        proc.communicate(timeout=10)

@@ -146,11 +146,14 @@ int main(int argc, char **argv) {
             spd[i] = get_f64(buf + 32 + 8 * SLOTS + 8 * i);
         }
         for (int i = 0; i < HILMPC_NL; ++i) loads[i] = get_f64(buf + 32 + 16 * SLOTS + 8 * i);
-        for (long s = last_seq + 1; s < seq; ++s) { /* lost measurements: keep time */
-            gaps++;
+        /* lost measurements: keep time by stepping them, up to max_gap of them; a longer
+         * gap (or a forged seq) is not stepped: the controller's door judges the clock
+         * t_k itself (an outage that long leaves it blind: safe mode) */
+        long missing = seq - last_seq - 1;
+        gaps += missing;
+        for (long s = last_seq + 1; s < seq && missing <= ctl.p.max_gap; ++s)
             hilmpc_step(&ctl, t_k - (double)(seq - s) * ctl.p.Tc, NAN, nan_in, nan_in, cmd,
                         NULL, NULL);
-        }
         last_seq = seq;
         if (HILMPC_NL > 0) hilmpc_set_loads(&ctl, loads);
         int status = hilmpc_step(&ctl, t_k, t_s, eff, spd, cmd, sh, des);
