@@ -237,8 +237,12 @@ def cmd_emulate(args) -> int:
     finally:
         link.close(bye=args.bye)
     start = sc.simulation.analysis_start or 0.5 * sc.simulation.duration
-    fid = fidelity(result, run_reference(sc), start)
     counters = dataclasses.asdict(link.counters)
+    if link.counters.received_setpoints == 0:
+        raise NumericalFailure(f"no setpoint from a rig controller at {args.udp} in "
+                               f"{link.counters.sent} measurements (is hilmpc_rig running "
+                               "there?)")
+    fid = fidelity(result, run_reference(sc), start)
     if args.out:
         Path(args.out).mkdir(parents=True, exist_ok=True)
         write_json(Path(args.out) / "metrics.json", {"scenario": sc.name, "link": counters,

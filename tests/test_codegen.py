@@ -447,3 +447,27 @@ def test_rig_survives_a_forged_sequence_jump(torsion):
         sock.close()
         proc.kill()
         proc.communicate(timeout=10)
+
+
+def test_emulate_without_a_rig_fails_in_one_line(capsys):
+    """Issue [J]: with no rig listening `hilmpc emulate` exited 0; now one line, exit 3."""
+    port = _free_port()
+    code = main(["emulate", str(ROOT / "scenarios/hil_phases.toml"), "--udp",
+                 f"127.0.0.1:{port}", "--timeout-ms", "2", "--set",
+                 "simulation.duration=0.05", "--set", "simulation.analysis_start=0.02"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 3 and len(err) == 1 and "no setpoint from a rig controller" in err[0]
+
+
+def test_stand_rejects_setpoints_beyond_the_drive_limits():
+    """Issue [J]: a forged setpoint of 1e12 N*m was accepted (only finiteness checked):
+    the stand now rejects and counts it, holding the last setpoint."""
+    from hilmpc.rig.udp import UdpLink
+
+    sc = _scenario("hil_phases")
+    link = UdpLink(sc, ("127.0.0.1", _free_port()), timeout_s=0.001)
+    link._receive = lambda k: (k, 0, np.array([1e12]), np.zeros(1), np.zeros(1))
+    before = link.last.copy()
+    cmd = link.step(0.0, -0.01, [0.0], [sc.operation.rig_speed])[0]
+    link.close()
+    assert link.counters.rejected_setpoints == 1 and np.array_equal(cmd, before)

@@ -109,6 +109,7 @@ class LinkCounters:
     received_setpoints: int = 0
     malformed_setpoints: int = 0
     late_or_duplicate_setpoints: int = 0
+    rejected_setpoints: int = 0  # non-finite or beyond the drive's amplitude limits
     missing_periods: int = 0  # periods that held the last setpoint
     watchdog_periods: int = 0
     overruns: int = 0  # real-time pacing: periods that started late
@@ -131,8 +132,9 @@ class UdpLink:
         self.nc = len(dofs)
         # the rock load cell's readings, sent along
         self.held, self.rock_signals = held_loads(scenario), rock_readings(scenario)
-        self.rate = np.array([c.rate_limit for c in drive_channels(hil.stand.actuator, dofs)]
-                             ) * self.Tc
+        channels = drive_channels(hil.stand.actuator, dofs)
+        self.rate = np.array([c.rate_limit for c in channels]) * self.Tc
+        self.limit = np.array([c.limit for c in channels])
         self.last = interface_preload(scenario).astype(float)
         self.address = address
         self.injected = faults or LinkFaults()
@@ -184,7 +186,11 @@ class UdpLink:
         if got is not None and self.rng.random() < self.injected.drop_setpoint:
             self.counters.dropped_setpoints += 1
             got = None
-        if got is not None and np.all(np.isfinite(got[2])):
+        if got is not None and not (np.all(np.isfinite(got[2])) and
+                                    np.all(np.abs(got[2]) <= self.limit)):
+            self.counters.rejected_setpoints += 1  # the drive takes nothing it cannot do
+            got = None
+        if got is not None:
             _, status, cmd, self.speed_hat, self.effort_des = got
             self.counters.rig_status_nonzero += int(status != 0)
             self.last, self.missing_run = cmd, 0
