@@ -404,7 +404,10 @@ def test_rock_identification_in_c_equals_python(tmp_path):
     assert ctl.law[0] == pytest.approx(0.96, rel=0.02)
     py = np.array(rec.outputs)
     c = _replay(project, rec)
-    assert _relative_error(c, py) <= 1e-6 and np.all(c[:, -1] == 0)
+    # nothing rejected, held or safe; the QP capped at its 50 iterations (status 2, the
+    # clipped closed form) may happen where the rate limit binds at a breakaway (once
+    # here, at 1.9 s): identically in both
+    assert _relative_error(c, py) <= 1e-6 and np.all((c[:, -1].astype(int) & ~2) == 0)
     assert _relative_error(_sanitized_replay(project, tmp_path, rec), py) <= 1e-6
 
 

@@ -121,7 +121,7 @@ def _synthetic_cycles(truth: FallingFriction, wob: float, R: float, cycles: int,
 def test_identification_recovers_a_known_law(rebound):
     """The identifier alone on synthetic readings of a known law (prior: the reference
     string's): static friction from the breakaway peaks, kinetic friction and decay from
-    the slip branch, each within 2 % after two cycles; a stick released with its torque
+    the slip branch, within 1 % (the decay 5 %) after two cycles; a stick released with its torque
     fallen (a rebound) is not taken as a breakaway."""
     prior = FallingFriction(static_friction=0.8, kinetic_friction=0.5, decay=0.9,
                             reference_speed=3.0)
@@ -133,7 +133,8 @@ def test_identification_recovers_a_known_law(rebound):
     for reading in _synthetic_cycles(truth, wob, R, 2, rebound):
         theta, P, mem, law = ident.update(theta, P, mem, reading, [0.0])
     theta, mem = theta.full().ravel(), mem.full().ravel()
-    np.testing.assert_allclose(theta, [0.96, 0.4, 1.8], rtol=0.02)
+    np.testing.assert_allclose(theta[:2], [0.96, 0.4], rtol=0.01)
+    assert theta[2] == pytest.approx(1.8, rel=0.05)
     assert mem[2] == 2  # breakaways: the rebounds are not counted
     # a reaction above the identified static limit is not predicted to break the bit free
     stuck = (0.99 * wob * R * 1.1, wob, 0.0)

@@ -11,10 +11,12 @@ from the bit speed: stuck (|w| < ``stick_speed``), breaking away (the first samp
 after a stick) or slipping (|w| > 2 ``stick_speed``):
 
 * slipping: the torque is the law, mu_m = mu(w): an iterated extended-Kalman update of
-  (mu_c, gamma) with the law's gradient H = (0, 1 - e, -(mu_s - mu_c) e |w| / nu_f),
-  e = exp(-gamma |w| / nu_f), and mu_s >= mu_m (the law falls). mu_s itself is not fitted
-  to the slip branch: that is an extrapolation to zero speed, where the law is steepest
-  (measured: from the first 30 ms of slip it gave 1.23 for a true 0.96);
+  theta with the law's gradient H = (e, 1 - e, -(mu_s - mu_c) e |w| / nu_f),
+  e = exp(-gamma |w| / nu_f), in which mu_s may only fall and only until the first
+  breakaway (else the update of mu_c and gamma alone is taken), and mu_s >= mu_m (the
+  law falls). Raising mu_s by the slip
+  branch would be an extrapolation to zero speed, where the law is steepest (measured:
+  from the first 30 ms of slip it gave 1.23 for a true 0.96);
 * stuck: the torque is a reaction, any value below WOB R mu_s: nothing about the slip
   branch, only the lower bound mu_s >= mu_m; the stick's peak is kept;
 * breaking away: the stick's peak torque is the static friction, mu_s = max(peak, mu_m):
@@ -121,22 +123,34 @@ class RockIdentifier:
         Pp = P + ca.DM(self.Q)
         z = ca.if_else(breakaway, peak, mu_m)
         # iterated extended Kalman update (Gauss-Newton on the law's exponential; the
-        # plain one needs many samples when the prior's decay is far off)
-        th_i = th
-        for _ in range(ITERATIONS):
-            e = ca.exp(-th_i[2] * speed / nu)
-            H = ca.if_else(breakaway, ca.DM([[1.0, 0.0, 0.0]]),
-                           ca.horzcat(0.0, 1.0 - e,
-                                      -(th_i[0] - th_i[1]) * e * speed / nu))
-            h = ca.if_else(breakaway, th_i[0], th_i[1] + (th_i[0] - th_i[1]) * e)
-            S = ca.mtimes([H, Pp, H.T]) + r
-            K = ca.mtimes(Pp, H.T) / S
-            th_i = th + use * K * (z - h - ca.mtimes(H, th - th_i))
+        # plain one needs many samples when the prior's decay is far off). On the slip
+        # branch mu_s may follow the data down until the first breakaway (a prior above a
+        # flat law), never up: an upward fit is an extrapolation to zero speed (measured:
+        # 1.23 for a true 0.96 from the first 30 ms of slip); up it goes by a breakaway or
+        # the bound below. After a breakaway the peaks measure it (down moves alone
+        # would ratchet it low: 2.7 % in two synthetic cycles)
+
+        def iterated(static_weight):
+            th_i = th
+            for _ in range(ITERATIONS):
+                e = ca.exp(-th_i[2] * speed / nu)
+                H = ca.if_else(breakaway, ca.DM([[1.0, 0.0, 0.0]]),
+                               ca.horzcat(static_weight * e, 1.0 - e,
+                                          -(th_i[0] - th_i[1]) * e * speed / nu))
+                h = ca.if_else(breakaway, th_i[0], th_i[1] + (th_i[0] - th_i[1]) * e)
+                K = ca.mtimes(Pp, H.T) / (ca.mtimes([H, Pp, H.T]) + r)
+                th_i = th + use * K * (z - h - ca.mtimes(H, th - th_i))
+            return th_i, Pp - use * ca.mtimes([K, H, Pp])
+
+        th_joint, P_joint = iterated(1.0)
+        th_fixed, P_fixed = iterated(0.0)
+        down = ca.logic_and(th_joint[0] <= th[0], mem[2] < 0.5)
+        th_i = ca.if_else(down, th_joint, th_fixed)
+        P1 = ca.if_else(down, P_joint, P_fixed)
         # a slipping bit's torque is below its static limit (the law falls): a lower
         # bound on mu_s
         th1 = ca.vertcat(ca.if_else(ca.logic_and(ok, slipping), ca.fmax(th_i[0], mu_m),
                                     th_i[0]), th_i[1], th_i[2])
-        P1 = Pp - use * ca.mtimes([K, H, Pp])
         P1 = 0.5 * (P1 + P1.T)
         th1 = ca.fmin(ca.fmax(th1, ca.DM(self.lo)), ca.DM(self.hi))
         th1 = ca.vertcat(th1[0], ca.fmin(th1[1], th1[0]), th1[2])
