@@ -206,6 +206,8 @@ def _sweep_plots(table, keys, results, out: Path, overlay: str | None,
                ("global_J2_bit_speed", "tracking_J2_interface_speed", "stable"))
     if monte_carlo:
         plots.sweep_scatter(table, keys, list(numeric), out / "sweep_scatter.png")
+        if "identified_static_friction" in table[0]:
+            plots.rock_sweep(table, out / "rock_sweep.png")
     elif len(keys) == 1:
         plots.sweep_lines(table, keys[0], list(numeric), out / "sweep_metrics.png")
         if overlay:

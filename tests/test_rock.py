@@ -163,3 +163,28 @@ def test_predictive_coupling_on_an_unknown_rock():
     truth = on.info["rock"]["true"]
     for key in ("static_friction", "kinetic_friction"):
         assert on.info["rock"]["identified"][key] == pytest.approx(truth[key], rel=0.05)
+
+
+def test_rock_sweep_table_and_plot(tmp_path):
+    """The sweep table's rock columns from a run's metrics (predictive beside the
+    uncompensated phase, truth and identified law) and the study's plot."""
+    from hilmpc.analysis.plots import rock_sweep
+    from hilmpc.sweep import row_metrics
+
+    def run(mode, j2):
+        return {"mode": mode, "stable": True, "stopped_at_s": None,
+                "global": {"bit_speed": {"J2": j2}, "interface_torque": {"J2": j2}},
+                "tracking": {"interface_speed": {"J2": 0.1, "J1_s": 0.0}},
+                "info": {"rock": {"true": {"static_friction": 0.9, "kinetic_friction": 0.4,
+                                           "decay": 1.0},
+                                  "identified": {"static_friction": 0.89,
+                                                 "kinetic_friction": 0.41, "decay": 1.1}}},
+                "identification": {"static_friction_relative_error_max_after": 0.011,
+                                   "kinetic_friction_relative_error_max_after": 0.025}}
+
+    row = row_metrics({"runs": {"uncompensated": run("naive", 0.06),
+                                "predictive": run("predictive", 0.01)}})
+    assert row["global_J2_bit_speed"] == 0.01 and row["uncompensated_J2_bit_speed"] == 0.06
+    assert row["true_static_friction"] == 0.9 and row["identified_kinetic_friction"] == 0.41
+    rock_sweep([row, row], tmp_path / "rock_sweep.png")
+    assert (tmp_path / "rock_sweep.png").stat().st_size > 10_000

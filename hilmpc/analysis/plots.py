@@ -153,6 +153,41 @@ def sweep_scatter(table: list[dict], keys: list[str], metrics: list[str], path: 
     plt.close(fig)
 
 
+def rock_sweep(table: list[dict], path: Path, floor: float = 0.03) -> None:
+    """A rock-mismatch study: per point the predictive coupling's bit-speed J2 beside the
+    uncompensated stand's on the same rock, and the identified static and kinetic
+    friction against the true ones."""
+    points = np.arange(len(table))
+    col = lambda key: np.array([float(r[key]) if r.get(key) is not None else np.nan  # noqa: E731
+                                for r in table])
+    fig, (ax_j, ax_id) = plt.subplots(1, 2, figsize=(13, 4.2),
+                                      gridspec_kw={"width_ratios": [2, 1]})
+    ax_j.bar(points - 0.2, 100 * col("global_J2_bit_speed"), 0.4, label="predictive, 20 ms")
+    if "uncompensated_J2_bit_speed" in table[0]:
+        ax_j.bar(points + 0.2, 100 * col("uncompensated_J2_bit_speed"), 0.4, color="0.7",
+                 label="uncompensated stand, 0 ms")
+    ax_j.axhline(100 * floor, color="C3", ls="--", lw=1, label=f"{100 * floor:g} %")
+    ax_j.set_xlabel("sweep point")
+    ax_j.set_ylabel("bit-speed J2 [%] (to the end of the first cycle)")
+    ax_j.set_title("fidelity on a rock the controller was not told of", fontsize=10)
+    ax_j.legend(fontsize=8)
+    ax_j.grid(alpha=0.3, axis="y")
+    for key, color in (("static_friction", "C3"), ("kinetic_friction", "C0")):
+        if f"identified_{key}" in table[0]:
+            ax_id.plot(col(f"true_{key}"), col(f"identified_{key}"), "o", ms=4, color=color,
+                       label=key.replace("_", " "))
+    lims = ax_id.get_xlim()
+    ax_id.plot(lims, lims, color="0.5", lw=0.8)
+    ax_id.set_xlabel("true [-]")
+    ax_id.set_ylabel("identified at the end of the run [-]")
+    ax_id.set_title("the identified law", fontsize=10)
+    ax_id.legend(fontsize=8)
+    ax_id.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def sweep_overlay(series: list[tuple[str, np.ndarray, np.ndarray]], path: Path,
                   ylabel: str) -> None:
     fig, axes = plt.subplots(len(series), 1, figsize=(10, 1.6 * len(series) + 0.8),
