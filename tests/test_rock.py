@@ -138,7 +138,7 @@ def test_identification_recovers_a_known_law(rebound):
     assert mem[2] == 2  # breakaways: the rebounds are not counted
     # a reaction above the identified static limit is not predicted to break the bit free
     stuck = (0.99 * wob * R * 1.1, wob, 0.0)
-    _, _, mem_s, law = ident.update([0.96, 0.4, 1.8], P, [1.0, 1.05, 2.0], stuck, [0.0])
+    _, _, mem_s, law = ident.update([0.96, 0.4, 1.8], P, [1.0, 1.05, 2.0, 1.05], stuck, [0.0])
     assert float(law[0]) > 1.08
 
 

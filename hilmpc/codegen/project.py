@@ -27,6 +27,7 @@ import numpy as np
 
 from hilmpc.codegen.functions import controller_functions, default_parameters, work_sizes
 from hilmpc.config.schema import Scenario
+from hilmpc.control.rock_identification import MEMORY
 from hilmpc.errors import InputError
 from hilmpc.hil.predictive import HELD_LIMIT, NIS_WINDOW
 
@@ -102,7 +103,7 @@ def _config_header(ctl, scenario: Scenario, sizes: dict) -> str:
     rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", ctl.x_obs.size), ("NXA", ctl.xa_obs.size),
             ("NSW", ctl.x_sw.size), ("NL", len(ctl.held) + len(ctl.rock_signals)),
             ("NH", len(ctl.held)), ("NR", len(ctl.rock_signals)),
-            ("ROCK_ID", int(ctl.identifier is not None)),
+            ("ROCK_ID", int(ctl.identifier is not None)), ("NMEM", len(MEMORY)),
             ("MEAS_TORQUE", int(ctl.measured_torque)),
             ("TQ_HIST", ctl.n_hist), ("HORIZON", ctl.horizon),
             ("NZ", ctl.nc * ctl.horizon),

@@ -12,9 +12,11 @@ after a stick) or slipping (|w| > 2 ``stick_speed``):
 
 * slipping: the torque is the law, mu_m = mu(w): an iterated extended-Kalman update of
   theta with the law's gradient H = (e, 1 - e, -(mu_s - mu_c) e |w| / nu_f),
-  e = exp(-gamma |w| / nu_f), in which mu_s may only fall and only until the first
-  breakaway (else the update of mu_c and gamma alone is taken), and mu_s >= mu_m (the
-  law falls). Raising mu_s by the slip
+  e = exp(-gamma |w| / nu_f), in which mu_s may only fall, only until the first
+  breakaway (else the update of mu_c and gamma alone is taken) and never below the
+  largest torque seen (any torque on the bit, stuck or slipping, is within the static
+  limit: a misclassified sample at a stick's onset once pulled it to mu_c), and
+  mu_s >= mu_m (the law falls). Raising mu_s by the slip
   branch would be an extrapolation to zero speed, where the law is steepest (measured:
   from the first 30 ms of slip it gave 1.23 for a true 0.96);
 * stuck: the torque is a reaction, any value below WOB R mu_s: nothing about the slip
@@ -50,7 +52,9 @@ import numpy as np
 from hilmpc.config.schema import FallingFriction
 
 THETA = ("static_friction", "kinetic_friction", "decay")
-MEMORY = ("stuck", "peak", "breakaways")  # the classifier's state
+# the classifier's state; "highest": the largest torque (as mu) since the last breakaway,
+# stuck or slipping: a floor of mu_s (any torque on the bit is within its static limit)
+MEMORY = ("stuck", "peak", "breakaways", "highest")
 ITERATIONS = 3  # of the iterated update
 DECAY_WALK = 3  # the decay's walk relative to the frictions' (scaled by gamma_0 / mu_s0):
 # a walk as small as theirs left it 10 % off after two cycles of exact synthetic data,
@@ -145,6 +149,8 @@ class RockIdentifier:
         th_joint, P_joint = iterated(1.0)
         th_fixed, P_fixed = iterated(0.0)
         down = ca.logic_and(th_joint[0] <= th[0], mem[2] < 0.5)
+        highest = ca.if_else(ok, ca.fmax(mem[3], mu_m), mem[3])
+        th_joint = ca.vertcat(ca.fmax(th_joint[0], highest), th_joint[1], th_joint[2])
         th_i = ca.if_else(down, th_joint, th_fixed)
         P1 = ca.if_else(down, P_joint, P_fixed)
         # a slipping bit's torque is below its static limit (the law falls): a lower
@@ -157,7 +163,9 @@ class RockIdentifier:
         stuck1 = ca.if_else(ok, ca.if_else(stuck_now, 1.0, 0.0), mem[0])
         peak1 = ca.if_else(ok, peak, mem[1])
         count = mem[2] + ca.if_else(ca.logic_and(ok, breakaway), 1.0, 0.0)
-        mem1 = ca.vertcat(stuck1, peak1, count)
+        # the floor restarts at a breakaway (a softer rock may follow)
+        mem1 = ca.vertcat(stuck1, peak1, count,
+                          ca.if_else(ca.logic_and(ok, breakaway), mu_m, highest))
         refuted = ca.logic_and(stuck1 > 0.5, peak1 > th1[0] + 2.0 * s.breakaway_noise)
         law_pred = ca.vertcat(ca.if_else(refuted, (1.0 + s.hold_margin) * peak1, th1[0]),
                               th1[1], th1[2])

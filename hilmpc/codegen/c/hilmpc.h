@@ -67,10 +67,10 @@ typedef struct {
     double x_sw0[HILMPC_NSW];        /* virtual string */
     /* the bit-rock law (mu_s, mu_c, decay): the prior; with the identification
      * (HILMPC_ROCK_ID = 1) its initial estimate, covariance (column-major) and the
-     * stick/slip classifier's state (stuck, peak, breakaways) */
+     * stick/slip classifier's state (stuck, peak, breakaways, highest torque) */
     double law0[3];
 #if HILMPC_ROCK_ID
-    double theta0[3], P_theta0[9], mem0[3];
+    double theta0[3], P_theta0[9], mem0[HILMPC_NMEM];
 #endif
 } hilmpc_params;
 
@@ -98,7 +98,7 @@ typedef struct {
     int loads_new;
     /* the bit-rock law: in use (law), identified (theta, P_theta, mem); the measured bit
      * torques of the last samples, the observer's bit load (ring, by sample index) */
-    double law[3], theta[3], P_theta[9], mem[3];
+    double law[3], theta[3], P_theta[9], mem[HILMPC_NMEM];
     long j_identified;
     long tq_j[HILMPC_TQ_HIST];
     double tq_v[HILMPC_TQ_HIST];

@@ -509,7 +509,7 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
 #if HILMPC_ROCK_ID
     /* the bit-rock law, identified from the new sample (and the corrected state) */
     if (rock_ok && j_s == c->j_corrected && j_s > c->j_identified) {
-        double th1[3], P1[9], mem1[3];
+        double th1[3], P1[9], mem1[HILMPC_NMEM];
         c->j_identified = j_s;
         c->arg[0] = c->theta; c->arg[1] = c->P_theta; c->arg[2] = c->mem;
         c->arg[3] = c->loads + HILMPC_NH; c->arg[4] = c->x_obs;
