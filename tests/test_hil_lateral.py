@@ -9,7 +9,8 @@ the 89 deg shock; the load cell's readings reach the model, a bad one does not."
 import numpy as np
 import pytest
 
-from hilmpc.hil.cosim import interface_dofs, run_hil, run_reference
+from hilmpc.hil.channels import interface_dofs
+from hilmpc.hil.cosim import run_hil, run_reference
 from hilmpc.hil.fidelity import fidelity
 from hilmpc.hil.runner import _phases
 from hilmpc.runner import load

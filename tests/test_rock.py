@@ -10,7 +10,8 @@ import pytest
 from hilmpc.config.loader import load_scenario
 from hilmpc.config.schema import FallingFriction
 from hilmpc.control.rock_identification import RockIdentifier
-from hilmpc.hil.cosim import initial_readings, rock_readings, run_hil, run_reference
+from hilmpc.hil.channels import rock_readings
+from hilmpc.hil.cosim import initial_readings, run_hil, run_reference
 from hilmpc.hil.fidelity import fidelity
 from hilmpc.hil.predictive import PredictiveController
 from hilmpc.hil.rock import prior_friction, true_rock

@@ -646,6 +646,14 @@ class RockMismatch(Strict):
     kinetic_friction: float = Field(default=0.0, gt=-0.9)
     decay: float = Field(default=0.0, gt=-0.9)  # -0.5: x0.5, 1.0: x2
 
+    def apply(self, law: FallingFriction) -> FallingFriction:
+        """The true law: every parameter of ``law`` scaled by its relative mismatch (not
+        validated here: the scenario checks that it still falls)."""
+        return law.model_copy(update={
+            "static_friction": law.static_friction * (1.0 + self.static_friction),
+            "kinetic_friction": law.kinetic_friction * (1.0 + self.kinetic_friction),
+            "decay": law.decay * (1.0 + self.decay)})
+
 
 class HilPhase(Strict):
     """One configuration of a phased HIL figure (DESIGN.md §1)."""
@@ -789,8 +797,8 @@ class Scenario(Strict):
             laws += [(f"formation.layers[{i}].friction", lay.friction)
                      for i, lay in enumerate(self.formation.layers)]
         for where, law in laws:
-            mu_s = law.static_friction * (1.0 + m.static_friction)
-            mu_c = law.kinetic_friction * (1.0 + m.kinetic_friction)
+            true = m.apply(law)
+            mu_s, mu_c = true.static_friction, true.kinetic_friction
             if mu_c > mu_s:
                 raise ValueError(f"hil.rock_mismatch: the true rock of {where} would have "
                                  f"kinetic friction {mu_c:.4g} above its static friction "

@@ -25,12 +25,12 @@ import casadi as ca
 import numpy as np
 
 from hilmpc.config.schema import Scenario
+from hilmpc.control.rock_identification import THETA
 from hilmpc.hil.actuator import actuator_step, drive_channels, initial_drive_state
-from hilmpc.hil.channels import (  # noqa: F401 (the channel tables, also from here)
+from hilmpc.hil.channels import (
     CHANNEL_SIGNALS,
     CUT_SIGNALS,
     EFFORT,
-    HELD_LOADS,
     LATERAL_CHANNELS,
     LOAD_SIGNALS,
     SOFTWARE_SIGNALS,
@@ -38,7 +38,6 @@ from hilmpc.hil.channels import (  # noqa: F401 (the channel tables, also from h
     held_loads,
     interface_dofs,
     reference_speeds,
-    rock_readings,
     sensor_noise,
 )
 from hilmpc.hil.plant import hardware_model, split_at_cut
@@ -392,8 +391,7 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
     return HilResult(t=t, signals=signals, stable=stable, stopped_at=stopped, info=info)
 
 
-IDENTIFIED_SIGNALS = ("identified_static_friction", "identified_kinetic_friction",
-                      "identified_decay")
+IDENTIFIED_SIGNALS = tuple(f"identified_{name}" for name in THETA)
 
 
 def rock_summary(scenario: Scenario, controller) -> dict:
@@ -410,8 +408,7 @@ def rock_summary(scenario: Scenario, controller) -> dict:
     identifier = getattr(controller, "identifier", None)
     out["identification"] = identifier is not None
     if identifier is not None:
-        out["identified"] = dict(zip(("static_friction", "kinetic_friction", "decay"),
-                                     map(float, controller.theta), strict=True))
+        out["identified"] = dict(zip(THETA, map(float, controller.theta), strict=True))
         out["breakaways"] = int(controller.mem[2])
     return out
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from hilmpc.analysis.stick_slip import _cycle_starts, stick_slip_metrics
+from hilmpc.control.rock_identification import THETA
 
 
 def j_scores(reference: np.ndarray, actual: np.ndarray) -> dict:
@@ -66,7 +67,7 @@ def identification_errors(hil, ref) -> dict | None:
     t_2 = first_cycle_end(ref.t, ref.signals["omega_bit"], cycle=2)
     after = hil.t >= t_2
     out: dict = {"after_s": t_2}
-    for key in ("static_friction", "kinetic_friction", "decay"):
+    for key in THETA:
         err = hil.signals[f"identified_{key}"] / truth[key] - 1.0
         out[f"{key}_relative_error_end"] = float(err[-1])
         out[f"{key}_relative_error_max_after"] = float(np.max(np.abs(err[after]))) \

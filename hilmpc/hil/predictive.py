@@ -62,6 +62,7 @@ from hilmpc.config.schema import Scenario
 from hilmpc.control.estimation import MovingHorizonEstimator, steady_kalman
 from hilmpc.control.rock_identification import RockIdentifier
 from hilmpc.control.stand_mpc import StandCompensator, move_response
+from hilmpc.errors import InputError
 from hilmpc.hil.actuator import drive_channels
 from hilmpc.hil.channels import (
     CUT_SIGNALS,
@@ -81,9 +82,6 @@ DISTURBANCE = {"theta": "bit_theta", "u": "bit_u", "y": "cut_y", "z": "cut_z",
 # random walk of the measured bit loads per period [N*m]: they change only with their
 # reading, which overwrites them; the tiny walk keeps the MHE's noise weights finite
 HELD_WALK = 1e-6
-# O3 propagates the observer to each sample with the bit torque the rock load cell
-# measured (in place of the law) when the stand measures it
-MEASURED_TORQUE_OBSERVER = True
 # the door and the wedges (issue [J]): a clock beyond this many periods is not a clock; a
 # result held (non-finite) for longer than HELD_LIMIT periods in a row enters safe mode
 MAX_TICKS = 1e12
@@ -131,7 +129,9 @@ class PredictiveController:
         prior = prior_friction(scenario)
         self.law = np.array([prior.static_friction, prior.kinetic_friction, prior.decay])
         self.rock_signals = rock_readings(scenario)
-        self.measured_torque = "torque_bit" in self.rock_signals and MEASURED_TORQUE_OBSERVER
+        # O3 propagates the observer to each sample with the bit torque the load cell
+        # measured (in place of the law) when the stand measures it
+        self.measured_torque = "torque_bit" in self.rock_signals
         self.identifier = None
         if "torque_bit" in self.rock_signals and hil.rock_identification == "on":
             self.identifier = RockIdentifier(
@@ -263,8 +263,6 @@ class PredictiveController:
         self.t_good = 0.0  # time of the last good sample (the start counts as one)
         self.blind_time = hil.blind_time
         if hil.blind_time <= stand.delays.sensor + stand.delays.jitter + 2 * self.Tc:
-            from hilmpc.errors import InputError
-
             raise InputError(None, "hil.blind_time", f"{hil.blind_time:g} s must exceed the "
                              "sensor delay and jitter by two control periods (every sample "
                              "would be too old)")
@@ -279,7 +277,8 @@ class PredictiveController:
         self._tq_v = np.zeros(self.n_hist)
 
     def _tail_function(self, nx: int, nsw: int) -> ca.Function:
-        """(xp, xap, wp, x_sw, T_prev) -> (x_sw+, T_des, free): from the state predicted to
+        """(xp, xap, wp, x_sw, T_prev, rock) -> (x_sw+, T_des, free): with the bit law's
+        inputs ``rock`` (:meth:`rock_prediction`), from the state predicted to
         the landing time of the command, the MPC's free response (the coupling efforts over
         the horizon with the commands held at T_prev, channel-major) and the virtual
         string's step over the landing period, its cut following the top motion of that
@@ -444,8 +443,8 @@ class PredictiveController:
 
     def _rock_input(self, j: int) -> np.ndarray:
         """The bit law's inputs of the observer's period [j Tc, (j+1) Tc): the torque the
-        load cell measured at its end when the observer takes it
-        (``MEASURED_TORQUE_OBSERVER``), the law otherwise."""
+        load cell measured at its end when there is one (:attr:`measured_torque`), the law
+        otherwise."""
         i = (j + 1) % self.n_hist
         if j + 1 < 0 or self._tq_j[i] != j + 1:
             return self.rock_prediction()

@@ -17,15 +17,6 @@ from __future__ import annotations
 from hilmpc.config.schema import FallingFriction, RockMismatch, Scenario
 
 
-def scaled_friction(law: FallingFriction, m: RockMismatch) -> FallingFriction:
-    """The law with every parameter scaled by its relative mismatch (that the scaled law
-    still falls, kinetic <= static friction, the scenario's validation has checked)."""
-    return law.model_copy(update={
-        "static_friction": law.static_friction * (1.0 + m.static_friction),
-        "kinetic_friction": law.kinetic_friction * (1.0 + m.kinetic_friction),
-        "decay": law.decay * (1.0 + m.decay)})
-
-
 def true_rock(scenario: Scenario) -> Scenario:
     """A copy of ``scenario`` whose bit law and formation layers are the true rock's."""
     hil = scenario.hil
@@ -33,10 +24,10 @@ def true_rock(scenario: Scenario) -> Scenario:
     if m == RockMismatch():
         return scenario
     sc = scenario.model_copy(deep=True)
-    sc.model.bit.friction = scaled_friction(sc.model.bit.friction, m)
+    sc.model.bit.friction = m.apply(sc.model.bit.friction)
     if sc.formation is not None:
         for layer in sc.formation.layers:
-            layer.friction = scaled_friction(layer.friction, m)
+            layer.friction = m.apply(layer.friction)
     return sc
 
 

@@ -83,16 +83,17 @@ def _true_laws(scenario: Scenario) -> list[tuple[str, tuple[float, float, float]
     the law the load cell sees, mu + cutting torque / (WOB R) (the cutting torque is a
     constant at constant ROP and WOB: it shifts both friction coefficients)."""
     from hilmpc.hil.rock import true_rock
+    from hilmpc.physics.bitrock import BitRockLaw
 
     sc = true_rock(scenario)
     if sc.formation is None:
         f = sc.model.bit.friction
         return [("true rock", (f.static_friction, f.kinetic_friction, f.decay))]
-    op, R = sc.operation, 0.5 * sc.model.bit.diameter
-    delta = 2 * np.pi * op.rate_of_penetration / op.rig_speed if op.rig_speed else 0.0
+    op = sc.operation
+    law = BitRockLaw(sc.model.bit, op, sc.formation)
     out = []
     for i, lay in enumerate(sc.formation.layers):
-        shift = 0.5 * R * R * delta * lay.strength / (op.weight_on_bit * R)
+        shift = law.cutting_torque(lay.strength) / (op.weight_on_bit * law.R)
         f = lay.friction
         out.append((lay.name or f"layer {i}", (f.static_friction + shift,
                                                f.kinetic_friction + shift, f.decay)))

@@ -66,8 +66,14 @@ class BitRockLaw:
         layers = self.formation.layers
         friction = sum(c * friction_coefficient(omega, lay.friction)
                        for c, lay in zip(weights, layers, strict=True))
-        cutting = sum(a * lay.strength for a, lay in zip(face.fractions, layers, strict=True))
-        return wob * R * friction + 0.5 * R * R * self.cut_per_rev * cutting
+        cutting = sum(a * self.cutting_torque(lay.strength)
+                      for a, lay in zip(face.fractions, layers, strict=True))
+        return wob * R * friction + cutting
+
+    def cutting_torque(self, strength) -> float:
+        """eps R^2 delta / 2 [N*m]: the cutting torque of the whole face in a rock of
+        intrinsic specific energy ``strength`` at the nominal depth of cut per revolution."""
+        return 0.5 * self.R * self.R * self.cut_per_rev * strength
 
     def bending_moment(self, wob, depth=0.0) -> tuple:
         """(M_y', M_z') = WOB (e_y, e_z): the generalised moments on the bit's lateral

@@ -262,13 +262,18 @@ static void enter_safe_mode(hilmpc_controller *c) {
     }
 }
 
-static int safe_step(hilmpc_controller *c, double *command, double *speed_hat,
-                     double *effort_des, int status) {
-    ramp_down(c, command);
+/* A step without an estimate: no predicted speed, no desired effort. */
+static void no_estimate(double *speed_hat, double *effort_des) {
     for (int i = 0; i < NC; ++i) {
         if (speed_hat) speed_hat[i] = NAN;
         if (effort_des) effort_des[i] = 0.0;
     }
+}
+
+static int safe_step(hilmpc_controller *c, double *command, double *speed_hat,
+                     double *effort_des, int status) {
+    ramp_down(c, command);
+    no_estimate(speed_hat, effort_des);
     return status | HILMPC_SAFE_MODE;
 }
 
@@ -384,10 +389,7 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
         (c->has_k_last && (long)llround(k_f) <= c->k_last)) {
         c->faults++;
         c->time_faults++;
-        for (int i = 0; i < NC; ++i) {
-            if (speed_hat) speed_hat[i] = NAN;
-            if (effort_des) effort_des[i] = 0.0;
-        }
+        no_estimate(speed_hat, effort_des);
         return hold(c, command, status);
     }
     long k = (long)llround(k_f);
