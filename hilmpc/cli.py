@@ -1,7 +1,7 @@
 """The ``hilmpc`` command.
 
     hilmpc run SCENARIO.toml [--out DIR] [--set key=value ...] [--model m0|m1]
-    hilmpc sweep SCENARIO.toml [--param key=start:stop:count ...] [--jobs N] [--scheduler ADDR]
+    hilmpc sweep SCENARIO.toml [--param key=start:stop:count ...] [--jobs N] [--resume]
     hilmpc modes MODEL.toml [--json] [--count N] [--shapes FILE] [--top ...] [--bottom ...]
     hilmpc reduce SCENARIO.toml [--json]
     hilmpc stability SCENARIO.toml [--simulate] [--json]
@@ -10,20 +10,25 @@
     hilmpc emulate SCENARIO.toml --udp HOST:PORT [--drop P] [--corrupt P] [--bye]
 
 Bad input exits with code 2 and one line naming the file, the key and the problem;
-a numerical failure exits with code 3.
+a numerical failure exits with code 3, a run that could not finish otherwise (a sweep
+worker killed) with 1; Ctrl-C with 130 and SIGTERM with 143, leaving no result
+directory half-written. ``--out`` replaces only a previous hilmpc result.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
 
 from hilmpc import __version__
-from hilmpc.errors import InputError, NumericalFailure
+from hilmpc.errors import InputError, NumericalFailure, RunFailure
 
 
 def _overrides(items: list[str] | None) -> dict:
@@ -36,6 +41,45 @@ def _overrides(items: list[str] | None) -> dict:
         key, value = item.split("=", 1)
         out[key.strip()] = parse_set_value(value.strip())
     return out
+
+
+def _positive(kind: type):
+    """An argparse type: an integer >= 1 (``kind`` int) or a finite number > 0 (float);
+    argparse prints the one-line error, exit 2."""
+    word = "an integer" if kind is int else "a number"
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {word}, got {text!r}") from None
+        if not np.isfinite(value) or value <= 0:
+            limit = ">= 1" if kind is int else "a finite number > 0"
+            raise argparse.ArgumentTypeError(f"must be {limit}, got {text!r}")
+        return value
+
+    return parse
+
+
+_positive_int, _positive_number = _positive(int), _positive(float)
+
+
+def _udp_address(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` resolved to an IPv4 address (the rig link is IPv4)."""
+    import socket
+
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise InputError(None, "--udp", f"expected HOST:PORT, got {text!r}")
+    if ":" in host or host.startswith("["):
+        raise InputError(None, "--udp", f"{host!r} is an IPv6 address: the rig link is "
+                         "IPv4 (e.g. 127.0.0.1:PORT)")
+    try:
+        info = socket.getaddrinfo(host, int(port), socket.AF_INET, socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise InputError(None, "--udp", f"cannot resolve {host!r} to an IPv4 address "
+                         f"({exc})") from None
+    return info[0][4][0], int(port)
 
 
 def cmd_run(args) -> int:
@@ -69,9 +113,11 @@ def cmd_sweep(args) -> int:
     from hilmpc.sweep import run_sweep
 
     s = run_sweep(args.scenario, args.out, args.param, _overrides(args.set), args.model,
-                  jobs=args.jobs, scheduler=args.scheduler, progress=not args.quiet)
+                  jobs=args.jobs, scheduler=args.scheduler, progress=not args.quiet,
+                  resume=args.resume)
+    resumed = f", {s['resumed_points']} kept from before" if s["resumed_points"] else ""
     print(f"{s['scenario']}: {s['points']} points over {', '.join(s['parameters'])} in "
-          f"{s['wall_time_s']:.1f} s ({s['executor']})")
+          f"{s['wall_time_s']:.1f} s ({s['executor']}{resumed})")
     print(f"results in {s['_out']}/ (table.csv, sweep.json, plots *.png)")
     return 0
 
@@ -80,6 +126,7 @@ def cmd_modes(args) -> int:
     import numpy as np
 
     from hilmpc.analysis.modes import natural_modes
+    from hilmpc.config.budget import check_mesh
     from hilmpc.config.loader import load_model
     from hilmpc.physics.fe import assemble
 
@@ -90,6 +137,10 @@ def cmd_modes(args) -> int:
             raise InputError(None, "--dofs", f"unknown DOF family {d!r} (torsion, axial)")
     top = args.top or model.boundary.top
     bottom = args.bottom or model.boundary.bottom
+    try:
+        check_mesh(model, args.element_length, key="--element-length")
+    except ValueError as exc:
+        raise InputError(str(args.model), None, str(exc)) from None
     fe = assemble(model, dofs, element_length=args.element_length, top=top, bottom=bottom)
     modes = natural_modes(fe, args.count)
     result = {"model": model.name, "file": str(args.model), "top": top, "bottom": bottom,
@@ -217,22 +268,25 @@ def cmd_emulate(args) -> int:
     from hilmpc.codegen.project import controller_scenario
     from hilmpc.hil.cosim import run_hil, run_reference
     from hilmpc.hil.fidelity import fidelity
-    from hilmpc.results import write_json
+    from hilmpc.results import atomic_directory, check_output_directory, write_json
     from hilmpc.rig.udp import LinkFaults, UdpLink
     from hilmpc.runner import load
 
-    host, _, port = args.udp.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise InputError(None, "--udp", f"expected HOST:PORT, got {args.udp!r}")
+    address = _udp_address(args.udp)
+    if args.out:
+        check_output_directory(Path(args.out))
     for name in ("drop", "corrupt", "resend", "drop_setpoints"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             raise InputError(None, f"--{name.replace('_', '-')}", "must be in [0, 1]")
     scenario, _ = load(args.scenario, _overrides(args.set))
     sc = controller_scenario(scenario)
     faults = LinkFaults(args.drop, args.corrupt, args.resend, args.drop_setpoints, args.seed)
-    link = UdpLink(sc, (host, int(port)), faults, timeout_s=args.timeout_ms * 1e-3,
+    link = UdpLink(sc, address, faults, timeout_s=args.timeout_ms * 1e-3,
                    watchdog_s=args.watchdog_ms * 1e-3, realtime=args.realtime)
     try:
+        if not link.connect():
+            raise RunFailure(f"no rig controller answers at {args.udp} (is hilmpc_rig "
+                             "running there?)")
         result = run_hil(sc, controller_factory=lambda *_: link)
     finally:
         link.close(bye=args.bye)
@@ -244,9 +298,9 @@ def cmd_emulate(args) -> int:
                                "there?)")
     fid = fidelity(result, run_reference(sc), start)
     if args.out:
-        Path(args.out).mkdir(parents=True, exist_ok=True)
-        write_json(Path(args.out) / "metrics.json", {"scenario": sc.name, "link": counters,
-                                                     "fidelity": fid})
+        with atomic_directory(Path(args.out)) as tmp:
+            write_json(tmp / "metrics.json", {"scenario": sc.name, "link": counters,
+                                              "fidelity": fid})
     print(f"{sc.name} over UDP {args.udp}: stable {result.stable}, watchdog "
           f"{'tripped' if link.stopped else 'not tripped'}, global J2 bit speed "
           f"{fid['global']['bit_speed']['J2']:.4f}")
@@ -254,8 +308,16 @@ def cmd_emulate(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (``hilmpc run: error: ...``, exit 2), no usage
+    block; ``--help`` shows the usage."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hilmpc", description=__doc__.split("\n\n")[0])
+    p = _Parser(prog="hilmpc", description=__doc__.split("\n\n")[0])
     p.add_argument("--version", action="version", version=f"hilmpc {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -278,26 +340,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sweep parameter (repeat for a grid); replaces the file's [sweep]")
     s.add_argument("--set", action="append", metavar="KEY=VALUE")
     s.add_argument("--model", choices=["m0", "m1"])
-    s.add_argument("--jobs", type=int, default=1, help="local worker processes")
+    s.add_argument("--jobs", type=_positive_int, default=1, help="local worker processes")
     s.add_argument("--scheduler", help="address of a running Dask scheduler")
     s.add_argument("--quiet", action="store_true")
+    s.add_argument("--resume", action="store_true",
+                   help="continue an interrupted sweep: run only the points it has not "
+                   "completed (same scenario and parameters)")
     s.set_defaults(func=cmd_sweep)
 
     m = sub.add_parser("modes", help="natural frequencies of a model description")
     m.add_argument("model")
     m.add_argument("--json", action="store_true")
-    m.add_argument("--count", type=int, default=5)
+    m.add_argument("--count", type=_positive_int, default=5)
     m.add_argument("--shapes", metavar="FILE", help="write mode shapes (CSV)")
     m.add_argument("--top", choices=["clamped", "free"])
     m.add_argument("--bottom", choices=["clamped", "free"])
     m.add_argument("--dofs", default="torsion,axial")
-    m.add_argument("--element-length", type=float, help="largest element length [m]")
+    m.add_argument("--element-length", type=_positive_number, help="largest element length [m]")
     m.set_defaults(func=cmd_modes)
 
     d = sub.add_parser("reduce", help="M1 reduction error against M0 for a scenario")
     d.add_argument("scenario")
     d.add_argument("--json", action="store_true")
-    d.add_argument("--count", type=int, default=5)
+    d.add_argument("--count", type=_positive_int, default=5)
     d.add_argument("--set", action="append", metavar="KEY=VALUE")
     d.set_defaults(func=cmd_reduce)
     st = sub.add_parser("stability", help="critical loop delay of the uncompensated coupling")
@@ -319,7 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="time the C and the Python controller step")
     b.add_argument("scenario", nargs="?", help="default scenarios/hil_phases.toml")
-    b.add_argument("--steps", type=int, default=100_000)
+    b.add_argument("--steps", type=_positive_int, default=100_000)
     b.add_argument("--set", action="append", metavar="KEY=VALUE")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
@@ -334,8 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--resend", type=float, default=0.0, help="re-send old measurements")
     e.add_argument("--drop-setpoints", type=float, default=0.0)
     e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--timeout-ms", type=float, default=20.0, help="wait for a setpoint")
-    e.add_argument("--watchdog-ms", type=float, default=20.0,
+    e.add_argument("--timeout-ms", type=_positive_number, default=20.0, help="wait for a setpoint")
+    e.add_argument("--watchdog-ms", type=_positive_number, default=20.0,
                    help="no setpoint for this long: ramp to zero and stop")
     e.add_argument("--bye", action="store_true", help="end the rig program afterwards")
     e.add_argument("--realtime", action="store_true",
@@ -348,9 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "count", 1) is not None and getattr(args, "count", 1) < 1:
-        print("hilmpc: error: --count: must be >= 1", file=sys.stderr)
-        return 2
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         return args.func(args)
     except InputError as exc:
@@ -359,9 +423,42 @@ def main(argv: list[str] | None = None) -> int:
     except NumericalFailure as exc:
         print(f"hilmpc: numerical failure: {exc}", file=sys.stderr)
         return 3
+    except RunFailure as exc:
+        print(f"hilmpc: failed: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("hilmpc: interrupted; no result directory was completed", file=sys.stderr)
         return 130
+    except Exception as exc:
+        # Ctrl-C inside compiled code (CasADi) can surface as a SystemError around it
+        if any(isinstance(e, KeyboardInterrupt) for e in _chain(exc)):
+            print("hilmpc: interrupted; no result directory was completed",
+                  file=sys.stderr)
+            return 130
+        raise
+    finally:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _chain(exc: BaseException):
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        yield exc
+        exc = exc.__cause__ or exc.__context__
+
+
+def _terminate(signum, frame) -> None:
+    """SIGTERM: the clean-ups of Ctrl-C (no half-written result directory, sweep workers
+    ended, a sweep's completed points kept), then exit 143 at once."""
+    from hilmpc.results import abort
+
+    abort()
+    print("hilmpc: terminated; no result directory was completed", file=sys.stderr)
+    sys.stderr.flush()
+    sys.stdout.flush()
+    os._exit(143)
 
 
 if __name__ == "__main__":

@@ -20,3 +20,9 @@ class InputError(Exception):
 
 class NumericalFailure(RuntimeError):  # noqa: N818 (a failure, not a bug)
     """A simulation or solver produced a non-finite or diverging result."""
+
+
+class RunFailure(RuntimeError):  # noqa: N818 (a failure, not a bug)
+    """A run could not finish for a reason outside its input and numerics (a worker
+    process killed, say); the CLI prints one line and exits with code 1."""
+

@@ -14,21 +14,57 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
+from hilmpc.errors import InputError
 
-@contextlib.contextmanager
-def atomic_directory(final: Path) -> Iterator[Path]:
-    """Yield a temporary sibling directory; rename it to ``final`` on success.
+MARKER = ".hilmpc-result"  # in every directory hilmpc writes: only those are replaced
 
-    On any failure the temporary directory is removed and ``final`` is left untouched.
-    """
+
+def is_hilmpc_result(path: Path) -> bool:
+    """True for a directory that hilmpc wrote: it holds the marker file, or (results of
+    versions before the marker) a ``scenario.resolved.toml`` or ``sweep.json`` that
+    names the hilmpc version."""
+    path = Path(path)
+    if not path.is_dir() or path.is_symlink():
+        return False
+    if (path / MARKER).is_file():
+        return True
+    for name in ("scenario.resolved.toml", "sweep.json"):
+        f = path / name
+        try:
+            if f.is_file() and "hilmpc_version" in f.read_text(errors="replace")[:4096]:
+                return True
+        except OSError:
+            pass
+    return False
+
+
+def check_output_directory(final: Path) -> None:
+    """Refuse (one-line :class:`InputError`) an output path that hilmpc may not replace.
+
+    Replaced are only a missing path, an empty directory and a previous hilmpc result
+    (:func:`is_hilmpc_result`); a file, a symbolic link or a directory holding anything
+    else is a user's and is never deleted nor renamed. The parent must be a directory
+    (or not exist yet, and then nothing on its way may be a file)."""
     final = Path(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.partial-", dir=final.parent))
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    for parent in final.parents:
+        if parent.exists() and not parent.is_dir():
+            raise InputError(str(final), "--out", f"{parent} is a file, not a directory")
+    if final.is_symlink() or (final.exists() and not final.is_dir()):
+        raise InputError(str(final), "--out", "is a file, not a hilmpc result directory: "
+                         "refusing to replace it (choose another --out)")
+    if final.is_dir() and any(final.iterdir()) and not is_hilmpc_result(final):
+        raise InputError(str(final), "--out", "holds files that are not a hilmpc result: "
+                         "refusing to replace them (choose another --out)")
+
+
+def replace_directory(tmp: Path, final: Path) -> None:
+    """Rename the complete ``tmp`` to ``final``, replacing a previous hilmpc result.
+
+    ``final`` is checked again (:func:`check_output_directory`) just before it is
+    replaced, so that files put there while the run went on are never deleted."""
+    (tmp / MARKER).write_text("written by hilmpc; this directory is replaced by the next "
+                              "run with the same --out\n")
+    check_output_directory(final)
     if final.exists():
         old = final.with_name(f".{final.name}.old-{tmp.name[-8:]}")
         final.rename(old)
@@ -36,6 +72,61 @@ def atomic_directory(final: Path) -> Iterator[Path]:
         shutil.rmtree(old, ignore_errors=True)
     else:
         tmp.rename(final)
+
+
+def _parent_directory(final: Path) -> None:
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(str(final), "--out", f"cannot create {final.parent}: "
+                         f"{exc.strerror or exc}") from None
+
+
+_ON_ABORT: list = []  # clean-ups of the work under way, newest last (see on_abort)
+
+
+@contextlib.contextmanager
+def on_abort(cleanup) -> Iterator[None]:
+    """While the block runs, ``cleanup()`` is what :func:`abort` does for it."""
+    _ON_ABORT.append(cleanup)
+    try:
+        yield
+    finally:
+        _ON_ABORT.remove(cleanup)
+
+
+def abort() -> None:
+    """Run the clean-ups of the work under way, newest first (a SIGTERM handler's job:
+    it ends the process without unwinding, which would pass through compiled code)."""
+    while _ON_ABORT:
+        cleanup = _ON_ABORT.pop()
+        with contextlib.suppress(Exception):
+            cleanup()
+
+
+@contextlib.contextmanager
+def atomic_directory(final: Path) -> Iterator[Path]:
+    """Yield a temporary sibling directory; rename it to ``final`` on success.
+
+    ``final`` is checked first (:func:`check_output_directory`: only a previous hilmpc
+    result is ever replaced). On any failure the temporary directory is removed and
+    ``final`` is left untouched.
+    """
+    final = Path(final)
+    check_output_directory(final)
+    _parent_directory(final)
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.partial-", dir=final.parent))
+    except OSError as exc:
+        raise InputError(str(final), "--out", f"cannot write in {final.parent}: "
+                         f"{exc.strerror or exc}") from None
+    try:
+        with on_abort(lambda: shutil.rmtree(tmp, ignore_errors=True)):
+            yield tmp
+            replace_directory(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def _clean(value):

@@ -3,14 +3,25 @@
 Points run in local processes (``--jobs N``) or on an existing Dask cluster
 (``--scheduler ADDRESS``, optional extra ``hilmpc[dask]``). Each point writes its own
 complete result directory under ``points/``; the sweep directory appears only when every
-point has finished (see :func:`hilmpc.results.atomic_directory`).
+point has finished (see :func:`run_sweep`). An interrupted sweep keeps its completed
+points, and ``hilmpc sweep ... --resume`` runs only the others. Worker processes end with
+their parent.
 """
 
 from __future__ import annotations
 
+import hashlib
 import itertools
+import json
+import math
+import os
+import shutil
+import signal
+import sys
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +29,7 @@ import numpy as np
 
 from hilmpc import __version__
 from hilmpc.analysis import plots
+from hilmpc.config.budget import check_sweep_points
 from hilmpc.config.loader import (
     apply_overrides,
     load_scenario_document,
@@ -27,8 +39,17 @@ from hilmpc.config.loader import (
     validate_scenario,
 )
 from hilmpc.config.schema import SweepParameter
-from hilmpc.errors import InputError
-from hilmpc.results import atomic_directory, write_json, write_table, write_toml
+from hilmpc.errors import InputError, RunFailure
+from hilmpc.results import (
+    atomic_directory,
+    check_output_directory,
+    is_hilmpc_result,
+    on_abort,
+    replace_directory,
+    write_json,
+    write_table,
+    write_toml,
+)
 
 TABLE_METRICS = ("severity", "stick_time_fraction", "period_s", "torque_bit_mean_Nm",
                  "torque_bit_peak_Nm", "omega_bit_max_rad_s", "limit_cycle")
@@ -48,24 +69,34 @@ def parse_param(text: str) -> SweepParameter:
         raise InputError(None, f"--param {key}", f"cannot read {spec!r}: {exc}") from None
 
 
-def _run_point(doc: dict, file: str, origins: dict, out: str) -> dict:
-    """Worker: validate and run one point (top-level so that it pickles)."""
+def _run_point(doc: dict, file: str, origins: dict, out: str) -> None:
+    """Worker: validate and run one point (top-level so that it pickles) into its own
+    complete result directory ``out``; a point already complete there is not run again
+    (a resumed sweep)."""
     from hilmpc.runner import simulation_run
 
+    if (Path(out) / "metrics.json").is_file() and is_hilmpc_result(Path(out)):
+        return
     scenario = validate_scenario(doc, file, origins)
     with atomic_directory(Path(out)) as tmp:
         if scenario.kind == "hil":
             from hilmpc.hil.runner import hil_run
 
             metrics = hil_run(scenario, tmp)
-            series, column = next(Path(tmp).glob("timeseries_*.csv")).name, "bit_speed"
         else:
             metrics = simulation_run(scenario, tmp, progress=False, plots_enabled=False)
-            series, column = "timeseries.csv", "omega_bit_rad_s"
         write_toml(tmp / "scenario.resolved.toml", resolved_document(scenario, __version__))
         write_json(tmp / "metrics.json", metrics)
-    data = np.loadtxt(Path(out) / series, delimiter=",", skiprows=1, ndmin=2)
-    header = (Path(out) / series).read_text().splitlines()[0].split(",")
+
+
+def _load_point(out: Path) -> dict:
+    """A complete point's metrics and its bit speed (every 10th sample) for the plots."""
+    metrics = json.loads((out / "metrics.json").read_text())
+    hil = "runs" in metrics
+    series = next(out.glob("timeseries_*.csv")).name if hil else "timeseries.csv"
+    column = "bit_speed" if hil else "omega_bit_rad_s"
+    data = np.loadtxt(out / series, delimiter=",", skiprows=1, ndmin=2)
+    header = (out / series).read_text().splitlines()[0].split(",")
     return {"metrics": metrics, "t": data[::10, 0], "omega_bit": data[::10, header.index(column)]}
 
 
@@ -114,7 +145,15 @@ def row_metrics(metrics: dict) -> dict:
 def run_sweep(path: str | Path, out: str | Path | None = None,
               params: list[str] | None = None, overrides: dict | None = None,
               model: str | None = None, jobs: int = 1, scheduler: str | None = None,
-              progress: bool = True) -> dict:
+              progress: bool = True, resume: bool = False) -> dict:
+    """Run every point of the sweep (``[sweep]`` of the scenario, or ``params``) into
+    ``out`` (default ``results/<name>_sweep``): ``points/NNN/`` each a complete run,
+    ``table.csv``, ``sweep.json`` and the plots.
+
+    The points are written into ``.<out>.partial`` beside ``out``, which becomes ``out``
+    when all are done. An interrupted or failed sweep keeps its completed points there;
+    ``resume=True`` runs only the others if the plan (the points' documents) is the same.
+    """
     overrides = dict(overrides or {})
     if model is not None:
         overrides["simulation.model"] = model
@@ -127,6 +166,13 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
                          "to the scenario or give --param key=start:stop:count")
     keys = [p.key for p in sweep_params]
     monte_carlo = all(p.random for p in sweep_params)
+    count = (base.sweep.samples or 0) if monte_carlo and base.sweep else \
+        math.prod(len(p.values) if p.values is not None else p.count or 1
+                  for p in sweep_params)
+    try:
+        check_sweep_points(count)
+    except ValueError as exc:
+        raise InputError(str(path), "sweep", str(exc)) from None
     if monte_carlo:
         if not (base.sweep and base.sweep.samples):
             raise InputError(str(path), "sweep.samples", "a Monte-Carlo study needs samples")
@@ -144,26 +190,45 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
         si_values.append([lookup(resolved, k) for k in keys])
         point_docs.append(d)
     out_dir = Path(out) if out else Path("results") / f"{base.name}_sweep"
+    plan = {"scenario": base.name, "hilmpc_version": __version__, "parameters": keys,
+            "points": [hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode())
+                       .hexdigest()[:16] for d in point_docs]}
     t0 = time.perf_counter()
-    with atomic_directory(out_dir) as tmp:
-        (tmp / "points").mkdir()
-        outs = [str(tmp / "points" / f"{i:03d}") for i in range(len(grid))]
-        args = [(d, str(path), origins, o) for d, o in zip(point_docs, outs, strict=True)]
-        results = _execute(args, jobs, scheduler, progress)
-        table = []
-        for i, (values, res) in enumerate(zip(si_values, results, strict=True)):
-            row: dict[str, Any] = {"point": i}
-            row.update({k: _number(v) for k, v in zip(keys, values, strict=True)})
-            row.update(row_metrics(res["metrics"]))
-            table.append(row)
-        write_table(tmp / "table.csv", table)
-        _sweep_plots(table, keys, results, tmp, base.sweep.overlay if base.sweep else None,
-                     monte_carlo)
-        summary = {"scenario": base.name, "hilmpc_version": __version__, "parameters": keys,
-                   "points": len(grid), "wall_time_s": time.perf_counter() - t0,
-                   "executor": f"dask:{scheduler}" if scheduler else f"processes:{jobs}",
-                   "table": table}
-        write_json(tmp / "sweep.json", summary)
+    work = _working_directory(out_dir, plan, resume, str(path))
+    outs = [work / "points" / f"{i:03d}" for i in range(len(grid))]
+    args = [(d, str(path), origins, str(o)) for d, o in zip(point_docs, outs, strict=True)]
+    todo = [a for a, o in zip(args, outs, strict=True) if not (o / "metrics.json").is_file()]
+    def keep_or_remove() -> None:
+        done = sum((o / "metrics.json").is_file() for o in outs)
+        if done:
+            print(f"hilmpc: {done} of {len(outs)} points are kept in {work}/: the same "
+                  "command with --resume runs only the others", file=sys.stderr)
+        else:
+            shutil.rmtree(work, ignore_errors=True)
+
+    try:
+        with on_abort(keep_or_remove):
+            _execute(todo, jobs, scheduler, progress)
+    except BaseException:
+        keep_or_remove()
+        raise
+    results = [_load_point(o) for o in outs]
+    table = []
+    for i, (values, res) in enumerate(zip(si_values, results, strict=True)):
+        row: dict[str, Any] = {"point": i}
+        row.update({k: _number(v) for k, v in zip(keys, values, strict=True)})
+        row.update(row_metrics(res["metrics"]))
+        table.append(row)
+    write_table(work / "table.csv", table)
+    _sweep_plots(table, keys, results, work, base.sweep.overlay if base.sweep else None,
+                 monte_carlo)
+    summary = {"scenario": base.name, "hilmpc_version": __version__, "parameters": keys,
+               "points": len(grid), "resumed_points": len(grid) - len(todo),
+               "wall_time_s": time.perf_counter() - t0,
+               "executor": f"dask:{scheduler}" if scheduler else f"processes:{jobs}",
+               "table": table}
+    write_json(work / "sweep.json", summary)
+    replace_directory(work, out_dir)
     summary["_out"] = str(out_dir)
     return summary
 
@@ -180,7 +245,55 @@ def lookup(doc: dict, key: str):
     return node
 
 
-def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool) -> list:
+def _working_directory(out_dir: Path, plan: dict, resume: bool, file: str) -> Path:
+    """``.<out>.partial`` beside ``out`` with ``plan.json``: kept from an interrupted
+    sweep of the same plan if ``resume``, else made afresh (a previous one, hilmpc's own,
+    replaced)."""
+    check_output_directory(out_dir)
+    work = out_dir.with_name(f".{out_dir.name}.partial")
+    previous = work / "plan.json"
+    if work.exists() and not previous.is_file():
+        raise InputError(str(work), None, "is in the way of the sweep's working directory "
+                         "and is not one: move it away")
+    if resume:
+        if not previous.is_file():
+            raise InputError(file, "--resume", f"no interrupted sweep in {work} to resume")
+        if json.loads(previous.read_text()) != plan:
+            raise InputError(file, "--resume", f"the interrupted sweep in {work} has other "
+                             "points (scenario, parameters or version changed): run without "
+                             "--resume to start afresh")
+        for stale in (work / "points").glob(".*.partial-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        return work
+    if work.exists():
+        shutil.rmtree(work)
+    try:
+        (work / "points").mkdir(parents=True)
+    except OSError as exc:
+        raise InputError(str(out_dir), "--out", f"cannot write in {out_dir.parent}: "
+                         f"{exc.strerror or exc}") from None
+    write_json(previous, plan)
+    return work
+
+
+def _worker_init(parent: int) -> None:
+    """A sweep worker: leaves interrupts to its parent (which ends it) and ends itself
+    when the parent is gone (killed with -9, say), checked twice a second."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool) -> None:
+    """Run ``_run_point`` for each argument tuple: in this process, in ``jobs`` local
+    worker processes, or on a Dask cluster. A worker that dies is one
+    :class:`~hilmpc.errors.RunFailure`; on any failure or interrupt the others are ended."""
     from tqdm import tqdm
 
     if scheduler:
@@ -191,12 +304,32 @@ def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool
                              "dask is not installed (pip install 'hilmpc[dask]')") from None
         with Client(scheduler) as client:
             futures = client.map(_run_point, *zip(*args, strict=True), pure=False)
-            return client.gather(futures)
+            client.gather(futures)
+        return
     if jobs <= 1:
-        return [_run_point(*a) for a in tqdm(args, disable=not progress, desc="sweep")]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(_run_point, *a) for a in args]
-        return [f.result() for f in tqdm(futures, disable=not progress, desc="sweep")]
+        for a in tqdm(args, disable=not progress, desc="sweep"):
+            _run_point(*a)
+        return
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init,
+                               initargs=(os.getpid(),))
+    def kill_workers() -> None:
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.kill()
+
+    finished = False
+    try:
+        with on_abort(kill_workers):
+            futures = [pool.submit(_run_point, *a) for a in args]
+            for f in tqdm(as_completed(futures), total=len(futures), disable=not progress,
+                          desc="sweep"):
+                f.result()
+        finished = True
+    except BrokenProcessPool:
+        raise RunFailure("a sweep worker process died (killed, or out of memory)") from None
+    finally:
+        if not finished:
+            kill_workers()
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _sweep_plots(table, keys, results, out: Path, overlay: str | None,

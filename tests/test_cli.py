@@ -62,14 +62,16 @@ def test_failed_run_leaves_no_directory(tmp_path, monkeypatch):
     assert not list(tmp_path.iterdir())
 
 
-def test_rerun_replaces_an_old_directory(tmp_path):
+def test_rerun_replaces_only_a_previous_result(tmp_path):
     out = tmp_path / "run"
-    out.mkdir()
-    (out / "stale.txt").write_text("old")
-    assert main(["run", str(ROOT / "scenarios/stick_slip.toml"), "--out", str(out), "--quiet",
-                 "--model", "m1", *SHORT]) == 0
+    args = ["run", str(ROOT / "scenarios/stick_slip.toml"), "--out", str(out), "--quiet",
+            "--model", "m1", *SHORT]
+    assert main(args) == 0
+    (out / "stale.txt").write_text("old")  # inside a previous hilmpc result: replaced
+    assert main(args) == 0
     assert not (out / "stale.txt").exists()
     assert (out / "metrics.json").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
 SWEEP = ["--set", "simulation.duration=6", "--set", "simulation.analysis_start=3",

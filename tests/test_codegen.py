@@ -82,6 +82,47 @@ def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, t
     assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
 
 
+def _config_value(project: Path, name: str) -> int:
+    import re
+
+    text = (project / "src" / "hilmpc_config.h").read_text()
+    return int(re.search(rf"#define {name} (\d+)", text).group(1))
+
+
+def test_fuzz_rig_datagram_path_under_sanitizers(torsion, tmp_path):
+    """Issue [J], keep it found: the rig's datagram path (rig_handle, hilmpc_step behind
+    it) under ASan and UBSan, fed the reproducers of every hostile case of the issue
+    (tests/fuzz/corpus.py) and seeded mutations of them (tests/fuzz/fuzz_rig.c): no
+    sanitizer report, every setpoint finite, within the limit and within one rate step of
+    the last one, no datagram beyond the time bound (generous here: a sanitized build is
+    several times slower; the 10 ms figure is the -O2 long run of the README). A short
+    run: about 1 000 inputs, 10^5 datagrams."""
+    from tests.fuzz.corpus import write_corpus
+
+    sc, project, _ = torsion
+    san = tmp_path / "fuzz"
+    shutil.copytree(project, san)
+    subprocess.run(["make", "-s", "-C", str(san), "clean"], check=True)
+    build(san, cflags=SANITIZE, target="libhilmpc.a")
+    harness = ROOT / "tests" / "fuzz" / "fuzz_rig.c"
+    subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", *SANITIZE.split(),
+                    "-DHILMPC_RIG_NO_MAIN", "-DHILMPC_FUZZ_MAX_S=0.2", "-Iinclude", "-Isrc",
+                    "-include", "programs/hilmpc_rig.c", str(harness), "libhilmpc.a",
+                    "-fsanitize=address,undefined", "-lm", "-o", "fuzz_rig"],
+                   cwd=san, check=True)
+    corpus = write_corpus(tmp_path / "corpus", _config_value(san, "HILMPC_NC"),
+                          _config_value(san, "HILMPC_NL"), 1.0 / sc.hil.controller_rate)
+    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
+           "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
+    run = subprocess.run([str(san / "fuzz_rig"), "1000", "7", *map(str, corpus)],
+                         capture_output=True, text=True, env=env, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    words = run.stdout.split()
+    counts = dict(zip(words[::2], words[1::2], strict=True))
+    assert int(counts["executions"]) == 1000 + len(corpus)
+    assert int(counts["datagrams"]) > 50_000
+
+
 def test_warning_free_with_clang(torsion, tmp_path):
     """clang (zig cc, installed with the test extra) with -Wall -Wextra -Werror."""
     _, project, _ = torsion
@@ -411,16 +452,24 @@ def test_rock_identification_in_c_equals_python(tmp_path):
     assert _relative_error(_sanitized_replay(project, tmp_path, rec), py) <= 1e-6
 
 
-def test_rig_survives_a_forged_sequence_jump(torsion):
+def _hello(sock, port: int, token: int):
+    from hilmpc.rig.udp import pack_hello, unpack_welcome
+
+    sock.sendto(pack_hello(token), ("127.0.0.1", port))
+    return unpack_welcome(sock.recvfrom(4096)[0])
+
+
+def test_rig_survives_forged_and_jumping_sequences(torsion):
     """Issue [J]: one valid measurement with seq 0xFFFFFFFF made the rig step 4.3e9
-    missing periods (it stopped answering). It now steps a gap only up to max_gap
-    periods: the answer comes at once, the controller judges its clock t_k (here the
-    next period: it runs on, its command within the rate limit), and a duplicate of the
-    forged seq is dropped."""
+    missing periods (it stopped answering), and a future seq, once adopted, made every
+    later measurement a duplicate. A jump beyond max_gap is now taken only when the next
+    measurement follows it: a stray one is dropped and counted; a real jump (10^6
+    periods) resynchronises at once, the controller judging its clock t_k (within the
+    rate limit, in safe mode after an outage that long)."""
     import socket
     import time
 
-    from hilmpc.rig.udp import pack_measurement, unpack_setpoint
+    from hilmpc.rig.udp import pack_bye, pack_measurement, unpack_setpoint
 
     sc, project, _ = torsion
     proc, port = _rig(project)
@@ -428,38 +477,99 @@ def test_rig_survives_a_forged_sequence_jump(torsion):
     sock.settimeout(2.0)
     loads = [6680.0, sc.operation.weight_on_bit]
     w, tc = sc.operation.rig_speed, 1.0 / sc.hil.controller_rate
+    rate = sc.hil.stand.actuator.torque_rate_limit * tc * (1 + 1e-9)
+    token = 0x5EED
     try:
-        answers = []
-        for k, seq in enumerate([0, 1, 2, 0xFFFFFFFF, 0xFFFFFFFF + 0]):
+        assert _hello(sock, port, token) == (token, 0)
+        answers = {}
+        for seq in [0, 1, 2, 0xFFFFFFFF, 3, 4, 10**6, 10**6 + 1, 10**6 + 2]:
             t0 = time.monotonic()
-            sock.sendto(pack_measurement(seq, k * tc, k * tc - 0.01, [0.0], [w], loads),
+            t_k = (seq if seq < 10**6 else seq - 10**6 + 5 + 0.5 / tc) * tc
+            sock.sendto(pack_measurement(seq, t_k, t_k - 0.01, [0.0], [w], loads, token),
                         ("127.0.0.1", port))
-            if k == 4:  # a duplicate of the forged seq: dropped, no answer
+            if seq in (0xFFFFFFFF, 10**6):  # a jump not (yet) followed: no answer
+                sock.settimeout(0.2)
                 with pytest.raises(TimeoutError):
-                    sock.settimeout(0.2)
                     sock.recvfrom(4096)
-                break
-            got = unpack_setpoint(sock.recvfrom(4096)[0], 1)
-            answers.append((got, time.monotonic() - t0))
-        (_, _, c2, *_), _ = answers[2]
-        (seq, status, c3, *_), wall = answers[3]
-        assert seq == 0xFFFFFFFF and wall < 1.0
-        assert not status & 8  # not in safe mode: the clock went on normally
-        assert abs(c3[0] - c2[0]) <= sc.hil.stand.actuator.torque_rate_limit * tc * (1 + 1e-9)
+                sock.settimeout(2.0)
+                continue
+            got = unpack_setpoint(sock.recvfrom(4096)[0], 1, token)
+            assert got is not None and got[0] == seq and time.monotonic() - t0 < 1.0
+            answers[seq] = got
+        assert abs(answers[3][2][0] - answers[2][2][0]) <= rate  # the stray one not taken
+        assert not answers[4][1] & 8
+        assert abs(answers[10**6 + 1][2][0] - answers[4][2][0]) <= rate
+        assert answers[10**6 + 2][1] & 8  # blind for 0.5 s: safe mode, ramping down
+        sock.sendto(pack_bye(token), ("127.0.0.1", port))
+        out, _ = proc.communicate(timeout=10)
+        counts = dict(zip(out.split()[::2], map(int, out.split()[1::2]), strict=True))
+        assert counts["future"] == 2 and counts["received"] == 7 and counts["sessions"] == 1
     finally:
         sock.close()
         proc.kill()
         proc.communicate(timeout=10)
 
 
+def test_rig_session_refuses_third_processes_and_takes_a_restarted_stand(torsion):
+    """Issue [J]: a bye from any third process ended the rig, and a second stand got
+    nothing from a rig that was not told bye. Now the session's token and address are
+    checked: a third process's bye and measurements are foreign (counted, dropped, the
+    loop goes on); a second stand is refused while the first is live, and takes the
+    session (the controller starting afresh) once the first has been silent beyond the
+    watchdog (20 ms)."""
+    import socket
+    import time
+
+    from hilmpc.rig.udp import pack_bye, pack_measurement, unpack_setpoint
+
+    sc, project, _ = torsion
+    proc, port = _rig(project)
+    stand, other = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    for s in (stand, other):
+        s.settimeout(2.0)
+    loads = [6680.0, sc.operation.weight_on_bit]
+    w, tc = sc.operation.rig_speed, 1.0 / sc.hil.controller_rate
+
+    def measure(sock, seq, token):
+        sock.sendto(pack_measurement(seq, seq * tc, seq * tc - 0.01, [0.0], [w], loads,
+                                     token), ("127.0.0.1", port))
+
+    try:
+        assert _hello(stand, port, 11) == (11, 0)
+        measure(stand, 0, 11)
+        first = unpack_setpoint(stand.recvfrom(4096)[0], 1, 11)
+        assert _hello(other, port, 22) == (22, 1)  # busy: the first stand is live
+        other.sendto(pack_bye(22), ("127.0.0.1", port))  # a third process's bye
+        other.sendto(pack_bye(11), ("127.0.0.1", port))  # even with the stolen token
+        measure(other, 1, 11)
+        measure(stand, 1, 11)
+        assert unpack_setpoint(stand.recvfrom(4096)[0], 1, 11)[0] == 1  # still served
+        time.sleep(0.1)  # the first stand falls silent: the restarted one takes over
+        assert _hello(other, port, 22) == (22, 0)
+        measure(other, 0, 22)
+        again = unpack_setpoint(other.recvfrom(4096)[0], 1, 22)
+        np.testing.assert_array_equal(again[2], first[2])  # the controller afresh
+        measure(stand, 2, 11)  # the old session is over
+        other.sendto(pack_bye(22), ("127.0.0.1", port))
+        out, _ = proc.communicate(timeout=10)
+        counts = dict(zip(out.split()[::2], map(int, out.split()[1::2]), strict=True))
+        assert counts["foreign"] == 4 and counts["refused"] == 1
+        assert counts["sessions"] == 2 and counts["received"] == 3
+    finally:
+        stand.close()
+        other.close()
+        proc.kill()
+        proc.communicate(timeout=10)
+
+
 def test_emulate_without_a_rig_fails_in_one_line(capsys):
-    """Issue [J]: with no rig listening `hilmpc emulate` exited 0; now one line, exit 3."""
+    """Issue [J]: with no rig listening `hilmpc emulate` exited 0; now one line, exit 1."""
     port = _free_port()
     code = main(["emulate", str(ROOT / "scenarios/hil_phases.toml"), "--udp",
                  f"127.0.0.1:{port}", "--timeout-ms", "2", "--set",
                  "simulation.duration=0.05", "--set", "simulation.analysis_start=0.02"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 3 and len(err) == 1 and "no setpoint from a rig controller" in err[0]
+    assert code == 1 and len(err) == 1 and "no rig controller answers" in err[0], err
 
 
 def test_stand_rejects_setpoints_beyond_the_drive_limits():

@@ -21,8 +21,9 @@ loads, nc channels):
 * ``hm_tail(xp, xap, wp, x_sw, T_prev) -> (x_sw+, T_des, free)``: the MPC's free
   response and the virtual string's step on the top motion it predicts at the end of
   the landing period.
-* ``hm_mpc_qp(q, lba, uba, x0, H) -> delta``: the O2 QP in scaled moves (CasADi qrqp, the
-  ``mpc_solver = "qp-qrqp"`` of the Python controller).
+* ``hm_mpc_qp(q, lbx, ubx, lba, uba, x0, H) -> delta``: the O2 QP in scaled moves (CasADi
+  qrqp, the ``mpc_solver = "qp-qrqp"`` of the Python controller: amplitude limits as
+  bounds, the rate rows with their sparsity, iterations capped).
 * ``hm_mhe_qp(g, lbx, ubx, H) -> z`` (``estimator = "mhe"``): the window QP with the
   bounds on the bit-torque input active (the Python controller solves it with OSQP).
 """
@@ -89,15 +90,15 @@ def controller_functions(ctl) -> list[ca.Function]:
                        ["xp", "xap", "wp", "x_sw", "T_prev", "rock"],
                        ["x_sw_next", "T_des", "free"])
 
-    Aq = ca.DM(ctl.o2.A_qp)
+    Aq = ctl.o2.rate_matrix()
     H = ca.MX.sym("H", nz, nz)  # run-time parameter (move weight)
     qp = ca.conic("hm_qp", "qrqp", {"h": ca.Sparsity.dense(nz, nz), "a": Aq.sparsity()},
                   QRQP_OPTIONS)
-    q, lba, uba, z0 = (ca.MX.sym(n, s) for n, s in (("q", nz), ("lba", 2 * nz),
-                                                      ("uba", 2 * nz), ("x0", nz)))
-    sol = qp(h=H, g=q, a=Aq, lba=lba, uba=uba, x0=z0)
-    mpc = ca.Function("hm_mpc_qp", [q, lba, uba, z0, H], [sol["x"]],
-                      ["q", "lba", "uba", "x0", "H"], ["delta"])
+    q, lbx, ubx, lba, uba, z0 = (ca.MX.sym(n, nz) for n in ("q", "lbx", "ubx", "lba",
+                                                             "uba", "x0"))
+    sol = qp(h=H, g=q, a=Aq, lbx=lbx, ubx=ubx, lba=lba, uba=uba, x0=z0)
+    mpc = ca.Function("hm_mpc_qp", [q, lbx, ubx, lba, uba, z0, H], [sol["x"]],
+                      ["q", "lbx", "ubx", "lba", "uba", "x0", "H"], ["delta"])
     functions = [advance, output, predict, correct, tail, mpc]
     if ctl.identifier is not None:  # the bit-rock law's identification
         functions.append(_renamed(ctl.identifier.update, "hm_rock_update"))
@@ -106,12 +107,20 @@ def controller_functions(ctl) -> list[ca.Function]:
         He = ca.MX.sym("H", nze, nze)
         box = ca.conic("hm_mhe_box", "qrqp", {"h": ca.Sparsity.dense(nze, nze),
                                              "a": ca.Sparsity(0, nze)},
-                       {"print_iter": False, "print_header": False, "error_on_fail": False})
+                       {**QRQP_OPTIONS, "max_iter": mhe_iterations(nze)})
         g, lbx, ubx = (ca.MX.sym(n, nze) for n in ("g", "lbx", "ubx"))
         sol = box(h=He, g=g, lbx=lbx, ubx=ubx)
         functions.append(ca.Function("hm_mhe_qp", [g, lbx, ubx, He], [sol["x"]],
                                      ["g", "lbx", "ubx", "H"], ["z"]))
     return functions
+
+
+def mhe_iterations(n: int) -> int:
+    """The iteration cap of the MHE's bounded window QP (n variables, simple bounds): an
+    active-set method from the unconstrained point adds one bound per iteration, so
+    2 n + 10 leaves room to drop some again; beyond it the clipped solution is used (a
+    fault), and the step's time stays bounded."""
+    return 2 * n + 10
 
 
 def _renamed(f: ca.Function, name: str) -> ca.Function:

@@ -161,7 +161,12 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
     sizes are those already in ``out`` (same stand, string, horizon and delays)."""
     from hilmpc import __version__
     from hilmpc.config.loader import resolved_document
-    from hilmpc.results import write_toml
+    from hilmpc.results import (
+        check_output_directory,
+        is_hilmpc_result,
+        replace_directory,
+        write_toml,
+    )
 
     sc = controller_scenario(scenario)
     if shutil.which(cc) is None:
@@ -171,6 +176,11 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
     functions = controller_functions(ctl)
     sizes = work_sizes(functions)
     out = Path(out)
+    if not params_only:
+        check_output_directory(out)
+    elif not is_hilmpc_result(out):
+        raise InputError(str(out), "--out", "is not a generated hilmpc project "
+                         "(--params-only retunes one)")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
@@ -211,9 +221,7 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
                 shutil.copy(tmp / rel, out / rel)
             shutil.rmtree(tmp)
             return summary
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
+        replace_directory(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

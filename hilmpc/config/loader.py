@@ -34,6 +34,11 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise InputError(str(path), None, f"malformed TOML: {exc}") from None
     except UnicodeDecodeError:
         raise InputError(str(path), None, "not a UTF-8 text file") from None
+    except RecursionError:
+        raise InputError(str(path), None, "malformed TOML: arrays or tables nested too "
+                         "deep") from None
+    except OSError as exc:
+        raise InputError(str(path), None, f"cannot read: {exc.strerror or exc}") from None
 
 
 def _loc_to_key(loc: tuple) -> str:

@@ -11,6 +11,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 
+from hilmpc.config import budget
 from hilmpc.config.quantities import (
     AngularVelocity,
     Density,
@@ -37,7 +38,9 @@ from hilmpc.config.quantities import (
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=False)
+    # unknown keys are errors; no field takes inf or nan (a quantity is checked the same
+    # way by hilmpc.units.parse_quantity)
+    model_config = ConfigDict(extra="forbid", frozen=False, allow_inf_nan=False)
 
 
 # --------------------------------------------------------------------------- model files
@@ -620,20 +623,20 @@ class FrequencyStudy(Strict):
 class Mismatch(Strict):
     """True hardware parameters relative to the controller's nominal ones (0.1 = +10 %)."""
 
-    actuator_inertia: float = Field(default=0.0, gt=-0.9)
-    coupling_stiffness: float = Field(default=0.0, gt=-0.9)
-    coupling_damping: float = Field(default=0.0, gt=-1.0)
-    actuator_mass: float = Field(default=0.0, gt=-0.9)  # axial channel (its inertia)
+    actuator_inertia: float = Field(default=0.0, gt=-0.9, le=10.0)
+    coupling_stiffness: float = Field(default=0.0, gt=-0.9, le=10.0)
+    coupling_damping: float = Field(default=0.0, gt=-1.0, le=10.0)
+    actuator_mass: float = Field(default=0.0, gt=-0.9, le=10.0)  # axial channel (its inertia)
     # relative error of the axial drive's weight compensation, calibrated on the stand
     # against the true moving mass (0: exact)
-    weight_compensation: float = Field(default=0.0, gt=-1.0)
-    coupling_axial_stiffness: float = Field(default=0.0, gt=-0.9)
-    coupling_axial_damping: float = Field(default=0.0, gt=-1.0)
-    actuator_lateral_mass: float = Field(default=0.0, gt=-0.9)  # lateral channel
-    coupling_lateral_stiffness: float = Field(default=0.0, gt=-0.9)
-    coupling_lateral_damping: float = Field(default=0.0, gt=-1.0)
-    actuator_tilt_inertia: float = Field(default=0.0, gt=-0.9)
-    coupling_bending_stiffness: float = Field(default=0.0, gt=-0.9)
+    weight_compensation: float = Field(default=0.0, gt=-1.0, le=10.0)
+    coupling_axial_stiffness: float = Field(default=0.0, gt=-0.9, le=10.0)
+    coupling_axial_damping: float = Field(default=0.0, gt=-1.0, le=10.0)
+    actuator_lateral_mass: float = Field(default=0.0, gt=-0.9, le=10.0)  # lateral channel
+    coupling_lateral_stiffness: float = Field(default=0.0, gt=-0.9, le=10.0)
+    coupling_lateral_damping: float = Field(default=0.0, gt=-1.0, le=10.0)
+    actuator_tilt_inertia: float = Field(default=0.0, gt=-0.9, le=10.0)
+    coupling_bending_stiffness: float = Field(default=0.0, gt=-0.9, le=10.0)
 
 
 class RockMismatch(Strict):
@@ -642,9 +645,9 @@ class RockMismatch(Strict):
     reference drill the true rock; the predictive controller starts from its prior
     (``hil.rock_prior``, default the described law) and is told nothing of this."""
 
-    static_friction: float = Field(default=0.0, gt=-0.9)
-    kinetic_friction: float = Field(default=0.0, gt=-0.9)
-    decay: float = Field(default=0.0, gt=-0.9)  # -0.5: x0.5, 1.0: x2
+    static_friction: float = Field(default=0.0, gt=-0.9, le=10.0)
+    kinetic_friction: float = Field(default=0.0, gt=-0.9, le=10.0)
+    decay: float = Field(default=0.0, gt=-0.9, le=10.0)  # -0.5: x0.5, 1.0: x2
 
     def apply(self, law: FallingFriction) -> FallingFriction:
         """The true law: every parameter of ``law`` scaled by its relative mismatch (not
@@ -787,6 +790,7 @@ class Scenario(Strict):
             if self.study.section >= len(self.model.sections):
                 raise ValueError(
                     f"study.section: the model has {len(self.model.sections)} sections")
+        budget.check_scenario(self)
         return self
 
     def _check_true_rock(self) -> None:

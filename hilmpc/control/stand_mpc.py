@@ -8,13 +8,15 @@ channel's units scaled by its limit s_c, it minimises
 
     sum_c,i ((T_c,i - T_des,c) / s_c)^2 + r_c sum_c,i ((u_c,i - u_c,i-1) / s_c)^2,
 
-u_c,-1 = T_prev,c, subject to |u_c,i| <= s_c and |u_c,i - u_c,i-1| <= (dT/dt)_max,c T_c:
-a dense QP in n_c N variables, warm-started (``qp-osqp``: OSQP; ``qp-qrqp``: CasADi's
-qrqp, iterations bounded), or without the constraints in closed form, clipped
-(``unconstrained``). The feasible unconstrained minimiser is the QP's optimum (convex),
-so the QP is solved only when a limit binds. A failed QP falls back to the clipped
-closed form and counts a failure. A one-step inversion rings the actuator-coupling mode
-(50 Hz, ~8 % damping on the lab stand): the horizon must span its period.
+u_c,-1 = T_prev,c, subject to |u_c,i| <= s_c and |u_c,i - u_c,i-1| <= (dT/dt)_max,c T_c: a
+QP in n_c N variables (the amplitude limits simple bounds on them, the rate limits a
+bidiagonal constraint matrix per channel, the Hessian dense), warm-started (``qp-osqp``:
+OSQP; ``qp-qrqp``: CasADi's qrqp on the true sparsity, iterations bounded), or without the
+constraints in closed form, clipped (``unconstrained``). The feasible unconstrained
+minimiser is the QP's optimum (convex), so the QP is solved only when a limit binds. A
+failed QP falls back to the clipped closed form and counts a failure. A one-step inversion
+rings the actuator-coupling mode (50 Hz, ~8 % damping on the lab stand): the horizon must
+span its period.
 """
 
 from __future__ import annotations
@@ -69,7 +71,8 @@ class StandCompensator:
         self.gain = np.linalg.solve(Gs.T @ Gs + DWD, Gs.T)  # unconstrained minimiser
         self.G = Gs
         self.H = 2.0 * (Gs.T @ Gs + DWD)
-        self.A_qp = np.vstack([np.eye(nc * N), D])
+        self.A_qp = np.vstack([np.eye(nc * N), D])  # amplitude, then rate rows
+        self.A_rate = D
         nz = nc * N
         if solver == "qp-osqp":
             import osqp
@@ -81,13 +84,20 @@ class StandCompensator:
                           verbose=False, warm_starting=True, polishing=False,
                           eps_abs=1e-6, eps_rel=1e-6, max_iter=400)
         elif solver == "qp-qrqp":
-            H, A = ca.DM(self.H), ca.DM(self.A_qp)
+            H, A = ca.DM(self.H), self.rate_matrix()
             self.qp = ca.conic("o2", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
                                QRQP_OPTIONS)
             self._H, self._A = H, A
         self.failures = 0
         self.qp_calls = 0  # solves the constraints made necessary
         self._x_warm = np.zeros(nz)
+
+    def rate_matrix(self) -> ca.DM:
+        """The rate rows D of the QP with their true (bidiagonal) sparsity, for qrqp
+        (here and in the generated C): the amplitude rows are its simple bounds."""
+        import scipy.sparse as sp
+
+        return ca.DM(sp.csc_matrix(self.A_rate))
 
     def _shift(self, delta: np.ndarray) -> np.ndarray:
         """Warm start for the next period: each channel's moves shifted by one."""
@@ -120,7 +130,9 @@ class StandCompensator:
             ok = res.info.status_val in (1, 2)  # solved, solved inaccurate
             delta = res.x
         else:
-            sol = self.qp(h=self._H, g=q, a=self._A, lba=lo, uba=hi, x0=self._x_warm)
+            nz = q.size
+            sol = self.qp(h=self._H, g=q, a=self._A, lbx=lo[:nz], ubx=hi[:nz],
+                          lba=lo[nz:], uba=hi[nz:], x0=self._x_warm)
             ok = bool(self.qp.stats()["success"])
             delta = np.asarray(sol["x"]).ravel()
         if not ok or delta is None or not np.all(np.isfinite(delta)):

@@ -4,32 +4,45 @@ generated ``hilmpc_rig`` program serves (DIR/README.md, "Rig link").
 Datagrams are fixed-layout, little-endian, with a CRC-32 (IEEE, zlib's) over all bytes
 before it:
 
-    header (16 B): magic u32 "HMPC" | version u16 = 1 | type u16 | seq u32 | nc u16 |
-                   flags/status u16
-    measurement (type 1, stand -> rig, 36 + 16 S + 8 L B): header | t_k f64 |
+    header (20 B): magic u32 "HMPC" | version u16 = 2 | type u16 | seq u32 | nc u16 |
+                   flags/status u16 | session u32
+    measurement (type 1, stand -> rig, 40 + 16 S + 8 L B): header | t_k f64 |
                    t_sample f64 | efforts f64[S] | speeds f64[S] | loads f64[L] | crc u32
-    setpoint    (type 2, rig -> stand, 28 + 24 S B): header (status) | t_k f64 |
+    setpoint    (type 2, rig -> stand, 32 + 24 S B): header (status) | t_k f64 |
                    command f64[S] | speed_hat f64[S] | effort_des f64[S] | crc u32
-    bye         (type 3, stand -> rig, 20 B): header | crc u32
+    bye         (type 3, stand -> rig, 24 B): header | crc u32
+    hello       (type 4, stand -> rig, 24 B): header (session = the stand's token) | crc
+    welcome     (type 5, rig -> stand, 24 B): header (session echoed; flags 0 accepted,
+                   1 busy: the rig serves another stand) | crc u32
 
-with S = max(nc, 2) channel slots (68 and 76 B for one or two channels without a rock
-load cell) and L the readings of the rock load cell (``sensors.rock_load_cell``: the two
-bending moments with the lateral channel, then torque and weight on bit, then the bit
-speed with ``sensors.bit_speed_sensor``; else 0). seq is the control tick k
-(t_k = k T_c); unused channel slots are zero. The stand sends the measurement of tick k
-and waits up to ``timeout_s`` for the setpoint of tick k.
-Malformed datagrams (size, magic, version, type, CRC) and setpoints of another tick (late,
-duplicated, reordered) are counted and dropped. A period without a valid setpoint holds
-the last setpoint; after ``watchdog_s`` without one the stand's watchdog ramps every
-effort to zero at its drive's rate limit and stays stopped (latched) for the rest of the
-run. By default the stand runs in lock-step with the rig (as fast as both go);
-``realtime`` paces each period to the wall clock (late starts counted as overruns).
-Faults can be injected on the stand side (seeded): dropped, corrupted and re-sent older
-measurements, dropped setpoints.
+with S = max(nc, 2) channel slots and L the readings of the rock load cell
+(``sensors.rock_load_cell``: the two bending moments with the lateral channel, then
+torque and weight on bit, then the bit speed with ``sensors.bit_speed_sensor``; else 0).
+seq is the control tick k (t_k = k T_c); unused channel slots are zero.
+
+A session: the stand opens it with a hello carrying a random non-zero 32-bit token
+(:meth:`UdpLink.connect`); the rig takes it if it has none, or if its session has been
+silent longer than its watchdog (the stand is gone: a restarted stand takes over), and
+answers welcome, else busy. From then on it answers only datagrams from that address with
+that token: a third process can neither steer nor end the loop (its datagrams are
+counted as foreign). A new session starts the controller afresh. (The token is drawn
+from the operating system's random source: it changes no result.)
+
+The stand sends the measurement of tick k and waits up to ``timeout_s`` for the setpoint
+of tick k. Malformed datagrams (size, magic, version, type, CRC), setpoints of another
+tick (late, duplicated, reordered) or session are counted and dropped, as are setpoints
+beyond the drive's amplitude limits. A period without a valid setpoint holds the last
+setpoint; after ``watchdog_s`` without one the stand's watchdog ramps every effort to zero
+at its drive's rate limit and stays stopped (latched) for the rest of the run. By
+default the stand runs in lock-step with the rig (as fast as both go); ``realtime`` paces
+each period to the wall clock (late starts counted as overruns). Faults can be injected
+on the stand side (seeded): dropped, corrupted and re-sent older measurements, dropped
+setpoints.
 """
 
 from __future__ import annotations
 
+import secrets
 import socket
 import struct
 import time
@@ -38,9 +51,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-MAGIC, VERSION = 0x43504D48, 1
-MEASUREMENT, SETPOINT, BYE = 1, 2, 3
-_HEAD = struct.Struct("<IHHIHH")
+MAGIC, VERSION = 0x43504D48, 2
+MEASUREMENT, SETPOINT, BYE, HELLO, WELCOME = 1, 2, 3, 4, 5
+ACCEPTED, BUSY = 0, 1  # the flags of a welcome
+_HEAD = struct.Struct("<IHHIHHI")
 
 
 def slots(nc: int) -> int:
@@ -49,11 +63,11 @@ def slots(nc: int) -> int:
 
 
 def _measurement_struct(nc: int, nl: int) -> struct.Struct:
-    return struct.Struct(f"<IHHIHH{2 + 2 * slots(nc) + nl}d")
+    return struct.Struct(f"<IHHIHHI{2 + 2 * slots(nc) + nl}d")
 
 
 def _setpoint_struct(nc: int) -> struct.Struct:
-    return struct.Struct(f"<IHHIHH{1 + 3 * slots(nc)}d")
+    return struct.Struct(f"<IHHIHHI{1 + 3 * slots(nc)}d")
 
 
 def _with_crc(body: bytes) -> bytes:
@@ -61,28 +75,51 @@ def _with_crc(body: bytes) -> bytes:
 
 
 def pack_measurement(seq: int, t_k: float, t_sample: float, efforts, speeds,
-                     loads=()) -> bytes:
+                     loads=(), session: int = 0) -> bytes:
     nc = len(efforts)
     e, s = np.zeros(slots(nc)), np.zeros(slots(nc))
     e[:nc], s[:nc] = efforts, speeds
     return _with_crc(_measurement_struct(nc, len(loads)).pack(
-        MAGIC, VERSION, MEASUREMENT, seq, nc, 0, t_k, t_sample, *e, *s, *loads))
+        MAGIC, VERSION, MEASUREMENT, seq, nc, 0, session, t_k, t_sample, *e, *s, *loads))
 
 
-def pack_bye() -> bytes:
-    return _with_crc(_HEAD.pack(MAGIC, VERSION, BYE, 0, 0, 0))
+def pack_bye(session: int = 0) -> bytes:
+    return _with_crc(_HEAD.pack(MAGIC, VERSION, BYE, 0, 0, 0, session))
 
 
-def unpack_setpoint(data: bytes, nc: int):
-    """(seq, status, command, speed_hat, effort_des) or None if malformed."""
-    layout, S = _setpoint_struct(nc), slots(nc)
-    if len(data) != layout.size + 4:
+def pack_hello(session: int) -> bytes:
+    return _with_crc(_HEAD.pack(MAGIC, VERSION, HELLO, 0, 0, 0, session))
+
+
+def _checked(data: bytes, size: int) -> bytes | None:
+    """The body of a datagram of ``size`` bytes (with its CRC) or None."""
+    if len(data) != size + 4:
         return None
     body, (crc,) = data[:-4], struct.unpack("<I", data[-4:])
-    if zlib.crc32(body) != crc:
+    return body if zlib.crc32(body) == crc else None
+
+
+def unpack_welcome(data: bytes) -> tuple[int, int] | None:
+    """(session, flags) of a welcome, or None if it is not one."""
+    body = _checked(data, _HEAD.size)
+    if body is None:
         return None
-    magic, version, kind, seq, n, status, t_k, *v = layout.unpack(body)
-    if magic != MAGIC or version != VERSION or kind != SETPOINT or n != nc:
+    magic, version, kind, _, _, flags, session = _HEAD.unpack(body)
+    if magic != MAGIC or version != VERSION or kind != WELCOME:
+        return None
+    return session, flags
+
+
+def unpack_setpoint(data: bytes, nc: int, session: int | None = None):
+    """(seq, status, command, speed_hat, effort_des) or None if malformed (or of another
+    session than ``session``, when given)."""
+    layout, S = _setpoint_struct(nc), slots(nc)
+    body = _checked(data, layout.size)
+    if body is None:
+        return None
+    magic, version, kind, seq, n, status, token, t_k, *v = layout.unpack(body)
+    if magic != MAGIC or version != VERSION or kind != SETPOINT or n != nc or \
+            (session is not None and token != session):
         return None
     return (seq, status, np.array(v[0:nc]), np.array(v[S:S + nc]),
             np.array(v[2 * S:2 * S + nc]))
@@ -114,6 +151,7 @@ class LinkCounters:
     watchdog_periods: int = 0
     overruns: int = 0  # real-time pacing: periods that started late
     rig_status_nonzero: int = 0
+    busy_answers: int = 0  # welcomes saying the rig serves another stand
 
 
 class UdpLink:
@@ -148,6 +186,40 @@ class UdpLink:
         self.speed_hat = np.full(self.nc, np.nan)
         self.effort_des = np.full(self.nc, np.nan)
         self.realtime, self.t0 = realtime, None
+        self.session: int | None = None  # the token of an open session (connect)
+        self._token = secrets.randbits(32) | 1
+
+    def connect(self, timeout_s: float = 2.0) -> bool:
+        """Open the session: a hello every 50 ms until the rig welcomes it or
+        ``timeout_s`` passes (a busy rig may free itself: its session goes silent).
+        True if open; False if no rig answered; raises RunFailure if the rig stayed busy
+        with another stand."""
+        from hilmpc.errors import RunFailure
+
+        end = time.monotonic() + timeout_s
+        busy = False
+        while time.monotonic() < end:
+            self.sock.sendto(pack_hello(self._token), self.address)
+            resend = min(end, time.monotonic() + 0.05)
+            while (left := resend - time.monotonic()) > 0:
+                self.sock.settimeout(left)
+                try:
+                    got = unpack_welcome(self.sock.recv(512))
+                except (TimeoutError, ConnectionRefusedError):
+                    break
+                if got is None or got[0] != self._token:
+                    continue
+                if got[1] == ACCEPTED:
+                    self.session = self._token
+                    return True
+                busy = True
+                self.counters.busy_answers += 1
+                break
+            time.sleep(max(0.0, resend - time.monotonic()))
+        if busy:
+            raise RunFailure(f"the rig controller at {self.address[0]}:{self.address[1]} "
+                             "serves another stand (its session did not go silent)")
+        return False
 
     # --- the step interface used by run_hil
     @property
@@ -169,6 +241,8 @@ class UdpLink:
         if self.stopped:  # latched: the actuator ramps down and stays stopped
             self._ramp()
             return self.last.copy(), self.speed_hat.copy(), self.effort_des.copy()
+        if self.session is None and self.counters.sent == 0:
+            self.connect(timeout_s=self.timeout_s)
         k = int(round(t_k / self.Tc))
         if self.realtime:  # period k starts at t0 + k Tc on the wall clock
             now = time.monotonic()
@@ -180,8 +254,8 @@ class UdpLink:
             elif wait < -0.1 * self.Tc:
                 self.counters.overruns += 1
         self._send(pack_measurement(k, t_k, t_sample, np.atleast_1d(efforts),
-                                    np.atleast_1d(speeds),
-                                    self._readings(loads)))
+                                    np.atleast_1d(speeds), self._readings(loads),
+                                    session=self.session or 0))
         got = self._receive(k)
         if got is not None and self.rng.random() < self.injected.drop_setpoint:
             self.counters.dropped_setpoints += 1
@@ -204,7 +278,7 @@ class UdpLink:
 
     def close(self, bye: bool = True) -> None:
         if bye:
-            self.sock.sendto(pack_bye(), self.address)
+            self.sock.sendto(pack_bye(self.session or 0), self.address)
         self.sock.close()
 
     # --- internals
@@ -239,9 +313,9 @@ class UdpLink:
             self.sock.settimeout(left)
             try:
                 data = self.sock.recv(512)
-            except TimeoutError:
+            except (TimeoutError, ConnectionRefusedError):
                 return None
-            got = unpack_setpoint(data, self.nc)
+            got = unpack_setpoint(data, self.nc, self.session or 0)
             if got is None:
                 self.counters.malformed_setpoints += 1
                 continue

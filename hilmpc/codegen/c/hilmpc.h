@@ -144,6 +144,13 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
                 const double *speeds, double *command, double *speed_hat,
                 double *effort_des);
 
+/* A period at time t_k [s] whose measurement never arrived, so that the stand held the
+ * last setpoint (a lost datagram): hilmpc_step without a sample and without the MPC, the
+ * held setpoint recorded as the period's command (the virtual string and the prediction
+ * go on; no QP is solved). A clock that does not advance is rejected and counted, as in
+ * hilmpc_step. */
+void hilmpc_miss(hilmpc_controller *c, double t_k);
+
 /* The rock load cell's readings (HILMPC_NL of them) sampled with the measurements of the
  * next hilmpc_step; call it before each step. First the HILMPC_NH bit loads held in the
  * model (the bending moments about y and z [N*m], lateral channels), then the HILMPC_NR

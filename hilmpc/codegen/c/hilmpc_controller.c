@@ -360,8 +360,9 @@ static int solve_mpc(hilmpc_controller *c, double *cmd) {
         for (int i = 0; i < NZ; ++i) s += p->G[i * NZ + j] * e[i];
         c->q[j] = -2.0 * s;
     }
-    c->arg[0] = c->q; c->arg[1] = c->lo; c->arg[2] = c->hi; c->arg[3] = c->warm;
-    c->arg[4] = p->H;
+    /* amplitude limits as bounds, the rate limits as the constraint rows */
+    c->arg[0] = c->q; c->arg[1] = c->lo; c->arg[2] = c->hi; c->arg[3] = c->lo + NZ;
+    c->arg[4] = c->hi + NZ; c->arg[5] = c->warm; c->arg[6] = p->H;
     c->res[0] = c->delta;
     int flag = call(c, hm_mpc_qp);
     if (flag != 0 || !all_finite(c->delta, NZ)) {
@@ -376,9 +377,10 @@ static int solve_mpc(hilmpc_controller *c, double *cmd) {
     return 0;
 }
 
-int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double *efforts,
+/* hilmpc_step; missed = 1: hilmpc_miss (no sample, the stand held T_prev: no MPC). */
+static int step(hilmpc_controller *c, double t_k, double t_sample, const double *efforts,
                 const double *speeds, double *command, double *speed_hat,
-                double *effort_des) {
+                double *effort_des, int missed) {
     const hilmpc_params *p = &c->p;
     int status = 0;
     double y_last[3 * NC], cmd[NC], nis = 0.0, rock[5];
@@ -397,10 +399,10 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
     c->has_k_last = 1;
     int fresh = isfinite(t_sample) && t_sample >= t_k - p->blind_time &&
                 t_sample <= t_k + 1e-9 && t_sample >= c->t_sample_last;
-    if (!fresh) {
+    if (!fresh && !missed) {
         c->faults++;
         c->time_faults++;
-    } else {
+    } else if (fresh) {
         c->t_sample_last = t_sample;
     }
     long j_s = c->j_obs;
@@ -562,7 +564,10 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
     call(c, hm_tail);
     /* O2: MPC from the predicted state */
     for (int z = 0; z < NZ; ++z) c->err[z] = c->t_des[z / NH] - c->free_resp[z];
-    status |= solve_mpc(c, cmd);
+    if (missed) /* the stand held the last setpoint in this period */
+        memcpy(cmd, c->T_prev, sizeof cmd);
+    else
+        status |= solve_mpc(c, cmd);
     for (int i = 0; i < NC; ++i) {
         if (speed_hat) speed_hat[i] = w_hat[i];
         if (effort_des) effort_des[i] = c->t_des[i];
@@ -571,7 +576,7 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
         c->faults++;
         return hold(c, command, status);
     }
-    c->held_periods = 0;
+    if (!missed) c->held_periods = 0;
     memcpy(c->x_sw, c->x_sw_next, sizeof c->x_sw);
     limited(c, cmd);
     push_command(c, cmd);
@@ -579,4 +584,22 @@ int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double 
     memcpy(command, cmd, sizeof cmd);
     (void)y_last;
     return status;
+}
+
+int hilmpc_step(hilmpc_controller *c, double t_k, double t_sample, const double *efforts,
+                const double *speeds, double *command, double *speed_hat,
+                double *effort_des) {
+    return step(c, t_k, t_sample, efforts, speeds, command, speed_hat, effort_des, 0);
+}
+
+void hilmpc_miss(hilmpc_controller *c, double t_k) {
+    double none[NC], cmd[NC], held[NC];
+    for (int i = 0; i < NC; ++i) none[i] = NAN;
+    memcpy(held, c->T_prev, sizeof held);
+    long n = c->n_commands;
+    (void)step(c, t_k, NAN, none, none, cmd, NULL, NULL, 1);
+    /* whatever the step did (safe mode's ramp, a hold), the stand held the last setpoint:
+     * the next one may move one rate step from it, no more */
+    memcpy(c->T_prev, held, sizeof held);
+    if (c->n_commands > n) memcpy(c->hist[(c->n_commands - 1) % HILMPC_HIST], held, sizeof held);
 }
