@@ -73,6 +73,9 @@ class IdentifierSettings:
     prior_spread: float = 0.3  # relative std of the prior
     hold_margin: float = 0.01  # relative margin above a stick's peak (see the docstring)
     min_wob_fraction: float = 0.05  # samples with WOB below this x nominal are skipped
+    # one sample moves theta at most this many standard deviations of its predicted spread
+    # (a larger move is an outlier or a diverging Gauss-Newton iteration)
+    step_sigmas: float = 3.0
     breakaway_drop: float = 0.2  # relative torque drop from the peak that still is one
 
 
@@ -135,19 +138,32 @@ class RockIdentifier:
         # would ratchet it low: 2.7 % in two synthetic cycles)
 
         def iterated(static_weight):
+            # static_weight 0: mu_s held (not fitted to the slip branch): the gain of the
+            # other two alone, M Pp M H' / (H M Pp M H' + r) with M = diag(0, 1, 1), and
+            # the covariance of that gain (Joseph form). (Zeroing only mu_s's gradient
+            # moved it anyway, through its correlation with the others: from the start-up
+            # transient at one speed it ran to 1.34 for a true 0.86, J2 35 %.) A breakaway
+            # always fits mu_s
+            m = ca.if_else(breakaway, 1.0, static_weight)
+            M = ca.diag(ca.vertcat(m, 1.0, 1.0))
+            PM = ca.mtimes([M, Pp, M])
             th_i = th
             for _ in range(ITERATIONS):
                 e = ca.exp(-th_i[2] * speed / nu)
                 H = ca.if_else(breakaway, ca.DM([[1.0, 0.0, 0.0]]),
-                               ca.horzcat(static_weight * e, 1.0 - e,
+                               ca.horzcat(e, 1.0 - e,
                                           -(th_i[0] - th_i[1]) * e * speed / nu))
                 h = ca.if_else(breakaway, th_i[0], th_i[1] + (th_i[0] - th_i[1]) * e)
-                K = ca.mtimes(Pp, H.T) / (ca.mtimes([H, Pp, H.T]) + r)
+                K = ca.mtimes(PM, H.T) / (ca.mtimes([H, PM, H.T]) + r)
                 th_i = th + use * K * (z - h - ca.mtimes(H, th - th_i))
-            return th_i, Pp - use * ca.mtimes([K, H, Pp])
+            A = ca.DM.eye(3) - use * ca.mtimes(K, H)
+            return th_i, ca.mtimes([A, Pp, A.T]) + use * r * ca.mtimes(K, K.T)
 
         th_joint, P_joint = iterated(1.0)
         th_fixed, P_fixed = iterated(0.0)
+        step = s.step_sigmas * ca.sqrt(ca.diag(Pp))
+        th_joint = th + ca.fmin(ca.fmax(th_joint - th, -step), step)
+        th_fixed = th + ca.fmin(ca.fmax(th_fixed - th, -step), step)
         down = ca.logic_and(th_joint[0] <= th[0], mem[2] < 0.5)
         highest = ca.if_else(ok, ca.fmax(mem[3], mu_m), mem[3])
         th_joint = ca.vertcat(ca.fmax(th_joint[0], highest), th_joint[1], th_joint[2])

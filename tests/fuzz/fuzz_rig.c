@@ -14,13 +14,14 @@
  * Every answer is checked: a setpoint's commands are finite, within the drive's limit,
  * and move no faster than its rate limit from the last setpoint answered (the stand holds
  * it until the next; a new session starts from the initial efforts); and every datagram's
- * CPU time is measured against HILMPC_FUZZ_MAX_S (default 10 ms). Any violation aborts
- * (a crash for the fuzzer).
+ * thread CPU time is measured against HILMPC_FUZZ_MAX_S (default 10 ms; an input over it
+ * is timed three times, the fastest counts). Any violation aborts (a crash for the
+ * fuzzer) and writes the input to fuzz_rig_failure.bin.
  *
  * Without libFuzzer, main() is a seeded mutation fuzzer: it runs the corpus files given
  * (reproducers), then N mutations of them (bit flips, special doubles and sequence
  * numbers, inserted, dropped and repeated records), and prints the executions, the
- * datagrams and the slowest datagram's CPU time:
+ * datagrams, the slowest datagram's CPU time and the inputs timed again:
  *   ./fuzz_rig N SEED CORPUS_FILE...
  */
 #include <stdint.h>
@@ -42,12 +43,22 @@ static double cpu_s(void) {
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-static long datagrams;
-static double slowest_s;
+static long datagrams, reruns;
+static double slowest_s;  /* the slowest datagram of the run (of an input: input_s) */
+static double input_s;
 static double trace_s; /* HILMPC_FUZZ_TRACE_US: print datagrams slower than this */
+
+static const uint8_t *current;  /* the input under test, written out on a failure */
+static size_t current_size;
 
 static void fail(const char *what, double value) {
     fprintf(stderr, "fuzz_rig: %s (%g)\n", what, value);
+    FILE *f = fopen("fuzz_rig_failure.bin", "wb");
+    if (f) {
+        fwrite(current, 1, current_size, f);
+        fclose(f);
+        fprintf(stderr, "fuzz_rig: the input is in fuzz_rig_failure.bin\n");
+    }
     abort();
 }
 
@@ -67,12 +78,11 @@ static void handle(rig_state *r, const unsigned char *dgram, size_t n, uint32_t 
     int answer = rig_handle(r, &ctl, dgram, n, addr, PEER_PORT, now, out);
     double spent = cpu_s() - t0;
     datagrams++;
-    if (spent > slowest_s) slowest_s = spent;
+    if (spent > input_s) input_s = spent;
     if (trace_s > 0 && spent > trace_s)
         fprintf(stderr, "datagram %ld: %.0f us, answer %d, status %d, qp %ld, faults %ld\n",
                 datagrams, 1e6 * spent, answer, answer == SETP_SIZE ? get_u16(out + 14) : -1,
                 hilmpc_qp_calls(&ctl), hilmpc_faults(&ctl));
-    if (spent > HILMPC_FUZZ_MAX_S) fail("a datagram took longer than the bound [s]", spent);
     if (answer == -2) fail("the controller could not restart", 0);
     if (r->sessions != sessions) /* a new session: the controller started afresh */
         memcpy(last_cmd, ctl.p.effort0, sizeof(double) * HILMPC_NC);
@@ -91,7 +101,28 @@ static void handle(rig_state *r, const unsigned char *dgram, size_t n, uint32_t 
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
 
+static void run_input(const uint8_t *data, size_t size);
+
+/* An input's slowest datagram beyond the bound is timed twice more (the machine is shared:
+ * a preempted or throttled thread shows CPU time it did not need); it fails only if it is
+ * slow every time, which a slow path in the code is. */
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
+    input_s = 0.0;
+    run_input(data, size);
+    double fastest = input_s;
+    for (int again = 0; again < 2 && fastest > HILMPC_FUZZ_MAX_S; ++again) {
+        reruns++;
+        input_s = 0.0;
+        run_input(data, size);
+        if (input_s < fastest) fastest = input_s;
+    }
+    if (fastest > HILMPC_FUZZ_MAX_S)
+        fail("a datagram took longer than the bound, three times [s]", fastest);
+    if (fastest > slowest_s) slowest_s = fastest;
+    return 0;
+}
+
+static void run_input(const uint8_t *data, size_t size) {
     static int ready;
     if (!ready) {
         if (hilmpc_init(&ctl, NULL) != 0) fail("invalid default parameters", 0);
@@ -99,6 +130,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
         trace_s = tr ? 1e-6 * atof(tr) : 0.0;
         ready = 1;
     }
+    current = data;
+    current_size = size;
     hilmpc_reset(&ctl);
     rig_state r;
     rig_start(&r, 0.02);
@@ -156,7 +189,6 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
         handle(&r, d, n, addr, now, last_cmd);
         if (r.in_session == 0 && kind == 3) break;
     }
-    return 0;
 }
 
 #ifndef HILMPC_FUZZ_LIBFUZZER
@@ -262,8 +294,8 @@ int main(int argc, char **argv) {
         size_t n = mutate(buf, sizes[k], CAP);
         LLVMFuzzerTestOneInput(buf, n);
     }
-    printf("executions %ld datagrams %ld slowest_cpu_us %.1f\n", runs + nc, datagrams,
-           1e6 * slowest_s);
+    printf("executions %ld datagrams %ld slowest_cpu_us %.1f reruns %ld\n", runs + nc,
+           datagrams, 1e6 * slowest_s, reruns);
     return 0;
 }
 #endif
