@@ -43,7 +43,6 @@ from hilmpc.errors import InputError, RunFailure
 from hilmpc.results import (
     atomic_directory,
     check_output_directory,
-    is_hilmpc_result,
     on_abort,
     replace_directory,
     write_json,
@@ -71,12 +70,10 @@ def parse_param(text: str) -> SweepParameter:
 
 def _run_point(doc: dict, file: str, origins: dict, out: str) -> None:
     """Worker: validate and run one point (top-level so that it pickles) into its own
-    complete result directory ``out``; a point already complete there is not run again
-    (a resumed sweep)."""
+    complete result directory ``out`` (a resumed sweep passes only the points not yet
+    complete: :func:`run_sweep`)."""
     from hilmpc.runner import simulation_run
 
-    if (Path(out) / "metrics.json").is_file() and is_hilmpc_result(Path(out)):
-        return
     scenario = validate_scenario(doc, file, origins)
     with atomic_directory(Path(out)) as tmp:
         if scenario.kind == "hil":
