@@ -16,7 +16,7 @@ from hilmpc.cli import main
 from hilmpc.codegen.project import build, controller_scenario, generate
 from hilmpc.codegen.sil import c_controller_factory, record
 from hilmpc.config.loader import load_scenario
-from hilmpc.hil.cosim import run_hil
+from hilmpc.hil.cosim import IDENTIFIED_SIGNALS, run_hil
 from tests.conftest import ROOT
 
 KALMAN = {"hil.estimator": "kalman", "hil.mpc_solver": "qp-qrqp",
@@ -158,9 +158,15 @@ def test_software_in_the_loop_gives_the_python_run(torsion):
     c_run = run_hil(sc, controller_factory=c_controller_factory(project))
     py_run, _ = record(sc)
     assert c_run.stable and c_run.info["safe_mode"] is False
-    for key in ("bit_speed", "interface_torque", "actuator_torque"):
+    for key in ("bit_speed", "interface_torque", "actuator_torque", *IDENTIFIED_SIGNALS):
         a, b = c_run.signals[key], py_run.signals[key]
         assert np.max(np.abs(a - b)) <= 1e-6 * max(np.abs(b).max(), 1.0), key
+    # the identified law as the C controller reports it (hilmpc_identified)
+    rock_c, rock_py = c_run.info["rock"], py_run.info["rock"]
+    assert rock_c["identification"] and rock_py["identification"]
+    assert rock_c["breakaways"] == rock_py["breakaways"] >= 1
+    for name, value in rock_py["identified"].items():
+        assert rock_c["identified"][name] == pytest.approx(value, rel=1e-6), name
 
 
 def test_non_finite_measurements_are_rejected_and_never_reach_the_command(torsion, tmp_path):
@@ -441,8 +447,8 @@ def test_rock_identification_in_c_equals_python(tmp_path):
     build(project, cflags="-O2 -Werror", target="hilmpc_replay")
     _, rec = record(sc)
     ctl = rec.inner
-    assert ctl.mem[2] >= 1  # a breakaway was seen, the law moved off the prior
-    assert ctl.law[0] == pytest.approx(0.96, rel=0.02)
+    assert ctl.o3.mem[2] >= 1  # a breakaway was seen, the law moved off the prior
+    assert ctl.o3.law[0] == pytest.approx(0.96, rel=0.02)
     py = np.array(rec.outputs)
     c = _replay(project, rec)
     # nothing rejected, held or safe; the QP capped at its 50 iterations (status 2, the

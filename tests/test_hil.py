@@ -127,6 +127,38 @@ def test_predictive_holds_the_last_command_on_a_non_finite_measurement():
     assert good
 
 
+def test_every_loop_controller_satisfies_one_interface():
+    """Issue [E] item 5: the Python controller (its parts O3, O1, O2 separate), the
+    recorder around it and the UDP link satisfy :class:`StandController`; the controller
+    module does not import the loop (no import circle)."""
+    import subprocess
+    import sys
+
+    from hilmpc.codegen.sil import Recorder
+    from hilmpc.hil.cosim import emulator, software_string
+    from hilmpc.hil.interface import StandController
+    from hilmpc.hil.observer import StandObserver
+    from hilmpc.hil.prediction import DelayPredictor
+    from hilmpc.hil.predictive import PredictiveController
+    from hilmpc.rig.udp import UdpLink
+
+    sc = phases(**{"hil.mode": "predictive"})
+    sw, _ = software_string(sc)
+    ctl = PredictiveController(sc, sw, emulator)
+    assert isinstance(ctl.o3, StandObserver) and isinstance(ctl.o1, DelayPredictor)
+    link = UdpLink(sc, ("127.0.0.1", 9))
+    try:
+        for c in (ctl, Recorder(ctl), link):
+            assert isinstance(c, StandController), type(c).__name__
+    finally:
+        link.close(bye=False)
+    law, breakaways = Recorder(ctl).identified_law()
+    np.testing.assert_array_equal(law, ctl.o3.identifier.theta0)
+    assert breakaways == 0 and link.identified_law() is None
+    code = "import sys, hilmpc.hil.predictive; sys.exit('hilmpc.hil.cosim' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
 def test_predictive_needs_torque_command():
     from hilmpc.errors import InputError
 

@@ -69,16 +69,16 @@ def test_naive_and_predictive_lateral_couplings_run_stable(lateral):
     # the load cell's readings are the model's bit moments; a non-finite one is rejected
     ctl = box["ctl"]
     assert ctl.held == ("bit_ty", "bit_tz") and ctl.rock_signals == ("torque_bit", "wob")
-    k = len(ctl.commands)
+    k = len(ctl.history.sent)
     t = k * ctl.Tc
-    efforts, speeds = ctl._output(ctl.x_obs)[:5], ctl._output(ctl.x_obs)[5:]
+    efforts, speeds = ctl.nominal.output(ctl.o3.x)[:5], ctl.nominal.output(ctl.o3.x)[5:]
     rock = [2000.0, s.operation.weight_on_bit]  # torque and weight on bit
     ctl.step(t, t - 0.01, efforts, speeds, [120.0, -80.0, *rock])
-    assert np.array_equal(ctl.x_obs[ctl._i_held], [120.0, -80.0])
+    assert np.array_equal(ctl.o3.x[ctl.nominal.i_held], [120.0, -80.0])
     with pytest.raises(ValueError, match="readings"):  # the load cell's four, not two
         ctl.step(t + ctl.Tc, t + ctl.Tc - 0.01, efforts, speeds, [120.0, -80.0])
     faults = ctl.faults
     ctl.step(t + ctl.Tc, t + ctl.Tc - 0.01, efforts, speeds, [np.nan, 5.0, *rock])
     assert ctl.faults == faults + 1
     # the last good reading stays (the filter moves it by 1e-6 N*m per period at most)
-    np.testing.assert_allclose(ctl.x_obs[ctl._i_held], [120.0, -80.0], atol=1e-3)
+    np.testing.assert_allclose(ctl.o3.x[ctl.nominal.i_held], [120.0, -80.0], atol=1e-3)

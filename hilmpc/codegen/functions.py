@@ -39,22 +39,23 @@ from hilmpc.sim.newmark import ROCK_INPUTS
 
 def controller_functions(ctl) -> list[ca.Function]:
     """The ``hm_*`` functions of a Kalman-estimator PredictiveController ``ctl``."""
-    nc, nx = ctl.nc, ctl.x_obs.size
-    nxa, nsw, nz = ctl.xa_obs.size, ctl.x_sw.size, nc * ctl.horizon
+    o3, nominal = ctl.o3, ctl.nominal
+    nc, nx = ctl.nc, nominal.nx
+    nxa, nsw, nz = nominal.xa0.size, ctl.x_sw.size, nc * ctl.horizon
     x = ca.SX.sym("x", nx)
     xa = ca.SX.sym("xa", nxa)
     w = ca.SX.sym("w", nc)
     cmd = ca.SX.sym("cmd", nc)
     nr = len(ROCK_INPUTS)
     rock = ca.SX.sym("rock", nr)
-    x1, xa1, y = ctl.block(x, xa, cmd, w, rock)
+    x1, xa1, y = nominal.block(x, xa, cmd, w, rock)
     advance = ca.Function("hm_advance", [x, xa, w, cmd, rock], [x1, xa1, y[2 * nc:], y],
                           ["x", "xa", "w", "cmd", "rock"],
                           ["x_next", "xa_next", "w_next", "y"])
-    C, offset = ca.DM(ctl.C), ca.DM(ctl.y_offset)
+    C, offset = ca.DM(nominal.C), ca.DM(nominal.y_offset)
     output = ca.Function("hm_output", [x], [ca.mtimes(C, x) + offset], ["x"], ["y"])
 
-    A = ca.DM(ctl.A)
+    A = ca.DM(o3.A)
     P = ca.MX.sym("P", nx, nx)
     Q = ca.MX.sym("Q", nx, nx)  # run-time parameters: process and sensor noise
     R = ca.MX.sym("R", C.shape[0], C.shape[0])
@@ -63,7 +64,7 @@ def controller_functions(ctl) -> list[ca.Function]:
 
     ny = C.shape[0]
     S_sym = ca.SX.sym("S", ny, ny)
-    d = ca.DM(ctl.R_scale)  # S^-1 = D (D S D)^-1 D, as the Python controller computes it
+    d = ca.DM(o3.R_scale)  # S^-1 = D (D S D)^-1 D, as the Python controller computes it
     D = ca.diag(d)
     inverse = ca.Function("hm_inverse", [S_sym],
                           [ca.mtimes([D, ca.inv(ca.mtimes([D, S_sym, D])), D])])
@@ -86,7 +87,7 @@ def controller_functions(ctl) -> list[ca.Function]:
     x_sw = ca.SX.sym("x_sw", nsw)
     t_prev = ca.SX.sym("T_prev", nc)
     tail = ca.Function("hm_tail", [x, xa, w, x_sw, t_prev, rock],
-                       ctl.tail(x, xa, w, x_sw, t_prev, rock),
+                       ctl.o1.tail(x, xa, w, x_sw, t_prev, rock),
                        ["xp", "xap", "wp", "x_sw", "T_prev", "rock"],
                        ["x_sw_next", "T_des", "free"])
 
@@ -100,10 +101,10 @@ def controller_functions(ctl) -> list[ca.Function]:
     mpc = ca.Function("hm_mpc_qp", [q, lbx, ubx, lba, uba, z0, H], [sol["x"]],
                       ["q", "lbx", "ubx", "lba", "uba", "x0", "H"], ["delta"])
     functions = [advance, output, predict, correct, tail, mpc]
-    if ctl.identifier is not None:  # the bit-rock law's identification
-        functions.append(_renamed(ctl.identifier.update, "hm_rock_update"))
-    if ctl.mhe is not None:
-        nze = ctl.mhe.H.shape[0]
+    if o3.identifier is not None:  # the bit-rock law's identification
+        functions.append(_renamed(o3.identifier.update, "hm_rock_update"))
+    if o3.mhe is not None:
+        nze = o3.mhe.H.shape[0]
         He = ca.MX.sym("H", nze, nze)
         box = ca.conic("hm_mhe_box", "qrqp", {"h": ca.Sparsity.dense(nze, nze),
                                              "a": ca.Sparsity(0, nze)},
@@ -139,19 +140,19 @@ def work_sizes(functions: list[ca.Function]) -> dict[str, int]:
 
 def default_parameters(ctl, scenario) -> dict[str, np.ndarray | float | int]:
     """The run-time parameter set of the C controller (tuning and initial state), in SI."""
-    hil = scenario.hil
+    hil, o3 = scenario.hil, ctl.o3
     return {
-        "Tc": ctl.Tc, "n_a": ctl.n_a, "nis_limit": float(ctl.nis_limit_total),
+        "Tc": ctl.Tc, "n_a": ctl.n_a, "nis_limit": float(o3.nis_limit_total),
         "blind_time": ctl.blind_time, "max_gap": ctl.max_gap,
         "constrained": int(hil.mpc_solver != "unconstrained"),
         "limit": ctl.limit, "rate": ctl.rate, "effort0": ctl.effort0,
         "scale": ctl.o2.scale, "mpc_gain": ctl.o2.gain, "G": ctl.o2.G,
-        "x0": ctl.x_obs, "xa0": ctl.xa_obs, "w0": ctl.w_obs, "P0": ctl.P,
-        "P_prior_ss": ctl.P_prior, "P_post_ss": ctl.P_post, "K_ss": ctl.L,
-        "S_inv_ss": ctl.S_inv_ss, "Q": ctl.Q, "R": ctl.R, "H": ctl.o2.H, "x_sw0": ctl.x_sw,
-        "law0": ctl.law, **(rock_parameters(ctl.identifier) if ctl.identifier is not None
-                            else {}),
-        **(mhe_parameters(ctl.mhe) if ctl.mhe is not None else {})}
+        "x0": o3.x, "xa0": o3.xa, "w0": o3.w, "P0": o3.P,
+        "P_prior_ss": o3.P_prior, "P_post_ss": o3.P_post, "K_ss": o3.L,
+        "S_inv_ss": o3.S_inv_ss, "Q": o3.Q, "R": o3.R, "H": ctl.o2.H, "x_sw0": ctl.x_sw,
+        "law0": o3.law, **(rock_parameters(o3.identifier) if o3.identifier is not None
+                           else {}),
+        **(mhe_parameters(o3.mhe) if o3.mhe is not None else {})}
 
 
 def rock_parameters(identifier) -> dict:

@@ -29,7 +29,8 @@ from hilmpc.codegen.functions import controller_functions, default_parameters, w
 from hilmpc.config.schema import Scenario
 from hilmpc.control.rock_identification import MEMORY
 from hilmpc.errors import InputError
-from hilmpc.hil.predictive import HELD_LIMIT, NIS_WINDOW
+from hilmpc.hil.observer import NIS_WINDOW
+from hilmpc.hil.predictive import HELD_LIMIT
 
 TEMPLATES = Path(__file__).with_name("c")
 
@@ -100,17 +101,18 @@ def _config_header(ctl, scenario: Scenario, sizes: dict) -> str:
     hil = scenario.hil
     periods = math.ceil((hil.stand.delays.sensor + hil.stand.delays.jitter) * hil.controller_rate)
     hist = ctl.n_a + periods + ctl.max_gap + 8  # the commands a gap up to max_gap needs
-    rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", ctl.x_obs.size), ("NXA", ctl.xa_obs.size),
+    o3 = ctl.o3
+    rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", o3.x.size), ("NXA", o3.xa.size),
             ("NSW", ctl.x_sw.size), ("NL", len(ctl.held) + len(ctl.rock_signals)),
             ("NH", len(ctl.held)), ("NR", len(ctl.rock_signals)),
-            ("ROCK_ID", int(ctl.identifier is not None)), ("NMEM", len(MEMORY)),
-            ("MEAS_TORQUE", int(ctl.measured_torque)),
-            ("TQ_HIST", ctl.n_hist), ("HORIZON", ctl.horizon),
+            ("ROCK_ID", int(o3.identifier is not None)), ("NMEM", len(MEMORY)),
+            ("MEAS_TORQUE", int(o3.measured_torque)),
+            ("TQ_HIST", o3.n_hist), ("HORIZON", ctl.horizon),
             ("NZ", ctl.nc * ctl.horizon),
             ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW), ("HELD_LIMIT", HELD_LIMIT),
-            ("MHE", int(ctl.mhe is not None)),
-            ("MHE_N", ctl.mhe.N if ctl.mhe is not None else 1),
-            ("NZE", ctl.mhe.H.shape[0] if ctl.mhe is not None else 1),
+            ("MHE", int(o3.mhe is not None)),
+            ("MHE_N", o3.mhe.N if o3.mhe is not None else 1),
+            ("NZE", o3.mhe.H.shape[0] if o3.mhe is not None else 1),
             ("SZ_ARG", sizes["arg"]),
             ("SZ_RES", sizes["res"]), ("SZ_IW", max(sizes["iw"], 1)),
             ("SZ_W", max(sizes["w"], 1))]
@@ -200,7 +202,7 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
             shutil.copy(TEMPLATES / prog, tmp / "programs")
         for name in ("Makefile", "CMakeLists.txt"):
             shutil.copy(TEMPLATES / name, tmp / name)
-        summary = {"scenario": sc.name, "channels": ctl.nc, "observer_states": ctl.x_obs.size,
+        summary = {"scenario": sc.name, "channels": ctl.nc, "observer_states": ctl.o3.x.size,
                    "virtual_string_states": ctl.x_sw.size, "horizon": ctl.horizon,
                    "qp_variables": ctl.nc * ctl.horizon,
                    "qp_constraints": 2 * ctl.nc * ctl.horizon,

@@ -1,7 +1,7 @@
 """The compiled controller in Python: ctypes over ``libhilmpc.so`` of a generated project,
-with the :class:`hilmpc.hil.predictive.PredictiveController` ``step`` interface, so that
-the emulator runs it in the loop (software in the loop); and a recorder of the Python
-controller's inputs and outputs for replay (equivalence, benchmarks)."""
+a :class:`hilmpc.hil.interface.StandController` like the Python controller, so that the
+emulator runs it in the loop (software in the loop); and a recorder of a controller's
+inputs and outputs for replay (equivalence, benchmarks), itself a controller."""
 
 from __future__ import annotations
 
@@ -25,6 +25,8 @@ class CController:
         self.lib.hilmpc_set_loads.argtypes = [ctypes.c_void_p, _D]
         self.lib.hilmpc_faults.restype = ctypes.c_long
         self.lib.hilmpc_qp_calls.restype = ctypes.c_long
+        self.lib.hilmpc_identified.restype = ctypes.c_long
+        self.lib.hilmpc_identified.argtypes = [ctypes.c_void_p, _D]
         self.mem = ctypes.create_string_buffer(int(self.lib.hilmpc_controller_size()))
         code = self.lib.hilmpc_init(self.mem, None)
         if code != 0:
@@ -57,6 +59,11 @@ class CController:
     def safe_mode(self) -> bool:
         return bool(self.lib.hilmpc_in_safe_mode(self.mem))
 
+    def identified_law(self) -> tuple[np.ndarray, int] | None:
+        law = np.zeros(3)
+        breakaways = int(self.lib.hilmpc_identified(self.mem, law.ctypes.data_as(_D)))
+        return None if breakaways < 0 else (law, breakaways)
+
 
 def c_controller_factory(project: Path):
     """A ``run_hil`` controller factory that runs the compiled controller."""
@@ -74,6 +81,7 @@ class Recorder:
 
     def __init__(self, inner):
         self.inner = inner
+        self.held, self.rock_signals = inner.held, inner.rock_signals
         self.inputs: list[np.ndarray] = []
         self.outputs: list[np.ndarray] = []
 
@@ -85,8 +93,16 @@ class Recorder:
         self.outputs.append(np.concatenate([np.atleast_1d(v) for v in out]))
         return out
 
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
+    @property
+    def faults(self) -> int:
+        return self.inner.faults
+
+    @property
+    def safe_mode(self) -> bool:
+        return self.inner.safe_mode
+
+    def identified_law(self) -> tuple[np.ndarray, int] | None:
+        return self.inner.identified_law()
 
     def write_inputs(self, path: Path) -> None:
         np.savetxt(path, np.array(self.inputs), fmt="%.17g")

@@ -255,8 +255,8 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
     """One HIL run of ``scenario.hil.mode`` over ``simulation.duration``.
 
     ``controller_factory(scenario, software_step, emulator)`` replaces the predictive
-    controller (same ``step`` interface): the compiled C controller for software in the
-    loop, or a recorder around the Python one."""
+    controller by another :class:`hilmpc.hil.interface.StandController`: the compiled C
+    controller for software in the loop, or a recorder around the Python one."""
     hil, sim = scenario.hil, scenario.simulation
     predictive = hil.mode == "predictive"
     if predictive and hil.causality != "torque":
@@ -302,7 +302,7 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
     top_rows = [names.index(CUT_SIGNALS[d][1]) for d in dofs]
     residual = _interface_residual(sw, block, top_rows) if ideal else None
     stable, stopped = True, None
-    identifying = controller is not None and getattr(controller, "identifier", None) is not None
+    identifying = controller is not None and controller.identified_law() is not None
     laws = np.full((3, n), np.nan)  # the law the controller predicts with, per period
     for k in range(n):
         t_k = k * Tc
@@ -339,7 +339,7 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
             command, w_hat, e_des = controller.step(t_k, t_s, efforts_m, speeds_m, *loads)
             sw_out[:, k] = np.concatenate([w_hat, e_des])
             if identifying:
-                laws[:, k] = controller.theta
+                laws[:, k] = controller.identified_law()[0]
             x_next = x_sw
         elif speed_cmd:
             x_next, y = sw.fn(x_sw, -efforts_m)
@@ -405,11 +405,11 @@ def rock_summary(scenario: Scenario, controller) -> dict:
     if controller is None:
         return out
     out["prior"] = prior_friction(scenario).model_dump()
-    identifier = getattr(controller, "identifier", None)
-    out["identification"] = identifier is not None
-    if identifier is not None:
-        out["identified"] = dict(zip(THETA, map(float, controller.theta), strict=True))
-        out["breakaways"] = int(controller.mem[2])
+    identified = controller.identified_law()
+    out["identification"] = identified is not None
+    if identified is not None:
+        out["identified"] = dict(zip(THETA, map(float, identified[0]), strict=True))
+        out["breakaways"] = identified[1]
     return out
 
 

@@ -155,8 +155,8 @@ class LinkCounters:
 
 
 class UdpLink:
-    """The rig controller seen from the stand, with the step interface of
-    :class:`hilmpc.hil.predictive.PredictiveController` (for ``run_hil``)."""
+    """The rig controller seen from the stand, a :class:`hilmpc.hil.interface.
+    StandController` (for ``run_hil``)."""
 
     def __init__(self, scenario, address: tuple[str, int], faults: LinkFaults | None = None,
                  timeout_s: float = 0.02, watchdog_s: float = 0.02, realtime: bool = False):
@@ -230,6 +230,10 @@ class UdpLink:
     def faults(self) -> int:
         c = self.counters
         return c.malformed_setpoints + c.late_or_duplicate_setpoints + c.missing_periods
+
+    def identified_law(self) -> None:
+        """The rig's identified law is not sent over the link: None."""
+        return None
 
     def _readings(self, loads) -> np.ndarray:
         """The load-cell slots of a measurement: ``loads``, or NaN (no reading, which the

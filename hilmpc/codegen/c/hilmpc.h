@@ -167,6 +167,10 @@ long hilmpc_qp_calls(const hilmpc_controller *c);
 long hilmpc_time_faults(const hilmpc_controller *c); /* rejected clocks / sample times */
 long hilmpc_clamps(const hilmpc_controller *c);      /* commands the rate/amplitude limited */
 int hilmpc_in_safe_mode(const hilmpc_controller *c);
+/* The identified bit-rock law (mu_s, mu_c, decay) written to law[3]; returns the
+ * breakaways seen so far, or -1 without the identification (HILMPC_ROCK_ID 0: law is
+ * left as it is). */
+long hilmpc_identified(const hilmpc_controller *c, double *law);
 
 #ifdef __cplusplus
 }

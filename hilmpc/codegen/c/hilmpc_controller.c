@@ -56,6 +56,16 @@ long hilmpc_time_faults(const hilmpc_controller *c) { return c->time_faults; }
 long hilmpc_clamps(const hilmpc_controller *c) { return c->clamps; }
 int hilmpc_in_safe_mode(const hilmpc_controller *c) { return c->safe_mode; }
 
+long hilmpc_identified(const hilmpc_controller *c, double *law) {
+#if HILMPC_ROCK_ID
+    memcpy(law, c->theta, sizeof c->theta);
+    return (long)c->mem[2];
+#else
+    (void)c; (void)law;
+    return -1;
+#endif
+}
+
 void hilmpc_reset(hilmpc_controller *c) {
     const hilmpc_params *p = &c->p;
     memcpy(c->x_obs, p->x0, sizeof c->x_obs);

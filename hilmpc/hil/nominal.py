@@ -1,0 +1,195 @@
+"""The controller's nominal copy of the stand, and the commands it has sent.
+
+:class:`NominalStand` is the emulator's fused block of substeps built with the nominal
+stand parameters and the controller's belief of the rock (:func:`hilmpc.hil.cosim.
+emulator` with ``nominal=True``: the same FE model and step function as the emulator, so
+nothing is modelled twice), over the observer's state
+
+    x = (x_s, d, b): the structure's state x_s, the effort offsets d at the actuator (one
+    per channel, constant, estimated: offset-free estimation) and, when the stand's rock
+    load cell measures them, the bit loads b (held between their readings).
+
+One control period, ``block(x, xa, cmd, w0, rock) -> (x+, xa+, y)``, with xa the drives'
+state, cmd the commands held over the period, w0 the actuator speeds at its start and
+rock the bit law's run-time inputs (:data:`hilmpc.sim.newmark.ROCK_INPUTS`); y = (the
+coupling efforts, the specimen-top speeds, the actuator speeds) at its end. O3, O1 and O2
+all run this block: the estimator advances along it, the prediction crosses the loop
+delay with it, the MPC's free response and its linearisation come from it.
+
+:class:`CommandHistory` keeps the commands by tick: the one issued at tick i acts on the
+rig during [(i + n_a) Tc, (i + n_a + 1) Tc) (actuator and compute delay).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from hilmpc.config.schema import Scenario
+from hilmpc.hil.channels import CUT_SIGNALS, reference_speeds
+from hilmpc.sim.newmark import ROCK_INPUTS, Port, cut_rows
+
+
+@dataclass(frozen=True)
+class Linearisation:
+    """Jacobians of one period of :attr:`NominalStand.block` at a state:
+    x+ = A_xx x + A_xa xa + B_x cmd, xa+ = A_aa xa + B_a cmd, and the coupling efforts at
+    its end, e = C_e (x, xa, cmd)."""
+
+    A_xx: np.ndarray
+    A_xa: np.ndarray
+    A_aa: np.ndarray
+    B_x: np.ndarray
+    B_a: np.ndarray
+    C_e: np.ndarray
+
+
+class NominalStand:
+    """The controller's copy of the hardware (module docstring): the period block, its
+    rollouts over n periods (fused CasADi functions, cached per n), its linearisation and
+    the measured outputs of a state."""
+
+    def __init__(self, scenario: Scenario, emulator_builder):
+        hil = scenario.hil
+        self.Tc = 1.0 / hil.controller_rate
+        emu = emulator_builder(scenario, nominal=True)
+        step, names, m, model = emu.step, emu.names, emu.substeps, emu.model
+        self.step, self.model, self.substeps = step, model, m
+        self.dofs = emu.dofs
+        nc = self.nc = len(self.dofs)
+        self.ref_speed = reference_speeds(scenario, self.dofs)
+        self.effort0 = np.asarray(emu.xa0[0::2], float).copy()  # drives' initial efforts
+        self.held = emu.held
+        self.n_structure = step.nx
+        self.nd = nc + len(emu.held)  # offsets and held loads
+        self.nx = step.nx + self.nd
+        self.i_held = np.arange(step.nx + nc, self.nx)
+        self.x0 = np.concatenate([step.x0, np.zeros(self.nd)])
+        self.xa0 = emu.xa0.copy()
+        i_e = [names.index(CUT_SIGNALS[d][0]) for d in self.dofs]
+        i_top = [names.index(CUT_SIGNALS[d][1]) for d in self.dofs]
+        i_act = [names.index(Port("rig", "torque", d).output_name) for d in self.dofs]
+        x = ca.SX.sym("x", self.nx)
+        xa = ca.SX.sym("xa", 2 * nc)
+        cmd = ca.SX.sym("cmd", nc)
+        w0 = ca.SX.sym("w0", nc)
+        rock = ca.SX.sym("rock", len(ROCK_INPUTS))
+        xs, xas, Y = emu.fn(x[:step.nx], xa, ca.repmat(cmd, 1, m), w0, x[step.nx:], rock)
+        xs = ca.vertcat(xs, x[step.nx:])
+        y_end = ca.vertcat(*[Y[i, -1] for i in i_e + i_top + i_act])  # efforts, tops, acts
+        self.block = ca.Function("model_block", [x, xa, cmd, w0, rock], [xs, xas, y_end])
+        self._jacobians = ca.Function(
+            "AB", [x, xa, cmd, w0, rock],
+            [ca.jacobian(xs, x), ca.jacobian(xs, xa), ca.jacobian(xas, xa),
+             ca.jacobian(xs, cmd), ca.jacobian(xas, cmd),
+             ca.jacobian(y_end[:nc], ca.vertcat(x, xa, cmd))])
+        # measurement rows: instantaneous coupling efforts (the string component's cut
+        # rows: elastic + damping forces of the massless coupling), then top speeds
+        rows, offsets = [], []
+        for d in self.dofs:
+            _, rC, rK, f_cut = cut_rows(model, step.loads, d)
+            rows.append(-(step.linear.rows(rC, "v") + step.linear.rows(rK, "q")))
+            offsets.append(f_cut)
+        rows += [step.read_row(model, "cut", "v", d) for d in self.dofs]
+        self.C = np.hstack([np.vstack(rows), np.zeros((2 * nc, self.nd))])
+        self.y_offset = np.concatenate([offsets, self.ref_speed])
+        self._predict_fns: dict[int, ca.Function] = {}
+        self._traj_fns: dict[int, ca.Function] = {}
+
+    def linearise(self, rock: np.ndarray) -> Linearisation:
+        """The block's Jacobians at the initial steady state (the drives at their initial
+        efforts, the actuators at the reference speeds) with the bit law's inputs
+        ``rock``."""
+        return Linearisation(*(np.asarray(v) for v in self._jacobians(
+            self.x0, self.xa0, self.effort0, self.ref_speed, rock)))
+
+    def state_row(self, where: str, what: str, dof: str | None = None) -> np.ndarray:
+        """A row of the structure's read-out (:meth:`read_row` of the step) over the whole
+        observer state (zero on the offsets and held loads)."""
+        args = (self.model, where, what) + ((dof,) if dof is not None else ())
+        return np.concatenate([self.step.read_row(*args), np.zeros(self.nd)])
+
+    def disturbance_columns(self, forces: list[str]) -> np.ndarray:
+        """Columns of the observer state's response to a unit impulse of each named
+        structural force (held over the period's substeps): the process-noise inputs."""
+        m = self.substeps
+        cols = np.column_stack([m * self.step.linear.delta(self.step.force_index[f])
+                                for f in forces])
+        return np.vstack([cols, np.zeros((self.nd, len(forces)))])
+
+    def output(self, x: np.ndarray) -> np.ndarray:
+        """Measured outputs of a state: coupling efforts, then absolute top speeds,
+        y = C x + offset."""
+        return self.C @ x + self.y_offset
+
+    def symbols(self, n: int):
+        """Symbols of a rollout over n periods: state, drive state, actuator speeds,
+        commands[nc, n]."""
+        nc = self.nc
+        return (ca.SX.sym("x", self.nx), ca.SX.sym("xa", 2 * nc),
+                ca.SX.sym("w", nc), ca.SX.sym("cmds", nc, n))
+
+    def rollout(self, x, xa, w, cmds: list, rocks: list):
+        """The block over len(cmds) periods (symbolic), with the bit law's inputs
+        ``rocks`` per period: the states, drive states, actuator speeds and outputs after
+        each period."""
+        X, XA, WW, Y = [], [], [], []
+        for c, r in zip(cmds, rocks, strict=True):
+            x, xa, y = self.block(x, xa, c, w, r)
+            w = y[2 * self.nc:]
+            X.append(x)
+            XA.append(xa)
+            WW.append(w)
+            Y.append(y)
+        return X, XA, WW, Y
+
+    def predictor(self, n: int) -> ca.Function:
+        """(x, xa, w, cmds[nc, n], rocks[5, n]) -> (x, xa, w, y) after n periods, one
+        fused function."""
+        if n not in self._predict_fns:
+            x, xa, w, cmds = self.symbols(n)
+            rocks = ca.SX.sym("rocks", len(ROCK_INPUTS), n)
+            X, XA, WW, Y = self.rollout(x, xa, w, [cmds[:, i] for i in range(n)],
+                                        [rocks[:, i] for i in range(n)])
+            self._predict_fns[n] = ca.Function(f"predict_{n}", [x, xa, w, cmds, rocks],
+                                               [X[-1], XA[-1], WW[-1], Y[-1]])
+        return self._predict_fns[n]
+
+    def trajectory(self, n: int) -> ca.Function:
+        """(x, xa, w, cmds[nc, n], rocks[5, n]) -> (X, XA, W): the states after each of
+        the n periods, one fused function."""
+        if n not in self._traj_fns:
+            xs, xas, ws, cmds = self.symbols(n)
+            rocks = ca.SX.sym("rocks", len(ROCK_INPUTS), n)
+            X, XA, WW, _ = self.rollout(xs, xas, ws, [cmds[:, i] for i in range(n)],
+                                        [rocks[:, i] for i in range(n)])
+            self._traj_fns[n] = ca.Function(f"trajectory_{n}", [xs, xas, ws, cmds, rocks],
+                                            [ca.horzcat(*X), ca.horzcat(*XA),
+                                             ca.horzcat(*WW)])
+        return self._traj_fns[n]
+
+
+class CommandHistory:
+    """The commands sent, by tick (module docstring); before the first lands, the drives
+    hold their initial efforts."""
+
+    def __init__(self, n_a: int, effort0: np.ndarray):
+        self.n_a = n_a
+        self.effort0 = effort0
+        self.sent: list[np.ndarray] = []  # issued at tick i, lands at (i + n_a) Tc
+
+    def append(self, cmd: np.ndarray) -> None:
+        self.sent.append(cmd)
+
+    def applied(self, j: int) -> np.ndarray:
+        """Commands acting on the rig during period [j Tc, (j+1) Tc)."""
+        i = j - self.n_a
+        return self.sent[i] if 0 <= i < len(self.sent) else self.effort0
+
+    def applied_range(self, j0: int, n: int) -> np.ndarray:
+        """The commands of the periods j0 .. j0 + n - 1, one column each."""
+        if n <= 0:
+            return np.zeros((self.effort0.size, 0))
+        return np.column_stack([self.applied(j) for j in range(j0, j0 + n)])
