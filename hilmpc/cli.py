@@ -91,7 +91,8 @@ def cmd_run(args) -> int:
     if "stick_slip" in m:
         ss, perf = m["stick_slip"], m["performance"]
         period = f"{ss['period_s']:.3f} s" if ss["period_s"] else "-"
-        print(f"{m['scenario']}: {ss['state']}, severity {ss['severity']:.3f}, "
+        severity = "-" if ss["severity"] is None else f"{ss['severity']:.3f}"
+        print(f"{m['scenario']}: {ss['state']}, severity {severity}, "
               f"stick fraction {ss['stick_time_fraction']:.3f}, period {period}, "
               f"limit cycle {ss['limit_cycle']}; "
               f"{m['model']['name'].upper()} ({m['model']['states']} states) ran "
@@ -257,7 +258,7 @@ def cmd_bench(args) -> int:
     path = args.scenario or "scenarios/hil_phases.toml"
     overrides = {"hil.mpc_solver": "qp-qrqp", **_overrides(args.set)}
     scenario, _ = load(path, overrides)
-    r = bench(scenario, steps=args.steps)
+    r = bench(scenario, steps=args.steps, tight=args.tight)
     print(json.dumps(r, indent=2) if args.json else format_report(r))
     return 0
 
@@ -385,6 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="time the C and the Python controller step")
     b.add_argument("scenario", nargs="?", help="default scenarios/hil_phases.toml")
     b.add_argument("--steps", type=_positive_int, default=100_000)
+    b.add_argument("--tight", type=_positive_number, metavar="F",
+                   help="scale the drive's amplitude and rate limits by F so that they bind")
     b.add_argument("--set", action="append", metavar="KEY=VALUE")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)

@@ -14,6 +14,7 @@ import pytest
 from hilmpc.codegen.project import build, build_controller, controller_scenario, generate
 from hilmpc.codegen.sil import record
 from hilmpc.config.loader import load_scenario
+from hilmpc.rig.hostile import CASES, hostile_inputs
 from tests.conftest import ROOT
 
 
@@ -29,51 +30,6 @@ def recorded(tmp_path_factory):
     build(project, cflags="-O2 -Werror", target="hilmpc_replay")
     _, rec = record(sc)
     return sc, project, np.array(rec.inputs)
-
-
-def _cases(rows: np.ndarray, Tc: float) -> dict[str, np.ndarray]:
-    """Hostile variants of the recorded inputs (columns: t_k, t_sample, measurements)."""
-    rng = np.random.default_rng(7)
-    out = {}
-    r = rows.copy()  # an outage: 1000 periods of lost samples (NaN, as the rig passes them)
-    extra = np.tile(r[-1], (1000, 1))
-    extra[:, 0] = r[-1, 0] + Tc * np.arange(1, 1001)
-    extra[:, 1:] = np.nan
-    out["outage_1000"] = np.vstack([r, extra])
-    for jump in (30.0, 100.0):  # the clock and the samples jump ahead mid-run
-        r = rows.copy()
-        r[700:, :2] += jump
-        out[f"jump_{jump:g}s"] = r
-    r = rows.copy()  # a random 30 % mix of bad input
-    bad = rng.random(len(r)) < 0.3
-    kinds = rng.integers(0, 5, len(r))
-    for i in np.flatnonzero(bad):
-        if kinds[i] == 0:
-            r[i, 2:] = np.nan
-        elif kinds[i] == 1:
-            r[i, 1] = np.nan
-        elif kinds[i] == 2:
-            r[i, 1] = r[i, 0] + 1000.0  # a sample from the future
-        elif kinds[i] == 3:
-            r[i, 0] = r[i - 1, 0] if i else -1.0  # a clock that does not advance
-        else:
-            r[i, 2:] *= 1e6  # garbage values
-    out["random_mix_30"] = r
-    r = rows.copy()  # alternating garbage
-    r[1::2, 2:] = 1e12
-    out["alternating_garbage"] = r
-    r = rows.copy()  # the clock runs backwards, then is negative
-    r[600:700, 0] = r[600, 0] - Tc * np.arange(100)
-    r[700:720, 0] = -5.0
-    out["decreasing_negative"] = r
-    r = rows.copy()  # the samples freeze (the same sample again and again)
-    r[500:, 1:] = r[500, 1:]
-    out["frozen_samples"] = r
-    r = rows.copy()  # non-finite and absurd clocks
-    r[300, 0], r[301, 0], r[302, 0], r[303, 0] = np.nan, np.inf, -np.inf, 1e300
-    r[400, 1] = 1e7
-    out["non_finite_clock"] = r
-    return out
 
 
 def _python(sc, rows: np.ndarray) -> np.ndarray:
@@ -94,27 +50,20 @@ def _c(project, rows: np.ndarray, tmp_path) -> np.ndarray:
     return np.loadtxt(tmp_path / "out.txt", ndmin=2)
 
 
-@pytest.mark.parametrize("case", ["outage_1000", "jump_30s", "jump_100s", "random_mix_30",
-                                  "alternating_garbage", "decreasing_negative",
-                                  "frozen_samples", "non_finite_clock"])
+@pytest.mark.parametrize("case", CASES)
 def test_hostile_timing_and_input(recorded, tmp_path, case):
     sc, project, rows = recorded
     ctl = build_controller(sc)
-    data = _cases(rows, ctl.Tc)[case]
+    data = hostile_inputs(rows, ctl.Tc)[case]
     py = _python(sc, data)
     c = _c(project, data, tmp_path)
     assert c.shape[0] == len(data)
     for cmd, safe in ((py[:, 0], py[:, -1] > 0), (c[:, 0], c[:, -1].astype(int) & 8 > 0)):
         _check_safe(ctl, case, cmd, safe)
-    if case not in GARBAGE:
-        np.testing.assert_allclose(c[:, 0], py[:, 0], rtol=1e-6, atol=1e-6 * ctl.limit[0])
-        assert np.array_equal(c[:, -1].astype(int) & 8 > 0, py[:, -1] > 0)
-
-
-# with efforts a million times too large the MPC QP is so ill-conditioned that whether
-# qrqp converges within its 50 iterations (else the counted fallback) depends on the
-# rounding: C and Python may take different branches there, each of them safe
-GARBAGE = ("random_mix_30", "alternating_garbage")
+    # garbage (values a million times too large) is rejected by the innovation gate and
+    # the load cell's range, so C and Python agree on every case
+    np.testing.assert_allclose(c[:, 0], py[:, 0], rtol=1e-6, atol=1e-6 * ctl.limit[0])
+    assert np.array_equal(c[:, -1].astype(int) & 8 > 0, py[:, -1] > 0)
 
 
 def _check_safe(ctl, case: str, cmd: np.ndarray, safe: np.ndarray) -> None:

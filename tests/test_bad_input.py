@@ -71,6 +71,15 @@ def test_bad_model_file(case, write, capsys):
     assert not out.exists()
 
 
+def test_a_key_the_top_drive_kind_ignores_is_an_error(write, capsys):
+    """Issue [H]: kp on a constant-torque drive has no effect; it is refused, not ignored."""
+    m = write("m.toml", model_text(extra='[top_drive]\nkind = "constant_torque"\n'
+                                         'inertia = "1 kg*m^2"\ntorque = "100 N*m"\n'
+                                         'kp = "5 N*m*s/rad"'))
+    check_error(capsys, ["modes", str(m)], "m.toml", "top_drive",
+                "kp has no effect on a constant_torque top drive")
+
+
 def test_malformed_toml(write, capsys):
     m = write("m.toml", model_text() + "\n[bit\n")
     check_error(capsys, ["modes", str(m)], "m.toml", None, "malformed TOML")

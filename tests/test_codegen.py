@@ -210,6 +210,23 @@ def test_bench_command_runs(capsys):
     assert "p99" in out and "ratio of means" in out
 
 
+def test_constrained_bench_reports_the_qp_and_the_parts(capsys):
+    """Issue [F]: with the drive limits scaled down (--tight) the MPC solves its QP in most
+    steps; the bench says how many, and times the step's parts on the thread CPU clock."""
+    import json
+
+    assert main(["bench", str(ROOT / "scenarios/hil_phases.toml"), "--steps", "2000",
+                 "--tight", "0.05", "--json", "--set", "simulation.duration=1.0", "--set",
+                 "simulation.analysis_start=0.5"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    c = r["c"]
+    assert r["tight"] == 0.05 and c["qp_fraction"] >= 0.5
+    assert 0 < c["cpu_p50_us"] <= c["cpu_p99_us"] <= c["cpu_max_us"]
+    assert 0 < c["qp_cpu_p99_us"] <= c["cpu_max_us"]
+    for part in ("estimation", "prediction", "o2"):
+        assert 0 < c[f"{part}_cpu_p99_us"] <= c[f"{part}_cpu_max_us"] <= c["cpu_max_us"]
+
+
 def _free_port() -> int:
     import socket
 

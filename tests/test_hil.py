@@ -127,6 +127,35 @@ def test_predictive_holds_the_last_command_on_a_non_finite_measurement():
     assert good
 
 
+def test_garbage_samples_are_outliers_and_never_enter_the_estimate():
+    """Issue [J]: a sample a million times off (its NIS beyond the gate) and a load-cell
+    reading beyond its range are rejected and counted; outliers for longer than
+    blind_time are running blind: safe mode."""
+    from hilmpc.hil.cosim import emulator, software_string
+    from hilmpc.hil.predictive import PredictiveController
+
+    sc = phases(**{"hil.mode": "predictive"})
+    sw, _ = software_string(sc)
+    ctl = PredictiveController(sc, sw, emulator)
+    W, n_rock = sc.operation.rig_speed, len(ctl.rock_signals)
+    assert n_rock == 2  # torque and weight on bit
+    loads = [0.0, sc.operation.weight_on_bit]
+    for k in range(5):
+        ctl.step(k * 1e-3, k * 1e-3, [0.0], [W], loads)
+    used = len(ctl.o3.nis)
+    cmd, _, _ = ctl.step(5e-3, 5e-3, [1e9], [W], loads)
+    assert ctl.o3.outliers == 1 and ctl.faults == 1 and len(ctl.o3.nis) == used
+    assert np.all(np.isfinite(cmd)) and np.all(np.isfinite(ctl.o3.x))
+    ctl.step(6e-3, 6e-3, [0.0], [W], [1e12, sc.operation.weight_on_bit])  # torque on bit
+    assert ctl.faults == 2 and ctl.o3.outliers == 1
+    k = 7
+    while not ctl.safe_mode and k < 500:
+        ctl.step(k * 1e-3, k * 1e-3, [1e9], [W], loads)
+        k += 1
+    # the first step more than blind_time after the last good sample (6 ms) enters it
+    assert ctl.safe_mode and (k - 1) == math.floor(6 + sc.hil.blind_time / 1e-3 + 1e-9) + 1
+
+
 def test_every_loop_controller_satisfies_one_interface():
     """Issue [E] item 5: the Python controller (its parts O3, O1, O2 separate), the
     recorder around it and the UDP link satisfy :class:`StandController`; the controller

@@ -179,7 +179,8 @@ def test_constant_torque_drive_comes_to_rest_against_static_friction():
     kinetic limit (0.525 N m), below the static one (0.9 N m): the string winds down, the
     bit sticks for good and then holds exactly the motor torque."""
     sc = load_scenario(ROOT / "scenarios/lab_stick_slip.toml",
-                       {"model.top_drive.kind": "constant_torque",
+                       {"model.top_drive.kind": "constant_torque", "model.top_drive.kp": 0,
+                        "model.top_drive.ki": 0,
                         "model.top_drive.torque": 0.55, "model.damping.rayleigh_ratio": 0.05,
                         "simulation.duration": 40.0, "simulation.analysis_start": 10.0})
     r = simulate(sc, progress=False)
@@ -189,3 +190,7 @@ def test_constant_torque_drive_comes_to_rest_against_static_friction():
     assert np.all(np.abs(s["omega_bit"][end]) < 1e-9)
     assert np.abs(s["omega_rig"][end]).max() < 0.02  # the drive's mode rings down slowly
     assert s["torque_bit"][-1] == pytest.approx(0.55, rel=1e-3)
+    # issue [H]: a bit stuck for good is "stuck", its severity undefined (not the ratio
+    # of round-off that the mean speed is)
+    ss = stick_slip_metrics(r.t, s["omega_bit"], s["torque_bit"], s["stick"], 30.0)
+    assert ss["state"] == "stuck" and ss["severity"] is None and ss["period_s"] is None

@@ -1,6 +1,8 @@
 """Stick-slip features of a bit-speed time series.
 
-* severity = (w_max - w_min) / (2 w_mean) of the bit speed over the analysis window;
+* severity = (w_max - w_min) / (2 w_mean) of the bit speed over the analysis window
+  (None where it is undefined: a bit stuck for the whole window, state ``stuck``, or a
+  mean speed below ``STUCK_SPEED``, a bit rocking about zero);
 * stick-time fraction = share of the window in which the bit stands still;
 * period = mean interval between successive rises of the speed through its mean
   (with hysteresis, so one stick-slip cycle counts once);
@@ -14,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 SEVERITY_STEADY = 0.05  # below this the bit turns steadily: no torsional cycle
+STUCK_SPEED = 1e-3  # [rad/s] a bit never faster than this in the window is stuck
 
 
 def _cycle_starts(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
@@ -42,7 +45,9 @@ def stick_slip_metrics(t: np.ndarray, omega_bit: np.ndarray, torque_bit: np.ndar
     tw, w, tq = t[win], omega_bit[win], torque_bit[win]
     sw = stick[win] if stick is not None else None
     mean = float(np.mean(w))
-    severity = float((w.max() - w.min()) / (2 * mean)) if mean != 0 else float("inf")
+    stuck = float(np.max(np.abs(w))) < STUCK_SPEED or (sw is not None and bool(np.all(sw > 0.5)))
+    severity = None if stuck or abs(mean) < STUCK_SPEED else \
+        float((w.max() - w.min()) / (2 * mean))
     out = {
         "window_start_s": float(start),
         "window_end_s": float(tw[-1]),
@@ -61,7 +66,10 @@ def stick_slip_metrics(t: np.ndarray, omega_bit: np.ndarray, torque_bit: np.ndar
         "periodic": False,
         "state": "steady",
     }
-    if severity < SEVERITY_STEADY:
+    if stuck:
+        out["state"] = "stuck"
+        return out
+    if severity is not None and severity < SEVERITY_STEADY:
         return out
     out["state"] = "stick-slip" if out["stick_time_fraction"] > 0 else "torsional oscillation"
     starts = _cycle_starts(tw, w)

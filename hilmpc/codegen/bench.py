@@ -6,13 +6,23 @@ runs once in Python in the HIL loop, each step timed. The generated project is b
 with its default flags and runs the same scenario in the loop (software in the loop,
 :class:`hilmpc.codegen.sil.CController`), each step's measurements recorded; then
 ``hilmpc_bench`` replays that recording from the start (after ``hilmpc_reset``) until at
-least ``steps`` steps have run, timing each ``hilmpc_step`` with the monotonic clock. The
+least ``steps`` steps have run, timing each ``hilmpc_step`` with the monotonic clock
+(wall) and the thread's CPU clock (what the step costs, without what the shared machine
+gave to other processes). The
 recording is the C controller's own loop, so the replay retraces it exactly: a replay of
 the Python controller's recording would not, where the loop amplifies the rounding
 differences (the lateral channel: tenfold every 35 periods, and the controller fed
 measurements that no longer answer its commands soon leaves the loop's normal
 operation). The two timings come from one run on one machine: compare their ratio, not
 absolute numbers across machines.
+
+``tight`` (``hilmpc bench --tight F``): the stand's drive limits, amplitude and rate of
+every channel, scaled by F (the amplitude never below 1.05 times the static interface
+effort, so that the start stays feasible), so that the limits bind and the MPC solves its
+QP in many periods; the report gives that fraction and the thread CPU p99 of those
+steps. The bench's project is built with ``-DHILMPC_PROFILE``: the step's parts
+(estimation, prediction, O2) are timed too (four clock reads per step, included in the
+step's figures).
 """
 
 from __future__ import annotations
@@ -29,45 +39,80 @@ from hilmpc.codegen.sil import c_controller_factory, record
 from hilmpc.config.schema import Scenario
 
 
-def _timed_factory(times: list[float]):
+def _timed_factory(times: list[float], cpu: list[float]):
     from hilmpc.hil.predictive import PredictiveController
 
     class Timed(PredictiveController):
         def step(self, *args):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             out = super().step(*args)
+            cpu.append(time.thread_time() - c0)
             times.append(time.perf_counter() - t0)
             return out
 
     return Timed
 
 
-def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None) -> dict:
+def c_step_times(project: Path, recording: Path, steps: int) -> dict[str, float]:
+    """``hilmpc_bench`` of a built project on a recording (the replay format): steps, then
+    mean, p50, p99, p99.9 and max step time [us], wall (``*_us``) and thread CPU
+    (``cpu_*_us``)."""
+    proc = subprocess.run([str(project / "hilmpc_bench"), str(recording), str(steps)],
+                          capture_output=True, text=True, check=True)
+    fields = proc.stdout.split()
+    return {fields[i]: float(fields[i + 1]) for i in range(0, len(fields), 2)}
+
+
+def tightened(scenario: Scenario, factor: float) -> Scenario:
+    """A copy of ``scenario`` whose stand drive limits (amplitude and rate, every channel)
+    are scaled by ``factor``, the amplitude at least 1.05 x the static interface effort."""
+    from hilmpc.hil.actuator import DRIVE_FIELDS
+    from hilmpc.hil.channels import interface_dofs
+    from hilmpc.hil.cosim import interface_preload
+
+    sc = scenario.model_copy(deep=True)
+    act = sc.hil.stand.actuator
+    preload = dict(zip(interface_dofs(sc), np.abs(interface_preload(sc)), strict=True))
+    limits = {d: DRIVE_FIELDS[d][1:3] for d in preload}  # (amplitude, rate) fields
+    for amplitude, rate in dict.fromkeys(limits.values()):
+        floor = 1.05 * max(v for d, v in preload.items() if limits[d][0] == amplitude)
+        setattr(act, amplitude, max(factor * getattr(act, amplitude), floor))
+        setattr(act, rate, factor * getattr(act, rate))
+    return sc
+
+
+def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
+          tight: float | None = None) -> dict:
     """Time the C and the Python controller of ``scenario`` (see the module docstring)."""
     sc = controller_scenario(scenario)
+    if tight is not None:
+        sc = tightened(sc, tight)
     py_times: list[float] = []
-    result, _ = record(sc, _timed_factory(py_times))
+    py_cpu: list[float] = []
+    result, _ = record(sc, _timed_factory(py_times, py_cpu))
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(workdir) if workdir else Path(tmp)
         project = root / "c_controller"
         summary = generate(sc, project)
-        build(project, target="libhilmpc.so")
-        build(project, target="hilmpc_bench")
+        build(project, cflags="-O2 -DHILMPC_PROFILE", target="libhilmpc.so")
+        build(project, cflags="-O2 -DHILMPC_PROFILE", target="hilmpc_bench")
         c_result, rec = record(sc, c_controller_factory(project))
         rec.write_inputs(project / "recorded.txt")
-        proc = subprocess.run([str(project / "hilmpc_bench"), str(project / "recorded.txt"),
-                               str(steps)], capture_output=True, text=True, check=True)
-    fields = proc.stdout.split()
-    c = {fields[i]: float(fields[i + 1]) for i in range(0, len(fields), 2)}
+        c = c_step_times(project, project / "recorded.txt", steps)
     py = np.array(py_times[10:]) * 1e6  # the first steps build the look-ahead functions
+    py_cpu = np.array(py_cpu[10:]) * 1e6
     period_us = 1e6 / sc.hil.controller_rate
     return {
         "scenario": sc.name, "problem": summary, "recorded_steps": len(rec.inputs),
+        "tight": tight,
         "stable": result.stable, "c_loop_stable": c_result.stable,
         "c": {"steps": int(c["steps"]), "mean_us": c["mean_us"], "p50_us": c["p50_us"],
-              "p99_us": c["p99_us"], "p999_us": c["p999_us"], "max_us": c["max_us"]},
+              "p99_us": c["p99_us"], "p999_us": c["p999_us"], "max_us": c["max_us"],
+              **{k: c[k] for k in c if "cpu_" in k}, "qp_fraction": c["qp_fraction"]},
         "python": {"steps": int(py.size), "mean_us": float(py.mean()),
-                   "p99_us": float(np.percentile(py, 99)), "max_us": float(py.max())},
+                   "p99_us": float(np.percentile(py, 99)), "max_us": float(py.max()),
+                   "cpu_mean_us": float(py_cpu.mean()),
+                   "cpu_p99_us": float(np.percentile(py_cpu, 99))},
         "ratio_mean_python_to_c": float(py.mean() / c["mean_us"]),
         "control_period_us": period_us,
         "fits_period": bool(c["max_us"] < period_us),
@@ -77,6 +122,7 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None)
 
 def format_report(r: dict) -> str:
     p, c, py = r["problem"], r["c"], r["python"]
+    limits = "" if r["tight"] is None else f"; drive limits x {r['tight']:g}"
     return "\n".join([
         f"{r['scenario']}: controller step (O3 {p['estimator']} + O1 prediction + virtual "
         f"string + O2 MPC)",
@@ -85,9 +131,18 @@ def format_report(r: dict) -> str:
         f"({p['qp_variables']} QP variables, {p['qp_constraints']} constraints), "
         f"prediction across {p['actuator_delay_periods']} + sensor-delay periods",
         f"  C      ({c['steps']} steps): mean {c['mean_us']:.1f} us, p50 {c['p50_us']:.1f}, "
-        f"p99 {c['p99_us']:.1f}, p99.9 {c['p999_us']:.1f}, max {c['max_us']:.1f} us",
+        f"p99 {c['p99_us']:.1f}, p99.9 {c['p999_us']:.1f}, max {c['max_us']:.1f} us wall; "
+        f"thread CPU mean {c['cpu_mean_us']:.1f}, p99 {c['cpu_p99_us']:.1f}, p99.9 "
+        f"{c['cpu_p999_us']:.1f}, max {c['cpu_max_us']:.1f} us",
+        f"  C step parts, thread CPU p99 / max: estimation {c['estimation_cpu_p99_us']:.1f} / "
+        f"{c['estimation_cpu_max_us']:.1f}, prediction {c['prediction_cpu_p99_us']:.1f} / "
+        f"{c['prediction_cpu_max_us']:.1f}, O2 {c['o2_cpu_p99_us']:.1f} / "
+        f"{c['o2_cpu_max_us']:.1f} us",
+        f"  MPC QP solved in {100 * c['qp_fraction']:.1f} % of the steps (a limit active "
+        f"over the horizon{limits}), their thread CPU p99 {c['qp_cpu_p99_us']:.1f} us",
         f"  Python ({py['steps']} steps): mean {py['mean_us']:.0f} us, p99 "
-        f"{py['p99_us']:.0f} us; ratio of means {r['ratio_mean_python_to_c']:.1f}x",
+        f"{py['p99_us']:.0f} us wall; thread CPU mean {py['cpu_mean_us']:.0f}, p99 "
+        f"{py['cpu_p99_us']:.0f} us; ratio of means {r['ratio_mean_python_to_c']:.1f}x",
         f"  control period {r['control_period_us']:.0f} us: p99.9 is "
         f"{100 * r['p999_fraction_of_period']:.1f} % of it; "
         + ("the worst step fits" if r["fits_period"] else "the worst step does NOT fit"),

@@ -143,6 +143,8 @@ def default_parameters(ctl, scenario) -> dict[str, np.ndarray | float | int]:
     hil, o3 = scenario.hil, ctl.o3
     return {
         "Tc": ctl.Tc, "n_a": ctl.n_a, "nis_limit": float(o3.nis_limit_total),
+        "nis_gate": float(o3.nis_gate_total),
+        "rock_range": o3.rock_range if o3.rock_range.size else np.ones(1),
         "blind_time": ctl.blind_time, "max_gap": ctl.max_gap,
         "constrained": int(hil.mpc_solver != "unconstrained"),
         "limit": ctl.limit, "rate": ctl.rate, "effort0": ctl.effort0,

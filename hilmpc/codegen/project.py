@@ -70,11 +70,12 @@ def _params_source(params: dict) -> str:
     out.append(f"    .Tc = {params['Tc']:.17g},")
     out.append(f"    .n_a = {int(params['n_a'])},")
     out.append(f"    .nis_limit = {params['nis_limit']:.17g},")
+    out.append(f"    .nis_gate = {params['nis_gate']:.17g},")
     out.append(f"    .blind_time = {params['blind_time']:.17g},")
     out.append(f"    .max_gap = {int(params['max_gap'])},")
     out.append(f"    .constrained = {int(params['constrained'])},")
     text = "\n".join(out) + "\n"
-    for key in ("limit", "rate", "effort0", "scale"):
+    for key in ("limit", "rate", "effort0", "scale", "rock_range"):
         text += _c_array(params[key], key)
     text += _c_array(params["mpc_gain"], "mpc_gain")  # row-major
     text += _c_array(params["G"], "G")

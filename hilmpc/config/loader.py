@@ -9,10 +9,10 @@ from __future__ import annotations
 import copy
 import difflib
 import re
+import tomllib
 from pathlib import Path
 from typing import Any
 
-import tomllib
 from pydantic import BaseModel, ValidationError
 
 from hilmpc.config.schema import ModelDescription, Scenario, TestStand

@@ -180,6 +180,12 @@ class TopDrive(Strict):
 
     @model_validator(mode="after")
     def _needs(self) -> TopDrive:
+        used = {"constant_speed": (), "constant_torque": ("inertia", "torque"),
+                "pi_speed": ("inertia", "kp", "ki")}[self.kind]
+        for key in ("inertia", "kp", "ki", "torque"):
+            if key not in used and getattr(self, key) != 0:
+                raise ValueError(f"{key} has no effect on a {self.kind} top drive (it uses "
+                                 f"{', '.join(used) or 'no other key'}): remove it or set 0")
         if self.kind != "constant_speed" and self.inertia <= 0:
             raise ValueError(f"inertia must be > 0 for a {self.kind} top drive")
         if self.kind == "pi_speed" and self.kp <= 0:

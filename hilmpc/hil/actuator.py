@@ -33,27 +33,23 @@ class DriveChannel:
     speed_ki: float
 
 
+# per channel: the stand's actuator fields of its drive (bandwidth, amplitude limit, rate
+# limit, speed-loop kp and ki); the lateral planes share theirs
+DRIVE_FIELDS = {
+    "theta": ("bandwidth", "torque_limit", "torque_rate_limit", "speed_kp", "speed_ki"),
+    "u": ("force_bandwidth", "force_limit", "force_rate_limit", "axial_speed_kp",
+          "axial_speed_ki"),
+    "y": ("lateral_force_bandwidth", "lateral_force_limit", "lateral_force_rate_limit",
+          "lateral_speed_kp", "lateral_speed_ki"),
+    "ty": ("lateral_moment_bandwidth", "lateral_moment_limit", "lateral_moment_rate_limit",
+           "tilt_speed_kp", "tilt_speed_ki")}  # the bending moment of the tilting head
+DRIVE_FIELDS["z"], DRIVE_FIELDS["tz"] = DRIVE_FIELDS["y"], DRIVE_FIELDS["ty"]
+
+
 def drive_channels(act: Actuator, dofs: tuple[str, ...]) -> list[DriveChannel]:
     """The drive channels for the interface DOFs (``"theta"``, ``"u"``, ``"y"``, ``"ty"``,
-    ``"z"``, ``"tz"``) in order."""
-    out = []
-    for dof in dofs:
-        if dof == "theta":
-            out.append(DriveChannel(act.bandwidth, act.torque_limit, act.torque_rate_limit,
-                                    act.speed_kp, act.speed_ki))
-        elif dof == "u":
-            out.append(DriveChannel(act.force_bandwidth, act.force_limit,
-                                    act.force_rate_limit, act.axial_speed_kp,
-                                    act.axial_speed_ki))
-        elif dof in ("y", "z"):
-            out.append(DriveChannel(act.lateral_force_bandwidth, act.lateral_force_limit,
-                                    act.lateral_force_rate_limit, act.lateral_speed_kp,
-                                    act.lateral_speed_ki))
-        else:  # "ty", "tz": the bending moment of the tilting head
-            out.append(DriveChannel(act.lateral_moment_bandwidth, act.lateral_moment_limit,
-                                    act.lateral_moment_rate_limit, act.tilt_speed_kp,
-                                    act.tilt_speed_ki))
-    return out
+    ``"z"``, ``"tz"``) in order (:data:`DRIVE_FIELDS`)."""
+    return [DriveChannel(*(getattr(act, f) for f in DRIVE_FIELDS[d])) for d in dofs]
 
 
 def actuator_step(ch: DriveChannel, h: float, command_kind: str) -> ca.Function:

@@ -21,7 +21,9 @@ CommandHistory`), :meth:`StandObserver.correct` corrects it once per sample:
 Divergence is watched through the normalised innovation squared, NIS = nu^T S^-1 nu
 (chi-square with 2 n_c degrees of freedom per sample for a consistent filter), averaged
 over ``NIS_WINDOW`` samples: above ``NIS_LIMIT`` per channel the estimate is not trusted
-(:meth:`StandObserver.correct` returns False).
+(:meth:`StandObserver.correct` returns ``DIVERGED``). A single sample whose NIS exceeds
+``NIS_GATE`` per channel is an outlier (garbage from a sensor or the link, not a
+measurement of this stand): it is not used (``OUTLIER``) and does not enter the window.
 
 The bit-rock law: when the stand's rock load cell measures the torque on bit, the observer
 is propagated with the measured torque in place of the law (a ring of the last readings,
@@ -54,6 +56,10 @@ NIS_WINDOW = 200  # samples
 NIS_LIMIT = 5000.0  # measured on the lab stand, 200-sample means: healthy runs 60 (no
 # mismatch) to 380 (+-20 % stand mismatch); a torque sensor stuck at +5 kN m 7e5, a speed
 # sensor offset by +3 rad/s 2.7e4
+NIS_GATE = 1e6  # per channel and sample; the largest single-sample NIS of healthy runs
+# (hil_phases 282, its 20 % stand mismatch 2.7e3, a rock mismatch 180, two channels 260):
+# a margin of 370; efforts a million times too large give 1e19
+CORRECTED, OUTLIER, DIVERGED = "corrected", "outlier", "diverged"  # :meth:`correct`
 # sensor-noise floors (effort, speed per channel: N*m or N, rad/s or m/s) that keep R
 # invertible
 R_FLOORS = {"theta": (1.0, 1e-3), "u": (10.0, 1e-5), "y": (1.0, 1e-6), "z": (1.0, 1e-6),
@@ -81,6 +87,14 @@ class StandObserver:
         prior = prior_friction(scenario)
         self.law = np.array([prior.static_friction, prior.kinetic_friction, prior.decay])
         self.rock_signals = rock_readings(scenario)
+        # the load cell's plausible range (a reading beyond it is garbage, rejected): the
+        # torque of the identification's largest friction (3) at ten times the nominal
+        # WOB, ten times the nominal WOB, the divergence speed
+        radius = 0.5 * scenario.model.bit.diameter
+        self.rock_range = np.array([{"torque_bit": 30.0 * op.weight_on_bit * radius,
+                                     "wob": 10.0 * op.weight_on_bit,
+                                     "omega_bit": hil.divergence_speed}[s]
+                                    for s in self.rock_signals])
         self.measured_torque = "torque_bit" in self.rock_signals
         self.identifier = None
         if self.measured_torque and hil.rock_identification == "on":
@@ -127,6 +141,8 @@ class StandObserver:
         self.steady, self.P_is_post = True, True
         self.nis: list[float] = []
         self.nis_limit_total = NIS_LIMIT * nc  # on the window mean, 2 nc dof per sample
+        self.nis_gate_total = NIS_GATE * nc
+        self.outliers = 0
         self.mhe = None
         if hil.estimator == "mhe":
             bit = scenario.model.bit
@@ -214,12 +230,14 @@ class StandObserver:
         self.x, self.xa, self.w = xn.full().ravel(), xan.full().ravel(), wn.full().ravel()
         self.j = j_s
 
-    def correct(self, j_s: int, y: np.ndarray, t_sample: float) -> bool:
+    def correct(self, j_s: int, y: np.ndarray, t_sample: float) -> str:
         """Correct the estimate with the sample y (coupling efforts, top speeds) taken at
-        t_sample, in the observer's period j_s; each sample once. False when the
-        innovation monitor finds the filter inconsistent (the estimate is then left)."""
+        t_sample, in the observer's period j_s; each sample once. ``CORRECTED`` (or a
+        sample already used), ``OUTLIER`` (its NIS beyond the gate: not used, counted) or
+        ``DIVERGED`` (the innovation monitor finds the filter inconsistent; the estimate
+        is then left)."""
         if j_s != self.j or j_s <= self.j_corrected:
-            return True
+            return CORRECTED
         self.j_corrected = j_s
         Tc = self.nominal.Tc
         # the measurement at its sample time t_s = (j_s + f) Tc: output interpolated
@@ -237,10 +255,14 @@ class StandObserver:
             self.steady = False
             S_inv = self._inverse_innovation(C_eff @ self.P @ C_eff.T + self.R)
         innovation = y - y_hat
-        self.nis.append(float(innovation @ S_inv @ innovation))
+        nis = float(innovation @ S_inv @ innovation)
+        if not nis <= self.nis_gate_total:
+            self.outliers += 1
+            return OUTLIER
+        self.nis.append(nis)
         if len(self.nis) >= NIS_WINDOW and \
                 float(np.mean(self.nis[-NIS_WINDOW:])) > self.nis_limit_total:
-            return False
+            return DIVERGED
         # the covariance recursion does not depend on the estimate: kept in both modes
         # (for the innovation test, and as the filter's when estimator = "kalman")
         if self.steady:
@@ -253,7 +275,7 @@ class StandObserver:
             self._mhe_update(j_s, y, frac)
         else:
             self.x = self.x + K @ innovation
-        return True
+        return CORRECTED
 
     def _inverse_innovation(self, S: np.ndarray) -> np.ndarray:
         """S^-1 through the sensor-noise scaling D = diag(R)^-1/2: S^-1 = D (D S D)^-1 D.

@@ -13,7 +13,10 @@ period, gives the efforts T_des the specimen must feel then. On the lateral chan
 string's cut speed is corrected towards the predicted top position,
 v = v_hat + (q_top - q_cut) / tau (``hil.lateral_position_time``): the string's lateral
 cut is so stiff that speed errors integrated into a position mismatch become large
-forces. Each call is one fused CasADi function per prediction length.
+forces. Each call is one fused CasADi function per prediction length, up to ``longest``
+periods (the loop delay and the jitter); a longer prediction (a gap of samples) first
+steps the block period by period up to that length, so that a gap builds no new
+functions and its cost grows by one block evaluation per period.
 """
 
 from __future__ import annotations
@@ -29,12 +32,13 @@ from hilmpc.sim.newmark import ROCK_INPUTS
 
 class DelayPredictor:
     """O1 (module docstring) for the virtual string ``software_step`` (its step function
-    ``fn(x_sw, cut speeds) -> (x_sw+, outputs)``) and an MPC horizon of ``horizon``
-    periods."""
+    ``fn(x_sw, cut speeds) -> (x_sw+, outputs)``), an MPC horizon of ``horizon`` periods
+    and fused predictions up to ``longest`` periods."""
 
     def __init__(self, scenario: Scenario, nominal: NominalStand, software_step,
-                 horizon: int):
+                 horizon: int, longest: int):
         self.nominal, self.sw, self.horizon = nominal, software_step, horizon
+        self.longest = max(int(longest), 1)
         nc, dofs = nominal.nc, nominal.dofs
         # position-correction rows: q_top / tau of the observer's state and q_cut / tau of
         # the virtual string's, on the lateral channels
@@ -105,6 +109,10 @@ class DelayPredictor:
         commands ``cmds[nc, n]`` of the n periods to the landing time; with no delay to
         cross (n = 0) from the estimate itself (never the raw measurement)."""
         n = cmds.shape[1]
+        while n > self.longest:  # a gap: one period along the block
+            x, xa, y = (v.full().ravel() for v in self.nominal.block(x, xa, cmds[:, 0], w,
+                                                                      rock))
+            w, cmds, n = y[2 * self.nominal.nc:], cmds[:, 1:], n - 1
         if n > 0:
             return tuple(v.full().ravel() for v in self._lookahead(n)(
                 x, xa, w, cmds, x_sw, t_prev, rock))

@@ -47,7 +47,7 @@ from hilmpc.errors import InputError
 from hilmpc.hil.actuator import drive_channels
 from hilmpc.hil.channels import LATERAL_CHANNELS
 from hilmpc.hil.nominal import CommandHistory, NominalStand
-from hilmpc.hil.observer import NIS_WINDOW, StandObserver
+from hilmpc.hil.observer import DIVERGED, NIS_WINDOW, OUTLIER, StandObserver
 from hilmpc.hil.prediction import DelayPredictor
 
 __all__ = ["HELD_LIMIT", "MAX_TICKS", "NIS_WINDOW", "PredictiveController"]
@@ -77,7 +77,9 @@ class PredictiveController:
         self.o3 = StandObserver(scenario, nominal, self.history)
         lin = self.o3.linearisation
         self.rock_signals = self.o3.rock_signals
-        self.o1 = DelayPredictor(scenario, nominal, software_step, self.horizon)
+        sampling = math.ceil((stand.delays.sensor + stand.delays.jitter) / self.Tc)
+        self.o1 = DelayPredictor(scenario, nominal, software_step, self.horizon,
+                                 longest=self.n_a + sampling + 2)
         # O2: block impulse response of the coupling efforts to command moves
         nx = nominal.nx
         Af = np.block([[lin.A_xx, lin.A_xa], [np.zeros((2 * self.nc, nx)), lin.A_aa]])
@@ -180,7 +182,7 @@ class PredictiveController:
         if loads_meas is not None and self.rock_signals:
             rock = loads_meas[len(self.held):]
             loads_meas = loads_meas[:len(self.held)] if self.held else None
-            if not np.all(np.isfinite(rock)):
+            if not np.all(np.abs(rock) <= o3.rock_range):  # non-finite, or beyond the range
                 self._faults += 1
                 rock = None
             else:  # the observer's bit load
@@ -191,13 +193,16 @@ class PredictiveController:
                                and np.all(np.isfinite(speeds_meas)))
         if fresh and not valid:
             self._faults += 1
-        if valid:
-            self.t_good = t_sample
         o3.advance(j_s)
-        if valid and not o3.correct(j_s, np.concatenate([efforts_meas, speeds_meas]),
-                                    t_sample):
-            self._enter_safe_mode()  # the innovation monitor: the estimate diverges
-            return self._ramp_down(), nan, np.zeros(nc)
+        if valid:
+            used = o3.correct(j_s, np.concatenate([efforts_meas, speeds_meas]), t_sample)
+            if used == DIVERGED:  # the innovation monitor: the estimate diverges
+                self._enter_safe_mode()
+                return self._ramp_down(), nan, np.zeros(nc)
+            if used == OUTLIER:  # not a good sample (blind after blind_time of them)
+                self._faults += 1
+            else:
+                self.t_good = t_sample
         # the bit-rock law, identified from the new sample (and the corrected state)
         if rock is not None:
             o3.identify(rock)

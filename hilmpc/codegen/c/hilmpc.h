@@ -15,7 +15,7 @@ extern "C" {
 #endif
 
 /* Status bits returned by hilmpc_step (0: nominal step). */
-#define HILMPC_REJECTED_MEASUREMENT 1 /* a non-finite measurement was ignored */
+#define HILMPC_REJECTED_MEASUREMENT 1 /* a non-finite or outlying measurement was ignored */
 #define HILMPC_QP_FALLBACK 2          /* the MPC QP failed: clipped closed form sent */
 #define HILMPC_HELD 4                 /* a non-finite result: the last command held */
 #define HILMPC_SAFE_MODE 8            /* safe mode (estimator divergence or overflow, running
@@ -36,6 +36,9 @@ typedef struct {
     double Tc;                       /* control period [s] */
     int n_a;                         /* actuator + compute delay [periods] */
     double nis_limit;                /* innovation monitor limit (window mean) */
+    double nis_gate;                 /* a sample's NIS beyond it: an outlier, not used */
+    /* the rock load cell's readings beyond these magnitudes are garbage, rejected */
+    double rock_range[HILMPC_NR > 0 ? HILMPC_NR : 1];
     double blind_time;               /* no good sample for longer [s]: safe mode */
     long max_gap;                    /* a sample gap longer [periods]: safe mode */
     int constrained;                 /* 1: limits as QP constraints, 0: clipped */
@@ -114,6 +117,8 @@ typedef struct {
     double mhe_zq[HILMPC_NZE];
     /* counters */
     long faults, mpc_failures, qp_calls, mhe_qp_calls;
+    /* thread CPU marks [us] of the last step (start, O1, O2, end; -DHILMPC_PROFILE) */
+    double prof[4];
     /* the door (clock and sample times) and the last line (rate and amplitude limits) */
     long time_faults, clamps, held_periods, k_last;
     int has_k_last;

@@ -1,8 +1,15 @@
 /* Time hilmpc_step on recorded measurements (the replay format), replayed from the
  * start (after hilmpc_reset) until at least STEPS steps have run.
  *   hilmpc_bench IN [STEPS]
- * Prints one line: steps, mean, p50, p99, p99.9 and max step time in microseconds. */
-#define _POSIX_C_SOURCE 199309L
+ * Prints one line: steps, mean, p50, p99, p99.9 and max step time in microseconds, by
+ * the monotonic clock (wall) and then by the thread's CPU clock (cpu_*: what the step
+ * itself costs, without the time the shared machine gave to others); the fraction of
+ * steps that solved the MPC QP (a limit active over the horizon) and the thread CPU p99
+ * of those steps. Built with -DHILMPC_PROFILE, also the thread CPU p99 and max of the
+ * step's parts over the steps that ran them all: estimation (the door, O3 and the
+ * identification), prediction (O1, the virtual string, the free response) and O2 (the
+ * MPC, its QP, the last line). */
+#define _POSIX_C_SOURCE 200112L
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>
@@ -49,27 +56,60 @@ int main(int argc, char **argv) {
         return 2;
     }
     double *times = malloc((size_t)want * sizeof(double));
-    if (!times || hilmpc_init(&ctl, NULL) != 0) {
+    double *cpu = malloc((size_t)want * sizeof(double));
+    double *qp = malloc((size_t)want * sizeof(double));
+    double *part[3];
+    for (int i = 0; i < 3; ++i) part[i] = malloc((size_t)want * sizeof(double));
+    if (!times || !cpu || !qp || !part[0] || !part[1] || !part[2] ||
+        hilmpc_init(&ctl, NULL) != 0) {
         fprintf(stderr, "setup failed\n");
         return 2;
     }
-    double cmd[HILMPC_NC], sum = 0.0;
+    double cmd[HILMPC_NC], sum = 0.0, sum_cpu = 0.0;
+    long n_qp = 0, n_parts = 0;
     for (long s = 0; s < want; ++s) {
         long r = s % n;
         if (r == 0) hilmpc_reset(&ctl);
         const double *row = &rec[r * width];
-        struct timespec a, b;
+        struct timespec a, b, ca, cb;
         clock_gettime(CLOCK_MONOTONIC, &a);
+        clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ca);
+        long calls = hilmpc_qp_calls(&ctl);
         if (HILMPC_NL > 0) hilmpc_set_loads(&ctl, row + 2 + 2 * HILMPC_NC);
         hilmpc_step(&ctl, row[0], row[1], row + 2, row + 2 + HILMPC_NC, cmd, NULL, NULL);
+        clock_gettime(CLOCK_THREAD_CPUTIME_ID, &cb);
         clock_gettime(CLOCK_MONOTONIC, &b);
         times[s] = (double)(b.tv_sec - a.tv_sec) * 1e6 + (double)(b.tv_nsec - a.tv_nsec) * 1e-3;
+        cpu[s] = (double)(cb.tv_sec - ca.tv_sec) * 1e6 + (double)(cb.tv_nsec - ca.tv_nsec) * 1e-3;
         sum += times[s];
+        sum_cpu += cpu[s];
+        if (hilmpc_qp_calls(&ctl) > calls) qp[n_qp++] = cpu[s];
+        if (ctl.prof[3] > 0.0) {
+            for (int i = 0; i < 3; ++i) part[i][n_parts] = ctl.prof[i + 1] - ctl.prof[i];
+            n_parts++;
+        }
     }
     qsort(times, (size_t)want, sizeof(double), cmp);
-    printf("steps %ld mean_us %.3f p50_us %.3f p99_us %.3f p999_us %.3f max_us %.3f\n", want,
+    qsort(cpu, (size_t)want, sizeof(double), cmp);
+    printf("steps %ld mean_us %.3f p50_us %.3f p99_us %.3f p999_us %.3f max_us %.3f", want,
            sum / (double)want, times[want / 2], times[(long)(0.99 * (double)(want - 1))],
            times[(long)(0.999 * (double)(want - 1))], times[want - 1]);
+    printf(" cpu_mean_us %.3f cpu_p50_us %.3f cpu_p99_us %.3f cpu_p999_us %.3f cpu_max_us %.3f",
+           sum_cpu / (double)want, cpu[want / 2], cpu[(long)(0.99 * (double)(want - 1))],
+           cpu[(long)(0.999 * (double)(want - 1))], cpu[want - 1]);
+    qsort(qp, (size_t)n_qp, sizeof(double), cmp);
+    printf(" qp_fraction %.6f qp_cpu_p99_us %.3f", (double)n_qp / (double)want,
+           n_qp ? qp[(long)(0.99 * (double)(n_qp - 1))] : 0.0);
+    static const char *names[3] = {"estimation", "prediction", "o2"};
+    for (int i = 0; i < 3 && n_parts > 0; ++i) {
+        qsort(part[i], (size_t)n_parts, sizeof(double), cmp);
+        printf(" %s_cpu_p99_us %.3f %s_cpu_max_us %.3f", names[i],
+               part[i][(long)(0.99 * (double)(n_parts - 1))], names[i], part[i][n_parts - 1]);
+    }
+    printf("\n");
+    for (int i = 0; i < 3; ++i) free(part[i]);
+    free(qp);
+    free(cpu);
     free(times);
     free(rec);
     return 0;

@@ -1,11 +1,28 @@
 /* hilmpc rig controller: the logic of one control step around the generated functions
  * (hilmpc_model.c). A mirror of hilmpc.hil.predictive.PredictiveController.step with
  * estimator = "kalman" and mpc_solver = "qp-qrqp" or "unconstrained"; see README.md. */
+#if defined(HILMPC_PROFILE) && !defined(_POSIX_C_SOURCE)
+#define _POSIX_C_SOURCE 200112L
+#endif
 #include <math.h>
 #include <string.h>
 
 #include "hilmpc.h"
 #include "hilmpc_model.h"
+
+/* Built with -DHILMPC_PROFILE (the bench), each step marks the thread CPU time [us] at
+ * its start, before O1, before O2 and at its end in c->prof (0: not reached). */
+#ifdef HILMPC_PROFILE
+#include <time.h>
+static double cpu_now_us(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+    return (double)t.tv_sec * 1e6 + (double)t.tv_nsec * 1e-3;
+}
+#define MARK(c, i) ((c)->prof[i] = cpu_now_us())
+#else
+#define MARK(c, i) ((void)(c))
+#endif
 
 #define NC HILMPC_NC
 #define NX HILMPC_NX
@@ -27,6 +44,7 @@ static int all_finite(const double *v, int n) {
 
 static int params_valid(const hilmpc_params *p) {
     if (!(p->Tc > 0.0) || !isfinite(p->Tc) || p->n_a < 0 || !isfinite(p->nis_limit) ||
+        !(p->nis_gate > 0.0) ||
         !(p->blind_time > 0.0) || !isfinite(p->blind_time) || p->max_gap < 1 ||
         p->max_gap + p->n_a + 8 > HILMPC_HIST)
         return 0;
@@ -394,6 +412,8 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
     const hilmpc_params *p = &c->p;
     int status = 0;
     double y_last[3 * NC], cmd[NC], nis = 0.0, rock[5];
+    memset(c->prof, 0, sizeof c->prof);
+    MARK(c, 0);
     /* the door: the clock must advance; the sample must lie in [t_k - blind_time, t_k]
      * and not before the previous one (PredictiveController.step) */
     double k_f = isfinite(t_k) ? t_k / p->Tc : NAN;
@@ -428,7 +448,9 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
      * a good one's torque loads the observer's bit over the period ending at its sample */
     int rock_ok = 0;
     if (HILMPC_NR > 0 && c->loads_new) {
-        rock_ok = all_finite(c->loads + HILMPC_NH, HILMPC_NR);
+        rock_ok = 1; /* finite and within the load cell's plausible range */
+        for (int i = 0; i < HILMPC_NR; ++i)
+            rock_ok = rock_ok && fabs(c->loads[HILMPC_NH + i]) <= p->rock_range[i];
         if (!rock_ok) {
             c->faults++;
             status |= HILMPC_REJECTED_MEASUREMENT;
@@ -441,7 +463,8 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
     int valid = fresh && all_finite(efforts, NC) && all_finite(speeds, NC);
     if (!valid) status |= HILMPC_REJECTED_MEASUREMENT;
     if (fresh && !valid) c->faults++;
-    if (valid) c->t_good = t_sample;
+    int outlier = 0, correcting = 0, steady = 0;
+    double frac = 0.0, innov[NY];
     if (j_s > c->j_obs) {
         if (!(c->steady && c->P_is_post && j_s - c->j_obs == 1)) {
             leave_steady(c);
@@ -459,16 +482,16 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
         c->j_obs = j_s;
     }
     if (valid && j_s == c->j_obs && j_s > c->j_corrected) {
+        correcting = 1;
         c->j_corrected = j_s;
         for (int i = 0; i < NC; ++i) {
             c->ymeas[i] = efforts[i];
             c->ymeas[NC + i] = speeds[i];
         }
-        double frac = t_sample / p->Tc - (double)j_s;
+        frac = t_sample / p->Tc - (double)j_s;
         frac = frac < 0.0 ? 0.0 : (frac > 1.0 ? 1.0 : frac);
         if (frac <= 1e-9) frac = 0.0;
-        int steady = c->steady && frac == 0.0 && !c->P_is_post;
-        double innov[NY];
+        steady = c->steady && frac == 0.0 && !c->P_is_post;
         if (steady) { /* the fixed gain: x + K_ss (y - C x - offset) */
             double yh[NY];
             c->arg[0] = c->x_obs; c->res[0] = yh;
@@ -485,6 +508,16 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
             c->res[0] = c->x_new; c->res[1] = c->P_new; c->res[2] = &nis;
             call(c, hm_kf_correct);
         }
+        /* its NIS beyond the gate: not a measurement of this stand, not used */
+        outlier = !(nis <= p->nis_gate);
+    }
+    if (outlier) {
+        c->faults++;
+        status |= HILMPC_REJECTED_MEASUREMENT;
+    } else if (valid) {
+        c->t_good = t_sample;
+    }
+    if (correcting && !outlier) {
         c->nis[c->n_nis % HILMPC_NIS_WINDOW] = nis;
         c->n_nis++;
         if (c->n_nis >= HILMPC_NIS_WINDOW) {
@@ -552,6 +585,7 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
         return safe_step(c, command, speed_hat, effort_des, status);
     }
     /* O1: predict to the landing time of the command computed now */
+    MARK(c, 1);
     long n_ahead = k + p->n_a - c->j_obs;
     memcpy(c->xp, c->x_obs, sizeof c->xp);
     memcpy(c->xap, c->xa_obs, sizeof c->xap);
@@ -573,6 +607,7 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
     c->res[0] = c->x_sw_next; c->res[1] = c->t_des; c->res[2] = c->free_resp;
     call(c, hm_tail);
     /* O2: MPC from the predicted state */
+    MARK(c, 2);
     for (int z = 0; z < NZ; ++z) c->err[z] = c->t_des[z / NH] - c->free_resp[z];
     if (missed) /* the stand held the last setpoint in this period */
         memcpy(cmd, c->T_prev, sizeof cmd);
@@ -593,6 +628,7 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
     memcpy(c->T_prev, cmd, sizeof cmd);
     memcpy(command, cmd, sizeof cmd);
     (void)y_last;
+    MARK(c, 3);
     return status;
 }
 
