@@ -163,6 +163,8 @@ analysis_start = "1 s"
     ('stand = "nowhere.toml"', "s.toml", "hil.stand", "file not found: nowhere.toml"),
     ('stand = "stand.toml"\nmode = "predicitve"', "s.toml", "hil.mode", "predictive"),
     ('stand = "stand.toml"\ncausality = "force"', "s.toml", "hil.causality", "torque"),
+    ('stand = "stand.toml"\nmode = "predictive"', "s.toml", "hil.causality",
+     "the run is predictive, which commands the actuator's torque"),
     ('mode = "naive"', "s.toml", "hil.stand", "needs a test stand"),
     ('stand = "stand.toml"\n[hil.mismatch]\ncoupling_stiffness = -0.95', "s.toml",
      "hil.mismatch.coupling_stiffness", "must be >"),

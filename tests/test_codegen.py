@@ -190,6 +190,15 @@ def test_codegen_cli_and_bad_input(tmp_path, capsys):
                  "--set", "hil.estimator=kalman"]) == 0
     assert (tmp_path / "p" / "src" / "hilmpc_model.c").is_file()
     assert (tmp_path / "p" / "README.md").read_text().count("hilmpc_step") >= 1
+    # a build that fails is one line naming its first error; the output is kept in a log
+    from hilmpc.errors import RunFailure
+
+    params = tmp_path / "p" / "src" / "hilmpc_params.c"
+    params.write_text(params.read_text() + "\nthis is not C;\n")
+    with pytest.raises(RunFailure, match=r"failed: .*error.*build\.log") as failure:
+        build(tmp_path / "p", target="libhilmpc.a")
+    assert "\n" not in str(failure.value)
+    assert "this is not C" in (tmp_path / "p" / "build.log").read_text()
     capsys.readouterr()
     code = main(["codegen", str(ROOT / "scenarios/stick_slip.toml"), "--out",
                  str(tmp_path / "r")])

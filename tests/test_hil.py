@@ -29,7 +29,7 @@ def reference():
 def test_ideal_coupling_reproduces_the_reference(reference, causality):
     """Issue [B]: ideal coupling (exact interface, no stand, no delay), J2 <= 1 % against
     the reference, in both causalities."""
-    sc = phases(**{"hil.mode": "ideal", "hil.causality": causality})
+    sc = phases(**{"hil.mode": "ideal", "hil.causality": causality, "hil.phases": []})
     f = fidelity(run_hil(sc), reference, 2.0)
     assert f["stable"]
     assert f["global"]["bit_speed"]["J2"] <= 0.01
@@ -189,10 +189,12 @@ def test_every_loop_controller_satisfies_one_interface():
 
 
 def test_predictive_needs_torque_command():
+    """Refused when the scenario is loaded (issue [H]), naming the file and the phase."""
     from hilmpc.errors import InputError
 
-    with pytest.raises(InputError, match="hil.causality"):
-        run_hil(phases(**{"hil.mode": "predictive", "hil.causality": "speed"}))
+    with pytest.raises(InputError, match=r"hil_phases.toml: hil.phases\[4\].causality: phase "
+                       r"'4_predictive' is predictive.*torque"):
+        phases(**{"hil.causality": "speed"})
 
 
 def test_estimator_divergence_ramps_to_a_safe_setpoint():

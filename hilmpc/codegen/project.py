@@ -233,14 +233,27 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
 
 def build(project: Path, cflags: str = "-O2", cc: str = "cc", target: str = "all",
           extra_env: dict | None = None) -> subprocess.CompletedProcess:
-    """``make`` in a generated project (raises with the compiler's output on failure)."""
+    """``make`` in a generated project. On failure the compiler's output goes to
+    ``build.log`` in the project and :class:`hilmpc.errors.RunFailure` names its first
+    error (the CLI prints that one line)."""
     import os
 
+    from hilmpc.errors import RunFailure
+
     env = {**os.environ, "CC": cc, "CFLAGS": cflags, **(extra_env or {})}
-    proc = subprocess.run(["make", "-s", "-C", str(project), target], env=env,
-                          capture_output=True, text=True)
+    try:
+        proc = subprocess.run(["make", "-s", "-C", str(project), target], env=env,
+                              capture_output=True, text=True)
+    except FileNotFoundError:
+        raise RunFailure("the C build needs make on the PATH") from None
     if proc.returncode != 0:
-        raise RuntimeError(f"build of {project} failed:\n{proc.stdout}\n{proc.stderr}")
+        log = Path(project) / "build.log"
+        output = f"{proc.stdout}\n{proc.stderr}"
+        log.write_text(output)
+        first = next((ln.strip() for ln in output.splitlines() if "error" in ln.lower()),
+                     f"make exited with {proc.returncode}")
+        raise RunFailure(f"the C build of {project} ({target}) failed: {first} (the "
+                         f"compiler's output is in {log})")
     return proc
 
 

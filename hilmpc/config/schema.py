@@ -776,6 +776,15 @@ class Scenario(Strict):
             if self.hil is None or (self.hil.stand is None and self.hil.mode != "ideal"):
                 raise ValueError("hil.stand: a hil scenario needs a test stand (hil.stand = "
                                  "\"file.toml\") unless hil.mode = \"ideal\"")
+            runs = [(f"hil.phases[{i}]", f"phase {ph.name!r}", ph.mode,
+                     ph.causality or self.hil.causality)
+                    for i, ph in enumerate(self.hil.phases)] or \
+                [("hil", "the run", self.hil.mode, self.hil.causality)]
+            for where, what, mode, causality in runs:
+                if mode == "predictive" and causality != "torque":
+                    raise ValueError(f"{where}.causality: {what} is predictive, which commands "
+                                     f"the actuator's torque: set causality = \"torque\" "
+                                     f"(not \"{causality}\")")
             if not 0 < self.model.cut < self.model.total_length:
                 raise ValueError("model.cut_position: the cut must lie inside the string")
             stand = self.hil.stand
