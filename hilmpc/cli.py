@@ -6,7 +6,8 @@
     hilmpc reduce SCENARIO.toml [--json]
     hilmpc stability SCENARIO.toml [--simulate] [--json]
     hilmpc codegen SCENARIO.toml --out DIR [--set key=value ...]
-    hilmpc bench [SCENARIO.toml] [--steps N] [--json]
+    hilmpc bench [SCENARIO.toml] [--steps N] [--tight F] [--json]
+    hilmpc well SURVEY.csv|toml [--out DIR] [--max-dls DEG] [--step M] [--json]
     hilmpc emulate SCENARIO.toml --udp HOST:PORT [--drop P] [--corrupt P] [--bye]
 
 Bad input exits with code 2 and one line naming the file, the key and the problem;
@@ -120,6 +121,51 @@ def cmd_sweep(args) -> int:
     print(f"{s['scenario']}: {s['points']} points over {', '.join(s['parameters'])} in "
           f"{s['wall_time_s']:.1f} s ({s['executor']}{resumed})")
     print(f"results in {s['_out']}/ (table.csv, sweep.json, plots *.png)")
+    return 0
+
+
+def cmd_well(args) -> int:
+    """A survey's minimum-curvature well path: summary, and with ``--out`` the plots and
+    the path every ``--step`` metres (CSV)."""
+    from hilmpc.analysis.plots import well_path_figure
+    from hilmpc.results import atomic_directory
+    from hilmpc.well.survey import read_survey
+
+    well = read_survey(args.survey, max_dls=args.max_dls)
+    st = well.stations
+    k = int(np.argmax(well.dogleg_severity))
+    summary = {"survey": str(args.survey), "stations": int(well.md.size),
+               "md_m": float(well.md[-1]), "tvd_m": float(st[-1, 2]),
+               "north_m": float(st[-1, 0]), "east_m": float(st[-1, 1]),
+               "horizontal_displacement_m": float(np.hypot(st[-1, 0], st[-1, 1])),
+               "max_inclination_deg": float(np.degrees(well.inclination.max())),
+               "max_dls_deg_30m": float(well.dogleg_severity[k]),
+               "max_dls_between_m": [float(well.md[k]), float(well.md[k + 1])]}
+    if args.out:
+        with atomic_directory(Path(args.out)) as tmp:
+            md = np.append(np.arange(well.md[0], well.md[-1], args.step), well.md[-1])
+            pos, _ = well.at(md)
+            inc, azi = well.inclination_azimuth_at(md)
+            seg = np.clip(np.searchsorted(well.md, md, side="right") - 1, 0, well.md.size - 2)
+            np.savetxt(tmp / "well_path.csv",
+                       np.column_stack([md, np.degrees(inc), np.degrees(azi), pos,
+                                        well.dogleg_severity[seg]]),
+                       delimiter=",", fmt="%.12g", comments="",
+                       header="md [m],inclination [deg],azimuth [deg],north [m],east [m],"
+                              "tvd [m],dls [deg/30 m]")
+            well_path_figure(well, tmp / "well.png", f"{Path(args.survey).name}: MD "
+                             f"{well.md[-1]:.0f} m, TVD {st[-1, 2]:.0f} m, max DLS "
+                             f"{well.dogleg_severity[k]:.2f} deg/30 m")
+            (tmp / "well.json").write_text(json.dumps(summary, indent=2))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"{args.survey}: {summary['stations']} stations, MD {summary['md_m']:.1f} m, "
+              f"TVD {summary['tvd_m']:.1f} m, north {summary['north_m']:.1f} m, east "
+              f"{summary['east_m']:.1f} m, max inclination "
+              f"{summary['max_inclination_deg']:.1f} deg, max DLS "
+              f"{summary['max_dls_deg_30m']:.2f} deg/30 m ({well.md[k]:.0f}-"
+              f"{well.md[k + 1]:.0f} m)" + (f"; plots in {args.out}/" if args.out else ""))
     return 0
 
 
@@ -359,6 +405,16 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--dofs", default="torsion,axial")
     m.add_argument("--element-length", type=_positive_number, help="largest element length [m]")
     m.set_defaults(func=cmd_modes)
+
+    w = sub.add_parser("well", help="a survey's well path (minimum curvature)")
+    w.add_argument("survey", help="CSV (md [m], inclination [deg], azimuth [deg]) or TOML")
+    w.add_argument("--out", help="write well.png, well_path.csv and well.json here")
+    w.add_argument("--max-dls", type=_positive_number, default=30.0, metavar="DEG",
+                   help="refuse a dogleg severity above DEG per 30 m (default 30)")
+    w.add_argument("--step", type=_positive_number, default=10.0, metavar="M",
+                   help="spacing of well_path.csv [m] (default 10)")
+    w.add_argument("--json", action="store_true")
+    w.set_defaults(func=cmd_well)
 
     d = sub.add_parser("reduce", help="M1 reduction error against M0 for a scenario")
     d.add_argument("scenario")

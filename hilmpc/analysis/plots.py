@@ -312,3 +312,42 @@ def lateral_spectrum(t, signals: dict, spans: list[dict], path: Path, title: str
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def well_path_figure(well, path: Path, title: str, step: float = 5.0) -> None:
+    """A well path (:class:`hilmpc.well.path.WellPath`) as drilling engineers read it:
+    vertical section and plan view (m), dogleg severity against measured depth
+    (deg/30 m), and a 3-D view (TVD down), the stations marked."""
+    md = np.append(np.arange(well.md[0], well.md[-1], step), well.md[-1])
+    pos, _ = well.at(md)
+    st = well.stations
+    vs, vs_st = well.vertical_section(md), well.vertical_section()
+    fig = plt.figure(figsize=(11, 8.5))
+    ax = fig.add_subplot(2, 2, 1)
+    ax.plot(vs, pos[:, 2], "C0-")
+    ax.plot(vs_st, st[:, 2], "k.", ms=4, label="stations")
+    ax.invert_yaxis()
+    ax.set(xlabel="vertical section [m]", ylabel="TVD [m]", title="vertical section")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax = fig.add_subplot(2, 2, 2)
+    ax.plot(pos[:, 1], pos[:, 0], "C0-")
+    ax.plot(st[:, 1], st[:, 0], "k.", ms=4)
+    ax.set(xlabel="east [m]", ylabel="north [m]", title="plan view")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+    ax = fig.add_subplot(2, 2, 3)
+    ax.stairs(well.dogleg_severity, well.md, color="C1", lw=1.5)
+    ax.set(xlabel="measured depth [m]", ylabel="dogleg severity [deg/30 m]",
+           title="dogleg severity (constant between stations)")
+    ax.grid(alpha=0.3)
+    ax = fig.add_subplot(2, 2, 4, projection="3d")
+    ax.plot(pos[:, 1], pos[:, 0], pos[:, 2], "C0-")
+    ax.scatter(st[:, 1], st[:, 0], st[:, 2], c="k", s=4)
+    ax.set(xlabel="east [m]", ylabel="north [m]", zlabel="TVD [m]", title="3-D")
+    ax.invert_zaxis()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

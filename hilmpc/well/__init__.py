@@ -1,0 +1,1 @@
+"""Well paths: surveys and the minimum-curvature method (issue [G])."""
