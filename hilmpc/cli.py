@@ -8,6 +8,7 @@
     hilmpc codegen SCENARIO.toml --out DIR [--set key=value ...]
     hilmpc bench [SCENARIO.toml] [--steps N] [--tight F] [--json]
     hilmpc well SURVEY.csv|toml [--out DIR] [--max-dls DEG] [--step M] [--json]
+    hilmpc drag SURVEY MODEL.toml [--mu-cased F] [--mu-open F] [--shoe M] [--wob KN] ...
     hilmpc emulate SCENARIO.toml --udp HOST:PORT [--drop P] [--corrupt P] [--bye]
 
 Bad input exits with code 2 and one line naming the file, the key and the problem;
@@ -166,6 +167,55 @@ def cmd_well(args) -> int:
               f"{summary['max_inclination_deg']:.1f} deg, max DLS "
               f"{summary['max_dls_deg_30m']:.2f} deg/30 m ({well.md[k]:.0f}-"
               f"{well.md[k + 1]:.0f} m)" + (f"; plots in {args.out}/" if args.out else ""))
+    return 0
+
+
+def cmd_drag(args) -> int:
+    """Soft-string torque and drag of a model's string in a surveyed well: hook load and
+    surface torque per operation at the survey's total depth; with ``--out`` the force
+    and torque profiles and the broomstick plot."""
+    from hilmpc.analysis.plots import torque_drag_figures
+    from hilmpc.config.loader import load_model
+    from hilmpc.results import atomic_directory
+    from hilmpc.well.survey import read_survey
+    from hilmpc.well.torque_drag import OPERATIONS, StringLoads, torque_drag
+
+    for key in ("mu_cased", "mu_open", "shoe", "wob", "tob"):
+        value = getattr(args, key)
+        if not (np.isfinite(value) and value >= 0):
+            raise InputError(None, f"--{key.replace('_', '-')}",
+                             f"must be a finite number >= 0, got {value:g}")
+    well = read_survey(args.survey)
+    model = load_model(args.model)
+    string = StringLoads.from_model(model)
+    depth = float(well.md[-1])
+    kw = {"mu_cased": args.mu_cased, "mu_open": args.mu_open, "shoe": args.shoe,
+          "wob": args.wob * 1e3, "torque_on_bit": args.tob * 1e3}
+    profiles = {op: torque_drag(well, string, depth, op, **kw) for op in OPERATIONS}
+    summary = {"survey": str(args.survey), "model": model.name, "bit_depth_m": depth,
+               **{k: v for k, v in vars(args).items() if k in ("mu_cased", "mu_open", "shoe")},
+               "wob_kN": args.wob, "torque_on_bit_kNm": args.tob,
+               "hook_load_kN": {op: p.hook_load * 1e-3 for op, p in profiles.items()},
+               "surface_torque_kNm": {op: p.surface_torque * 1e-3 for op, p in profiles.items()}}
+    if args.out:
+        with atomic_directory(Path(args.out)) as tmp:
+            depths = np.linspace(depth / 10, depth, 10)
+            broom = {(op, mu): (depths, np.array([
+                torque_drag(well, string, d, op, mu_cased=mu, mu_open=mu).hook_load
+                for d in depths]))
+                for op in ("trip_out", "trip_in", "rotate_off_bottom")
+                for mu in (0.0, 0.1, 0.2, 0.3, 0.4)}
+            torque_drag_figures(profiles, broom, tmp, f"{model.name} in "
+                                f"{Path(args.survey).name}, mu {args.mu_cased:g} cased / "
+                                f"{args.mu_open:g} open, shoe {args.shoe:g} m")
+            (tmp / "drag.json").write_text(json.dumps(summary, indent=2))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"{model.name} in {args.survey}, bit at {depth:.0f} m MD:")
+        for op, p in profiles.items():
+            print(f"  {op.replace('_', ' '):18s} hook load {p.hook_load * 1e-3:9.1f} kN, "
+                  f"surface torque {p.surface_torque * 1e-3:7.2f} kN*m")
     return 0
 
 
@@ -415,6 +465,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="spacing of well_path.csv [m] (default 10)")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_well)
+
+    g = sub.add_parser("drag", help="soft-string torque and drag in a surveyed well")
+    g.add_argument("survey")
+    g.add_argument("model", help="the string (its pipe sections, mud density)")
+    g.add_argument("--mu-cased", type=float, default=0.2, help="friction factor above the shoe")
+    g.add_argument("--mu-open", type=float, default=0.3, help="friction factor below the shoe")
+    g.add_argument("--shoe", type=float, default=0.0, help="casing shoe [m MD] (default 0)")
+    g.add_argument("--wob", type=float, default=0.0, help="weight on bit on bottom [kN]")
+    g.add_argument("--tob", type=float, default=0.0, help="torque on bit on bottom [kN*m]")
+    g.add_argument("--out", help="write profiles.png, broomstick.png and drag.json here")
+    g.add_argument("--json", action="store_true")
+    g.set_defaults(func=cmd_drag)
 
     d = sub.add_parser("reduce", help="M1 reduction error against M0 for a scenario")
     d.add_argument("scenario")

@@ -116,3 +116,130 @@ def test_bad_toml_survey(tmp_path, capsys):
                     '[[station]]\nmd = "100 m"\ninclination = "5 m"\nazimuth = "0 deg"\n')
     check_error(capsys, ["well", str(path)], "bad.toml", "station[1].inclination",
                 "expected a angle")
+
+
+# --- soft-string torque and drag
+
+
+def _string(length: float, weight: float = 300.0, radius: float = 0.0635):
+    from hilmpc.well.torque_drag import StringLoads
+
+    return StringLoads(np.array([length]), np.array([weight]), np.array([radius]))
+
+
+@pytest.mark.parametrize("operation,sign", [("trip_out", 1), ("trip_in", -1),
+                                            ("rotate_off_bottom", 0)])
+def test_straight_inclined_hole_closed_form(operation, sign):
+    """F = w L (cos I + sign mu sin I); rotating, T = mu w sin I r L."""
+    from hilmpc.well.torque_drag import torque_drag
+
+    inc, L, mu, w, r = math.radians(35.0), 1500.0, 0.28, 310.0, 0.0635
+    well = checked_survey(None, [0.0, L], [inc, inc], [0.4, 0.4])
+    p = torque_drag(well, _string(L, w, r), L, operation, mu_cased=mu, mu_open=mu)
+    assert p.hook_load == pytest.approx(w * L * (math.cos(inc) + sign * mu * math.sin(inc)),
+                                        rel=1e-9)
+    assert p.surface_torque == pytest.approx(0.0 if sign else mu * w * math.sin(inc) * r * L,
+                                             rel=1e-9, abs=1e-9)
+
+
+def test_vertical_hole_and_weight_on_bit():
+    """Vertical: no wall contact, any friction; on bottom F = w L - WOB, T = TOB."""
+    from hilmpc.well.torque_drag import torque_drag
+
+    well = checked_survey(None, [0.0, 2000.0], [0.0, 0.0], [0.0, 0.0])
+    p = torque_drag(well, _string(2000.0), 2000.0, "rotate_on_bottom", wob=1e5,
+                    torque_on_bit=4e3)
+    assert p.hook_load == pytest.approx(300.0 * 2000.0 - 1e5, rel=1e-12)
+    assert p.surface_torque == pytest.approx(4e3, rel=1e-12)
+    assert np.abs(p.normal).max() < 1e-6
+
+
+@pytest.mark.parametrize("operation,sign", [("trip_out", 1), ("trip_in", -1)])
+def test_weightless_arc_is_the_capstan(operation, sign):
+    """A weightless string pulled through a 90 deg build: F = F_bit exp(sign mu pi / 2)."""
+    from hilmpc.well.torque_drag import torque_drag
+
+    md = [0.0, 100.0] + [100.0 + 30.0 * k for k in range(1, 11)] + [500.0]
+    inc = [0.0, 0.0] + [math.radians(9.0 * k) for k in range(1, 11)] + [math.pi / 2]
+    well = checked_survey(None, md, inc, np.zeros(len(md)))
+    p = torque_drag(well, _string(500.0, weight=0.0), 500.0, operation, mu_cased=0.25,
+                    mu_open=0.25, bit_force=1e5)
+    assert p.hook_load == pytest.approx(1e5 * math.exp(sign * 0.25 * math.pi / 2), rel=1e-6)
+
+
+def test_soft_string_against_an_independent_integration():
+    """A seeded 3-D well (build and turn, never vertical), two string sections, a shoe:
+    the hook load and torque against scipy's adaptive integration of Johancsik's scalar
+    form, N = sqrt((F sin I dA/ds)^2 + (w sin I - F dI/ds)^2), with dI/ds and dA/ds by
+    central differences of the path's inclination and azimuth: within 1e-6."""
+    from scipy.integrate import solve_ivp
+
+    from hilmpc.well.torque_drag import StringLoads, torque_drag
+
+    rng = np.random.default_rng(5)
+    md = np.concatenate([[0.0], np.cumsum(rng.uniform(30.0, 90.0, 30))])
+    inc = math.radians(10.0) + np.cumsum(rng.uniform(0.0, math.radians(1.8), md.size))
+    azi = math.radians(40.0) + np.cumsum(rng.normal(0.0, math.radians(2.0), md.size))
+    well = checked_survey(None, md, inc, azi)
+    depth, shoe = float(md[-1]), 800.0
+    string = StringLoads(np.array([200.0, 1e9]), np.array([1500.0, 280.0]),
+                         np.array([0.0825, 0.0635]))
+    for operation, sigma, rho in (("trip_out", 1, 0), ("trip_in", -1, 0),
+                                  ("rotate_on_bottom", 0, 1)):
+        p = torque_drag(well, string, depth, operation, mu_cased=0.18, mu_open=0.32,
+                        shoe=shoe, wob=8e4 if rho else 0.0,
+                        torque_on_bit=5e3 if rho else 0.0)
+
+        def rhs(s, y, lo, hi, sigma=sigma, rho=rho):
+            h = 1e-4
+            s = min(max(s, lo + 2 * h), hi - 2 * h)  # the differences inside the interval
+            (i0, i1), (a0, a1) = well.inclination_azimuth_at([s - h, s + h])
+            i_mid = 0.5 * (i0 + i1)
+            di, da = (i1 - i0) / (2 * h), (np.angle(np.exp(1j * (a1 - a0)))) / (2 * h)
+            below = depth - s
+            w, r = (1500.0, 0.0825) if below < 200.0 else (280.0, 0.0635)
+            n = math.hypot(y[0] * math.sin(i_mid) * da, w * math.sin(i_mid) - y[0] * di)
+            mu = 0.18 if s < shoe else 0.32
+            return [-(w * math.cos(i_mid) + sigma * mu * n), -rho * mu * n * r]
+
+        y = [-8e4 if rho else 0.0, 5e3 if rho else 0.0]
+        knots = sorted({*md, depth - 200.0, shoe})[::-1]
+        for a, b in zip(knots[:-1], knots[1:], strict=True):
+            sol = solve_ivp(rhs, (a, b), y, rtol=1e-11, atol=1e-6, method="DOP853",
+                            args=(b, a))
+            y = sol.y[:, -1]
+        assert p.hook_load == pytest.approx(y[0], rel=1e-6), operation
+        assert p.surface_torque == pytest.approx(y[1], rel=1e-6, abs=1e-6), operation
+
+
+def test_drag_command_and_the_rotating_hook_load(tmp_path, capsys):
+    """``hilmpc drag``: rotating off bottom all friction is circumferential, so the hook
+    load is the buoyed weight of each section times its true vertical height (any mu);
+    the plots are written."""
+    from hilmpc.config.loader import load_model
+    from hilmpc.well.torque_drag import StringLoads
+
+    survey, model = ROOT / "models/wells/j_well.csv", ROOT / "models/reference_string.toml"
+    assert main(["drag", str(survey), str(model), "--shoe", "1000", "--wob", "100",
+                 "--json", "--out", str(tmp_path / "d")]) == 0
+    s = json.loads(capsys.readouterr().out)
+    well, string = read_survey(survey), StringLoads.from_model(load_model(model))
+    ends = np.concatenate([[2500.0], 2500.0 - np.cumsum(string.lengths[:-1]), [0.0]])
+    tvd = well.at(ends)[0][:, 2]
+    expected = float(np.sum(string.weight * (tvd[:-1] - tvd[1:])))
+    assert s["hook_load_kN"]["rotate_off_bottom"] == pytest.approx(expected * 1e-3, rel=1e-9)
+    assert s["hook_load_kN"]["rotate_on_bottom"] == pytest.approx(expected * 1e-3 - 100,
+                                                                  rel=1e-9)
+    hl = s["hook_load_kN"]
+    assert hl["trip_out"] > hl["rotate_off_bottom"] > hl["trip_in"] > hl["slide"]
+    assert s["surface_torque_kNm"]["rotate_off_bottom"] > 0
+    for name in ("profiles.png", "broomstick.png", "drag.json"):
+        assert (tmp_path / "d" / name).is_file()
+
+
+def test_drag_bad_input(tmp_path, capsys):
+    survey, model = ROOT / "models/wells/j_well.csv", ROOT / "models/reference_string.toml"
+    check_error(capsys, ["drag", str(survey), str(model), "--mu-open", "-0.1"], "",
+                "--mu-open", "must be a finite number >= 0")
+    check_error(capsys, ["drag", str(tmp_path / "none.csv"), str(model)], "none.csv", None,
+                "survey file not found")

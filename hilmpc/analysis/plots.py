@@ -351,3 +351,41 @@ def well_path_figure(well, path: Path, title: str, step: float = 5.0) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str) -> None:
+    """``profiles.png``: effective axial force [kN] and torque [kN*m] along the string per
+    operation (name -> :class:`hilmpc.well.torque_drag.TorqueDragProfile`);
+    ``broomstick.png``: hook load [kN] against bit depth [m] per operation and friction
+    factor ((operation, mu) -> (bit depths, hook loads [N]))."""
+    kn = in_unit("kN")
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 6), sharey=True)
+    for name, p in profiles.items():
+        a1.plot(p.force * kn, p.md, label=name.replace("_", " "))
+        a2.plot(p.torque * in_unit("kN*m"), p.md, label=name.replace("_", " "))
+    a1.invert_yaxis()
+    a1.set(xlabel="effective axial force [kN] (tension +)", ylabel="measured depth [m]")
+    a2.set(xlabel="torque [kN*m]")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    a1.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out / "profiles.png", dpi=100)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 8))
+    styles = {"trip_out": "-", "trip_in": "--", "rotate_off_bottom": ":"}
+    mus = sorted({mu for _, mu in broomstick})
+    colours = {mu: f"C{i}" for i, mu in enumerate(mus)}
+    for (op, mu), (depth, hook) in broomstick.items():
+        ax.plot(hook * kn, depth, styles[op], color=colours[mu],
+                label=f"{op.replace('_', ' ')}, mu {mu:g}" if op == "trip_out" or mu == mus[0]
+                else None)
+    ax.invert_yaxis()
+    ax.set(xlabel="hook load [kN]", ylabel="bit depth (MD) [m]",
+           title=f"broomstick: tripping out (-), in (--), rotating off bottom (:)\n{title}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "broomstick.png", dpi=100)
+    plt.close(fig)

@@ -103,6 +103,21 @@ class WellPath:
         pos = self._positions[i] + np.where(straight[:, None], s[:, None] * t1, pos_arc)
         return pos, tan / np.linalg.norm(tan, axis=1)[:, None]
 
+    def curvature_vector_at(self, md) -> np.ndarray:
+        """dt/ds [1/m] at measured depths ``md`` (one row each): kappa times the unit
+        normal towards the centre of the arc, dt/dphi kappa with
+        dt/dphi = (-cos(beta - phi) t1 + cos(phi) t2) / sin(beta); zero where straight."""
+        md = np.atleast_1d(np.asarray(md, float))
+        i = self._segment(md)
+        t1, t2, beta = self._t[i], self._t[i + 1], self._beta[i]
+        straight = beta <= STRAIGHT
+        b = np.where(straight, 1.0, beta)
+        kappa = b / np.diff(self.md)[i]
+        phi = kappa * (md - self.md[i])
+        dt = (-np.cos(b - phi)[:, None] * t1 + np.cos(phi)[:, None] * t2) \
+            * (kappa / np.sin(b))[:, None]
+        return np.where(straight[:, None], 0.0, dt)
+
     def inclination_azimuth_at(self, md) -> tuple[np.ndarray, np.ndarray]:
         """Inclination and azimuth [rad] (azimuth in [0, 2 pi)) at measured depths [m]."""
         _, t = self.at(md)

@@ -1,0 +1,143 @@
+"""Soft-string torque and drag (Johancsik et al., 1984, in its continuous form) along a
+well path (:class:`hilmpc.well.path.WellPath`).
+
+The string lies on the low or high side of the hole as a cable: no bending stiffness.
+With s the measured depth (down), t(s) the path's unit tangent and t' = dt/ds its
+curvature vector, the effective axial force F (tension positive; buoyancy by the buoyed
+weight per length w = b g m, b = 1 - rho_mud / rho_steel) and the torque T obey
+
+    dF/ds = -(w t_z + sigma mu N),    dT/ds = -rho mu N r,
+    N = | w (e_z - t_z t) + F t' |    (the wall's normal force per length),
+
+with e_z downwards, t_z = cos(inclination), r the pipe's outer radius and mu the friction
+factor of the hole section (cased above the shoe, open below). Gravity pulls the pipe to
+the low side, tension pulls it towards the centre of a bend: the high side of a build,
+so that in a build w sin I and F dI/ds oppose. The operation sets the friction's
+direction: tripping out sigma = +1 (friction opposes the upward motion: the hook load
+grows), tripping in and sliding sigma = -1, rotating sigma = 0 with rho = 1 (all friction
+is circumferential: torque). At the bit F = -WOB on bottom (the bit's overpull
+``bit_force`` off bottom, default 0) and T = the torque on bit when rotating on bottom.
+
+Integrated from the bit to the surface by the classical Runge-Kutta scheme (steps of at
+most ``step`` metres, default 10, breaking at the survey stations, the shoe and the
+string's section ends, where the geometry, friction and weight change; on the J-well
+1 m steps change the hook load by 1e-12 relative). Closed forms (tests): a vertical hole
+(F = w L - WOB), a straight inclined one (F = w L (cos I +- mu sin I)) and a weightless
+arc (capstan, F = F_bit exp(+- mu dtheta)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hilmpc.config.schema import ModelDescription, PipeSection
+from hilmpc.physics.sections import buoyancy_factor, pipe_properties
+from hilmpc.well.path import WellPath
+
+OPERATIONS = {"trip_out": (1.0, 0.0), "trip_in": (-1.0, 0.0), "slide": (-1.0, 0.0),
+              "rotate_off_bottom": (0.0, 1.0), "rotate_on_bottom": (0.0, 1.0)}
+ON_BOTTOM = ("slide", "rotate_on_bottom")
+
+
+@dataclass(frozen=True)
+class StringLoads:
+    """The string from the bit upwards: section lengths [m] (the top one is extended to
+    the surface), buoyed weight per length [N/m] and outer radius [m] of each."""
+
+    lengths: np.ndarray
+    weight: np.ndarray
+    radius: np.ndarray
+
+    @classmethod
+    def from_model(cls, model: ModelDescription) -> StringLoads:
+        """The pipe sections of a model description (from the bit up; its springs and
+        lumped masses are left out: a soft string carries weight and friction only)."""
+        b = buoyancy_factor(model)
+        pipes = [s for s in model.sections if isinstance(s, PipeSection)][::-1]
+        return cls(np.array([s.length for s in pipes]),
+                   np.array([b * model.gravity * pipe_properties(s, model).mass_per_length
+                             for s in pipes]),
+                   np.array([0.5 * s.outer_diameter for s in pipes]))
+
+    def at(self, height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(weight per length, radius) at ``height`` [m] above the bit."""
+        ends = np.cumsum(self.lengths)[:-1]
+        k = np.searchsorted(ends, height, side="right")
+        return self.weight[k], self.radius[k]
+
+
+@dataclass(frozen=True)
+class TorqueDragProfile:
+    """Along the string, from the bit (first) to the surface (last): measured depth [m],
+    effective axial force [N, tension positive], torque [N*m], normal force per length
+    [N/m]. ``hook_load`` and ``surface_torque`` are the last values."""
+
+    md: np.ndarray
+    force: np.ndarray
+    torque: np.ndarray
+    normal: np.ndarray
+
+    @property
+    def hook_load(self) -> float:
+        return float(self.force[-1])
+
+    @property
+    def surface_torque(self) -> float:
+        return float(self.torque[-1])
+
+
+def torque_drag(well: WellPath, string: StringLoads, bit_depth: float, operation: str,
+                mu_cased: float = 0.2, mu_open: float = 0.3, shoe: float = 0.0,
+                wob: float = 0.0, torque_on_bit: float = 0.0, bit_force: float = 0.0,
+                step: float = 10.0) -> TorqueDragProfile:
+    """The soft-string profile of ``operation`` (one of :data:`OPERATIONS`) with the bit
+    at measured depth ``bit_depth`` [m] (module docstring); friction factors of the cased
+    hole above ``shoe`` [m] and of the open hole below; ``wob`` [N] and ``torque_on_bit``
+    [N*m] on bottom, ``bit_force`` [N] (tension) off bottom."""
+    if operation not in OPERATIONS:
+        raise ValueError(f"unknown operation {operation!r} ({', '.join(OPERATIONS)})")
+    if not 0.0 < bit_depth <= well.md[-1] + 1e-9:
+        raise ValueError(f"bit depth {bit_depth:g} m outside the survey (0, {well.md[-1]:g}] m")
+    sigma, rho = OPERATIONS[operation]
+    on_bottom = operation in ON_BOTTOM
+    F = -wob if on_bottom else bit_force
+    T = torque_on_bit if (on_bottom and rho) else 0.0
+    e_z = np.array([0.0, 0.0, 1.0])
+
+    def rates(s: float, F: float) -> tuple[float, float, float]:
+        _, t = well.at(s)
+        t, dt = t[0], well.curvature_vector_at(s)[0]
+        w, r = string.at(np.array(bit_depth - s))
+        n = float(np.linalg.norm(w * (e_z - t[2] * t) + F * dt))
+        mu = mu_cased if s < shoe else mu_open
+        return -(w * t[2] + sigma * mu * n), -rho * mu * n * r, n
+
+    # integration nodes: the bit, every survey station and section end above it, steps
+    breaks = {0.0, bit_depth, *well.md[(well.md > 0) & (well.md < bit_depth)],
+              *(bit_depth - np.cumsum(string.lengths)[:-1])}
+    if 0.0 < shoe < bit_depth:
+        breaks.add(shoe)
+    knots = sorted(b for b in breaks if 0.0 <= b <= bit_depth)[::-1]
+    md, force, torque, normal = [bit_depth], [F], [T], [rates(bit_depth, F)[2]]
+    eps = 1e-9  # evaluate each interval's geometry and weight inside it
+    for a, b in zip(knots[:-1], knots[1:], strict=True):
+        n_steps = max(1, int(np.ceil((a - b) / step)))
+        h = (a - b) / n_steps
+        for k in range(n_steps):
+            s0 = a - k * h
+            s_hi, s_lo = s0 - eps, s0 - h + eps  # inside [b, a]
+            s_mid = s0 - 0.5 * h
+            k1 = rates(s_hi, F)
+            k2 = rates(s_mid, F - 0.5 * h * k1[0])
+            k3 = rates(s_mid, F - 0.5 * h * k2[0])
+            k4 = rates(s_lo, F - h * k3[0])
+            F -= h * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]) / 6
+            T -= h * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]) / 6
+            md.append(s0 - h)
+            force.append(F)
+            torque.append(T)
+            normal.append(rates(max(s0 - h, 0.0) + (eps if s0 - h > 0 else 0.0), F)[2])
+    return TorqueDragProfile(np.array(md), np.array(force), np.array(torque),
+                             np.array(normal))
