@@ -125,11 +125,22 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def _report(args, summary: dict, json_name: str, write, text: str) -> None:
+    """With ``--out``: ``write(tmp)`` and the summary as ``json_name`` into a directory
+    that appears only when complete; then the summary as JSON (``--json``) or ``text``."""
+    from hilmpc.results import atomic_directory
+
+    if args.out:
+        with atomic_directory(Path(args.out)) as tmp:
+            write(tmp)
+            (tmp / json_name).write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2) if args.json else text)
+
+
 def cmd_well(args) -> int:
     """A survey's minimum-curvature well path: summary, and with ``--out`` the plots and
     the path every ``--step`` metres (CSV)."""
     from hilmpc.analysis.plots import well_path_figure
-    from hilmpc.results import atomic_directory
     from hilmpc.well.survey import read_survey
 
     well = read_survey(args.survey, max_dls=args.max_dls)
@@ -142,31 +153,27 @@ def cmd_well(args) -> int:
                "max_inclination_deg": float(np.degrees(well.inclination.max())),
                "max_dls_deg_30m": float(well.dogleg_severity[k]),
                "max_dls_between_m": [float(well.md[k]), float(well.md[k + 1])]}
-    if args.out:
-        with atomic_directory(Path(args.out)) as tmp:
-            md = np.append(np.arange(well.md[0], well.md[-1], args.step), well.md[-1])
-            pos, _ = well.at(md)
-            inc, azi = well.inclination_azimuth_at(md)
-            seg = np.clip(np.searchsorted(well.md, md, side="right") - 1, 0, well.md.size - 2)
-            np.savetxt(tmp / "well_path.csv",
-                       np.column_stack([md, np.degrees(inc), np.degrees(azi), pos,
-                                        well.dogleg_severity[seg]]),
-                       delimiter=",", fmt="%.12g", comments="",
-                       header="md [m],inclination [deg],azimuth [deg],north [m],east [m],"
-                              "tvd [m],dls [deg/30 m]")
-            well_path_figure(well, tmp / "well.png", f"{Path(args.survey).name}: MD "
-                             f"{well.md[-1]:.0f} m, TVD {st[-1, 2]:.0f} m, max DLS "
-                             f"{well.dogleg_severity[k]:.2f} deg/30 m")
-            (tmp / "well.json").write_text(json.dumps(summary, indent=2))
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        print(f"{args.survey}: {summary['stations']} stations, MD {summary['md_m']:.1f} m, "
-              f"TVD {summary['tvd_m']:.1f} m, north {summary['north_m']:.1f} m, east "
-              f"{summary['east_m']:.1f} m, max inclination "
-              f"{summary['max_inclination_deg']:.1f} deg, max DLS "
-              f"{summary['max_dls_deg_30m']:.2f} deg/30 m ({well.md[k]:.0f}-"
-              f"{well.md[k + 1]:.0f} m)" + (f"; plots in {args.out}/" if args.out else ""))
+    def write(tmp: Path) -> None:
+        md = np.append(np.arange(well.md[0], well.md[-1], args.step), well.md[-1])
+        pos, _ = well.at(md)
+        inc, azi = well.inclination_azimuth_at(md)
+        seg = np.clip(np.searchsorted(well.md, md, side="right") - 1, 0, well.md.size - 2)
+        np.savetxt(tmp / "well_path.csv",
+                   np.column_stack([md, np.degrees(inc), np.degrees(azi), pos,
+                                    well.dogleg_severity[seg]]),
+                   delimiter=",", fmt="%.12g", comments="",
+                   header="md [m],inclination [deg],azimuth [deg],north [m],east [m],"
+                          "tvd [m],dls [deg/30 m]")
+        well_path_figure(well, tmp / "well.png", f"{Path(args.survey).name}: MD "
+                         f"{well.md[-1]:.0f} m, TVD {st[-1, 2]:.0f} m, max DLS "
+                         f"{well.dogleg_severity[k]:.2f} deg/30 m")
+
+    _report(args, summary, "well.json", write, (
+        f"{args.survey}: {summary['stations']} stations, MD {summary['md_m']:.1f} m, "
+        f"TVD {summary['tvd_m']:.1f} m, north {summary['north_m']:.1f} m, east "
+        f"{summary['east_m']:.1f} m, max inclination {summary['max_inclination_deg']:.1f} "
+        f"deg, max DLS {summary['max_dls_deg_30m']:.2f} deg/30 m ({well.md[k]:.0f}-"
+        f"{well.md[k + 1]:.0f} m)" + (f"; plots in {args.out}/" if args.out else "")))
     return 0
 
 
@@ -176,7 +183,6 @@ def cmd_drag(args) -> int:
     and torque profiles and the broomstick plot."""
     from hilmpc.analysis.plots import torque_drag_figures
     from hilmpc.config.loader import load_model
-    from hilmpc.results import atomic_directory
     from hilmpc.well.survey import read_survey
     from hilmpc.well.torque_drag import OPERATIONS, StringLoads, torque_drag
 
@@ -197,25 +203,21 @@ def cmd_drag(args) -> int:
                "wob_kN": args.wob, "torque_on_bit_kNm": args.tob,
                "hook_load_kN": {op: p.hook_load * 1e-3 for op, p in profiles.items()},
                "surface_torque_kNm": {op: p.surface_torque * 1e-3 for op, p in profiles.items()}}
-    if args.out:
-        with atomic_directory(Path(args.out)) as tmp:
-            depths = np.linspace(depth / 10, depth, 10)
-            broom = {(op, mu): (depths, np.array([
-                torque_drag(well, string, d, op, mu_cased=mu, mu_open=mu).hook_load
-                for d in depths]))
-                for op in ("trip_out", "trip_in", "rotate_off_bottom")
-                for mu in (0.0, 0.1, 0.2, 0.3, 0.4)}
-            torque_drag_figures(profiles, broom, tmp, f"{model.name} in "
-                                f"{Path(args.survey).name}, mu {args.mu_cased:g} cased / "
-                                f"{args.mu_open:g} open, shoe {args.shoe:g} m")
-            (tmp / "drag.json").write_text(json.dumps(summary, indent=2))
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        print(f"{model.name} in {args.survey}, bit at {depth:.0f} m MD:")
-        for op, p in profiles.items():
-            print(f"  {op.replace('_', ' '):18s} hook load {p.hook_load * 1e-3:9.1f} kN, "
-                  f"surface torque {p.surface_torque * 1e-3:7.2f} kN*m")
+    def write(tmp: Path) -> None:
+        depths = np.linspace(depth / 10, depth, 10)
+        broom = {(op, mu): (depths, np.array([
+            torque_drag(well, string, d, op, mu_cased=mu, mu_open=mu).hook_load
+            for d in depths]))
+            for op in ("trip_out", "trip_in", "rotate_off_bottom")
+            for mu in (0.0, 0.1, 0.2, 0.3, 0.4)}
+        torque_drag_figures(profiles, broom, tmp, f"{model.name} in "
+                            f"{Path(args.survey).name}, mu {args.mu_cased:g} cased / "
+                            f"{args.mu_open:g} open, shoe {args.shoe:g} m")
+
+    _report(args, summary, "drag.json", write, "\n".join(
+        [f"{model.name} in {args.survey}, bit at {depth:.0f} m MD:"] +
+        [f"  {op.replace('_', ' '):18s} hook load {p.hook_load * 1e-3:9.1f} kN, "
+         f"surface torque {p.surface_torque * 1e-3:7.2f} kN*m" for op, p in profiles.items()]))
     return 0
 
 
