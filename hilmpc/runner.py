@@ -52,7 +52,7 @@ def run(path: str | Path, out: str | Path | None = None, overrides: dict | None 
         elif scenario.kind == "hil":
             from hilmpc.hil.runner import hil_run
 
-            metrics = hil_run(scenario, tmp, controller=controller)
+            metrics = hil_run(scenario, tmp, controller=controller, progress=progress)
         else:
             metrics = simulation_run(scenario, tmp, progress=progress)
         write_toml(tmp / "scenario.resolved.toml", resolved_document(scenario, __version__))

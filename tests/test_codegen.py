@@ -385,6 +385,15 @@ def test_run_with_the_c_controller_gives_the_python_metrics(tmp_path):
     c = json.loads((tmp_path / "c" / "metrics.json").read_text())
     py = json.loads((tmp_path / "py" / "metrics.json").read_text())
     assert c["controller"] == "c" and (tmp_path / "c" / "c_controller_4_predictive").is_dir()
+    # issue [H]: a HIL run writes its time series as .mat too, a struct per run
+    import scipy.io
+
+    mat = scipy.io.loadmat(tmp_path / "py" / "timeseries.mat")
+    assert {f"phase_{name}" for name in py["runs"]} | {"reference"} <= set(mat)
+    csv = np.loadtxt(tmp_path / "py" / "timeseries_4_predictive.csv", delimiter=",",
+                     skiprows=1)
+    np.testing.assert_allclose(mat["phase_4_predictive"]["bit_speed"][0, 0].ravel(),
+                               csv[:, 3], rtol=1e-8)
     for name, run in py["runs"].items():
         for key, value in run["global"].items():
             if key != "window_s":

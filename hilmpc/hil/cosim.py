@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
+from tqdm import tqdm
 
 from hilmpc.config.schema import Scenario
 from hilmpc.control.rock_identification import THETA
@@ -251,8 +252,10 @@ def _interface(mode: str, names: list[str], Y: np.ndarray, dofs=("theta",)) -> d
     return out
 
 
-def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None) -> HilResult:
-    """One HIL run of ``scenario.hil.mode`` over ``simulation.duration``.
+def run_hil(scenario: Scenario, progress: bool | str = False,
+            controller_factory=None) -> HilResult:
+    """One HIL run of ``scenario.hil.mode`` over ``simulation.duration`` (``progress``: a
+    progress bar on stderr, in simulated seconds, labelled with it when it is a string).
 
     ``controller_factory(scenario, software_step, emulator)`` replaces the predictive
     controller by another :class:`hilmpc.hil.interface.StandController`: the compiled C
@@ -304,8 +307,14 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
     stable, stopped = True, None
     identifying = controller is not None and controller.identified_law() is not None
     laws = np.full((3, n), np.nan)  # the law the controller predicts with, per period
+    label = progress if isinstance(progress, str) else f"{scenario.name} [{hil.mode}]"
+    bar = tqdm(total=round(n * Tc, 3), desc=label, disable=not progress, leave=False,
+               mininterval=0.5, bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/"
+               "{total:.2f} s simulated [{elapsed}<{remaining}]")
     for k in range(n):
         t_k = k * Tc
+        if k % 100 == 99:
+            bar.update(round(100 * Tc, 6))
         # --- measurement sampled at t_k - delay (emulator resolution), noise, quantisation
         t_s = max(last_sample_time, t_k - d_sensor - (rng.uniform(0, jitter) if jitter else 0))
         last_sample_time = t_s
@@ -368,6 +377,7 @@ def run_hil(scenario: Scenario, progress: bool = False, controller_factory=None)
             stable, stopped = False, t_k + Tc
             n = k + 1
             break
+    bar.close()
     # controller-rate series (hardware sampled at the end of each period)
     idx = np.arange(1, n + 1) * m - 1
     hw = _interface(hil.mode, names, hw_hist[:, idx], dofs)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import scipy.io  # noqa: E402
 
 from hilmpc import __version__  # noqa: E402
 from hilmpc.config.schema import Scenario  # noqa: E402
@@ -39,7 +41,13 @@ def _phases(scenario: Scenario) -> list[tuple[str, Scenario]]:
     return out
 
 
-def hil_run(scenario: Scenario, out: Path, controller: str = "python") -> dict:
+def _mat_name(text: str) -> str:
+    """A MATLAB variable name: letters, digits and underscores, at most 63 characters."""
+    return re.sub(r"\W", "_", text)[:63]
+
+
+def hil_run(scenario: Scenario, out: Path, controller: str = "python",
+            progress: bool = False) -> dict:
     """Every phase against the reference. ``controller = "c"``: each predictive phase runs
     the C controller generated for it (in ``out/c_controller_<phase>/``, built with the
     default flags) in place of the Python one."""
@@ -48,6 +56,7 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python") -> dict:
     metrics: dict = {"scenario": scenario.name, "hilmpc_version": __version__, "runs": {},
                      "controller": controller}
     panels = []
+    mat: dict[str, dict[str, np.ndarray]] = {}  # timeseries.mat: one struct per run
     for name, sc in _phases(scenario):
         factory = None
         if controller == "c" and sc.hil.mode == "predictive":
@@ -59,7 +68,8 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python") -> dict:
             build(project, target="libhilmpc.so")
             factory = c_controller_factory(project)
         t0 = time.perf_counter()
-        res = run_hil(sc, controller_factory=factory)
+        res = run_hil(sc, progress=f"{scenario.name} [{name}]" if progress else False,
+                      controller_factory=factory)
         wall = time.perf_counter() - t0
         fid = fidelity(res, ref, start)
         fid.update(mode=sc.hil.mode, causality=sc.hil.causality, info=res.info,
@@ -68,8 +78,11 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python") -> dict:
         panels.append((name, res))
         cols = {"t_s": res.t, **{f"{k}": v for k, v in res.signals.items()}}
         write_csv(out / f"timeseries_{name}.csv", cols)
-    write_csv(out / "timeseries_reference.csv",
-              {"t_s": ref.t, **{k: v for k, v in ref.signals.items()}})
+        mat[_mat_name(f"phase_{name}")] = {k: np.asarray(v, float) for k, v in cols.items()}
+    ref_cols = {"t_s": ref.t, **{k: v for k, v in ref.signals.items()}}
+    write_csv(out / "timeseries_reference.csv", ref_cols)
+    mat["reference"] = {k: np.asarray(v, float) for k, v in ref_cols.items()}
+    scipy.io.savemat(out / "timeseries.mat", mat, do_compression=True)
     _plot(panels, ref, out / "hil.png", scenario.name)
     identified = [(n, r) for n, r in panels if "identified_static_friction" in r.signals]
     if identified:
