@@ -54,6 +54,18 @@ def torsion(tmp_path_factory):
     return sc, project, rec
 
 
+def test_the_public_header_stands_alone(torsion, tmp_path):
+    """Issue [I]: a program that includes hilmpc.h compiles with the project's include/
+    alone (the sizes are public; the generated functions stay in src/)."""
+    _, project, _ = torsion
+    user = tmp_path / "user.c"
+    user.write_text('#include "hilmpc.h"\nint main(void) { return (int)sizeof(hilmpc_params) > 0 '
+                    '? 0 : 1; }\n')
+    subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fsyntax-only",
+                    f"-I{project / 'include'}", str(user)], check=True)
+    assert not any(p.name.startswith("hilmpc_model") for p in (project / "include").iterdir())
+
+
 def test_equivalence_with_the_python_controller(torsion):
     sc, project, rec = torsion
     c = _replay(project, rec)
@@ -85,7 +97,7 @@ def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, t
 def _config_value(project: Path, name: str) -> int:
     import re
 
-    text = (project / "src" / "hilmpc_config.h").read_text()
+    text = (project / "include" / "hilmpc_config.h").read_text()
     return int(re.search(rf"#define {name} (\d+)", text).group(1))
 
 
@@ -477,7 +489,7 @@ def test_rock_identification_in_c_equals_python(tmp_path):
         "hil.rock_mismatch.decay": 1.0})
     project = tmp_path / "rock"
     generate(sc, project)
-    header = (project / "src" / "hilmpc_config.h").read_text()
+    header = (project / "include" / "hilmpc_config.h").read_text()
     assert "#define HILMPC_ROCK_ID 1" in header and "#define HILMPC_NR 2" in header
     build(project, cflags="-O2 -Werror", target="hilmpc_replay")
     _, rec = record(sc)

@@ -6,7 +6,7 @@ DIR/
   include/hilmpc.h           the C API (init with a parameter struct, step, reset, status)
   src/hilmpc_controller.c    the step logic (hand-written, shipped with the package)
   src/hilmpc_model.c/.h      the CasADi-generated functions (hilmpc.codegen.functions)
-  src/hilmpc_config.h        sizes, fixed at generation
+  include/hilmpc_config.h    sizes, fixed at generation (public: hilmpc.h needs only include/)
   src/hilmpc_params.c        the default run-time parameters (tuning, initial state)
   programs/                  hilmpc_replay (recorded measurements in, setpoints out),
                              hilmpc_bench (timing)
@@ -194,7 +194,7 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
             gen.add(f)
         gen.generate(str(tmp / "src") + "/")
         marked = silence_unused_parameters(tmp / "src" / "hilmpc_model.c", cc)
-        (tmp / "src" / "hilmpc_config.h").write_text(_config_header(ctl, sc, sizes))
+        (tmp / "include" / "hilmpc_config.h").write_text(_config_header(ctl, sc, sizes))
         (tmp / "src" / "hilmpc_params.c").write_text(
             _params_source(default_parameters(ctl, sc)))
         shutil.copy(TEMPLATES / "hilmpc.h", tmp / "include" / "hilmpc.h")
@@ -214,7 +214,7 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
         (tmp / "README.md").write_text(_readme(summary))
         write_toml(tmp / "scenario.resolved.toml", resolved_document(sc, __version__))
         if params_only:
-            for rel in ("src/hilmpc_model.c", "src/hilmpc_config.h"):
+            for rel in ("src/hilmpc_model.c", "include/hilmpc_config.h"):
                 if not (out / rel).is_file() or \
                         (out / rel).read_bytes() != (tmp / rel).read_bytes():
                     raise InputError(str(out), rel, "the generated functions or sizes "

@@ -11,10 +11,10 @@ PIC = $(SRC:.c=.pic.o)
 
 all: libhilmpc.a libhilmpc.so hilmpc_replay hilmpc_bench hilmpc_rig
 
-src/%.o: src/%.c include/hilmpc.h src/hilmpc_config.h src/hilmpc_model.h
+src/%.o: src/%.c include/hilmpc.h include/hilmpc_config.h src/hilmpc_model.h
 	$(CC) $(WARN) $(CFLAGS) -Iinclude -Isrc -c $< -o $@
 
-src/%.pic.o: src/%.c include/hilmpc.h src/hilmpc_config.h src/hilmpc_model.h
+src/%.pic.o: src/%.c include/hilmpc.h include/hilmpc_config.h src/hilmpc_model.h
 	$(CC) $(WARN) $(CFLAGS) -fPIC -Iinclude -Isrc -c $< -o $@
 
 libhilmpc.a: $(OBJ)
