@@ -153,6 +153,7 @@ def cmd_well(args) -> int:
                "max_inclination_deg": float(np.degrees(well.inclination.max())),
                "max_dls_deg_30m": float(well.dogleg_severity[k]),
                "max_dls_between_m": [float(well.md[k]), float(well.md[k + 1])]}
+
     def write(tmp: Path) -> None:
         md = np.append(np.arange(well.md[0], well.md[-1], args.step), well.md[-1])
         pos, _ = well.at(md)
@@ -183,41 +184,39 @@ def cmd_drag(args) -> int:
     and torque profiles and the broomstick plot."""
     from hilmpc.analysis.plots import torque_drag_figures
     from hilmpc.config.loader import load_model
+    from hilmpc.units import in_unit
     from hilmpc.well.survey import read_survey
-    from hilmpc.well.torque_drag import OPERATIONS, StringLoads, torque_drag
+    from hilmpc.well.torque_drag import OPERATIONS, StringLoads, broomstick, torque_drag
 
     for key in ("mu_cased", "mu_open", "shoe", "wob", "tob"):
         value = getattr(args, key)
         if not (np.isfinite(value) and value >= 0):
             raise InputError(None, f"--{key.replace('_', '-')}",
                              f"must be a finite number >= 0, got {value:g}")
+    kn, knm = in_unit("kN"), in_unit("kN*m")
     well = read_survey(args.survey)
     model = load_model(args.model)
     string = StringLoads.from_model(model)
     depth = float(well.md[-1])
     kw = {"mu_cased": args.mu_cased, "mu_open": args.mu_open, "shoe": args.shoe,
-          "wob": args.wob * 1e3, "torque_on_bit": args.tob * 1e3}
+          "wob": args.wob / kn, "torque_on_bit": args.tob / knm}
     profiles = {op: torque_drag(well, string, depth, op, **kw) for op in OPERATIONS}
     summary = {"survey": str(args.survey), "model": model.name, "bit_depth_m": depth,
                **{k: v for k, v in vars(args).items() if k in ("mu_cased", "mu_open", "shoe")},
                "wob_kN": args.wob, "torque_on_bit_kNm": args.tob,
-               "hook_load_kN": {op: p.hook_load * 1e-3 for op, p in profiles.items()},
-               "surface_torque_kNm": {op: p.surface_torque * 1e-3 for op, p in profiles.items()}}
+               "hook_load_kN": {op: p.hook_load * kn for op, p in profiles.items()},
+               "surface_torque_kNm": {op: p.surface_torque * knm for op, p in profiles.items()}}
+
     def write(tmp: Path) -> None:
-        depths = np.linspace(depth / 10, depth, 10)
-        broom = {(op, mu): (depths, np.array([
-            torque_drag(well, string, d, op, mu_cased=mu, mu_open=mu).hook_load
-            for d in depths]))
-            for op in ("trip_out", "trip_in", "rotate_off_bottom")
-            for mu in (0.0, 0.1, 0.2, 0.3, 0.4)}
+        broom = broomstick(well, string, np.linspace(depth / 10, depth, 10))
         torque_drag_figures(profiles, broom, tmp, f"{model.name} in "
                             f"{Path(args.survey).name}, mu {args.mu_cased:g} cased / "
                             f"{args.mu_open:g} open, shoe {args.shoe:g} m")
 
     _report(args, summary, "drag.json", write, "\n".join(
         [f"{model.name} in {args.survey}, bit at {depth:.0f} m MD:"] +
-        [f"  {op.replace('_', ' '):18s} hook load {p.hook_load * 1e-3:9.1f} kN, "
-         f"surface torque {p.surface_torque * 1e-3:7.2f} kN*m" for op, p in profiles.items()]))
+        [f"  {op.replace('_', ' '):18s} hook load {p.hook_load * kn:9.1f} kN, "
+         f"surface torque {p.surface_torque * knm:7.2f} kN*m" for op, p in profiles.items()]))
     return 0
 
 

@@ -15,7 +15,6 @@ DIR/
 
 from __future__ import annotations
 
-import math
 import re
 import shutil
 import subprocess
@@ -98,10 +97,8 @@ def _params_source(params: dict) -> str:
     return text + "};\n"
 
 
-def _config_header(ctl, scenario: Scenario, sizes: dict) -> str:
-    hil = scenario.hil
-    periods = math.ceil((hil.stand.delays.sensor + hil.stand.delays.jitter) * hil.controller_rate)
-    hist = ctl.n_a + periods + ctl.max_gap + 8  # the commands a gap up to max_gap needs
+def _config_header(ctl, sizes: dict) -> str:
+    hist = ctl.n_a + ctl.sampling_periods + ctl.max_gap + 8  # what a gap up to max_gap needs
     o3 = ctl.o3
     rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", o3.x.size), ("NXA", o3.xa.size),
             ("NSW", ctl.x_sw.size), ("NL", len(ctl.held) + len(ctl.rock_signals)),
@@ -194,7 +191,7 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
             gen.add(f)
         gen.generate(str(tmp / "src") + "/")
         marked = silence_unused_parameters(tmp / "src" / "hilmpc_model.c", cc)
-        (tmp / "include" / "hilmpc_config.h").write_text(_config_header(ctl, sc, sizes))
+        (tmp / "include" / "hilmpc_config.h").write_text(_config_header(ctl, sizes))
         (tmp / "src" / "hilmpc_params.c").write_text(
             _params_source(default_parameters(ctl, sc)))
         shutil.copy(TEMPLATES / "hilmpc.h", tmp / "include" / "hilmpc.h")

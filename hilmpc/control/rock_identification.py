@@ -56,6 +56,7 @@ THETA = ("static_friction", "kinetic_friction", "decay")
 # stuck or slipping: a floor of mu_s (any torque on the bit is within its static limit)
 MEMORY = ("stuck", "peak", "breakaways", "highest")
 ITERATIONS = 3  # of the iterated update
+MAX_FRICTION = 3.0  # the largest static or kinetic friction the estimate may take
 DECAY_WALK = 3  # the decay's walk relative to the frictions' (scaled by gamma_0 / mu_s0):
 # a walk as small as theirs left it 10 % off after two cycles of exact synthetic data,
 # 10 times theirs let it wander in the closed loop (two channels: mu_c ran to its bound)
@@ -99,7 +100,7 @@ class RockIdentifier:
         scale = np.array([1.0, 1.0, DECAY_WALK * prior.decay / max(prior.static_friction, 1e-6)])
         self.Q = np.diag(np.square(s.walk * scale))
         self.lo = np.array([0.02, 0.02, 0.05 * prior.decay])
-        self.hi = np.array([3.0, 3.0, 20.0 * prior.decay])
+        self.hi = np.array([MAX_FRICTION, MAX_FRICTION, 20.0 * prior.decay])
         nu = prior.reference_speed
         n_read = 3 if speed_sensor else 2
         self.n_readings = n_read

@@ -95,8 +95,7 @@ class NominalStand:
         rows += [step.read_row(model, "cut", "v", d) for d in self.dofs]
         self.C = np.hstack([np.vstack(rows), np.zeros((2 * nc, self.nd))])
         self.y_offset = np.concatenate([offsets, self.ref_speed])
-        self._predict_fns: dict[int, ca.Function] = {}
-        self._traj_fns: dict[int, ca.Function] = {}
+        self._fused_fns: dict[tuple[str, int], ca.Function] = {}
 
     def linearise(self, rock: np.ndarray) -> Linearisation:
         """The block's Jacobians at the initial steady state (the drives at their initial
@@ -148,27 +147,26 @@ class NominalStand:
     def predictor(self, n: int) -> ca.Function:
         """(x, xa, w, cmds[nc, n], rocks[5, n]) -> (x, xa, w, y) after n periods, one
         fused function."""
-        if n not in self._predict_fns:
-            x, xa, w, cmds = self.symbols(n)
-            rocks = ca.SX.sym("rocks", len(ROCK_INPUTS), n)
-            X, XA, WW, Y = self.rollout(x, xa, w, [cmds[:, i] for i in range(n)],
-                                        [rocks[:, i] for i in range(n)])
-            self._predict_fns[n] = ca.Function(f"predict_{n}", [x, xa, w, cmds, rocks],
-                                               [X[-1], XA[-1], WW[-1], Y[-1]])
-        return self._predict_fns[n]
+        return self._fused("predict", n)
 
     def trajectory(self, n: int) -> ca.Function:
         """(x, xa, w, cmds[nc, n], rocks[5, n]) -> (X, XA, W): the states after each of
         the n periods, one fused function."""
-        if n not in self._traj_fns:
-            xs, xas, ws, cmds = self.symbols(n)
+        return self._fused("trajectory", n)
+
+    def _fused(self, kind: str, n: int) -> ca.Function:
+        """The rollout over n periods as one CasADi function (cached per kind and n):
+        its end (``"predict"``) or every period's state (``"trajectory"``)."""
+        if (kind, n) not in self._fused_fns:
+            x, xa, w, cmds = self.symbols(n)
             rocks = ca.SX.sym("rocks", len(ROCK_INPUTS), n)
-            X, XA, WW, _ = self.rollout(xs, xas, ws, [cmds[:, i] for i in range(n)],
+            X, XA, WW, Y = self.rollout(x, xa, w, [cmds[:, i] for i in range(n)],
                                         [rocks[:, i] for i in range(n)])
-            self._traj_fns[n] = ca.Function(f"trajectory_{n}", [xs, xas, ws, cmds, rocks],
-                                            [ca.horzcat(*X), ca.horzcat(*XA),
-                                             ca.horzcat(*WW)])
-        return self._traj_fns[n]
+            outs = [X[-1], XA[-1], WW[-1], Y[-1]] if kind == "predict" else \
+                [ca.horzcat(*X), ca.horzcat(*XA), ca.horzcat(*WW)]
+            self._fused_fns[(kind, n)] = ca.Function(f"{kind}_{n}", [x, xa, w, cmds, rocks],
+                                                     outs)
+        return self._fused_fns[(kind, n)]
 
 
 class CommandHistory:

@@ -39,7 +39,7 @@ import numpy as np
 
 from hilmpc.config.schema import Scenario
 from hilmpc.control.estimation import MovingHorizonEstimator, steady_kalman
-from hilmpc.control.rock_identification import RockIdentifier
+from hilmpc.control.rock_identification import MAX_FRICTION, RockIdentifier
 from hilmpc.hil.channels import rock_readings, sensor_noise
 from hilmpc.hil.nominal import CommandHistory, NominalStand
 from hilmpc.hil.rock import prior_friction
@@ -88,10 +88,11 @@ class StandObserver:
         self.law = np.array([prior.static_friction, prior.kinetic_friction, prior.decay])
         self.rock_signals = rock_readings(scenario)
         # the load cell's plausible range (a reading beyond it is garbage, rejected): the
-        # torque of the identification's largest friction (3) at ten times the nominal
-        # WOB, ten times the nominal WOB, the divergence speed
+        # torque of the identification's largest friction at ten times the nominal WOB,
+        # ten times the nominal WOB, the divergence speed
         radius = 0.5 * scenario.model.bit.diameter
-        self.rock_range = np.array([{"torque_bit": 30.0 * op.weight_on_bit * radius,
+        self.rock_range = np.array([{"torque_bit": MAX_FRICTION * 10.0 * op.weight_on_bit
+                                     * radius,
                                      "wob": 10.0 * op.weight_on_bit,
                                      "omega_bit": hil.divergence_speed}[s]
                                     for s in self.rock_signals])

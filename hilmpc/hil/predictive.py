@@ -77,9 +77,11 @@ class PredictiveController:
         self.o3 = StandObserver(scenario, nominal, self.history)
         lin = self.o3.linearisation
         self.rock_signals = self.o3.rock_signals
-        sampling = math.ceil((stand.delays.sensor + stand.delays.jitter) / self.Tc)
+        # the periods a sample can be old (sensor delay and jitter)
+        self.sampling_periods = math.ceil((stand.delays.sensor + stand.delays.jitter)
+                                          * hil.controller_rate)
         self.o1 = DelayPredictor(scenario, nominal, software_step, self.horizon,
-                                 longest=self.n_a + sampling + 2)
+                                 longest=self.n_a + self.sampling_periods + 2)
         # O2: block impulse response of the coupling efforts to command moves
         nx = nominal.nx
         Af = np.block([[lin.A_xx, lin.A_xa], [np.zeros((2 * self.nc, nx)), lin.A_aa]])

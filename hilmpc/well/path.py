@@ -84,36 +84,34 @@ class WellPath:
                              f"{self.md[-1]:g}] m")
         return np.clip(np.searchsorted(self.md, md, side="right") - 1, 0, len(self.md) - 2)
 
+    def _arc(self, md):
+        """Per measured depth: the segment i, its tangents t1, t2, whether it is straight,
+        its dogleg b (1 where straight, unused), curvature kappa and arc angle phi."""
+        md = np.atleast_1d(np.asarray(md, float))
+        i = self._segment(md)
+        straight = self._beta[i] <= STRAIGHT
+        b = np.where(straight, 1.0, self._beta[i])
+        kappa = b / np.diff(self.md)[i]
+        return i, self._t[i], self._t[i + 1], straight, b, kappa, kappa * (md - self.md[i])
+
     def at(self, md) -> tuple[np.ndarray, np.ndarray]:
         """(position (north, east, TVD) [m], unit tangent) at measured depths ``md`` [m],
         one row each, on the arcs between the stations."""
-        md = np.atleast_1d(np.asarray(md, float))
-        i = self._segment(md)
-        t1, t2, beta = self._t[i], self._t[i + 1], self._beta[i]
-        s = md - self.md[i]
-        straight = beta <= STRAIGHT
-        b = np.where(straight, 1.0, beta)  # (unused where straight)
-        kappa = b / np.diff(self.md)[i]
-        phi = kappa * s
+        i, t1, t2, straight, b, kappa, phi = self._arc(md)
         sb = np.sin(b)
         tan_arc = (np.sin(b - phi)[:, None] * t1 + np.sin(phi)[:, None] * t2) / sb[:, None]
         pos_arc = ((np.cos(b - phi) - np.cos(b))[:, None] * t1
                    + (1.0 - np.cos(phi))[:, None] * t2) / (kappa * sb)[:, None]
         tan = np.where(straight[:, None], t1, tan_arc)
-        pos = self._positions[i] + np.where(straight[:, None], s[:, None] * t1, pos_arc)
+        s = (phi / kappa)[:, None]  # the distance from the segment's start
+        pos = self._positions[i] + np.where(straight[:, None], s * t1, pos_arc)
         return pos, tan / np.linalg.norm(tan, axis=1)[:, None]
 
     def curvature_vector_at(self, md) -> np.ndarray:
         """dt/ds [1/m] at measured depths ``md`` (one row each): kappa times the unit
         normal towards the centre of the arc, dt/dphi kappa with
         dt/dphi = (-cos(beta - phi) t1 + cos(phi) t2) / sin(beta); zero where straight."""
-        md = np.atleast_1d(np.asarray(md, float))
-        i = self._segment(md)
-        t1, t2, beta = self._t[i], self._t[i + 1], self._beta[i]
-        straight = beta <= STRAIGHT
-        b = np.where(straight, 1.0, beta)
-        kappa = b / np.diff(self.md)[i]
-        phi = kappa * (md - self.md[i])
+        _, t1, t2, straight, b, kappa, phi = self._arc(md)
         dt = (-np.cos(b - phi)[:, None] * t1 + np.cos(phi)[:, None] * t2) \
             * (kappa / np.sin(b))[:, None]
         return np.where(straight[:, None], 0.0, dt)

@@ -141,3 +141,16 @@ def torque_drag(well: WellPath, string: StringLoads, bit_depth: float, operation
             normal.append(rates(max(s0 - h, 0.0) + (eps if s0 - h > 0 else 0.0), F)[2])
     return TorqueDragProfile(np.array(md), np.array(force), np.array(torque),
                              np.array(normal))
+
+
+BROOMSTICK_OPERATIONS = ("trip_out", "trip_in", "rotate_off_bottom")
+BROOMSTICK_FRICTION = (0.0, 0.1, 0.2, 0.3, 0.4)
+
+
+def broomstick(well: WellPath, string: StringLoads, depths: np.ndarray,
+               frictions=BROOMSTICK_FRICTION, operations=BROOMSTICK_OPERATIONS) -> dict:
+    """The broomstick plot's data: (operation, mu) -> (bit depths [m], hook loads [N]), one
+    friction factor for the whole hole."""
+    return {(op, mu): (depths, np.array([torque_drag(well, string, d, op, mu_cased=mu,
+                                                     mu_open=mu).hook_load for d in depths]))
+            for op in operations for mu in frictions}
