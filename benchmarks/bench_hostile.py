@@ -51,7 +51,7 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="write the figures here")
     args = ap.parse_args()
     sc = controller_scenario(load_scenario(ROOT / "scenarios/hil_phases.toml", {
-        "hil.mpc_solver": "qp-qrqp",  # the generated C's solver, in Python too
+        "hil.mpc_solver": "qp-daqp",  # the generated C's solver, in Python too
         "simulation.duration": 1.5, "simulation.analysis_start": 0.75}))
     _, rec = record(sc)
     rows = np.array(rec.inputs)

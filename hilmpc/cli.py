@@ -353,7 +353,7 @@ def cmd_bench(args) -> int:
     from hilmpc.runner import load
 
     path = args.scenario or "scenarios/hil_phases.toml"
-    overrides = {"hil.mpc_solver": "qp-qrqp", **_overrides(args.set)}
+    overrides = {"hil.mpc_solver": "qp-daqp", **_overrides(args.set)}
     scenario, _ = load(path, overrides)
     r = bench(scenario, steps=args.steps, tight=args.tight)
     print(json.dumps(r, indent=2) if args.json else format_report(r))

@@ -23,7 +23,7 @@ def recorded(tmp_path_factory):
     """The torsional controller of hil_phases (Kalman, qrqp) over 1.5 s: the project, the
     recorded inputs (t_k, t_sample, effort, speed, torque and WOB on bit)."""
     sc = controller_scenario(load_scenario(ROOT / "scenarios/hil_phases.toml", {
-        "hil.estimator": "kalman", "hil.mpc_solver": "qp-qrqp",
+        "hil.estimator": "kalman", "hil.mpc_solver": "qp-daqp",
         "simulation.duration": 1.5, "simulation.analysis_start": 0.75}))
     project = tmp_path_factory.mktemp("adv") / "torsion"
     generate(sc, project)

@@ -19,7 +19,7 @@ from hilmpc.config.loader import load_scenario
 from hilmpc.hil.cosim import IDENTIFIED_SIGNALS, run_hil
 from tests.conftest import ROOT
 
-KALMAN = {"hil.estimator": "kalman", "hil.mpc_solver": "qp-qrqp",
+KALMAN = {"hil.estimator": "kalman", "hil.mpc_solver": "qp-daqp",
           "simulation.duration": 2.0, "simulation.analysis_start": 1.0}
 SANITIZE = "-O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined " \
            "-fno-sanitize-recover=all"
@@ -155,6 +155,33 @@ def _equivalence(tmp_path, name: str, channels: int, **extra) -> float:
     build(project, cflags="-O2 -Werror", target="hilmpc_replay")
     _, rec = record(sc)
     return _relative_error(_replay(project, rec), np.array(rec.outputs))
+
+
+@pytest.mark.parametrize("name, channels", [("hil_phases", 1), ("hil_axial_phases", 2)])
+def test_equivalence_with_the_limits_binding(tmp_path, name, channels):
+    """Issue [F]: with the drive limits at 5 % (bench --tight 0.05) the MPC solves its QP
+    (DAQP, warm-started in C, cold in Python) in nearly every step: C equals Python to
+    1e-6, no QP fails (status 0 on every step)."""
+    from hilmpc.codegen.bench import tightened
+    from hilmpc.hil.predictive import PredictiveController
+
+    sc = tightened(_scenario(name, **{"simulation.duration": 1.0,
+                                      "simulation.analysis_start": 0.5}), 0.05)
+    project = tmp_path / name
+    assert generate(sc, project)["channels"] == channels
+    build(project, cflags="-O2 -Werror", target="hilmpc_replay")
+    ctls = []
+
+    def factory(*args):
+        ctls.append(PredictiveController(*args))
+        return ctls[-1]
+
+    result, rec = record(sc, factory)
+    c = _replay(project, rec)
+    assert result.stable
+    assert ctls[0].o2.qp_calls >= 0.9 * len(rec.outputs) and ctls[0].o2.failures == 0
+    assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
+    assert np.all(c[:, -1] == 0)
 
 
 @pytest.mark.parametrize("estimator", ["kalman", "mhe"])
@@ -388,7 +415,7 @@ def test_run_with_the_c_controller_gives_the_python_metrics(tmp_path):
     """`hilmpc run --controller c`: the phases scenario's metrics as with Python."""
     import json
 
-    args = ["--set", "hil.estimator=kalman", "--set", "hil.mpc_solver=qp-qrqp",
+    args = ["--set", "hil.estimator=kalman", "--set", "hil.mpc_solver=qp-daqp",
             "--set", "simulation.duration=1.5", "--set", "simulation.analysis_start=0.75",
             "--quiet"]
     s = str(ROOT / "scenarios/hil_phases.toml")
@@ -417,7 +444,7 @@ def test_run_with_the_c_controller_gives_the_python_metrics(tmp_path):
 def test_cmake_build(torsion, tmp_path):
     _, project, _ = torsion
     src = tmp_path / "src"
-    shutil.copytree(project, src, ignore=shutil.ignore_patterns("*.o", "*.a", "*.so",
+    shutil.copytree(project, src, ignore=shutil.ignore_patterns("*.o", "libhilmpc.*",
                                                                 "hilmpc_replay",
                                                                 "hilmpc_bench", "hilmpc_rig"))
     for cmd in (["cmake", "-S", str(src), "-B", str(tmp_path / "build"),

@@ -1,7 +1,7 @@
 """``hilmpc bench``: the compiled controller's step time on a recorded scenario, beside the
 Python controller's on the same scenario.
 
-The scenario's predictive controller (its estimator, qrqp MPC: what the C reproduces)
+The scenario's predictive controller (its estimator, DAQP MPC: what the C reproduces)
 runs once in Python in the HIL loop, each step timed. The generated project is built
 with its default flags and runs the same scenario in the loop (software in the loop,
 :class:`hilmpc.codegen.sil.CController`), each step's measurements recorded; then
@@ -108,7 +108,9 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
         "stable": result.stable, "c_loop_stable": c_result.stable,
         "c": {"steps": int(c["steps"]), "mean_us": c["mean_us"], "p50_us": c["p50_us"],
               "p99_us": c["p99_us"], "p999_us": c["p999_us"], "max_us": c["max_us"],
-              **{k: c[k] for k in c if "cpu_" in k}, "qp_fraction": c["qp_fraction"]},
+              **{k: c[k] for k in c if "cpu_" in k}, "qp_fraction": c["qp_fraction"],
+              "qp_iterations_max": int(c["qp_iterations_max"]),
+              "faults": int(c["faults"])},
         "python": {"steps": int(py.size), "mean_us": float(py.mean()),
                    "p99_us": float(np.percentile(py, 99)), "max_us": float(py.max()),
                    "cpu_mean_us": float(py_cpu.mean()),
@@ -139,7 +141,9 @@ def format_report(r: dict) -> str:
         f"{c['prediction_cpu_max_us']:.1f}, O2 {c['o2_cpu_p99_us']:.1f} / "
         f"{c['o2_cpu_max_us']:.1f} us",
         f"  MPC QP solved in {100 * c['qp_fraction']:.1f} % of the steps (a limit active "
-        f"over the horizon{limits}), their thread CPU p99 {c['qp_cpu_p99_us']:.1f} us",
+        f"over the horizon{limits}), their thread CPU p99 {c['qp_cpu_p99_us']:.1f} us; "
+        f"DAQP iterations at most {c['qp_iterations_max']} (cap 4 n + 10); faults "
+        f"{c['faults']}",
         f"  Python ({py['steps']} steps): mean {py['mean_us']:.0f} us, p99 "
         f"{py['p99_us']:.0f} us wall; thread CPU mean {py['cpu_mean_us']:.0f}, p99 "
         f"{py['cpu_p99_us']:.0f} us; ratio of means {r['ratio_mean_python_to_c']:.1f}x",

@@ -6,7 +6,9 @@ step, Kalman matrices and MPC data, so that the generated C is the Python contro
 arithmetic and nothing is modelled twice. The branching logic of a controller step (stale
 or bad samples, the innovation monitor, the unconstrained MPC shortcut, the fallbacks) is
 the hand-written ``c/hilmpc_controller.c``, a line-by-line mirror of
-``PredictiveController.step`` with ``estimator = "kalman"``.
+``PredictiveController.step`` with ``estimator = "kalman"``. The O2 QP is not a CasADi
+function: ``c/hilmpc_qp.c`` solves its blocks with DAQP, the library the Python
+controller's ``mpc_solver = "qp-daqp"`` calls through CasADi.
 
 Functions (prefix ``hm_``; nx: observer state with the offset states and the held bit
 loads, nc channels):
@@ -21,9 +23,6 @@ loads, nc channels):
 * ``hm_tail(xp, xap, wp, x_sw, T_prev) -> (x_sw+, T_des, free)``: the MPC's free
   response and the virtual string's step on the top motion it predicts at the end of
   the landing period.
-* ``hm_mpc_qp(q, lbx, ubx, lba, uba, x0, H) -> delta``: the O2 QP in scaled moves (CasADi
-  qrqp, the ``mpc_solver = "qp-qrqp"`` of the Python controller: amplitude limits as
-  bounds, the rate rows with their sparsity, iterations capped).
 * ``hm_mhe_qp(g, lbx, ubx, H) -> z`` (``estimator = "mhe"``): the window QP with the
   bounds on the bit-torque input active (the Python controller solves it with OSQP).
 """
@@ -41,7 +40,7 @@ def controller_functions(ctl) -> list[ca.Function]:
     """The ``hm_*`` functions of a Kalman-estimator PredictiveController ``ctl``."""
     o3, nominal = ctl.o3, ctl.nominal
     nc, nx = ctl.nc, nominal.nx
-    nxa, nsw, nz = nominal.xa0.size, ctl.x_sw.size, nc * ctl.horizon
+    nxa, nsw = nominal.xa0.size, ctl.x_sw.size
     x = ca.SX.sym("x", nx)
     xa = ca.SX.sym("xa", nxa)
     w = ca.SX.sym("w", nc)
@@ -91,16 +90,7 @@ def controller_functions(ctl) -> list[ca.Function]:
                        ["xp", "xap", "wp", "x_sw", "T_prev", "rock"],
                        ["x_sw_next", "T_des", "free"])
 
-    Aq = ctl.o2.rate_matrix()
-    H = ca.MX.sym("H", nz, nz)  # run-time parameter (move weight)
-    qp = ca.conic("hm_qp", "qrqp", {"h": ca.Sparsity.dense(nz, nz), "a": Aq.sparsity()},
-                  QRQP_OPTIONS)
-    q, lbx, ubx, lba, uba, z0 = (ca.MX.sym(n, nz) for n in ("q", "lbx", "ubx", "lba",
-                                                             "uba", "x0"))
-    sol = qp(h=H, g=q, a=Aq, lbx=lbx, ubx=ubx, lba=lba, uba=uba, x0=z0)
-    mpc = ca.Function("hm_mpc_qp", [q, lbx, ubx, lba, uba, z0, H], [sol["x"]],
-                      ["q", "lbx", "ubx", "lba", "uba", "x0", "H"], ["delta"])
-    functions = [advance, output, predict, correct, tail, mpc]
+    functions = [advance, output, predict, correct, tail]
     if o3.identifier is not None:  # the bit-rock law's identification
         functions.append(_renamed(o3.identifier.update, "hm_rock_update"))
     if o3.mhe is not None:

@@ -7,6 +7,9 @@ DIR/
   src/hilmpc_controller.c    the step logic (hand-written, shipped with the package)
   src/hilmpc_model.c/.h      the CasADi-generated functions (hilmpc.codegen.functions)
   include/hilmpc_config.h    sizes, fixed at generation (public: hilmpc.h needs only include/)
+  include/daqp/, external/daqp/  DAQP (the O2 QP's solver): headers, static library and
+                             licence, from the installed casadi (hilmpc.codegen.daqp)
+  src/hilmpc_qp.c/.h         the O2 QP's blocks solved by DAQP, its workspace in the struct
   src/hilmpc_params.c        the default run-time parameters (tuning, initial state)
   programs/                  hilmpc_replay (recorded measurements in, setpoints out),
                              hilmpc_bench (timing)
@@ -24,9 +27,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from hilmpc.codegen.daqp import copy_daqp
 from hilmpc.codegen.functions import controller_functions, default_parameters, work_sizes
 from hilmpc.config.schema import Scenario
 from hilmpc.control.rock_identification import MEMORY
+from hilmpc.control.stand_mpc import daqp_iterations, qp_blocks
 from hilmpc.errors import InputError
 from hilmpc.hil.observer import NIS_WINDOW
 from hilmpc.hil.predictive import HELD_LIMIT
@@ -100,6 +105,11 @@ def _params_source(params: dict) -> str:
 def _config_header(ctl, sizes: dict) -> str:
     hist = ctl.n_a + ctl.sampling_periods + ctl.max_gap + 8  # what a gap up to max_gap needs
     o3 = ctl.o3
+    blocks = qp_blocks(ctl.o2.H, ctl.nc, ctl.horizon)
+    block_of = np.zeros(ctl.nc, int)
+    for b, channels in enumerate(blocks):
+        block_of[channels] = b
+    sizes_b = [len(ch) * ctl.horizon for ch in blocks]
     rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", o3.x.size), ("NXA", o3.xa.size),
             ("NSW", ctl.x_sw.size), ("NL", len(ctl.held) + len(ctl.rock_signals)),
             ("NH", len(ctl.held)), ("NR", len(ctl.rock_signals)),
@@ -107,6 +117,9 @@ def _config_header(ctl, sizes: dict) -> str:
             ("MEAS_TORQUE", int(o3.measured_torque)),
             ("TQ_HIST", o3.n_hist), ("HORIZON", ctl.horizon),
             ("NZ", ctl.nc * ctl.horizon),
+            ("QPB", len(blocks)), ("QPN", max(sizes_b)),
+            ("QP_BLOCK_OF", "{" + ", ".join(map(str, block_of)) + "}"),
+            ("QP_ITER_CAP", "{" + ", ".join(str(daqp_iterations(n)) for n in sizes_b) + "}"),
             ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW), ("HELD_LIMIT", HELD_LIMIT),
             ("MHE", int(o3.mhe is not None)),
             ("MHE_N", o3.mhe.N if o3.mhe is not None else 1),
@@ -195,12 +208,16 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
         (tmp / "src" / "hilmpc_params.c").write_text(
             _params_source(default_parameters(ctl, sc)))
         shutil.copy(TEMPLATES / "hilmpc.h", tmp / "include" / "hilmpc.h")
-        shutil.copy(TEMPLATES / "hilmpc_controller.c", tmp / "src")
+        for name in ("hilmpc_controller.c", "hilmpc_qp.c", "hilmpc_qp.h"):
+            shutil.copy(TEMPLATES / name, tmp / "src")
+        copy_daqp(tmp)
         for prog in ("hilmpc_replay.c", "hilmpc_bench.c", "hilmpc_rig.c"):
             shutil.copy(TEMPLATES / prog, tmp / "programs")
         for name in ("Makefile", "CMakeLists.txt"):
             shutil.copy(TEMPLATES / name, tmp / name)
-        summary = {"scenario": sc.name, "channels": ctl.nc, "observer_states": ctl.o3.x.size,
+        summary = {"scenario": sc.name, "channels": ctl.nc,
+                   "qp_blocks": len(qp_blocks(ctl.o2.H, ctl.nc, ctl.horizon)),
+                   "observer_states": ctl.o3.x.size,
                    "virtual_string_states": ctl.x_sw.size, "horizon": ctl.horizon,
                    "qp_variables": ctl.nc * ctl.horizon,
                    "qp_constraints": 2 * ctl.nc * ctl.horizon,

@@ -10,13 +10,18 @@ channel's units scaled by its limit s_c, it minimises
 
 u_c,-1 = T_prev,c, subject to |u_c,i| <= s_c and |u_c,i - u_c,i-1| <= (dT/dt)_max,c T_c: a
 QP in n_c N variables (the amplitude limits simple bounds on them, the rate limits a
-bidiagonal constraint matrix per channel, the Hessian dense), warm-started (``qp-osqp``:
-OSQP; ``qp-qrqp``: CasADi's qrqp on the true sparsity, iterations bounded), or without the
+bidiagonal constraint matrix per channel, the Hessian dense). Solvers: ``qp-daqp`` (the
+default, and the generated C's): DAQP, a dual active-set method for dense QPs (Arnström,
+Bemporad, Axehill, "A dual active-set solver for embedded quadratic programming using
+recursive LDL' updates", IEEE TAC 67(8), 2022), on each independent block of the QP
+(:func:`qp_blocks`: channels whose moves the Hessian does not couple are separate QPs),
+iterations capped (:func:`daqp_iterations`); ``qp-osqp``: OSQP, warm-started;
+``qp-qrqp``: CasADi's qrqp on the true sparsity, iterations bounded; or without the
 constraints in closed form, clipped (``unconstrained``). The feasible unconstrained
-minimiser is the QP's optimum (convex), so the QP is solved only when a limit binds. A
-failed QP falls back to the clipped closed form and counts a failure. A one-step inversion
-rings the actuator-coupling mode (50 Hz, ~8 % damping on the lab stand): the horizon must
-span its period.
+minimiser is the QP's optimum (convex), so a block's QP is solved only when one of its
+limits binds. A failed QP falls back to the clipped closed form and counts a failure. A
+one-step inversion rings the actuator-coupling mode (50 Hz, ~8 % damping on the lab
+stand): the horizon must span its period.
 """
 
 from __future__ import annotations
@@ -30,6 +35,40 @@ import numpy as np
 # 5 ms in C, of the 20-variable torsional one about 0.1 ms
 QRQP_OPTIONS = {"print_iter": False, "print_header": False, "error_on_fail": False,
                 "max_iter": 50}
+
+
+def daqp_iterations(n: int) -> int:
+    """DAQP's iteration cap on a block of n variables (2 n constraints): each iteration
+    adds or removes one constraint of the working set, which holds at most n; 4 n + 10
+    leaves room to remove some again. The most measured on the controller's constrained
+    QPs (``benchmarks/bench_qp_daqp.py``, limits at 5 %): 52 at n = 20, 65 at n = 40."""
+    return 4 * n + 10
+
+
+def qp_blocks(H: np.ndarray, nc: int, N: int) -> list[np.ndarray]:
+    """The channels of the O2 QP in independent blocks: channels a and b are in one block
+    when the Hessian couples their moves (a non-zero entry in H's (a, b) block, directly
+    or through other channels: the connected components). The rate rows never couple
+    channels. Returned as arrays of channel indices, in channel order."""
+    coupled = np.array([[np.any(H[a * N:(a + 1) * N, b * N:(b + 1) * N] != 0.0)
+                         for b in range(nc)] for a in range(nc)])
+    block = -np.ones(nc, int)
+    for start in range(nc):
+        if block[start] >= 0:
+            continue
+        block[start], stack = start, [start]
+        while stack:
+            a = stack.pop()
+            for b in np.flatnonzero(coupled[a]):
+                if block[b] < 0:
+                    block[b] = start
+                    stack.append(b)
+    return [np.flatnonzero(block == b) for b in np.unique(block)]
+
+
+def block_variables(channels: np.ndarray, N: int) -> np.ndarray:
+    """The QP variables (channel-major moves) of a block of channels."""
+    return (np.asarray(channels)[:, None] * N + np.arange(N)[None, :]).ravel()
 
 
 def move_response(Af: np.ndarray, Bf: np.ndarray, Cy: np.ndarray, N: int) -> np.ndarray:
@@ -88,9 +127,24 @@ class StandCompensator:
             self.qp = ca.conic("o2", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
                                QRQP_OPTIONS)
             self._H, self._A = H, A
+        self.blocks = qp_blocks(self.H, nc, N) if solver == "qp-daqp" else \
+            [np.arange(nc)]
+        self._daqp = [self._daqp_block(b) for b in self.blocks] if solver == "qp-daqp" \
+            else []
         self.failures = 0
         self.qp_calls = 0  # solves the constraints made necessary
         self._x_warm = np.zeros(nz)
+
+    def _daqp_block(self, channels: np.ndarray) -> tuple:
+        """(variables, solver, H, rate rows) of one block's DAQP QP (dense, as DAQP
+        solves it; the generated C solves the same block with the same library)."""
+        z = block_variables(channels, self.horizon)
+        H, A = ca.DM(self.H[np.ix_(z, z)]), ca.DM(self.A_rate[np.ix_(z, z)])
+        n = z.size
+        qp = ca.conic(f"o2_block{channels[0]}", "daqp",
+                      {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(n, n)},
+                      {"daqp": {"iter_limit": daqp_iterations(n)}, "error_on_fail": False})
+        return z, qp, ca.densify(H), ca.densify(A)
 
     def rate_matrix(self) -> ca.DM:
         """The rate rows D of the QP with their true (bidiagonal) sparsity, for qrqp
@@ -119,18 +173,28 @@ class StandCompensator:
         lo = np.concatenate([-1.0 - prev, np.repeat(-self.rate / self.limit, N)])
         hi = np.concatenate([1.0 - prev, np.repeat(self.rate / self.limit, N)])
         c = self.A_qp @ delta_u
-        if np.all(c >= lo) and np.all(c <= hi):
+        violated = (c < lo) | (c > hi)
+        if not np.any(violated):
             self._x_warm = self._shift(delta_u)
             return T_prev + first, True
         self.qp_calls += 1
         q = -2.0 * self.G.T @ e
-        if self.solver == "qp-osqp":
+        nz = q.size
+        if self.solver == "qp-daqp":
+            delta, ok = delta_u.copy(), True
+            for z, qp, H, A in self._daqp:
+                if not np.any(violated[z] | violated[nz + z]):
+                    continue  # this block's unconstrained minimiser is feasible
+                sol = qp(h=H, g=q[z], a=A, lbx=lo[z], ubx=hi[z], lba=lo[nz + z],
+                         uba=hi[nz + z])
+                ok = ok and bool(qp.stats()["success"])
+                delta[z] = np.asarray(sol["x"]).ravel()
+        elif self.solver == "qp-osqp":
             self.qp.update(q=q, l=lo, u=hi)
             res = self.qp.solve(raise_error=False)
             ok = res.info.status_val in (1, 2)  # solved, solved inaccurate
             delta = res.x
         else:
-            nz = q.size
             sol = self.qp(h=self._H, g=q, a=self._A, lbx=lo[:nz], ubx=hi[:nz],
                           lba=lo[nz:], uba=hi[nz:], x0=self._x_warm)
             ok = bool(self.qp.stats()["success"])

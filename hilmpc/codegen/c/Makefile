@@ -1,27 +1,32 @@
 # hilmpc rig controller: static and shared library, replay and bench programs.
 #   make            # libhilmpc.a, libhilmpc.so, hilmpc_replay, hilmpc_bench, hilmpc_rig
-#   make CC=arm-linux-gnueabihf-gcc CFLAGS="-O2 -mcpu=cortex-a53"   # cross build
+#   make CC=arm-linux-gnueabihf-gcc CFLAGS="-O2 -mcpu=cortex-a53" \
+#        DAQP=path/to/libdaqpstat.a   # cross build: DAQP v0.5.0 built for the target
+# libhilmpc.a holds DAQP's objects too (one archive to link).
 CC ?= cc
 AR ?= ar
 CFLAGS ?= -O2
 WARN = -std=c99 -Wall -Wextra
-SRC = src/hilmpc_controller.c src/hilmpc_model.c src/hilmpc_params.c
+DAQP ?= external/daqp/libdaqpstat.a
+SRC = src/hilmpc_controller.c src/hilmpc_qp.c src/hilmpc_model.c src/hilmpc_params.c
 OBJ = $(SRC:.c=.o)
 PIC = $(SRC:.c=.pic.o)
 
 all: libhilmpc.a libhilmpc.so hilmpc_replay hilmpc_bench hilmpc_rig
 
-src/%.o: src/%.c include/hilmpc.h include/hilmpc_config.h src/hilmpc_model.h
+HDR = include/hilmpc.h include/hilmpc_config.h src/hilmpc_model.h src/hilmpc_qp.h
+
+src/%.o: src/%.c $(HDR)
 	$(CC) $(WARN) $(CFLAGS) -Iinclude -Isrc -c $< -o $@
 
-src/%.pic.o: src/%.c include/hilmpc.h include/hilmpc_config.h src/hilmpc_model.h
+src/%.pic.o: src/%.c $(HDR)
 	$(CC) $(WARN) $(CFLAGS) -fPIC -Iinclude -Isrc -c $< -o $@
 
-libhilmpc.a: $(OBJ)
-	$(AR) rcs $@ $(OBJ)
+libhilmpc.a: $(OBJ) $(DAQP)
+	rm -f $@ && cp $(DAQP) $@ && $(AR) rs $@ $(OBJ)
 
-libhilmpc.so: $(PIC)
-	$(CC) -shared $(CFLAGS) $(LDFLAGS) -o $@ $(PIC) -lm
+libhilmpc.so: $(PIC) $(DAQP)
+	$(CC) -shared $(CFLAGS) $(LDFLAGS) -o $@ $(PIC) $(DAQP) -lm
 
 hilmpc_replay: programs/hilmpc_replay.c libhilmpc.a
 	$(CC) $(WARN) $(CFLAGS) -Iinclude -Isrc $< libhilmpc.a $(LDFLAGS) -lm -o $@

@@ -9,6 +9,7 @@
 #define HILMPC_H
 
 #include "hilmpc_config.h"
+#include "daqp/types.h" /* DAQP's workspace (the O2 QP solver), held in the struct */
 
 #ifdef __cplusplus
 extern "C" {
@@ -26,7 +27,8 @@ extern "C" {
 
 /* Error codes of hilmpc_init. */
 #define HILMPC_E_NULL -1   /* a null pointer */
-#define HILMPC_E_PARAM -2  /* a parameter out of range (non-finite, Tc <= 0, limits) */
+#define HILMPC_E_PARAM -2  /* a parameter out of range (non-finite, Tc <= 0, limits, a QP
+                              Hessian that is not positive definite) */
 
 /* Run-time parameters: tuning, limits and the initial state. Matrices: mpc_gain and G
  * row-major (HILMPC_NZ x HILMPC_NZ), K_ss (HILMPC_NX x HILMPC_NY) and S_inv_ss row-major;
@@ -79,6 +81,30 @@ typedef struct {
 
 extern const hilmpc_params hilmpc_default_params;
 
+/* One independent block of the O2 QP (channels the Hessian couples) and the DAQP
+ * workspace that solves it: every array DAQP works in lives here, sized at generation
+ * (HILMPC_QPN variables at most, 2 HILMPC_QPN constraints: the amplitude limits as
+ * simple bounds, then the rate rows); the workspace's pointers are set to them before
+ * each use, so that the controller struct may be copied or moved. */
+#define HILMPC_QPM (2 * HILMPC_QPN)
+typedef struct {
+    int n;                                     /* variables of the block */
+    int iter_cap;                              /* DAQP's iteration cap on it */
+    int z[HILMPC_QPN];                         /* their index in the O2 QP */
+    DAQPProblem qp;
+    DAQPWorkspace work;
+    double H[HILMPC_QPN * HILMPC_QPN], A[HILMPC_QPN * HILMPC_QPN]; /* Hessian, rate rows */
+    double f[HILMPC_QPN], bu[HILMPC_QPM], bl[HILMPC_QPM], x[HILMPC_QPN];
+    int sense[HILMPC_QPM];
+    /* DAQP's working memory (DAQP v0.5.0's allocation for n variables, m constraints) */
+    double M[HILMPC_QPN * HILMPC_QPN], dupper[HILMPC_QPM], dlower[HILMPC_QPM];
+    double Rinv[HILMPC_QPN * (HILMPC_QPN + 1) / 2], v[HILMPC_QPN], scaling[HILMPC_QPM];
+    int work_sense[HILMPC_QPM], WS[HILMPC_QPN + 1];
+    double lam[HILMPC_QPN + 1], lam_star[HILMPC_QPN + 1], u[HILMPC_QPN], xold[HILMPC_QPN];
+    double L[(HILMPC_QPN + 1) * (HILMPC_QPN + 2) / 2], D[HILMPC_QPN + 1];
+    double xldl[HILMPC_QPN + 1], zldl[HILMPC_QPN + 1];
+} hilmpc_qp_block;
+
 typedef struct {
     hilmpc_params p;
     /* observer */
@@ -91,7 +117,9 @@ typedef struct {
     double T_prev[HILMPC_NC];
     double hist[HILMPC_HIST][HILMPC_NC];
     long n_commands;
-    double warm[HILMPC_NZ];
+    /* O2's QP: its independent blocks, each warm-started from its last working set */
+    hilmpc_qp_block qp[HILMPC_QPB];
+    DAQPSettings qp_settings;
     /* innovation monitor */
     double nis[HILMPC_NIS_WINDOW];
     long n_nis;
@@ -117,6 +145,7 @@ typedef struct {
     double mhe_zq[HILMPC_NZE];
     /* counters */
     long faults, mpc_failures, qp_calls, mhe_qp_calls;
+    long qp_iterations_max; /* DAQP iterations of the longest block solve so far */
     /* thread CPU marks [us] of the last step (start, O1, O2, end; -DHILMPC_PROFILE) */
     double prof[4];
     /* the door (clock and sample times) and the last line (rate and amplitude limits) */
@@ -169,6 +198,7 @@ void hilmpc_set_loads(hilmpc_controller *c, const double *loads);
 unsigned long hilmpc_controller_size(void);
 long hilmpc_faults(const hilmpc_controller *c);
 long hilmpc_qp_calls(const hilmpc_controller *c);
+long hilmpc_qp_iterations_max(const hilmpc_controller *c); /* the longest QP solve */
 long hilmpc_time_faults(const hilmpc_controller *c); /* rejected clocks / sample times */
 long hilmpc_clamps(const hilmpc_controller *c);      /* commands the rate/amplitude limited */
 int hilmpc_in_safe_mode(const hilmpc_controller *c);

@@ -98,8 +98,9 @@ int main(int argc, char **argv) {
            sum_cpu / (double)want, cpu[want / 2], cpu[(long)(0.99 * (double)(want - 1))],
            cpu[(long)(0.999 * (double)(want - 1))], cpu[want - 1]);
     qsort(qp, (size_t)n_qp, sizeof(double), cmp);
-    printf(" qp_fraction %.6f qp_cpu_p99_us %.3f", (double)n_qp / (double)want,
-           n_qp ? qp[(long)(0.99 * (double)(n_qp - 1))] : 0.0);
+    printf(" qp_fraction %.6f qp_cpu_p99_us %.3f qp_iterations_max %ld faults %ld",
+           (double)n_qp / (double)want, n_qp ? qp[(long)(0.99 * (double)(n_qp - 1))] : 0.0,
+           hilmpc_qp_iterations_max(&ctl), hilmpc_faults(&ctl));
     static const char *names[3] = {"estimation", "prediction", "o2"};
     for (int i = 0; i < 3 && n_parts > 0; ++i) {
         qsort(part[i], (size_t)n_parts, sizeof(double), cmp);

@@ -1,6 +1,6 @@
 /* hilmpc rig controller: the logic of one control step around the generated functions
  * (hilmpc_model.c). A mirror of hilmpc.hil.predictive.PredictiveController.step with
- * estimator = "kalman" and mpc_solver = "qp-qrqp" or "unconstrained"; see README.md. */
+ * estimator = "kalman" and mpc_solver = "qp-daqp" or "unconstrained"; see README.md. */
 #if defined(HILMPC_PROFILE) && !defined(_POSIX_C_SOURCE)
 #define _POSIX_C_SOURCE 200112L
 #endif
@@ -9,6 +9,7 @@
 
 #include "hilmpc.h"
 #include "hilmpc_model.h"
+#include "hilmpc_qp.h"
 
 /* Built with -DHILMPC_PROFILE (the bench), each step marks the thread CPU time [us] at
  * its start, before O1, before O2 and at its end in c->prof (0: not reached). */
@@ -70,6 +71,7 @@ static int params_valid(const hilmpc_params *p) {
 unsigned long hilmpc_controller_size(void) { return (unsigned long)sizeof(hilmpc_controller); }
 long hilmpc_faults(const hilmpc_controller *c) { return c->faults; }
 long hilmpc_qp_calls(const hilmpc_controller *c) { return c->qp_calls; }
+long hilmpc_qp_iterations_max(const hilmpc_controller *c) { return c->qp_iterations_max; }
 long hilmpc_time_faults(const hilmpc_controller *c) { return c->time_faults; }
 long hilmpc_clamps(const hilmpc_controller *c) { return c->clamps; }
 int hilmpc_in_safe_mode(const hilmpc_controller *c) { return c->safe_mode; }
@@ -84,6 +86,33 @@ long hilmpc_identified(const hilmpc_controller *c, double *law) {
 #endif
 }
 
+/* O2's QP blocks (hilmpc.control.stand_mpc.qp_blocks: the channels of each, from the
+ * generation) with their part of the Hessian and the rate rows, set up for DAQP with an
+ * empty working set. Returns < 0 when a block's Hessian is not positive definite. */
+static int qp_setup(hilmpc_controller *c) {
+    static const int block_of[NC] = HILMPC_QP_BLOCK_OF;
+    static const int iter_cap[HILMPC_QPB] = HILMPC_QP_ITER_CAP;
+    int ok = 0;
+    hilmpc_qp_defaults(&c->qp_settings);
+    for (int b = 0; b < HILMPC_QPB; ++b) {
+        hilmpc_qp_block *blk = &c->qp[b];
+        int n = 0;
+        for (int ch = 0; ch < NC; ++ch)
+            for (int i = 0; block_of[ch] == b && i < NH; ++i) blk->z[n++] = ch * NH + i;
+        blk->n = n;
+        blk->iter_cap = iter_cap[b];
+        for (int r = 0; r < n; ++r)
+            for (int k = 0; k < n; ++k) {
+                blk->H[r * n + k] = c->p.H[blk->z[k] * NZ + blk->z[r]];
+                /* rate row of move z_r: u_r - u_(r-1) within its channel */
+                blk->A[r * n + k] = k == r ? 1.0 :
+                    (k == r - 1 && blk->z[r] % NH != 0) ? -1.0 : 0.0;
+            }
+        if (hilmpc_qp_setup(blk, &c->qp_settings) < 0) ok = -1;
+    }
+    return ok;
+}
+
 void hilmpc_reset(hilmpc_controller *c) {
     const hilmpc_params *p = &c->p;
     memcpy(c->x_obs, p->x0, sizeof c->x_obs);
@@ -92,7 +121,8 @@ void hilmpc_reset(hilmpc_controller *c) {
     memcpy(c->P, p->P0, sizeof c->P);
     memcpy(c->x_sw, p->x_sw0, sizeof c->x_sw);
     memcpy(c->T_prev, p->effort0, sizeof c->T_prev);
-    memset(c->warm, 0, sizeof c->warm);
+    qp_setup(c); /* its Hessian checked by hilmpc_init */
+    c->qp_iterations_max = 0;
     c->j_obs = c->j_corrected = 0;
     c->steady = c->P_is_post = 1;
     c->n_commands = c->n_nis = 0;
@@ -143,6 +173,7 @@ int hilmpc_init(hilmpc_controller *c, const hilmpc_params *p) {
     if (!p) p = &hilmpc_default_params;
     if (!params_valid(p)) return HILMPC_E_PARAM;
     c->p = *p;
+    if (qp_setup(c) < 0) return HILMPC_E_PARAM;
     hilmpc_reset(c);
     return 0;
 }
@@ -342,13 +373,6 @@ static void leave_steady(hilmpc_controller *c) {
 
 
 
-static void shift_warm(hilmpc_controller *c, const double *d) {
-    for (int ch = 0; ch < NC; ++ch) {
-        for (int i = 0; i < NH - 1; ++i) c->warm[ch * NH + i] = d[ch * NH + i + 1];
-        c->warm[ch * NH + NH - 1] = d[ch * NH + NH - 1];
-    }
-}
-
 /* O2: the first commands of the MPC for the free-response error c->err. */
 static int solve_mpc(hilmpc_controller *c, double *cmd) {
     const hilmpc_params *p = &c->p;
@@ -365,20 +389,21 @@ static int solve_mpc(hilmpc_controller *c, double *cmd) {
         memcpy(cmd, closed, sizeof closed);
         return 0;
     }
-    int feasible = 1;
+    int violated[NC], any = 0;
     for (int ch = 0; ch < NC; ++ch) {
         double prev = c->T_prev[ch] / p->limit[ch], r = p->rate[ch] / p->limit[ch];
+        violated[ch] = 0;
         for (int i = 0; i < NH; ++i) {
             int z = ch * NH + i;
             c->lo[z] = -1.0 - prev; c->hi[z] = 1.0 - prev;
             c->lo[NZ + z] = -r; c->hi[NZ + z] = r;
             double move = c->du[z] - (i > 0 ? c->du[z - 1] : 0.0);
             if (c->du[z] < c->lo[z] || c->du[z] > c->hi[z] || move < -r || move > r)
-                feasible = 0;
+                violated[ch] = 1;
         }
+        any |= violated[ch];
     }
-    if (feasible) { /* convex QP: the feasible unconstrained minimiser is the optimum */
-        shift_warm(c, c->du);
+    if (!any) { /* convex QP: the feasible unconstrained minimiser is the optimum */
         for (int ch = 0; ch < NC; ++ch) cmd[ch] = c->T_prev[ch] + c->du[ch * NH] * p->limit[ch];
         return 0;
     }
@@ -388,18 +413,30 @@ static int solve_mpc(hilmpc_controller *c, double *cmd) {
         for (int i = 0; i < NZ; ++i) s += p->G[i * NZ + j] * e[i];
         c->q[j] = -2.0 * s;
     }
-    /* amplitude limits as bounds, the rate limits as the constraint rows */
-    c->arg[0] = c->q; c->arg[1] = c->lo; c->arg[2] = c->hi; c->arg[3] = c->lo + NZ;
-    c->arg[4] = c->hi + NZ; c->arg[5] = c->warm; c->arg[6] = p->H;
-    c->res[0] = c->delta;
-    int flag = call(c, hm_mpc_qp);
-    if (flag != 0 || !all_finite(c->delta, NZ)) {
-        c->mpc_failures++;
-        c->faults++;
-        memcpy(cmd, closed, sizeof closed);
-        return HILMPC_QP_FALLBACK;
+    /* each block with a binding limit: its QP (a block whose unconstrained minimiser is
+     * feasible keeps it: the blocks are independent) */
+    memcpy(c->delta, c->du, sizeof c->delta);
+    for (int b = 0; b < HILMPC_QPB; ++b) {
+        hilmpc_qp_block *blk = &c->qp[b];
+        int binding = 0, iterations = 0, n = blk->n;
+        for (int k = 0; k < n; k += NH) binding |= violated[blk->z[k] / NH];
+        if (!binding) continue;
+        for (int k = 0; k < n; ++k) {
+            int z = blk->z[k];
+            blk->f[k] = c->q[z];
+            blk->bl[k] = c->lo[z]; blk->bu[k] = c->hi[z];
+            blk->bl[n + k] = c->lo[NZ + z]; blk->bu[n + k] = c->hi[NZ + z];
+        }
+        int flag = hilmpc_qp_solve(blk, &c->qp_settings, &iterations);
+        if (iterations > c->qp_iterations_max) c->qp_iterations_max = iterations;
+        if (flag != 0) {
+            c->mpc_failures++;
+            c->faults++;
+            memcpy(cmd, closed, sizeof closed);
+            return HILMPC_QP_FALLBACK;
+        }
+        for (int k = 0; k < n; ++k) c->delta[blk->z[k]] = blk->x[k];
     }
-    shift_warm(c, c->delta);
     for (int ch = 0; ch < NC; ++ch)
         cmd[ch] = clip(c->T_prev[ch] + c->delta[ch * NH] * p->limit[ch], p->limit[ch]);
     return 0;
