@@ -1,6 +1,6 @@
 """The controller step's time under hostile timing and input (issue [J]), beside the
 nominal step's, in one run: the torsional controller of ``hil_phases`` (its own estimator,
-the MPC QP by qrqp as in the generated C) recorded over 1.5 s, then each variant of
+the MPC QP by DAQP as in the generated C) recorded over 1.5 s, then each variant of
 :func:`hilmpc.rig.hostile.hostile_inputs` replayed
 
 * in C: ``hilmpc_bench`` (the recording replayed from a reset until ``--steps`` steps

@@ -411,6 +411,39 @@ def test_retuning_rewrites_only_the_parameters(torsion, tmp_path, capsys):
         generate(sc3, tuned, params_only=True)
 
 
+def test_parameters_of_another_model_are_refused(torsion, tmp_path):
+    """Issue [I]: a parameter set carries the hash of the model it was generated for; the
+    parameters of another stand model with the same sizes (one controller substep instead
+    of two) compile into the project but hilmpc_init refuses them, in one line."""
+    sc, project, _ = torsion
+    other = tmp_path / "other"
+    sc2 = sc.model_copy(deep=True)
+    sc2.hil.controller_substeps = 1
+    generate(sc2, other)
+    assert _parameter_sizes(other) == _parameter_sizes(project)  # the same hilmpc_params
+    assert _parameter_sizes(other, hashed=True) != _parameter_sizes(project, hashed=True)
+    mixed = tmp_path / "mixed"
+    shutil.copytree(project, mixed)
+    shutil.copy(other / "src/hilmpc_params.c", mixed / "src/hilmpc_params.c")
+    subprocess.run(["make", "-s", "-C", str(mixed), "clean"], check=True)
+    build(mixed, cflags="-O2 -Werror", target="hilmpc_replay")
+    run = subprocess.run([str(mixed / "hilmpc_replay"), "/dev/null", str(tmp_path / "o.txt")],
+                         capture_output=True, text=True)
+    assert run.returncode == 2
+    assert run.stderr.strip() == ("hilmpc_init: the parameters were generated for another "
+                                  "model (their model_hash is not this project's "
+                                  "HILMPC_MODEL_HASH)")
+
+
+def _parameter_sizes(project: Path, hashed: bool = False) -> list[str]:
+    """The sizes of hilmpc_config.h (not the generated functions' work arrays), and with
+    ``hashed`` the model hash."""
+    text = (project / "include/hilmpc_config.h").read_text()
+    return [ln for ln in text.splitlines() if ln.startswith("#define HILMPC_")
+            and not ln.startswith("#define HILMPC_SZ_")
+            and (hashed or "HILMPC_MODEL_HASH" not in ln)]
+
+
 def test_run_with_the_c_controller_gives_the_python_metrics(tmp_path):
     """`hilmpc run --controller c`: the phases scenario's metrics as with Python."""
     import json
@@ -440,20 +473,41 @@ def test_run_with_the_c_controller_gives_the_python_metrics(tmp_path):
                     value["J2"], rel=1e-6, abs=1e-12), (name, key)
 
 
-@pytest.mark.skipif(shutil.which("cmake") is None, reason="cmake is not installed")
+# cmake: the test extra's (the cmake wheel, beside this Python), else the system's
+CMAKE = str(Path(sys.executable).with_name("cmake")) \
+    if Path(sys.executable).with_name("cmake").is_file() else "cmake"
+
+
 def test_cmake_build(torsion, tmp_path):
     _, project, _ = torsion
     src = tmp_path / "src"
     shutil.copytree(project, src, ignore=shutil.ignore_patterns("*.o", "libhilmpc.*",
                                                                 "hilmpc_replay",
                                                                 "hilmpc_bench", "hilmpc_rig"))
-    for cmd in (["cmake", "-S", str(src), "-B", str(tmp_path / "build"),
+    for cmd in ([CMAKE, "-S", str(src), "-B", str(tmp_path / "build"),
                  "-DCMAKE_C_FLAGS=-Werror"],
-                ["cmake", "--build", str(tmp_path / "build"), "-j", "2"]):
+                [CMAKE, "--build", str(tmp_path / "build"), "-j", "2"]):
         proc = subprocess.run(cmd, capture_output=True, text=True)
         assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (tmp_path / "build" / "hilmpc_rig").is_file()
     assert (tmp_path / "build" / "libhilmpc.a").is_file()
+    # Issue [I]: installed as a CMake package, a user's project finds and links it
+    inst, user = tmp_path / "installed", tmp_path / "user"
+    user.mkdir()
+    (user / "CMakeLists.txt").write_text(
+        "cmake_minimum_required(VERSION 3.13)\nproject(user C)\nfind_package(hilmpc REQUIRED)\n"
+        "add_executable(user user.c)\ntarget_link_libraries(user hilmpc::hilmpc)\n")
+    (user / "user.c").write_text(
+        '#include <stdio.h>\n#include "hilmpc.h"\nstatic hilmpc_controller ctl;\n'
+        'int main(void) { int code = hilmpc_init(&ctl, NULL);\n'
+        '    puts(hilmpc_strerror(code)); return code; }\n')
+    for cmd in ([CMAKE, "--install", str(tmp_path / "build"), "--prefix", str(inst)],
+                [CMAKE, "-S", str(user), "-B", str(user / "b"), f"-DCMAKE_PREFIX_PATH={inst}"],
+                [CMAKE, "--build", str(user / "b")]):
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+    run = subprocess.run([str(user / "b" / "user")], capture_output=True, text=True)
+    assert run.returncode == 0 and run.stdout.strip() == "no error"
 
 
 def test_udp_link_paced_to_the_wall_clock(torsion):

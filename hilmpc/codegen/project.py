@@ -18,6 +18,7 @@ DIR/
 
 from __future__ import annotations
 
+import hashlib
 import re
 import shutil
 import subprocess
@@ -71,6 +72,7 @@ def _c_array(values, name: str, ctype: str = "double") -> str:
 def _params_source(params: dict) -> str:
     out = ['/* Default run-time parameters, written by `hilmpc codegen`. */',
            '#include "hilmpc.h"', "", "const hilmpc_params hilmpc_default_params = {"]
+    out.append(f"    .model_hash = UINT64_C(0x{params['model_hash']:016x}),")
     out.append(f"    .Tc = {params['Tc']:.17g},")
     out.append(f"    .n_a = {int(params['n_a'])},")
     out.append(f"    .nis_limit = {params['nis_limit']:.17g},")
@@ -102,7 +104,10 @@ def _params_source(params: dict) -> str:
     return text + "};\n"
 
 
-def _config_header(ctl, sizes: dict) -> str:
+def _config_header(ctl, sizes: dict, model_source: bytes) -> tuple[str, int]:
+    """(hilmpc_config.h, model hash): the sizes fixed at generation, and a 64-bit hash of
+    the generated functions and those sizes, which a parameter set must carry
+    (``model_hash``) for ``hilmpc_init`` to take it."""
     hist = ctl.n_a + ctl.sampling_periods + ctl.max_gap + 8  # what a gap up to max_gap needs
     o3 = ctl.o3
     blocks = qp_blocks(ctl.o2.H, ctl.nc, ctl.horizon)
@@ -128,9 +133,11 @@ def _config_header(ctl, sizes: dict) -> str:
             ("SZ_RES", sizes["res"]), ("SZ_IW", max(sizes["iw"], 1)),
             ("SZ_W", max(sizes["w"], 1))]
     body = "\n".join(f"#define HILMPC_{k} {v}" for k, v in rows)
+    model_hash = int(hashlib.sha256(model_source + body.encode()).hexdigest()[:16], 16)
+    body += f"\n#define HILMPC_MODEL_HASH UINT64_C(0x{model_hash:016x})"
     return ("/* Sizes of the generated controller (fixed at generation). */\n"
-            "#ifndef HILMPC_CONFIG_H\n#define HILMPC_CONFIG_H\n" + body +
-            "\n#endif\n")
+            "#ifndef HILMPC_CONFIG_H\n#define HILMPC_CONFIG_H\n#include <stdint.h>\n" + body +
+            "\n#endif\n", model_hash)
 
 
 _UNUSED = re.compile(r"^(?P<file>[^:]+):(?P<line>\d+):\d+: warning: unused parameter "
@@ -204,9 +211,11 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
             gen.add(f)
         gen.generate(str(tmp / "src") + "/")
         marked = silence_unused_parameters(tmp / "src" / "hilmpc_model.c", cc)
-        (tmp / "include" / "hilmpc_config.h").write_text(_config_header(ctl, sizes))
+        config, model_hash = _config_header(
+            ctl, sizes, (tmp / "src" / "hilmpc_model.c").read_bytes())
+        (tmp / "include" / "hilmpc_config.h").write_text(config)
         (tmp / "src" / "hilmpc_params.c").write_text(
-            _params_source(default_parameters(ctl, sc)))
+            _params_source({**default_parameters(ctl, sc), "model_hash": model_hash}))
         shutil.copy(TEMPLATES / "hilmpc.h", tmp / "include" / "hilmpc.h")
         for name in ("hilmpc_controller.c", "hilmpc_qp.c", "hilmpc_qp.h"):
             shutil.copy(TEMPLATES / name, tmp / "src")

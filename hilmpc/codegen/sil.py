@@ -19,18 +19,20 @@ class CController:
     def __init__(self, project: Path, nc: int, held: tuple[str, ...] = (),
                  rock_signals: tuple[str, ...] = ()):
         self.lib = ctypes.CDLL(str(Path(project) / "libhilmpc.so"))
-        self.lib.hilmpc_controller_size.restype = ctypes.c_ulong
+        self.lib.hilmpc_controller_size.restype = ctypes.c_size_t
         self.lib.hilmpc_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
                                          _D, _D, _D, _D, _D]
         self.lib.hilmpc_set_loads.argtypes = [ctypes.c_void_p, _D]
-        self.lib.hilmpc_faults.restype = ctypes.c_long
-        self.lib.hilmpc_qp_calls.restype = ctypes.c_long
-        self.lib.hilmpc_identified.restype = ctypes.c_long
+        self.lib.hilmpc_faults.restype = ctypes.c_int64
+        self.lib.hilmpc_qp_calls.restype = ctypes.c_int64
+        self.lib.hilmpc_identified.restype = ctypes.c_int64
         self.lib.hilmpc_identified.argtypes = [ctypes.c_void_p, _D]
         self.mem = ctypes.create_string_buffer(int(self.lib.hilmpc_controller_size()))
         code = self.lib.hilmpc_init(self.mem, None)
         if code != 0:
-            raise RuntimeError(f"hilmpc_init failed ({code})")
+            self.lib.hilmpc_strerror.restype = ctypes.c_char_p
+            raise RuntimeError(f"hilmpc_init failed ({code}): "
+                               f"{self.lib.hilmpc_strerror(code).decode()}")
         # the rock load cell's readings: bit loads held in the model, law readings
         self.nc, self.held, self.rock_signals = nc, held, rock_signals
         self._buf = [np.zeros(nc) for _ in range(5)]

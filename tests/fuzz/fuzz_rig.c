@@ -73,16 +73,16 @@ static void take(const uint8_t **p, const uint8_t *end, void *dst, size_t n) {
 static void handle(rig_state *r, const unsigned char *dgram, size_t n, uint32_t addr,
                    double now, double *last_cmd) {
     unsigned char out[SETP_SIZE > SHORT_SIZE ? SETP_SIZE : SHORT_SIZE];
-    long sessions = r->sessions;
+    int64_t sessions = r->sessions;
     double t0 = cpu_s();
     int answer = rig_handle(r, &ctl, dgram, n, addr, PEER_PORT, now, out);
     double spent = cpu_s() - t0;
     datagrams++;
     if (spent > input_s) input_s = spent;
     if (trace_s > 0 && spent > trace_s)
-        fprintf(stderr, "datagram %ld: %.0f us, answer %d, status %d, qp %ld, faults %ld\n",
+        fprintf(stderr, "datagram %ld: %.0f us, answer %d, status %d, qp %lld, faults %lld\n",
                 datagrams, 1e6 * spent, answer, answer == SETP_SIZE ? get_u16(out + 14) : -1,
-                hilmpc_qp_calls(&ctl), hilmpc_faults(&ctl));
+                (long long)hilmpc_qp_calls(&ctl), (long long)hilmpc_faults(&ctl));
     if (answer == -2) fail("the controller could not restart", 0);
     if (r->sessions != sessions) /* a new session: the controller started afresh */
         memcpy(last_cmd, ctl.p.effort0, sizeof(double) * HILMPC_NC);

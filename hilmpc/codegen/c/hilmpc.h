@@ -8,6 +8,9 @@
 #ifndef HILMPC_H
 #define HILMPC_H
 
+#include <stddef.h>
+#include <stdint.h>
+
 #include "hilmpc_config.h"
 #include "daqp/types.h" /* DAQP's workspace (the O2 QP solver), held in the struct */
 
@@ -29,12 +32,16 @@ extern "C" {
 #define HILMPC_E_NULL -1   /* a null pointer */
 #define HILMPC_E_PARAM -2  /* a parameter out of range (non-finite, Tc <= 0, limits, a QP
                               Hessian that is not positive definite) */
+#define HILMPC_E_MODEL -3  /* parameters generated for another model (model_hash differs) */
 
 /* Run-time parameters: tuning, limits and the initial state. Matrices: mpc_gain and G
  * row-major (HILMPC_NZ x HILMPC_NZ), K_ss (HILMPC_NX x HILMPC_NY) and S_inv_ss row-major;
  * P0, P_prior_ss, P_post_ss column-major (HILMPC_NX x HILMPC_NX). The *_ss values are the
  * Riccati fixed point used while every period brings one sample on the grid. */
 typedef struct {
+    /* the model these parameters were generated for (HILMPC_MODEL_HASH of its project:
+     * a hash of the generated functions and the sizes); hilmpc_init refuses another */
+    uint64_t model_hash;
     double Tc;                       /* control period [s] */
     int n_a;                         /* actuator + compute delay [periods] */
     double nis_limit;                /* innovation monitor limit (window mean) */
@@ -42,7 +49,7 @@ typedef struct {
     /* the rock load cell's readings beyond these magnitudes are garbage, rejected */
     double rock_range[HILMPC_NR > 0 ? HILMPC_NR : 1];
     double blind_time;               /* no good sample for longer [s]: safe mode */
-    long max_gap;                    /* a sample gap longer [periods]: safe mode */
+    int64_t max_gap;                    /* a sample gap longer [periods]: safe mode */
     int constrained;                 /* 1: limits as QP constraints, 0: clipped */
     double limit[HILMPC_NC];         /* effort limits */
     double rate[HILMPC_NC];          /* effort change limits per period */
@@ -110,19 +117,19 @@ typedef struct {
     /* observer */
     double x_obs[HILMPC_NX], xa_obs[HILMPC_NXA], w_obs[HILMPC_NC];
     double P[HILMPC_NX * HILMPC_NX], P_new[HILMPC_NX * HILMPC_NX];
-    long j_obs, j_corrected;
+    int64_t j_obs, j_corrected;
     int steady, P_is_post; /* steady mode: P is P_prior_ss / P_post_ss (not stored) */
     /* virtual string and commands */
     double x_sw[HILMPC_NSW];
     double T_prev[HILMPC_NC];
     double hist[HILMPC_HIST][HILMPC_NC];
-    long n_commands;
+    int64_t n_commands;
     /* O2's QP: its independent blocks, each warm-started from its last working set */
     hilmpc_qp_block qp[HILMPC_QPB];
     DAQPSettings qp_settings;
     /* innovation monitor */
     double nis[HILMPC_NIS_WINDOW];
-    long n_nis;
+    int64_t n_nis;
     int safe_mode;
     /* measured bit loads (rock load cell), set before a step, held in the model */
     double loads[HILMPC_NL > 0 ? HILMPC_NL : 1];
@@ -130,13 +137,13 @@ typedef struct {
     /* the bit-rock law: in use (law), identified (theta, P_theta, mem); the measured bit
      * torques of the last samples, the observer's bit load (ring, by sample index) */
     double law[3], theta[3], P_theta[9], mem[HILMPC_NMEM];
-    long j_identified;
-    long tq_j[HILMPC_TQ_HIST];
+    int64_t j_identified;
+    int64_t tq_j[HILMPC_TQ_HIST];
     double tq_v[HILMPC_TQ_HIST];
     /* moving-horizon estimator: the window's samples and start, the re-simulated window */
-    long win_j[HILMPC_MHE_N];
+    int64_t win_j[HILMPC_MHE_N];
     double win_y[HILMPC_MHE_N][HILMPC_NY];
-    long n_win, mhe_j0;
+    int64_t n_win, mhe_j0;
     int mhe_started, mhe_irregular;
     double mhe_x0[HILMPC_NX], mhe_xa0[HILMPC_NXA], mhe_w0[HILMPC_NC];
     double traj_x[HILMPC_MHE_N + 1][HILMPC_NX], traj_xa[HILMPC_MHE_N + 1][HILMPC_NXA];
@@ -144,12 +151,12 @@ typedef struct {
     double mhe_r[HILMPC_MHE_N * HILMPC_NY], mhe_z[HILMPC_NZE], mhe_g[HILMPC_NZE];
     double mhe_zq[HILMPC_NZE];
     /* counters */
-    long faults, mpc_failures, qp_calls, mhe_qp_calls;
-    long qp_iterations_max; /* DAQP iterations of the longest block solve so far */
+    int64_t faults, mpc_failures, qp_calls, mhe_qp_calls;
+    int64_t qp_iterations_max; /* DAQP iterations of the longest block solve so far */
     /* thread CPU marks [us] of the last step (start, O1, O2, end; -DHILMPC_PROFILE) */
     double prof[4];
     /* the door (clock and sample times) and the last line (rate and amplitude limits) */
-    long time_faults, clamps, held_periods, k_last;
+    int64_t time_faults, clamps, held_periods, k_last;
     int has_k_last;
     double t_sample_last, t_good;
     /* work arrays of the generated functions */
@@ -166,6 +173,9 @@ typedef struct {
 
 /* Copy the parameters (NULL: the defaults) and reset. Returns 0 or HILMPC_E_*. */
 int hilmpc_init(hilmpc_controller *c, const hilmpc_params *p);
+
+/* What a hilmpc_init error code means, one line. */
+const char *hilmpc_strerror(int code);
 
 /* Back to the initial state of the parameters; counters cleared. */
 void hilmpc_reset(hilmpc_controller *c);
@@ -195,17 +205,17 @@ void hilmpc_miss(hilmpc_controller *c, double t_k);
 void hilmpc_set_loads(hilmpc_controller *c, const double *loads);
 
 /* For foreign-function callers (Python ctypes): the struct's size and its counters. */
-unsigned long hilmpc_controller_size(void);
-long hilmpc_faults(const hilmpc_controller *c);
-long hilmpc_qp_calls(const hilmpc_controller *c);
-long hilmpc_qp_iterations_max(const hilmpc_controller *c); /* the longest QP solve */
-long hilmpc_time_faults(const hilmpc_controller *c); /* rejected clocks / sample times */
-long hilmpc_clamps(const hilmpc_controller *c);      /* commands the rate/amplitude limited */
+size_t hilmpc_controller_size(void);
+int64_t hilmpc_faults(const hilmpc_controller *c);
+int64_t hilmpc_qp_calls(const hilmpc_controller *c);
+int64_t hilmpc_qp_iterations_max(const hilmpc_controller *c); /* the longest QP solve */
+int64_t hilmpc_time_faults(const hilmpc_controller *c); /* rejected clocks / sample times */
+int64_t hilmpc_clamps(const hilmpc_controller *c);      /* commands the rate/amplitude limited */
 int hilmpc_in_safe_mode(const hilmpc_controller *c);
 /* The identified bit-rock law (mu_s, mu_c, decay) written to law[3]; returns the
  * breakaways seen so far, or -1 without the identification (HILMPC_ROCK_ID 0: law is
  * left as it is). */
-long hilmpc_identified(const hilmpc_controller *c, double *law);
+int64_t hilmpc_identified(const hilmpc_controller *c, double *law);
 
 #ifdef __cplusplus
 }

@@ -74,7 +74,7 @@ int main(int argc, char **argv) {
         struct timespec a, b, ca, cb;
         clock_gettime(CLOCK_MONOTONIC, &a);
         clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ca);
-        long calls = hilmpc_qp_calls(&ctl);
+        int64_t calls = hilmpc_qp_calls(&ctl);
         if (HILMPC_NL > 0) hilmpc_set_loads(&ctl, row + 2 + 2 * HILMPC_NC);
         hilmpc_step(&ctl, row[0], row[1], row + 2, row + 2 + HILMPC_NC, cmd, NULL, NULL);
         clock_gettime(CLOCK_THREAD_CPUTIME_ID, &cb);
@@ -98,9 +98,9 @@ int main(int argc, char **argv) {
            sum_cpu / (double)want, cpu[want / 2], cpu[(long)(0.99 * (double)(want - 1))],
            cpu[(long)(0.999 * (double)(want - 1))], cpu[want - 1]);
     qsort(qp, (size_t)n_qp, sizeof(double), cmp);
-    printf(" qp_fraction %.6f qp_cpu_p99_us %.3f qp_iterations_max %ld faults %ld",
+    printf(" qp_fraction %.6f qp_cpu_p99_us %.3f qp_iterations_max %lld faults %lld",
            (double)n_qp / (double)want, n_qp ? qp[(long)(0.99 * (double)(n_qp - 1))] : 0.0,
-           hilmpc_qp_iterations_max(&ctl), hilmpc_faults(&ctl));
+           (long long)hilmpc_qp_iterations_max(&ctl), (long long)hilmpc_faults(&ctl));
     static const char *names[3] = {"estimation", "prediction", "o2"};
     for (int i = 0; i < 3 && n_parts > 0; ++i) {
         qsort(part[i], (size_t)n_parts, sizeof(double), cmp);

@@ -68,18 +68,18 @@ static int params_valid(const hilmpc_params *p) {
            all_finite(p->P0, NX * NX) && all_finite(p->x_sw0, HILMPC_NSW);
 }
 
-unsigned long hilmpc_controller_size(void) { return (unsigned long)sizeof(hilmpc_controller); }
-long hilmpc_faults(const hilmpc_controller *c) { return c->faults; }
-long hilmpc_qp_calls(const hilmpc_controller *c) { return c->qp_calls; }
-long hilmpc_qp_iterations_max(const hilmpc_controller *c) { return c->qp_iterations_max; }
-long hilmpc_time_faults(const hilmpc_controller *c) { return c->time_faults; }
-long hilmpc_clamps(const hilmpc_controller *c) { return c->clamps; }
+size_t hilmpc_controller_size(void) { return sizeof(hilmpc_controller); }
+int64_t hilmpc_faults(const hilmpc_controller *c) { return c->faults; }
+int64_t hilmpc_qp_calls(const hilmpc_controller *c) { return c->qp_calls; }
+int64_t hilmpc_qp_iterations_max(const hilmpc_controller *c) { return c->qp_iterations_max; }
+int64_t hilmpc_time_faults(const hilmpc_controller *c) { return c->time_faults; }
+int64_t hilmpc_clamps(const hilmpc_controller *c) { return c->clamps; }
 int hilmpc_in_safe_mode(const hilmpc_controller *c) { return c->safe_mode; }
 
-long hilmpc_identified(const hilmpc_controller *c, double *law) {
+int64_t hilmpc_identified(const hilmpc_controller *c, double *law) {
 #if HILMPC_ROCK_ID
     memcpy(law, c->theta, sizeof c->theta);
-    return (long)c->mem[2];
+    return (int64_t)c->mem[2];
 #else
     (void)c; (void)law;
     return -1;
@@ -154,9 +154,9 @@ static void rock_prediction(const hilmpc_controller *c, double *rock) {
 
 /* The bit law's inputs of the observer's period [j Tc, (j+1) Tc): the torque measured at
  * its end, if recorded, else the law (PredictiveController._rock_input). */
-static void rock_input(const hilmpc_controller *c, long j, double *rock) {
+static void rock_input(const hilmpc_controller *c, int64_t j, double *rock) {
     rock_prediction(c, rock);
-    long i = (j + 1) % HILMPC_TQ_HIST;
+    int64_t i = (j + 1) % HILMPC_TQ_HIST;
     if (j + 1 >= 0 && c->tq_j[i] == j + 1) {
         rock[3] = c->tq_v[i];
         rock[4] = 1.0;
@@ -168,9 +168,22 @@ void hilmpc_set_loads(hilmpc_controller *c, const double *loads) {
     c->loads_new = HILMPC_NL > 0;
 }
 
+const char *hilmpc_strerror(int code) {
+    switch (code) {
+    case 0: return "no error";
+    case HILMPC_E_NULL: return "a null pointer";
+    case HILMPC_E_PARAM: return "a parameter out of range (non-finite, Tc <= 0, limits, or a "
+                                "QP Hessian that is not positive definite)";
+    case HILMPC_E_MODEL: return "the parameters were generated for another model (their "
+                                "model_hash is not this project's HILMPC_MODEL_HASH)";
+    default: return "unknown error";
+    }
+}
+
 int hilmpc_init(hilmpc_controller *c, const hilmpc_params *p) {
     if (!c) return HILMPC_E_NULL;
     if (!p) p = &hilmpc_default_params;
+    if (p->model_hash != HILMPC_MODEL_HASH) return HILMPC_E_MODEL;
     if (!params_valid(p)) return HILMPC_E_PARAM;
     c->p = *p;
     if (qp_setup(c) < 0) return HILMPC_E_PARAM;
@@ -179,8 +192,8 @@ int hilmpc_init(hilmpc_controller *c, const hilmpc_params *p) {
 }
 
 /* Commands acting during period [j Tc, (j+1) Tc): issued at tick j - n_a. */
-static const double *applied(hilmpc_controller *c, long j, int *status) {
-    long i = j - c->p.n_a;
+static const double *applied(hilmpc_controller *c, int64_t j, int *status) {
+    int64_t i = j - c->p.n_a;
     if (i < 0 || i >= c->n_commands) return c->p.effort0;
     if (c->n_commands - i > HILMPC_HIST) {
         *status |= HILMPC_STALE_HISTORY;
@@ -214,7 +227,7 @@ static double clip_to(double v, double lo, double hi) { return v > hi ? hi : (v 
 
 /* O3 by moving horizon over the last HILMPC_MHE_N periods (a mirror of
  * PredictiveController._mhe_update for samples on the grid, one per period). */
-static int mhe_update(hilmpc_controller *c, long j_s, const double *y, int *status) {
+static int mhe_update(hilmpc_controller *c, int64_t j_s, const double *y, int *status) {
     const hilmpc_params *p = &c->p;
     const int N = HILMPC_MHE_N, NZE = HILMPC_NZE;
     double yh[NY];
@@ -232,13 +245,13 @@ static int mhe_update(hilmpc_controller *c, long j_s, const double *y, int *stat
     c->win_j[j_s % N] = j_s;
     memcpy(c->win_y[j_s % N], y, NY * sizeof(double));
     c->n_win++;
-    long j_begin = j_s - N;
+    int64_t j_begin = j_s - N;
     if (c->mhe_j0 > j_begin) return 0;
     if (c->n_win < N) return 0;
-    for (long j = j_begin + 1; j <= j_s; ++j)
+    for (int64_t j = j_begin + 1; j <= j_s; ++j)
         if (c->win_j[j % N] != j) return -1; /* not one sample per period */
     double y_last[3 * NC], rock[5];
-    for (long j = c->mhe_j0; j < j_begin; ++j) { /* move the start up to the window start */
+    for (int64_t j = c->mhe_j0; j < j_begin; ++j) { /* move the start up to the window start */
         rock_input(c, j, rock);
         advance(c, c->mhe_x0, c->mhe_xa0, c->mhe_w0, applied(c, j, status), rock, y_last);
     }
@@ -255,7 +268,7 @@ static int mhe_update(hilmpc_controller *c, long j_s, const double *y, int *stat
         memcpy(c->traj_w[i], w, sizeof w);
     }
     for (int i = 0; i < N; ++i) { /* residuals of the samples j0 + 1 .. j0 + N */
-        long j = c->mhe_j0 + 1 + i;
+        int64_t j = c->mhe_j0 + 1 + i;
         c->arg[0] = c->traj_x[i]; c->res[0] = yh;
         call(c, hm_output);
         for (int k = 0; k < NY; ++k) c->mhe_r[i * NY + k] = c->win_y[j % N][k] - yh[k];
@@ -455,13 +468,13 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
      * and not before the previous one (PredictiveController.step) */
     double k_f = isfinite(t_k) ? t_k / p->Tc : NAN;
     if (!(isfinite(k_f) && fabs(k_f) < 1e12) ||
-        (c->has_k_last && (long)llround(k_f) <= c->k_last)) {
+        (c->has_k_last && (int64_t)llround(k_f) <= c->k_last)) {
         c->faults++;
         c->time_faults++;
         no_estimate(speed_hat, effort_des);
         return hold(c, command, status);
     }
-    long k = (long)llround(k_f);
+    int64_t k = (int64_t)llround(k_f);
     c->k_last = k;
     c->has_k_last = 1;
     int fresh = isfinite(t_sample) && t_sample >= t_k - p->blind_time &&
@@ -472,9 +485,9 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
     } else if (fresh) {
         c->t_sample_last = t_sample;
     }
-    long j_s = c->j_obs;
+    int64_t j_s = c->j_obs;
     if (fresh) {
-        j_s = (long)floor(t_sample / p->Tc + 1e-9);
+        j_s = (int64_t)floor(t_sample / p->Tc + 1e-9);
         if (j_s < 0) j_s = 0;
     }
     /* running blind, or a gap too long to bridge: safe mode before any work */
@@ -505,14 +518,14 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
     if (j_s > c->j_obs) {
         if (!(c->steady && c->P_is_post && j_s - c->j_obs == 1)) {
             leave_steady(c);
-            for (long j = c->j_obs; j < j_s; ++j) {
+            for (int64_t j = c->j_obs; j < j_s; ++j) {
                 c->arg[0] = c->P; c->arg[1] = p->Q; c->res[0] = c->P_new;
                 call(c, hm_kf_predict);
                 memcpy(c->P, c->P_new, sizeof c->P);
             }
         } /* else: P_post_ss predicts to P_prior_ss */
         c->P_is_post = 0;
-        for (long j = c->j_obs; j < j_s; ++j) {
+        for (int64_t j = c->j_obs; j < j_s; ++j) {
             rock_input(c, j, rock);
             advance(c, c->x_obs, c->xa_obs, c->w_obs, applied(c, j, &status), rock, y_last);
         }
@@ -623,14 +636,14 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
     }
     /* O1: predict to the landing time of the command computed now */
     MARK(c, 1);
-    long n_ahead = k + p->n_a - c->j_obs;
+    int64_t n_ahead = k + p->n_a - c->j_obs;
     memcpy(c->xp, c->x_obs, sizeof c->xp);
     memcpy(c->xap, c->xa_obs, sizeof c->xap);
     memcpy(c->wp, c->w_obs, sizeof c->wp);
     double w_hat[NC];
     rock_prediction(c, rock);
     if (n_ahead > 0) {
-        for (long i = 0; i < n_ahead; ++i)
+        for (int64_t i = 0; i < n_ahead; ++i)
             advance(c, c->xp, c->xap, c->wp, applied(c, c->j_obs + i, &status), rock, c->y);
         for (int i = 0; i < NC; ++i) w_hat[i] = c->y[NC + i];
     } else { /* no delay to cross: the estimate itself */
@@ -679,7 +692,7 @@ void hilmpc_miss(hilmpc_controller *c, double t_k) {
     double none[NC], cmd[NC], held[NC];
     for (int i = 0; i < NC; ++i) none[i] = NAN;
     memcpy(held, c->T_prev, sizeof held);
-    long n = c->n_commands;
+    int64_t n = c->n_commands;
     (void)step(c, t_k, NAN, none, none, cmd, NULL, NULL, 1);
     /* whatever the step did (safe mode's ramp, a hold), the stand held the last setpoint:
      * the next one may move one rate step from it, no more */

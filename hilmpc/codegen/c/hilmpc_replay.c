@@ -26,8 +26,9 @@ int main(int argc, char **argv) {
         fclose(in);
         return 2;
     }
-    if (hilmpc_init(&ctl, NULL) != 0) {
-        fprintf(stderr, "hilmpc_init: invalid default parameters\n");
+    int code = hilmpc_init(&ctl, NULL);
+    if (code != 0) {
+        fprintf(stderr, "hilmpc_init: %s\n", hilmpc_strerror(code));
         return 2;
     }
     double t_k, t_s, eff[HILMPC_NC], spd[HILMPC_NC], cmd[HILMPC_NC], sh[HILMPC_NC],

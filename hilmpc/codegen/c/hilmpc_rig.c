@@ -85,8 +85,8 @@ static double get_f64(const unsigned char *p) {
 
 /* The rig's side of the link, apart from its socket (so that a fuzzer drives it). */
 typedef struct {
-    long received, malformed, duplicates, gaps, silences, foreign, refused, future, sessions;
-    long last_seq, pending; /* pending: a jump beyond max_gap, not yet taken */
+    int64_t received, malformed, duplicates, gaps, silences, foreign, refused, future, sessions;
+    int64_t last_seq, pending; /* pending: a jump beyond max_gap, not yet taken */
     int stale, in_session;
     uint32_t session, peer_addr;
     uint16_t peer_port;
@@ -172,7 +172,7 @@ static int rig_handle(rig_state *r, hilmpc_controller *c, const unsigned char *b
         return 0;
     }
     if (type == T_BYE) return -1;
-    long seq = (long)get_u32(buf + 8);
+    int64_t seq = (int64_t)get_u32(buf + 8);
     if (seq <= r->last_seq) {
         r->duplicates++;
         return 0;
@@ -200,9 +200,9 @@ static int rig_handle(rig_state *r, hilmpc_controller *c, const unsigned char *b
         loads[i] = get_f64(buf + HEAD + 16 + 16 * SLOTS + 8 * i);
     /* lost measurements (at most max_gap here): the stand held the last setpoint in
      * those periods; the controller records that and keeps time (hilmpc_miss) */
-    long missing = r->last_seq >= 0 ? seq - r->last_seq - 1 : 0;
+    int64_t missing = r->last_seq >= 0 ? seq - r->last_seq - 1 : 0;
     r->gaps += missing;
-    for (long s = seq - missing; s < seq; ++s)
+    for (int64_t s = seq - missing; s < seq; ++s)
         hilmpc_miss(c, t_k - (double)(seq - s) * c->p.Tc);
     r->last_seq = seq;
     if (HILMPC_NL > 0) hilmpc_set_loads(c, loads);
@@ -248,8 +248,9 @@ int main(int argc, char **argv) {
         fprintf(stderr, "%s: cannot bind UDP port %d\n", argv[0], port);
         return 2;
     }
-    if (hilmpc_init(&ctl, NULL) != 0) {
-        fprintf(stderr, "%s: invalid default parameters\n", argv[0]);
+    int code = hilmpc_init(&ctl, NULL);
+    if (code != 0) {
+        fprintf(stderr, "%s: hilmpc_init: %s\n", argv[0], hilmpc_strerror(code));
         return 2;
     }
     printf("ready %d\n", port);
@@ -283,10 +284,12 @@ int main(int argc, char **argv) {
             sendto(fd, out, (size_t)answer, 0, (struct sockaddr *)&from, flen);
     }
     close(fd);
-    printf("received %ld malformed %ld duplicates %ld gaps %ld silences %ld foreign %ld "
-           "refused %ld future %ld sessions %ld faults %ld\n",
-           r.received, r.malformed, r.duplicates, r.gaps, r.silences, r.foreign, r.refused,
-           r.future, r.sessions, hilmpc_faults(&ctl));
+    printf("received %lld malformed %lld duplicates %lld gaps %lld silences %lld foreign %lld "
+           "refused %lld future %lld sessions %lld faults %lld\n",
+           (long long)r.received, (long long)r.malformed, (long long)r.duplicates,
+           (long long)r.gaps, (long long)r.silences, (long long)r.foreign,
+           (long long)r.refused, (long long)r.future, (long long)r.sessions,
+           (long long)hilmpc_faults(&ctl));
     return 0;
 }
 #endif
