@@ -338,7 +338,7 @@ def cmd_codegen(args) -> int:
     from hilmpc.runner import load
 
     scenario, _ = load(args.scenario, _overrides(args.set))
-    s = generate(scenario, Path(args.out), params_only=args.params_only)
+    s = generate(scenario, Path(args.out), params_only=args.params_only, prefix=args.prefix)
     if not args.no_build:
         build(Path(args.out))
     print(f"{s['scenario']}: C controller in {args.out}/ ({s['channels']} channel(s), "
@@ -406,9 +406,34 @@ def cmd_emulate(args) -> int:
     return 0
 
 
+class _Help(argparse.HelpFormatter):
+    """Help texts that state each option's default where it has one."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if not action.option_strings or "default" in text or \
+                action.default in (None, False, argparse.SUPPRESS):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+# help of the options that many commands share, where a command gives none
+_COMMON_HELP = {
+    "scenario": "scenario description (.toml)",
+    "--set": "override a scenario value, KEY=VALUE (repeatable)",
+    "--json": "print the result as JSON",
+    "--quiet": "no progress bar",
+    "--model": "drill-string model to simulate",
+}
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line error (``hilmpc run: error: ...``, exit 2), no usage
-    block; ``--help`` shows the usage."""
+    block; ``--help`` shows the usage, every option's help and its default."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _Help)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -433,7 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("sweep", help="run a parameter sweep of a scenario")
     s.add_argument("scenario")
-    s.add_argument("--out")
+    s.add_argument("--out", help="result directory (default results/<scenario name>_sweep)")
     s.add_argument("--param", action="append", metavar="KEY=START:STOP:COUNT",
                    help="sweep parameter (repeat for a grid); replaces the file's [sweep]")
     s.add_argument("--set", action="append", metavar="KEY=VALUE")
@@ -447,13 +472,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sweep)
 
     m = sub.add_parser("modes", help="natural frequencies of a model description")
-    m.add_argument("model")
+    m.add_argument("model", help="model description (.toml)")
     m.add_argument("--json", action="store_true")
-    m.add_argument("--count", type=_positive_int, default=5)
+    m.add_argument("--count", type=_positive_int, default=5, help="modes per DOF")
     m.add_argument("--shapes", metavar="FILE", help="write mode shapes (CSV)")
-    m.add_argument("--top", choices=["clamped", "free"])
-    m.add_argument("--bottom", choices=["clamped", "free"])
-    m.add_argument("--dofs", default="torsion,axial")
+    m.add_argument("--top", choices=["clamped", "free"],
+                   help="boundary at the top (default: the model's drive)")
+    m.add_argument("--bottom", choices=["clamped", "free"],
+                   help="boundary at the bit (default: the model's bit)")
+    m.add_argument("--dofs", default="torsion,axial",
+                   help="degrees of freedom, comma-separated: torsion, axial, lateral")
     m.add_argument("--element-length", type=_positive_number, help="largest element length [m]")
     m.set_defaults(func=cmd_modes)
 
@@ -468,7 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.set_defaults(func=cmd_well)
 
     g = sub.add_parser("drag", help="soft-string torque and drag in a surveyed well")
-    g.add_argument("survey")
+    g.add_argument("survey", help="CSV (md [m], inclination [deg], azimuth [deg]) or TOML")
     g.add_argument("model", help="the string (its pipe sections, mud density)")
     g.add_argument("--mu-cased", type=float, default=0.2, help="friction factor above the shoe")
     g.add_argument("--mu-open", type=float, default=0.3, help="friction factor below the shoe")
@@ -482,7 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("reduce", help="M1 reduction error against M0 for a scenario")
     d.add_argument("scenario")
     d.add_argument("--json", action="store_true")
-    d.add_argument("--count", type=_positive_int, default=5)
+    d.add_argument("--count", type=_positive_int, default=5, help="modes compared per DOF")
     d.add_argument("--set", action="append", metavar="KEY=VALUE")
     d.set_defaults(func=cmd_reduce)
     st = sub.add_parser("stability", help="critical loop delay of the uncompensated coupling")
@@ -500,11 +528,15 @@ def build_parser() -> argparse.ArgumentParser:
     cg.add_argument("--no-build", action="store_true", help="write the sources only")
     cg.add_argument("--params-only", action="store_true",
                     help="retune DIR: rewrite only its run-time parameters")
+    cg.add_argument("--prefix", default="hilmpc",
+                    help="prefix of the C names, files and libraries (default: hilmpc), "
+                         "so that two controllers link into one program")
     cg.set_defaults(func=cmd_codegen)
 
     b = sub.add_parser("bench", help="time the C and the Python controller step")
     b.add_argument("scenario", nargs="?", help="default scenarios/hil_phases.toml")
-    b.add_argument("--steps", type=_positive_int, default=100_000)
+    b.add_argument("--steps", type=_positive_int, default=100_000,
+                   help="controller steps the C bench times")
     b.add_argument("--tight", type=_positive_number, metavar="F",
                    help="scale the drive's amplitude and rate limits by F so that they bind")
     b.add_argument("--set", action="append", metavar="KEY=VALUE")
@@ -519,8 +551,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--drop", type=float, default=0.0, help="drop measurements (probability)")
     e.add_argument("--corrupt", type=float, default=0.0, help="corrupt measurements")
     e.add_argument("--resend", type=float, default=0.0, help="re-send old measurements")
-    e.add_argument("--drop-setpoints", type=float, default=0.0)
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--drop-setpoints", type=float, default=0.0,
+                   help="drop setpoints (probability)")
+    e.add_argument("--seed", type=int, default=0, help="seed of the injected link faults")
     e.add_argument("--timeout-ms", type=_positive_number, default=20.0, help="wait for a setpoint")
     e.add_argument("--watchdog-ms", type=_positive_number, default=20.0,
                    help="no setpoint for this long: ramp to zero and stop")
@@ -529,6 +562,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pace the stand to the wall clock (default: lock-step)")
     e.add_argument("--out", help="write metrics.json there")
     e.set_defaults(func=cmd_emulate)
+    sub_parsers = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+    for parser in sub_parsers.choices.values():
+        for action in parser._actions:
+            name = action.option_strings[0] if action.option_strings else action.dest
+            if action.help is None and name in _COMMON_HELP:
+                action.help = _COMMON_HELP[name]
     return p
 
 

@@ -219,3 +219,25 @@ def test_frequency_study_scenario(tmp_path, capsys):
     assert all(a > b for a, b in zip(f1, f1[1:], strict=False))  # longer is softer
     assert m["specimen_first_torsional_hz"] > 20 * f1[3]  # specimen >> 1000 m string
     capsys.readouterr()
+
+
+def test_every_option_is_documented_with_its_default(capsys):
+    """Issue [H] 13: `--help` of every command documents each argument and shows the
+    defaults of the options that have one."""
+    import argparse
+
+    from hilmpc.cli import build_parser
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, sub in commands.choices.items():
+        for action in sub._actions:
+            assert action.help, (name, action.option_strings or action.dest)
+    with pytest.raises(SystemExit):
+        main(["bench", "--help"])
+    out = capsys.readouterr().out
+    assert "(default: 100000)" in out and "override a scenario value" in out
+    with pytest.raises(SystemExit):
+        main(["modes", "--help"])
+    assert "(default: torsion,axial)" in capsys.readouterr().out.replace("\n", " ").replace(
+        "  ", " ")

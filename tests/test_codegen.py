@@ -157,16 +157,22 @@ def _equivalence(tmp_path, name: str, channels: int, **extra) -> float:
     return _relative_error(_replay(project, rec), np.array(rec.outputs))
 
 
-@pytest.mark.parametrize("name, channels", [("hil_phases", 1), ("hil_axial_phases", 2)])
-def test_equivalence_with_the_limits_binding(tmp_path, name, channels):
+@pytest.mark.parametrize("name, channels, duration", [("hil_phases", 1, 1.0),
+                                                     ("hil_axial_phases", 2, 1.0),
+                                                     ("hil_lateral_phases", 5, 0.2)])
+def test_equivalence_with_the_limits_binding(tmp_path, name, channels, duration):
     """Issue [F]: with the drive limits at 5 % (bench --tight 0.05) the MPC solves its QP
-    (DAQP, warm-started in C, cold in Python) in nearly every step: C equals Python to
-    1e-6, no QP fails (status 0 on every step)."""
+    (DAQP, warm-started in C, cold in Python; five channels: three blocks) in most
+    steps (measured: 998 of 1000, 998 of 1000, 157 of 200): C equals Python to 1e-6, no
+    QP fails (status 0 on every step). Five channels over 0.2 s only: there the
+    differences grow tenfold every 35 periods through the stiff lateral cut
+    (test_lateral_channel_equivalence_and_rig_link), with the limits binding as without
+    (measured: 5.7e-7 up to period 248)."""
     from hilmpc.codegen.bench import tightened
     from hilmpc.hil.predictive import PredictiveController
 
-    sc = tightened(_scenario(name, **{"simulation.duration": 1.0,
-                                      "simulation.analysis_start": 0.5}), 0.05)
+    sc = tightened(_scenario(name, **{"simulation.duration": duration,
+                                      "simulation.analysis_start": duration / 2}), 0.05)
     project = tmp_path / name
     assert generate(sc, project)["channels"] == channels
     build(project, cflags="-O2 -Werror", target="hilmpc_replay")
@@ -179,7 +185,7 @@ def test_equivalence_with_the_limits_binding(tmp_path, name, channels):
     result, rec = record(sc, factory)
     c = _replay(project, rec)
     assert result.stable
-    assert ctls[0].o2.qp_calls >= 0.9 * len(rec.outputs) and ctls[0].o2.failures == 0
+    assert ctls[0].o2.qp_calls >= 0.75 * len(rec.outputs) and ctls[0].o2.failures == 0
     assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
     assert np.all(c[:, -1] == 0)
 
@@ -718,3 +724,75 @@ def test_stand_rejects_setpoints_beyond_the_drive_limits():
     cmd = link.step(0.0, -0.01, [0.0], [sc.operation.rig_speed])[0]
     link.close()
     assert link.counters.rejected_setpoints == 1 and np.array_equal(cmd, before)
+
+
+TWO_CONTROLLERS = r"""
+#include <stdio.h>
+#include "ctla.h"
+#include "ctlb.h"
+/* one controller over a recording (the replay format), written once for both prefixes */
+#define RUN(P, U)                                                                         \
+    static int run_##P(P##_controller *c, const char *in_path, const char *out_path) {    \
+        FILE *in = fopen(in_path, "r"), *out = fopen(out_path, "w");                      \
+        double t_k, t_s, eff[U##_NC], spd[U##_NC], loads[U##_NL > 0 ? U##_NL : 1];        \
+        double cmd[U##_NC], sh[U##_NC], des[U##_NC];                                      \
+        if (!in || !out || P##_init(c, NULL) != 0) return 1;                              \
+        while (fscanf(in, "%lf %lf", &t_k, &t_s) == 2) {                                  \
+            for (int i = 0; i < U##_NC; ++i) if (fscanf(in, "%lf", &eff[i]) != 1) return 1; \
+            for (int i = 0; i < U##_NC; ++i) if (fscanf(in, "%lf", &spd[i]) != 1) return 1; \
+            for (int i = 0; i < U##_NL; ++i) if (fscanf(in, "%lf", &loads[i]) != 1) return 1; \
+            if (U##_NL > 0) P##_set_loads(c, loads);                                      \
+            int status = P##_step(c, t_k, t_s, eff, spd, cmd, sh, des);                    \
+            for (int i = 0; i < U##_NC; ++i) fprintf(out, "%.17g ", cmd[i]);              \
+            for (int i = 0; i < U##_NC; ++i) fprintf(out, "%.17g ", sh[i]);               \
+            for (int i = 0; i < U##_NC; ++i) fprintf(out, "%.17g ", des[i]);              \
+            fprintf(out, "%d\n", status);                                                 \
+        }                                                                                 \
+        fclose(in);                                                                       \
+        return fclose(out) != 0;                                                          \
+    }
+RUN(ctla, CTLA)
+RUN(ctlb, CTLB)
+static ctla_controller a;
+static ctlb_controller b;
+int main(int argc, char **argv) {
+    if (argc != 5) return 2;
+    return run_ctla(&a, argv[1], argv[2]) || run_ctlb(&b, argv[3], argv[4]);
+}
+"""
+
+
+def test_two_prefixed_controllers_link_into_one_program(tmp_path, capsys):
+    """Issue [I]: `hilmpc codegen --prefix`: the torsional and the two-channel controller,
+    generated under the prefixes ctla and ctlb, link into one program (each library holds
+    DAQP: the linker takes one copy) and each steps exactly as its own replay program;
+    a bad prefix is refused in one line."""
+    projects, recordings = {}, {}
+    for prefix, name in (("ctla", "hil_phases"), ("ctlb", "hil_axial_phases")):
+        sc = _scenario(name, **{"simulation.duration": 0.3, "simulation.analysis_start": 0.1})
+        projects[prefix] = tmp_path / prefix
+        generate(sc, projects[prefix], prefix=prefix)
+        build(projects[prefix], cflags="-O2 -Werror", target=f"lib{prefix}.a")
+        build(projects[prefix], cflags="-O2 -Werror", target=f"{prefix}_replay")
+        _, rec = record(sc)
+        recordings[prefix] = tmp_path / f"{prefix}_in.txt"
+        rec.write_inputs(recordings[prefix])
+        assert not any("hilmpc" in p.name for p in (projects[prefix] / "src").iterdir())
+    main_c = tmp_path / "two.c"
+    main_c.write_text(TWO_CONTROLLERS)
+    subprocess.run(["cc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror",
+                    f"-I{projects['ctla'] / 'include'}", f"-I{projects['ctlb'] / 'include'}",
+                    str(main_c), str(projects["ctla"] / "libctla.a"),
+                    str(projects["ctlb"] / "libctlb.a"), "-lm", "-o", str(tmp_path / "two")],
+                   check=True)
+    subprocess.run([str(tmp_path / "two"), str(recordings["ctla"]), str(tmp_path / "a.txt"),
+                    str(recordings["ctlb"]), str(tmp_path / "b.txt")], check=True)
+    for prefix, got in (("ctla", "a.txt"), ("ctlb", "b.txt")):
+        own = tmp_path / f"{prefix}_own.txt"
+        subprocess.run([str(projects[prefix] / f"{prefix}_replay"), str(recordings[prefix]),
+                        str(own)], check=True)
+        assert (tmp_path / got).read_text() == own.read_text() != ""
+    assert main(["codegen", str(ROOT / "scenarios/hil_phases.toml"), "--out",
+                 str(tmp_path / "bad"), "--prefix", "Bad_Prefix"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--prefix" in err and "\n" not in err and not (tmp_path / "bad").exists()

@@ -30,6 +30,7 @@ import numpy as np
 
 from hilmpc.codegen.daqp import copy_daqp
 from hilmpc.codegen.functions import controller_functions, default_parameters, work_sizes
+from hilmpc.codegen.prefix import DEFAULT, apply_prefix, check_prefix, renamed
 from hilmpc.config.schema import Scenario
 from hilmpc.control.rock_identification import MEMORY
 from hilmpc.control.stand_mpc import daqp_iterations, qp_blocks
@@ -172,13 +173,16 @@ def silence_unused_parameters(path: Path, cc: str = "cc") -> int:
     return total
 
 
-def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = False) -> dict:
+def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = False,
+             prefix: str = DEFAULT) -> dict:
     """Write the C project of ``scenario``'s predictive controller into ``out`` (created
     atomically: a temporary sibling renamed when complete). Returns a summary.
 
     ``params_only``: retune an existing project: only ``src/hilmpc_params.c`` (and the
     resolved scenario and README) change, after checking that the generated functions and
-    sizes are those already in ``out`` (same stand, string, horizon and delays)."""
+    sizes are those already in ``out`` (same stand, string, horizon and delays).
+    ``prefix``: the C names, files, libraries and programs under another prefix
+    (:mod:`hilmpc.codegen.prefix`), so that two controllers link into one program."""
     from hilmpc import __version__
     from hilmpc.config.loader import resolved_document
     from hilmpc.results import (
@@ -188,6 +192,7 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
         write_toml,
     )
 
+    check_prefix(prefix)
     sc = controller_scenario(scenario)
     if shutil.which(cc) is None:
         raise InputError(None, "CC", f"no C compiler {cc!r} on the PATH (codegen checks "
@@ -234,16 +239,19 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
                    "python_mpc_solver": sc.hil.mpc_solver, "unused_parameters_marked": marked,
                    "estimator": "moving-horizon" if sc.hil.estimator == "mhe" else "Kalman",
                    "hilmpc_version": __version__}
-        (tmp / "README.md").write_text(_readme(summary))
+        apply_prefix(tmp, prefix)
+        (tmp / "README.md").write_text(_readme(summary) + _prefix_note(prefix))
         write_toml(tmp / "scenario.resolved.toml", resolved_document(sc, __version__))
         if params_only:
-            for rel in ("src/hilmpc_model.c", "include/hilmpc_config.h"):
+            for rel in (renamed("src/hilmpc_model.c", prefix),
+                        renamed("include/hilmpc_config.h", prefix)):
                 if not (out / rel).is_file() or \
                         (out / rel).read_bytes() != (tmp / rel).read_bytes():
                     raise InputError(str(out), rel, "the generated functions or sizes "
                                      "differ (stand, string, horizon or delays changed): "
                                      "generate the project again without --params-only")
-            for rel in ("src/hilmpc_params.c", "README.md", "scenario.resolved.toml"):
+            for rel in (renamed("src/hilmpc_params.c", prefix), "README.md",
+                        "scenario.resolved.toml"):
                 shutil.copy(tmp / rel, out / rel)
             shutil.rmtree(tmp)
             return summary
@@ -278,6 +286,17 @@ def build(project: Path, cflags: str = "-O2", cc: str = "cc", target: str = "all
         raise RunFailure(f"the C build of {project} ({target}) failed: {first} (the "
                          f"compiler's output is in {log})")
     return proc
+
+
+def _prefix_note(prefix: str) -> str:
+    if prefix == DEFAULT:
+        return ""
+    p, P = prefix, prefix.upper()
+    return (f"\n## Prefix `{p}`\n\nGenerated with `--prefix {p}`: every name above reads "
+            f"with `{p}` for `hilmpc` and `{P}` for `HILMPC` (`{p}.h`, `{p}_init`, "
+            f"`{P}_NC`, `lib{p}.a`, `{p}_replay`, CMake `{p}::{p}`); the generated "
+            f"functions are `{p}_hm_*`. DAQP's symbols are shared by every controller "
+            "in a program (one library).\n")
 
 
 def _readme(s: dict) -> str:

@@ -67,9 +67,16 @@ int main(int argc, char **argv) {
     }
     double cmd[HILMPC_NC], sum = 0.0, sum_cpu = 0.0;
     long n_qp = 0, n_parts = 0;
-    for (long s = 0; s < want; ++s) {
+    int64_t iterations_max = 0, faults = 0; /* over every pass (a reset clears them) */
+    for (long s = 0; s <= want; ++s) {
         long r = s % n;
-        if (r == 0) hilmpc_reset(&ctl);
+        if (r == 0 || s == want) {
+            if (hilmpc_qp_iterations_max(&ctl) > iterations_max)
+                iterations_max = hilmpc_qp_iterations_max(&ctl);
+            faults += s > 0 ? hilmpc_faults(&ctl) : 0;
+            if (s == want) break;
+            hilmpc_reset(&ctl);
+        }
         const double *row = &rec[r * width];
         struct timespec a, b, ca, cb;
         clock_gettime(CLOCK_MONOTONIC, &a);
@@ -100,7 +107,7 @@ int main(int argc, char **argv) {
     qsort(qp, (size_t)n_qp, sizeof(double), cmp);
     printf(" qp_fraction %.6f qp_cpu_p99_us %.3f qp_iterations_max %lld faults %lld",
            (double)n_qp / (double)want, n_qp ? qp[(long)(0.99 * (double)(n_qp - 1))] : 0.0,
-           (long long)hilmpc_qp_iterations_max(&ctl), (long long)hilmpc_faults(&ctl));
+           (long long)iterations_max, (long long)faults);
     static const char *names[3] = {"estimation", "prediction", "o2"};
     for (int i = 0; i < 3 && n_parts > 0; ++i) {
         qsort(part[i], (size_t)n_parts, sizeof(double), cmp);
