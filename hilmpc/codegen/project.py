@@ -33,7 +33,7 @@ from hilmpc.codegen.functions import controller_functions, default_parameters, w
 from hilmpc.codegen.prefix import DEFAULT, apply_prefix, check_prefix, renamed
 from hilmpc.config.schema import Scenario
 from hilmpc.control.rock_identification import MEMORY
-from hilmpc.control.stand_mpc import daqp_iterations, qp_blocks
+from hilmpc.control.stand_mpc import daqp_iterations
 from hilmpc.errors import InputError
 from hilmpc.hil.observer import NIS_WINDOW
 from hilmpc.hil.predictive import HELD_LIMIT
@@ -111,7 +111,7 @@ def _config_header(ctl, sizes: dict, model_source: bytes) -> tuple[str, int]:
     (``model_hash``) for ``hilmpc_init`` to take it."""
     hist = ctl.n_a + ctl.sampling_periods + ctl.max_gap + 8  # what a gap up to max_gap needs
     o3 = ctl.o3
-    blocks = qp_blocks(ctl.o2.H, ctl.nc, ctl.horizon)
+    blocks = ctl.o2.blocks
     block_of = np.zeros(ctl.nc, int)
     for b, channels in enumerate(blocks):
         block_of[channels] = b
@@ -230,7 +230,7 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
         for name in ("Makefile", "CMakeLists.txt"):
             shutil.copy(TEMPLATES / name, tmp / name)
         summary = {"scenario": sc.name, "channels": ctl.nc,
-                   "qp_blocks": len(qp_blocks(ctl.o2.H, ctl.nc, ctl.horizon)),
+                   "qp_blocks": len(ctl.o2.blocks),
                    "observer_states": ctl.o3.x.size,
                    "virtual_string_states": ctl.x_sw.size, "horizon": ctl.horizon,
                    "qp_variables": ctl.nc * ctl.horizon,

@@ -127,8 +127,7 @@ class StandCompensator:
             self.qp = ca.conic("o2", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
                                QRQP_OPTIONS)
             self._H, self._A = H, A
-        self.blocks = qp_blocks(self.H, nc, N) if solver == "qp-daqp" else \
-            [np.arange(nc)]
+        self.blocks = qp_blocks(self.H, nc, N)  # the QP's structure (what C solves by)
         self._daqp = [self._daqp_block(b) for b in self.blocks] if solver == "qp-daqp" \
             else []
         self.failures = 0
@@ -148,7 +147,7 @@ class StandCompensator:
 
     def rate_matrix(self) -> ca.DM:
         """The rate rows D of the QP with their true (bidiagonal) sparsity, for qrqp
-        (here and in the generated C): the amplitude rows are its simple bounds."""
+        (``qp-qrqp``): the amplitude rows are its simple bounds."""
         import scipy.sparse as sp
 
         return ca.DM(sp.csc_matrix(self.A_rate))
