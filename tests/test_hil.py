@@ -25,16 +25,23 @@ def reference():
     return run_reference(phases())
 
 
+@pytest.fixture(scope="module")
+def reference_tc():
+    """The reference at the control period's step (the ideal coupling's own)."""
+    return run_reference(phases(), substeps=1)
+
+
 @pytest.mark.parametrize("causality", ["torque", "speed"])
-def test_ideal_coupling_reproduces_the_reference(reference, causality):
+def test_ideal_coupling_reproduces_the_reference(reference_tc, causality):
     """Issue [B]: ideal coupling (exact interface, no stand, no delay), J2 <= 1 % against
-    the reference, in both causalities."""
+    the reference at the coupling's own step T_c, in both causalities (like with like:
+    the reference that judges the HIL runs steps at T_c / 4, and its convergence is
+    tested in test_rock.py)."""
     sc = phases(**{"hil.mode": "ideal", "hil.causality": causality, "hil.phases": []})
-    f = fidelity(run_hil(sc), reference, 2.0)
+    f = fidelity(run_hil(sc), reference_tc, 2.0)
     assert f["stable"]
-    assert f["global"]["bit_speed"]["J2"] <= 0.01
-    assert f["global"]["interface_speed"]["J2"] <= 0.01
-    assert f["global"]["interface_torque"]["J2"] <= 0.01
+    for key in ("bit_speed", "interface_speed", "interface_torque"):
+        assert f["global"][key]["J2"] <= 0.01, key
 
 
 def test_stand_elasticity_distorts_and_delay_diverges(reference):

@@ -103,8 +103,10 @@ def test_wob_builds_while_the_bit_sticks(reference):
     assert slope == pytest.approx(sc.operation.rate_of_penetration * k, rel=0.02)
 
 
-def test_ideal_two_channel_coupling_reproduces_the_reference(reference):
-    f = fidelity(run_hil(axial(**{"hil.mode": "ideal"})), reference, 1.5)
+def test_ideal_two_channel_coupling_reproduces_the_reference():
+    """The exact interface against the reference at its own step T_c (as in test_hil.py)."""
+    f = fidelity(run_hil(axial(**{"hil.mode": "ideal"})), run_reference(axial(), substeps=1),
+                 1.5)
     g = f["global"]
     assert f["stable"]
     for key in ("bit_speed", "interface_speed", "interface_torque", "interface_axial_speed"):

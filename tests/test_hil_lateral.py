@@ -32,10 +32,11 @@ def test_channels():
 
 def test_ideal_coupling_reproduces_the_lateral_reference(lateral):
     """Global J2 of the lateral displacement vector at the cut (the 89 deg shock at 1 s)
-    below 1 % (measured 5e-4), bit speed below 1 %."""
+    below 1 % (measured 4e-4), bit speed below 1 %, against the reference at the
+    coupling's own step T_c (as in test_hil.py)."""
     sc, phases, ref = lateral
     res = run_hil(phases["1_ideal"])
-    f = fidelity(res, ref, 1.5)
+    f = fidelity(res, run_reference(sc, substeps=1), 1.5)
     assert res.stable
     assert f["whole_run"]["lateral_cut"]["J2_vector"] < 0.01
     assert f["global"]["bit_speed"]["J2"] < 0.01

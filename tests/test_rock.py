@@ -143,6 +143,64 @@ def test_identification_recovers_a_known_law(rebound):
     assert float(law[0]) > 1.08
 
 
+def test_a_slipping_torque_above_the_believed_static_friction_is_not_fitted():
+    """A slip sample above the static friction believed refutes it: mu_s rises to it, and
+    mu_c and the decay are left as they were (fitting them under the refuted mu_s drove
+    mu_c up to mu_s); a slip sample below it is fitted."""
+    prior = FallingFriction(static_friction=0.8, kinetic_friction=0.5, decay=0.9,
+                            reference_speed=3.0)
+    wob, R = 1e5, 0.108
+    ident = RockIdentifier(prior, R, wob, np.zeros(1), 2 * math.pi, speed_sensor=True)
+    theta, P, mem = ident.theta0, ident.P0, ident.mem0
+    above = (0.93 * wob * R, wob, 0.8)  # slipping at 0.8 rad/s with mu 0.93 > 0.8
+    th1 = ident.update(theta, P, mem, above, [0.0])[0].full().ravel()
+    assert th1[0] == pytest.approx(0.93, rel=1e-9)
+    np.testing.assert_allclose(th1[1:], theta[1:], rtol=1e-12)
+    below = (0.70 * wob * R, wob, 0.8)  # mu 0.70: below the prior's mu(0.8) = 0.74
+    th2 = ident.update(theta, P, mem, below, [0.0])[0].full().ravel()
+    def law(th):
+        return float(friction_coefficient(0.8, FallingFriction(
+            static_friction=th[0], kinetic_friction=th[1], decay=th[2], reference_speed=3.0)))
+
+    assert law(th2) < law(theta) - 0.01  # moved towards the sample
+
+
+def test_the_reference_is_converged_in_its_step():
+    """The judge of every HIL figure: the reference at the emulator's step (T_c / 4) agrees
+    with one at half that step to within 1 % (bit-speed J2 over the first stick-slip cycle,
+    measured 0.32 %) on the sweep's most violent rock (point 13: static +7.6 %, kinetic
+    -27.9 %, decay x0.86), while a reference at T_c is 8 % off (its breakaway is not
+    resolved: the HIL, whose specimen steps at T_c / 4, used to be judged against it)."""
+    from hilmpc.hil.fidelity import first_cycle_end
+    from hilmpc.sim.simulate import build_model, simulate
+
+    violent = {"hil.rock_mismatch.static_friction": 0.0761,
+               "hil.rock_mismatch.kinetic_friction": -0.2792,
+               "hil.rock_mismatch.decay": -0.1419}
+    sc = load_scenario(ROOT / "scenarios/hil_rock_mismatch_sweep.toml",
+                       {"simulation.duration": 3.8, "simulation.analysis_start": 1.0, **violent})
+    ref = run_reference(sc)
+    Tc = 1.0 / sc.hil.controller_rate
+    assert ref.t[0] == pytest.approx(Tc) and np.allclose(np.diff(ref.t), Tc)
+
+    def at(step):
+        s = true_rock(sc).model_copy(deep=True)
+        s.simulation.time_step, s.kind = step, "simulation"
+        r = simulate(s, build_model(s, physical_bha=True), progress=False)
+        return np.interp(ref.t, r.t, r.signals["omega_bit"])
+
+    win = ref.t <= first_cycle_end(ref.t, ref.signals["omega_bit"])
+    assert ref.t[win][-1] > 3.0  # the window holds the first breakaway and slip
+
+    def j2(w):
+        fine_w = fine[win]
+        return float(np.sqrt(np.mean((w[win] - fine_w) ** 2)) / np.sqrt(np.mean(fine_w ** 2)))
+
+    fine = at(Tc / (2 * sc.hil.emulator_substeps))
+    assert j2(ref.signals["omega_bit"]) <= 0.01
+    assert j2(at(Tc)) > 0.03
+
+
 def test_predictive_coupling_on_an_unknown_rock():
     """The issue's combined mismatch (static +20 %, kinetic -20 %, decay x2) at 20 ms, over
     the first stick-slip cycle: with the identification the bit-speed J2 is within 3 %

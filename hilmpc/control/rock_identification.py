@@ -18,7 +18,11 @@ after a stick) or slipping (|w| > 2 ``stick_speed``):
   limit: a misclassified sample at a stick's onset once pulled it to mu_c), and
   mu_s >= mu_m (the law falls). Raising mu_s by the slip
   branch would be an extrapolation to zero speed, where the law is steepest (measured:
-  from the first 30 ms of slip it gave 1.23 for a true 0.96);
+  from the first 30 ms of slip it gave 1.23 for a true 0.96). A slipping torque above the
+  mu_s believed before the sample refutes that mu_s: it raises it (the bound) and is not
+  fitted, for under the refuted mu_s only mu_c and gamma could explain it (measured: the
+  start-up transient of a rock with mu_s 29 % above the prior drove mu_c to mu_s, 0.93 for
+  a true 0.60, until the first slip);
 * stuck: the torque is a reaction, any value below WOB R mu_s: nothing about the slip
   branch, only the lower bound mu_s >= mu_m; the stick's peak is kept;
 * breaking away: the stick's peak torque is the static friction, mu_s = max(peak, mu_m):
@@ -127,7 +131,11 @@ class RockIdentifier:
         peak = ca.if_else(stuck_now, ca.if_else(stuck_prev, ca.fmax(mem[1], mu_m), mu_m),
                           ca.if_else(breakaway, ca.fmax(mem[1], mu_m), mem[1]))
         r = ca.if_else(breakaway, s.breakaway_noise ** 2, s.slip_noise ** 2)
-        use = ca.if_else(ca.logic_and(ok, ca.logic_or(breakaway, slipping)), 1.0, 0.0)
+        # a slipping bit's torque above the static friction believed now refutes that
+        # belief: it raises mu_s (the floor below) and says nothing of the slip branch's
+        # shape under the old mu_s (fitted, it pushed mu_c up to mu_s)
+        fit_slip = ca.logic_and(slipping, mu_m <= th[0])
+        use = ca.if_else(ca.logic_and(ok, ca.logic_or(breakaway, fit_slip)), 1.0, 0.0)
         Pp = P + ca.DM(self.Q)
         z = ca.if_else(breakaway, peak, mu_m)
         # iterated extended Kalman update (Gauss-Newton on the law's exponential; the

@@ -497,11 +497,24 @@ def _measure(value: float, noise: float, resolution: float, rng) -> float:
     return value
 
 
-def run_reference(scenario: Scenario):
+def run_reference(scenario: Scenario, substeps: int | None = None):
     """The same scenario with the string coupled directly to the true BHA and bit: the
-    virtual string's model (M0 or M1) above the cut, the BHA as the emulator has it."""
+    virtual string's model (M0 or M1) above the cut, the BHA as the emulator has it.
+
+    It is integrated at the emulator's step, T_c / ``emulator_substeps`` (the finest step
+    of the HIL run), and sampled at T_c as the HIL run is recorded. At T_c itself the
+    breakaway of a violent rock is not resolved (measured, the rock-mismatch sweep's
+    point 13, bit-speed J2 over the first cycle against a T_c / 8 reference: T_c 8.1 %,
+    T_c / 2 1.1 %, T_c / 4 0.32 %): the HIL, whose specimen steps at T_c / 4, was judged
+    against a reference further from the physics than itself. ``substeps``: steps per
+    control period other than the emulator's (1: the ideal coupling's own step)."""
     hil = scenario.hil
+    m = substeps or hil.emulator_substeps
     ref = true_rock(scenario).model_copy(deep=True)
-    ref.simulation.time_step = 1.0 / hil.controller_rate
+    ref.simulation.time_step = 1.0 / hil.controller_rate / m
     ref.kind = "simulation"
-    return simulate(ref, build_model(ref, physical_bha=True), progress=False)
+    res = simulate(ref, build_model(ref, physical_bha=True), progress=False)
+    if m > 1:  # sampled at T_c: the samples at k T_c, k = 1, 2, ...
+        res.t = res.t[m - 1::m]
+        res.signals = {k: v[m - 1::m] for k, v in res.signals.items()}
+    return res
