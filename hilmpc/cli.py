@@ -10,6 +10,11 @@
     hilmpc well SURVEY.csv|toml [--out DIR] [--max-dls DEG] [--step M] [--json]
     hilmpc drag SURVEY MODEL.toml [--mu-cased F] [--mu-open F] [--shoe M] [--wob KN] ...
     hilmpc emulate SCENARIO.toml --udp HOST:PORT [--drop P] [--corrupt P] [--bye]
+    hilmpc examples DIR
+
+A SCENARIO, MODEL or SURVEY argument is a file, or the name of one that ships with the
+package (``stick_slip``, ``scenarios/hil_phases.toml``, ``models/wells/j_well.csv``):
+``hilmpc examples DIR`` copies them all for editing.
 
 Bad input exits with code 2 and one line naming the file, the key and the problem;
 a numerical failure exits with code 3, a run that could not finish otherwise (a sweep
@@ -31,6 +36,7 @@ import numpy as np
 
 from hilmpc import __version__
 from hilmpc.errors import InputError, NumericalFailure, RunFailure
+from hilmpc.shipped import resolve as resolve_file
 
 
 def _overrides(items: list[str] | None) -> dict:
@@ -348,13 +354,22 @@ def cmd_codegen(args) -> int:
     return 0
 
 
+def cmd_examples(args) -> int:
+    from hilmpc.shipped import copy_examples, scenario_names
+
+    written = copy_examples(args.dir)
+    print(f"wrote {len(written)} files to {args.dir}: scenarios/ ({len(scenario_names())} "
+          f"scenarios: {', '.join(scenario_names())}) and models/ (strings, stands/, "
+          f"formations/, wells/); run one with hilmpc run {Path(args.dir) / 'scenarios'}/NAME.toml")
+    return 0
+
+
 def cmd_bench(args) -> int:
     from hilmpc.codegen.bench import bench, format_report
     from hilmpc.runner import load
 
-    path = args.scenario or "scenarios/hil_phases.toml"
     overrides = {"hil.mpc_solver": "qp-daqp", **_overrides(args.set)}
-    scenario, _ = load(path, overrides)
+    scenario, _ = load(args.scenario, overrides)
     r = bench(scenario, steps=args.steps, tight=args.tight)
     print(json.dumps(r, indent=2) if args.json else format_report(r))
     return 0
@@ -445,7 +460,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="run a scenario and write its result directory")
-    r.add_argument("scenario")
+    r.add_argument("scenario", type=resolve_file,
+                   help="scenario file, or the name of a shipped one (hilmpc examples)")
     r.add_argument("--out", help="result directory (default results/<scenario name>)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario value, e.g. operation.rig_speed='80 rpm' or "
@@ -457,7 +473,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("sweep", help="run a parameter sweep of a scenario")
-    s.add_argument("scenario")
+    s.add_argument("scenario", type=resolve_file,
+                   help="scenario file, or the name of a shipped one (hilmpc examples)")
     s.add_argument("--out", help="result directory (default results/<scenario name>_sweep)")
     s.add_argument("--param", action="append", metavar="KEY=START:STOP:COUNT",
                    help="sweep parameter (repeat for a grid); replaces the file's [sweep]")
@@ -472,7 +489,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_sweep)
 
     m = sub.add_parser("modes", help="natural frequencies of a model description")
-    m.add_argument("model", help="model description (.toml)")
+    m.add_argument("model", type=resolve_file, help="model description (.toml)")
     m.add_argument("--json", action="store_true")
     m.add_argument("--count", type=_positive_int, default=5, help="modes per DOF")
     m.add_argument("--shapes", metavar="FILE", help="write mode shapes (CSV)")
@@ -486,7 +503,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=cmd_modes)
 
     w = sub.add_parser("well", help="a survey's well path (minimum curvature)")
-    w.add_argument("survey", help="CSV (md [m], inclination [deg], azimuth [deg]) or TOML")
+    w.add_argument("survey", type=resolve_file,
+                   help="CSV (md [m], inclination [deg], azimuth [deg]) or TOML")
     w.add_argument("--out", help="write well.png, well_path.csv and well.json here")
     w.add_argument("--max-dls", type=_positive_number, default=30.0, metavar="DEG",
                    help="refuse a dogleg severity above DEG per 30 m (default 30)")
@@ -496,8 +514,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.set_defaults(func=cmd_well)
 
     g = sub.add_parser("drag", help="soft-string torque and drag in a surveyed well")
-    g.add_argument("survey", help="CSV (md [m], inclination [deg], azimuth [deg]) or TOML")
-    g.add_argument("model", help="the string (its pipe sections, mud density)")
+    g.add_argument("survey", type=resolve_file,
+                   help="CSV (md [m], inclination [deg], azimuth [deg]) or TOML")
+    g.add_argument("model", type=resolve_file, help="the string (its pipe sections, mud density)")
     g.add_argument("--mu-cased", type=float, default=0.2, help="friction factor above the shoe")
     g.add_argument("--mu-open", type=float, default=0.3, help="friction factor below the shoe")
     g.add_argument("--shoe", type=float, default=0.0, help="casing shoe [m MD] (default 0)")
@@ -508,13 +527,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=cmd_drag)
 
     d = sub.add_parser("reduce", help="M1 reduction error against M0 for a scenario")
-    d.add_argument("scenario")
+    d.add_argument("scenario", type=resolve_file,
+                   help="scenario file, or the name of a shipped one (hilmpc examples)")
     d.add_argument("--json", action="store_true")
     d.add_argument("--count", type=_positive_int, default=5, help="modes compared per DOF")
     d.add_argument("--set", action="append", metavar="KEY=VALUE")
     d.set_defaults(func=cmd_reduce)
     st = sub.add_parser("stability", help="critical loop delay of the uncompensated coupling")
-    st.add_argument("scenario")
+    st.add_argument("scenario", type=resolve_file,
+                    help="scenario file, or the name of a shipped one (hilmpc examples)")
     st.add_argument("--simulate", action="store_true",
                     help="check the naive critical delays against HIL simulations")
     st.add_argument("--json", action="store_true")
@@ -522,7 +543,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.set_defaults(func=cmd_stability)
 
     cg = sub.add_parser("codegen", help="the predictive controller as a C99 project")
-    cg.add_argument("scenario")
+    cg.add_argument("scenario", type=resolve_file,
+                    help="scenario file, or the name of a shipped one (hilmpc examples)")
     cg.add_argument("--out", required=True, help="project directory (replaced)")
     cg.add_argument("--set", action="append", metavar="KEY=VALUE")
     cg.add_argument("--no-build", action="store_true", help="write the sources only")
@@ -534,7 +556,8 @@ def build_parser() -> argparse.ArgumentParser:
     cg.set_defaults(func=cmd_codegen)
 
     b = sub.add_parser("bench", help="time the C and the Python controller step")
-    b.add_argument("scenario", nargs="?", help="default scenarios/hil_phases.toml")
+    b.add_argument("scenario", nargs="?", type=resolve_file, default="hil_phases",
+                   help="scenario file, or the name of a shipped one")
     b.add_argument("--steps", type=_positive_int, default=100_000,
                    help="controller steps the C bench times")
     b.add_argument("--tight", type=_positive_number, metavar="F",
@@ -543,8 +566,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
 
+    x = sub.add_parser("examples", help="copy the shipped scenarios and models into DIR")
+    x.add_argument("dir", help="where scenarios/ and models/ are written (never overwritten)")
+    x.set_defaults(func=cmd_examples)
+
     e = sub.add_parser("emulate", help="the emulated stand against a rig controller over UDP")
-    e.add_argument("scenario")
+    e.add_argument("scenario", type=resolve_file,
+                   help="scenario file, or the name of a shipped one (hilmpc examples)")
     e.add_argument("--udp", required=True, metavar="HOST:PORT",
                    help="where hilmpc_rig (from hilmpc codegen) listens")
     e.add_argument("--set", action="append", metavar="KEY=VALUE")

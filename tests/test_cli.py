@@ -241,3 +241,52 @@ def test_every_option_is_documented_with_its_default(capsys):
         main(["modes", "--help"])
     assert "(default: torsion,axial)" in capsys.readouterr().out.replace("\n", " ").replace(
         "  ", " ")
+
+
+def test_shipped_examples_by_name_and_copied(tmp_path):
+    """Issue [H] 12: the scenarios and models ship with the package: a command outside the
+    checkout takes a shipped name (``stick_slip``, ``models/wells/j_well.csv``);
+    ``hilmpc examples DIR`` copies them into a set that runs where it lands, and refuses
+    a second time without touching a file (one line, exit 2)."""
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    proc = run_cli("run", "stick_slip", *SHORT, "--set", "simulation.duration=2",
+                   "--set", "simulation.analysis_start=1", "--quiet", "--out",
+                   str(tmp_path / "run"), cwd=elsewhere)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "run" / "metrics.json").is_file()
+    well = run_cli("well", "models/wells/j_well.csv", "--json", cwd=elsewhere)
+    assert well.returncode == 0 and json.loads(well.stdout)["stations"] > 10
+
+    proc = run_cli("examples", str(tmp_path / "mine"), cwd=elsewhere)
+    assert proc.returncode == 0, proc.stderr
+    shipped = sorted(p.relative_to(ROOT / "hilmpc/examples")
+                     for p in (ROOT / "hilmpc/examples").rglob("*") if p.is_file())
+    copied = sorted(p.relative_to(tmp_path / "mine")
+                    for p in (tmp_path / "mine").rglob("*") if p.is_file())
+    assert copied == shipped and len(copied) > 20
+    mine = tmp_path / "mine" / "scenarios" / "stick_slip.toml"
+    mine.write_text(mine.read_text().replace("60 rpm", "80 rpm"))  # the user's edit
+    again = run_cli("examples", str(tmp_path / "mine"), cwd=elsewhere)
+    assert again.returncode == 2 and len(again.stderr.strip().splitlines()) == 1
+    assert "never overwrites" in again.stderr and "80 rpm" in mine.read_text()
+    assert not [p for p in (tmp_path / "mine").iterdir() if p.name.startswith(".")]
+    proc = run_cli("run", str(mine), *SHORT, "--set", "simulation.duration=2",
+                   "--set", "simulation.analysis_start=1", "--quiet", "--out",
+                   str(tmp_path / "run2"), cwd=elsewhere)
+    assert proc.returncode == 0, proc.stderr  # the copy's model paths resolve in the copy
+
+
+def test_the_wheel_carries_the_examples(tmp_path):
+    """A ``pip install`` user gets the examples: the built wheel holds every shipped file."""
+    import subprocess
+    import sys
+    import zipfile
+
+    subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q",
+                    "-w", str(tmp_path)], check=True, timeout=600, capture_output=True)
+    (wheel,) = tmp_path.glob("hilmpc-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for p in (ROOT / "hilmpc/examples").rglob("*"):
+        if p.is_file():
+            assert str(p.relative_to(ROOT)) in names, p

@@ -246,3 +246,40 @@ def test_predictive_with_jitter_and_a_fractional_delay(reference, estimator):
     f = fidelity(r, reference, 2.0)
     assert r.stable and r.info["safe_mode"] is False
     assert f["global"]["bit_speed"]["J2"] <= 0.05
+
+
+def test_the_substepped_string_is_its_steps_with_the_cut_speed_ramped():
+    """The virtual string's step of T_c (``hil.string_substeps`` = 4) equals four steps of
+    T_c / 4 fed the cut speed ramped linearly from its value at the start of the period to
+    the input (1e-12), and a cut speed that changes within the period moves the string
+    closer to a fine step's answer than one step of T_c does (a 3 rad/s step of the cut
+    speed, the cut torque over 50 ms against 32 substeps)."""
+    from hilmpc.hil.cosim import software_string
+
+    sc = phases(**{"hil.mode": "predictive"})
+    sw4, _ = software_string(sc)
+    fine_sc = phases(**{"hil.mode": "predictive", "hil.string_substeps": 1,
+                        "hil.controller_rate": 4 * sc.hil.controller_rate})
+    sw_h, _ = software_string(fine_sc)  # the same string at T_c / 4, one step each
+    row = sw4.read_row(sw4.model, "cut", "v")
+    w0 = sc.operation.rig_speed
+    x, target = sw4.x0.copy(), w0 + 3.0
+    x4, y4 = (v.full().ravel() for v in sw4.fn(x, [target]))
+    xs = x.copy()
+    start = w0 + row @ xs
+    for i in range(4):
+        xs, ys = (v.full().ravel() for v in sw_h.fn(xs, [start + (i + 1) / 4 * (target - start)]))
+    np.testing.assert_allclose(x4, xs, rtol=0, atol=1e-12 * max(1.0, np.abs(xs).max()))
+    np.testing.assert_allclose(y4, ys, rtol=1e-12, atol=1e-9)
+
+    def cut_torque(m: int, periods: int = 50) -> np.ndarray:
+        s = software_string(phases(**{"hil.mode": "predictive", "hil.string_substeps": m}))[0]
+        x, out = s.x0.copy(), []
+        for _ in range(periods):
+            x, y = (v.full().ravel() for v in s.fn(x, [w0 + 3.0]))
+            out.append(y[-1])
+        return np.array(out)
+
+    fine = cut_torque(32)
+    err = {m: float(np.sqrt(np.mean((cut_torque(m) - fine) ** 2))) for m in (1, 4)}
+    assert err[4] < 0.3 * err[1]  # measured 0.24: first order in the substeps (the ramp)

@@ -16,6 +16,32 @@ def test_notebook_executes(path: Path):
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3",
                    resources={"metadata": {"path": str(ROOT)}}).execute()
+    # the figures appear in the notebook (inline PNG outputs), one per plotting cell
+    plotting = [c for c in nb.cells if c.cell_type == "code" and "plt.show()" in c.source]
+    assert plotting
+    for cell in plotting:
+        assert any("image/png" in out.get("data", {}) for out in cell.outputs), cell.source[:60]
+
+
+def test_the_library_leaves_the_backend_alone(tmp_path):
+    """Importing hilmpc and drawing its figures neither changes matplotlib's backend (a
+    library that chose Agg at import made every notebook figure vanish) nor leaves
+    figures open in pyplot."""
+    import subprocess
+    import sys
+
+    code = (
+        "import matplotlib; matplotlib.use('svg')\n"
+        "import matplotlib.pyplot as plt, numpy as np\n"
+        "import hilmpc.cli, hilmpc.hil.runner, hilmpc.analysis.animation\n"
+        "from hilmpc.analysis.plots import sweep_lines\n"
+        "assert matplotlib.get_backend() == 'svg', matplotlib.get_backend()\n"
+        "table = [{'operation.rig_speed': 6.0, 'severity': 1.0},\n"
+        "         {'operation.rig_speed': 9.0, 'severity': 0.5}]\n"
+        f"sweep_lines(table, 'operation.rig_speed', ['severity'], r'{tmp_path / 'p.png'}')\n"
+        "assert plt.get_fignums() == [], plt.get_fignums()\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+    assert (tmp_path / "p.png").stat().st_size > 1000
 
 
 def test_there_is_a_notebook():

@@ -139,7 +139,8 @@ def test_identification_recovers_a_known_law(rebound):
     assert mem[2] == 2  # breakaways: the rebounds are not counted
     # a reaction above the identified static limit is not predicted to break the bit free
     stuck = (0.99 * wob * R * 1.1, wob, 0.0)
-    _, _, mem_s, law = ident.update([0.96, 0.4, 1.8], P, [1.0, 1.05, 2.0, 1.05], stuck, [0.0])
+    mem_stuck = [1.0, 1.05, 2.0, 1.05, 1.05, 100.0]  # stuck for 100 samples, peak 1.05
+    _, _, mem_s, law = ident.update([0.96, 0.4, 1.8], P, mem_stuck, stuck, [0.0])
     assert float(law[0]) > 1.08
 
 
@@ -163,6 +164,26 @@ def test_a_slipping_torque_above_the_believed_static_friction_is_not_fitted():
             static_friction=th[0], kinetic_friction=th[1], decay=th[2], reference_speed=3.0)))
 
     assert law(th2) < law(theta) - 0.01  # moved towards the sample
+
+
+def test_a_long_stick_seen_released_late_is_a_breakaway():
+    """On a steep law the first sample whose (estimated) speed shows the release already
+    has the collapsed torque: a stick of at least ``min_stick_samples`` whose last stuck
+    sample held the peak is a breakaway all the same (its peak measures mu_s), where a
+    short stick released so is a rebound (``test_identification_recovers_a_known_law``)."""
+    prior = FallingFriction(static_friction=0.8, kinetic_friction=0.5, decay=0.9,
+                            reference_speed=3.0)
+    wob, R = 1e5, 0.108
+    ident = RockIdentifier(prior, R, wob, np.zeros(1), 2 * math.pi, speed_sensor=True)
+    n = ident.settings.min_stick_samples
+    for length, counted in ((n, 1), (n // 4, 0)):
+        theta, P, mem = ident.theta0, ident.P0, ident.mem0
+        stick = [(t, wob, 0.0) for t in np.linspace(0.5, 0.9, length) * wob * R]
+        for reading in [*stick, (0.55 * wob * R, wob, 3.0)]:
+            theta, P, mem, _ = ident.update(theta, P, mem, reading, [0.0])
+        assert float(mem[2]) == counted, length
+        if counted:
+            assert float(theta[0]) == pytest.approx(0.9, rel=0.01)
 
 
 def test_the_reference_is_converged_in_its_step():

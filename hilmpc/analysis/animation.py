@@ -4,12 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.animation import FuncAnimation, PillowWriter
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
+from hilmpc.analysis.figures import subplots
 
 
 def twist_animation(field_t: np.ndarray, twist: np.ndarray, node_x: np.ndarray,
@@ -22,7 +20,7 @@ def twist_animation(field_t: np.ndarray, twist: np.ndarray, node_x: np.ndarray,
     rel = twist - twist[:, :1]
     lo, hi = rel[idx].min(), rel[idx].max()
     pad = 0.05 * (hi - lo + 1e-9)
-    fig, ax = plt.subplots(figsize=(5, 6))
+    fig, ax = subplots(figsize=(5, 6))
     (line,) = ax.plot(rel[idx[0]], node_x, lw=2)
     ax.set_xlim(lo - pad, hi + pad)
     ax.set_ylim(node_x[-1], node_x[0])
@@ -40,5 +38,4 @@ def twist_animation(field_t: np.ndarray, twist: np.ndarray, node_x: np.ndarray,
 
     anim = FuncAnimation(fig, update, frames=len(idx), blit=False)
     anim.save(path, writer=PillowWriter(fps=12))
-    plt.close(fig)
     return len(idx)

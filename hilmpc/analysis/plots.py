@@ -1,16 +1,15 @@
-"""Figures written by ``hilmpc run`` and ``hilmpc sweep`` (matplotlib, Agg backend)."""
+"""Figures written by ``hilmpc run`` and ``hilmpc sweep`` (on the pyplot-free figures of
+:mod:`hilmpc.analysis.figures`)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.patches import Rectangle
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from hilmpc.units import in_unit  # noqa: E402
+from hilmpc.analysis.figures import figure, subplots
+from hilmpc.units import in_unit
 
 RPM = in_unit("rpm")
 
@@ -36,7 +35,7 @@ def display(key: str) -> tuple[str, float]:
 def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
                           window: tuple[float, float] | None = None) -> None:
     """Angular speed at rig, cut (top of BHA) and bit; torque at bit and at the cut."""
-    fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
+    fig, axes = subplots(2, 1, figsize=(11, 6.5), sharex=True)
     sel = slice(None) if window is None else (t >= window[0]) & (t <= window[1])
     ax = axes[0]
     for key, label in (("omega_rig", "rig"), ("omega_cut", "cut / top of BHA (2)"),
@@ -59,12 +58,11 @@ def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def reduction_admittance(omega, y0, y1, path: Path, title: str) -> None:
     f = omega / (2 * np.pi)
-    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig, axes = subplots(2, 1, figsize=(8, 6), sharex=True)
     axes[0].loglog(f, np.abs(y0), label="M0", lw=2)
     axes[0].loglog(f, np.abs(y1), "--", label="M1", lw=1.2)
     axes[0].set_ylabel("|w_cut / T_cut| [rad/(N m s)]")
@@ -77,12 +75,11 @@ def reduction_admittance(omega, y0, y1, path: Path, title: str) -> None:
     axes[1].grid(alpha=0.3, which="both")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def frequency_vs_length(lengths, freqs, path: Path, specimen_hz: float | None,
                         title: str) -> None:
-    fig, ax = plt.subplots(figsize=(7.5, 5))
+    fig, ax = subplots(figsize=(7.5, 5))
     freqs = np.asarray(freqs)
     for k in range(freqs.shape[1]):
         ax.loglog(lengths, freqs[:, k], "o-", label=f"torsional mode {k + 1}")
@@ -96,13 +93,12 @@ def frequency_vs_length(lengths, freqs, path: Path, specimen_hz: float | None,
     ax.set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> None:
     label, factor = display(key)
     xs = [row[key] * factor for row in table]
-    fig, axes = plt.subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True)
+    fig, axes = subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True)
     axes = np.atleast_1d(axes)
     for ax, m in zip(axes, metrics, strict=True):
         ax.plot(xs, [row.get(m, np.nan) if row.get(m) is not None else np.nan for row in table],
@@ -112,14 +108,13 @@ def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> 
     axes[-1].set_xlabel(label)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def sweep_lines_by(table: list[dict], key: str, group: str, metrics: list[str],
                    path: Path) -> None:
     """Metrics against a numeric parameter, one line per value of a categorical one."""
     label, factor = display(key)
-    fig, axes = plt.subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True)
+    fig, axes = subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True)
     axes = np.atleast_1d(axes)
     for g in sorted({row[group] for row in table}):
         rows = sorted((r for r in table if r[group] == g), key=lambda r: r[key])
@@ -133,12 +128,11 @@ def sweep_lines_by(table: list[dict], key: str, group: str, metrics: list[str],
     axes[-1].set_xlabel(label)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def sweep_scatter(table: list[dict], keys: list[str], metrics: list[str], path: Path) -> None:
     """Monte-Carlo study: each metric against each sampled parameter."""
-    fig, axes = plt.subplots(len(metrics), len(keys), figsize=(3.2 * len(keys),
+    fig, axes = subplots(len(metrics), len(keys), figsize=(3.2 * len(keys),
                              2.3 * len(metrics)), squeeze=False, sharey="row")
     for i, m in enumerate(metrics):
         ys = [float(row[m]) if row.get(m) is not None else np.nan for row in table]
@@ -150,7 +144,6 @@ def sweep_scatter(table: list[dict], keys: list[str], metrics: list[str], path: 
         axes[i, 0].set_ylabel(m, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def rock_sweep(table: list[dict], path: Path, floor: float = 0.03) -> None:
@@ -160,7 +153,7 @@ def rock_sweep(table: list[dict], path: Path, floor: float = 0.03) -> None:
     points = np.arange(len(table))
     col = lambda key: np.array([float(r[key]) if r.get(key) is not None else np.nan  # noqa: E731
                                 for r in table])
-    fig, (ax_j, ax_id) = plt.subplots(1, 2, figsize=(13, 4.2),
+    fig, (ax_j, ax_id) = subplots(1, 2, figsize=(13, 4.2),
                                       gridspec_kw={"width_ratios": [2, 1]})
     ax_j.bar(points - 0.2, 100 * col("global_J2_bit_speed"), 0.4, label="predictive, 20 ms")
     if "uncompensated_J2_bit_speed" in table[0]:
@@ -185,12 +178,11 @@ def rock_sweep(table: list[dict], path: Path, floor: float = 0.03) -> None:
     ax_id.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def sweep_overlay(series: list[tuple[str, np.ndarray, np.ndarray]], path: Path,
                   ylabel: str) -> None:
-    fig, axes = plt.subplots(len(series), 1, figsize=(10, 1.6 * len(series) + 0.8),
+    fig, axes = subplots(len(series), 1, figsize=(10, 1.6 * len(series) + 0.8),
                              sharex=True, squeeze=False)
     for ax, (label, t, y) in zip(axes[:, 0], series, strict=True):
         ax.plot(t, y, lw=0.9)
@@ -200,7 +192,6 @@ def sweep_overlay(series: list[tuple[str, np.ndarray, np.ndarray]], path: Path,
     axes[-1, 0].set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> None:
@@ -212,7 +203,7 @@ def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> N
         v = row.get(metric)
         if v is not None:
             Z[ys.index(row[ky]), xs.index(row[kx])] = v
-    fig, ax = plt.subplots(figsize=(7.5, 5.5))
+    fig, ax = subplots(figsize=(7.5, 5.5))
     mesh = ax.pcolormesh(_edges(np.array(xs) * fx), _edges(np.array(ys) * fy), Z,
                          shading="flat", cmap="viridis")
     fig.colorbar(mesh, ax=ax, label=metric)
@@ -226,7 +217,6 @@ def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> N
     ax.set_title(f"{metric} map")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _edges(v):
@@ -253,7 +243,7 @@ def drilling_timeseries(t, signals: dict, spans: list[dict], path: Path, title: 
     the soft / transition / hard phases shaded."""
     lateral = "y_cut" in signals
     rows = 4 if lateral else 3
-    fig, axes = plt.subplots(rows, 1, figsize=(11, 2.3 * rows + 0.8), sharex=True)
+    fig, axes = subplots(rows, 1, figsize=(11, 2.3 * rows + 0.8), sharex=True)
     ax = axes[0]
     ax.plot(t, signals["torque_bit"] / 1e3, lw=0.8, color="tab:red")
     ax.set_ylabel("torque at bit [kN m]")
@@ -278,18 +268,17 @@ def drilling_timeseries(t, signals: dict, spans: list[dict], path: Path, title: 
         _shade_phases(ax, spans)
         ax.grid(alpha=0.3)
     names = list(dict.fromkeys(s["phase"] for s in spans))
-    handles = [plt.Rectangle((0, 0), 1, 1, color=PHASE_COLOURS[i % len(PHASE_COLOURS)],
+    handles = [Rectangle((0, 0), 1, 1, color=PHASE_COLOURS[i % len(PHASE_COLOURS)],
                              alpha=0.25) for i in range(len(names))]
     axes[0].legend(handles, names, loc="upper left", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def lateral_spectrum(t, signals: dict, spans: list[dict], path: Path, title: str) -> None:
     """Amplitude spectra of the lateral displacement at the cut, one line per phase."""
-    fig, ax = plt.subplots(figsize=(9, 4.5))
+    fig, ax = subplots(figsize=(9, 4.5))
     dt = float(np.mean(np.diff(t)))
     phases = list(dict.fromkeys(s["phase"] for s in spans)) if spans else ["run"]
     for name in phases:
@@ -311,7 +300,6 @@ def lateral_spectrum(t, signals: dict, spans: list[dict], path: Path, title: str
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def well_path_figure(well, path: Path, title: str, step: float = 5.0) -> None:
@@ -322,7 +310,7 @@ def well_path_figure(well, path: Path, title: str, step: float = 5.0) -> None:
     pos, _ = well.at(md)
     st = well.stations
     vs, vs_st = well.vertical_section(md), well.vertical_section()
-    fig = plt.figure(figsize=(11, 8.5))
+    fig = figure(figsize=(11, 8.5))
     ax = fig.add_subplot(2, 2, 1)
     ax.plot(vs, pos[:, 2], "C0-")
     ax.plot(vs_st, st[:, 2], "k.", ms=4, label="stations")
@@ -350,7 +338,6 @@ def well_path_figure(well, path: Path, title: str, step: float = 5.0) -> None:
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str) -> None:
@@ -359,7 +346,7 @@ def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str)
     ``broomstick.png``: hook load [kN] against bit depth [m] per operation and friction
     factor ((operation, mu) -> (bit depths, hook loads [N]))."""
     kn = in_unit("kN")
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 6), sharey=True)
+    fig, (a1, a2) = subplots(1, 2, figsize=(11, 6), sharey=True)
     for name, p in profiles.items():
         a1.plot(p.force * kn, p.md, label=name.replace("_", " "))
         a2.plot(p.torque * in_unit("kN*m"), p.md, label=name.replace("_", " "))
@@ -372,8 +359,7 @@ def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(out / "profiles.png", dpi=100)
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(7, 8))
+    fig, ax = subplots(figsize=(7, 8))
     styles = {"trip_out": "-", "trip_in": "--", "rotate_off_bottom": ":"}
     mus = sorted({mu for _, mu in broomstick})
     colours = {mu: f"C{i}" for i, mu in enumerate(mus)}
@@ -388,4 +374,3 @@ def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "broomstick.png", dpi=100)
-    plt.close(fig)

@@ -8,8 +8,8 @@ and well inside what a 24 GiB, 2-core machine finishes:
 * ``MAX_ELEMENTS``: finite elements of the string (``ceil(length / element_length)`` per
   section); a 1 mm mesh of a 1 km string (10^6) exhausts the sparse factorisation.
 * ``MAX_STEPS``: integration steps of the run (``duration / time_step``; a HIL run's
-  emulator takes ``controller_rate x emulator_substeps`` per second). The time series
-  kept in memory are estimated at ``SERIES_BYTES_PER_STEP``.
+  emulator, and its reference, take ``controller_rate x emulator_substeps`` per second).
+  The time series kept in memory are estimated at ``SERIES_BYTES_PER_STEP``.
 * ``MIN_CONTROL_PERIODS``: a HIL run shorter than this many control periods has no
   analysis window.
 * ``MAX_DELAY_PERIODS``: the predictive controller predicts across the loop delay, one

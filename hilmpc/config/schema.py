@@ -688,6 +688,9 @@ class Hil(Strict):
     # 4: 1.12 / 1.07 %, 2: 0.98 / 0.92 %, 1: 0.79 / 1.83 % (the 140 Hz axial stand mode
     # needs two); the C step time is about proportional to it
     controller_substeps: int | None = Field(default=2, ge=1, le=64)
+    # the virtual string's steps per control period (its cut speed ramped between the
+    # samples, :func:`hilmpc.sim.newmark.substepped`)
+    string_substeps: int = Field(default=4, ge=1, le=64)
     compute_delay: NonNegTime = 0.0
     seed: int = 0
     mismatch: Mismatch = Field(default_factory=Mismatch)

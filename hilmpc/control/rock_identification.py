@@ -28,7 +28,11 @@ after a stick) or slipping (|w| > 2 ``stick_speed``):
 * breaking away: the stick's peak torque is the static friction, mu_s = max(peak, mu_m):
   an update with H = (1, 0, 0). A stick that ends with the torque fallen more than
   ``breakaway_drop`` below its peak did not break away at the static limit (its torque
-  was a reaction that unloaded): it says nothing of mu_s.
+  was a reaction that unloaded): it says nothing of mu_s; unless the stick lasted at
+  least ``min_stick_samples`` and its last stuck sample still held the peak (the release
+  is seen on the estimated bit speed, which lags: on a steep law the torque has fallen
+  by the first sample that shows it; measured on the combined rock with the string
+  substepped, the only breakaway of 2.5 s went uncounted).
 
 Between samples theta walks (process noise ``walk`` per sample), so that the estimate
 follows a formation change. The estimate is kept inside ``bounds`` and mu_c <= mu_s.
@@ -58,7 +62,8 @@ from hilmpc.config.schema import FallingFriction
 THETA = ("static_friction", "kinetic_friction", "decay")
 # the classifier's state; "highest": the largest torque (as mu) since the last breakaway,
 # stuck or slipping: a floor of mu_s (any torque on the bit is within its static limit)
-MEMORY = ("stuck", "peak", "breakaways", "highest")
+MEMORY = ("stuck", "peak", "breakaways", "highest", "last", "stuck_samples")
+# "last": the last sample's torque (as mu); "stuck_samples": the length of the stick
 ITERATIONS = 3  # of the iterated update
 MAX_FRICTION = 3.0  # the largest static or kinetic friction the estimate may take
 DECAY_WALK = 3  # the decay's walk relative to the frictions' (scaled by gamma_0 / mu_s0):
@@ -82,6 +87,7 @@ class IdentifierSettings:
     # (a larger move is an outlier or a diverging Gauss-Newton iteration)
     step_sigmas: float = 3.0
     breakaway_drop: float = 0.2  # relative torque drop from the peak that still is one
+    min_stick_samples: int = 20  # a stick this long held at its peak broke away (docstring)
 
 
 class RockIdentifier:
@@ -126,7 +132,13 @@ class RockIdentifier:
         # peak (the law just above zero speed); a torque that collapsed instead means
         # the reaction unloaded (a rebound, or a misclassified sample): not a breakaway
         released = ca.logic_and(stuck_prev, ca.logic_not(stuck_now))
-        breakaway = ca.logic_and(released, mu_m >= (1.0 - s.breakaway_drop) * mem[1])
+        # (the release is seen on the estimated speed: on a steep law the torque has
+        # collapsed by the first sample that shows it; a stick of at least
+        # min_stick_samples whose last stuck sample held the peak broke away too)
+        near_peak = (1.0 - s.breakaway_drop) * mem[1]
+        breakaway = ca.logic_and(released, ca.logic_or(
+            mu_m >= near_peak,
+            ca.logic_and(mem[4] >= near_peak, mem[5] >= s.min_stick_samples)))
         slipping = speed > 2.0 * s.stick_speed
         peak = ca.if_else(stuck_now, ca.if_else(stuck_prev, ca.fmax(mem[1], mu_m), mu_m),
                           ca.if_else(breakaway, ca.fmax(mem[1], mu_m), mem[1]))
@@ -190,7 +202,9 @@ class RockIdentifier:
         count = mem[2] + ca.if_else(ca.logic_and(ok, breakaway), 1.0, 0.0)
         # the floor restarts at a breakaway (a softer rock may follow)
         mem1 = ca.vertcat(stuck1, peak1, count,
-                          ca.if_else(ca.logic_and(ok, breakaway), mu_m, highest))
+                          ca.if_else(ca.logic_and(ok, breakaway), mu_m, highest),
+                          ca.if_else(ok, mu_m, mem[4]),
+                          ca.if_else(ok, ca.if_else(stuck_now, mem[5] + 1.0, 0.0), mem[5]))
         refuted = ca.logic_and(stuck1 > 0.5, peak1 > th1[0] + 2.0 * s.breakaway_noise)
         law_pred = ca.vertcat(ca.if_else(refuted, (1.0 + s.hold_margin) * peak1, th1[0]),
                               th1[1], th1[2])

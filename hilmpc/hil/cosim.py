@@ -1,7 +1,8 @@
 """Co-simulation of a virtual HIL run and of its all-software reference.
 
-Software side (the controller's world, one step per control period T_c): the virtual
-string above the cut, a CasADi step with a *port* at the cut (see
+Software side (the controller's world, one step per control period T_c, made of
+``string_substeps`` steps: :func:`hilmpc.sim.newmark.substepped`): the virtual string
+above the cut, a CasADi step with a *port* at the cut (see
 :class:`hilmpc.sim.newmark.Port`). Speed command: the measured interface torque acts on
 the string, the string's cut speed is commanded. Torque command: the string's cut follows
 the measured speed, its constraint torque is commanded.
@@ -48,7 +49,7 @@ from hilmpc.physics.fe import assemble, buoyed_weight
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.reduction.craig_bampton import craig_bampton
 from hilmpc.sim.loads import buoyancy, operating_loads
-from hilmpc.sim.newmark import ROCK_INPUTS, Port, build_step
+from hilmpc.sim.newmark import ROCK_INPUTS, Port, build_step, substepped
 from hilmpc.sim.simulate import build_model, simulate
 
 
@@ -110,9 +111,10 @@ def software_string(scenario: Scenario):
     preload = _preload_at(fe, fe.mesh.cut_node, -interface_preload(scenario), dofs)
     loads = operating_loads(fe, scenario.operation, preload)
     kind = "torque" if (hil.causality == "speed" or hil.mode == "ideal") else "speed"
-    step = build_step(model, loads, scenario.operation, 1.0 / hil.controller_rate,
+    m = hil.string_substeps
+    step = build_step(model, loads, scenario.operation, 1.0 / hil.controller_rate / m,
                       ports=tuple(Port("cut", kind, d) for d in dofs), bit_friction=False)
-    return step, model
+    return substepped(step, m, scenario.operation), model
 
 
 class EmulatorBlock(NamedTuple):

@@ -6,18 +6,15 @@ import re
 import time
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import scipy.io
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import scipy.io  # noqa: E402
-
-from hilmpc import __version__  # noqa: E402
-from hilmpc.config.schema import Scenario  # noqa: E402
-from hilmpc.hil.cosim import run_hil, run_reference  # noqa: E402
-from hilmpc.hil.fidelity import fidelity  # noqa: E402
-from hilmpc.results import write_csv  # noqa: E402
+from hilmpc import __version__
+from hilmpc.analysis.figures import subplots
+from hilmpc.config.schema import Scenario
+from hilmpc.hil.cosim import run_hil, run_reference
+from hilmpc.hil.fidelity import fidelity
+from hilmpc.results import write_csv
 
 
 def _phases(scenario: Scenario) -> list[tuple[str, Scenario]]:
@@ -117,7 +114,7 @@ def _plot_identification(panels, ref, path: Path, title: str, scenario: Scenario
     """The identified bit law against the truth over time, one column per run: static and
     kinetic friction, the decay of the falling branch, and the bit speed (the breakaways
     that reveal the static friction) against the reference's."""
-    fig, axes = plt.subplots(3, len(panels), figsize=(6.5 * len(panels) + 1, 8.5),
+    fig, axes = subplots(3, len(panels), figsize=(6.5 * len(panels) + 1, 8.5),
                              sharex=True, squeeze=False)
     truths = _true_laws(scenario)
     rpm = 60.0 / (2.0 * np.pi)
@@ -148,7 +145,6 @@ def _plot_identification(panels, ref, path: Path, title: str, scenario: Scenario
     fig.suptitle(f"{title}: identified bit-rock law against the true rock")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def _plot(panels, ref, path: Path, title: str) -> None:
@@ -157,7 +153,7 @@ def _plot(panels, ref, path: Path, title: str) -> None:
     lateral displacement at the cut (both planes) against the reference's."""
     columns = ["speed"] + (["wob"] if "wob" in panels[0][1].signals else []) + \
         (["lateral"] if "interface_lateral_y" in panels[0][1].signals else [])
-    fig, axes = plt.subplots(len(panels), len(columns),
+    fig, axes = subplots(len(panels), len(columns),
                              figsize=(11 if len(columns) == 1 else 5.5 * len(columns) + 5,
                                       2.6 * len(panels) + 0.6),
                              sharex=True, squeeze=False)
@@ -202,4 +198,3 @@ def _plot(panels, ref, path: Path, title: str) -> None:
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)

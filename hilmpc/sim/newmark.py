@@ -31,6 +31,7 @@ cancelled by a consistent correction (the bit lifts off).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -126,6 +127,29 @@ class StepFunction:
     @property
     def nx(self) -> int:
         return int(self.x0.size)
+
+
+def substepped(step: StepFunction, substeps: int, op: Operation) -> StepFunction:
+    """``substeps`` steps of ``step`` (built at T / substeps) as one step of T with the same
+    inputs and outputs: a speed port's target ramps linearly over the substeps from the
+    port's speed at the start to the input (the speed the DOF must have at the end), a
+    torque port's input is held; the outputs are the last substep's. A port-driven string
+    whose cut is fed a speed once per period then moves as the continuous one does
+    between the samples (measured on hil_axial_phases, the combined rock at 20 ms,
+    interface force J2 (dynamic) 5.3 % with one step of T_c, 4.4 % with four)."""
+    if substeps == 1:
+        return step
+    x = ca.SX.sym("x", step.nx)
+    u = ca.SX.sym("u", len(step.ports))
+    start = ca.vertcat(*[
+        reference_speed(op, p.name) + ca.mtimes(
+            ca.DM(step.read_row(step.model, p.point, "v", p.name)).T, x)
+        if p.kind == "speed" else u[i] for i, p in enumerate(step.ports)])
+    xi, y = x, None
+    for i in range(substeps):
+        xi, y = step.fn(xi, start + (i + 1) / substeps * (u - start))
+    fn = ca.Function(step.fn.name(), [x, u], [xi, y], ["x", "u"], ["x_next", "y"])
+    return dataclasses.replace(step, fn=fn)
 
 
 def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
