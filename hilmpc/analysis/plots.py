@@ -133,7 +133,7 @@ def sweep_lines_by(table: list[dict], key: str, group: str, metrics: list[str],
 def sweep_scatter(table: list[dict], keys: list[str], metrics: list[str], path: Path) -> None:
     """Monte-Carlo study: each metric against each sampled parameter."""
     fig, axes = subplots(len(metrics), len(keys), figsize=(3.2 * len(keys),
-                             2.3 * len(metrics)), squeeze=False, sharey="row")
+                         2.3 * len(metrics)), squeeze=False, sharey="row")
     for i, m in enumerate(metrics):
         ys = [float(row[m]) if row.get(m) is not None else np.nan for row in table]
         for j, k in enumerate(keys):
@@ -154,7 +154,7 @@ def rock_sweep(table: list[dict], path: Path, floor: float = 0.03) -> None:
     col = lambda key: np.array([float(r[key]) if r.get(key) is not None else np.nan  # noqa: E731
                                 for r in table])
     fig, (ax_j, ax_id) = subplots(1, 2, figsize=(13, 4.2),
-                                      gridspec_kw={"width_ratios": [2, 1]})
+                                  gridspec_kw={"width_ratios": [2, 1]})
     ax_j.bar(points - 0.2, 100 * col("global_J2_bit_speed"), 0.4, label="predictive, 20 ms")
     if "uncompensated_J2_bit_speed" in table[0]:
         ax_j.bar(points + 0.2, 100 * col("uncompensated_J2_bit_speed"), 0.4, color="0.7",
@@ -183,7 +183,7 @@ def rock_sweep(table: list[dict], path: Path, floor: float = 0.03) -> None:
 def sweep_overlay(series: list[tuple[str, np.ndarray, np.ndarray]], path: Path,
                   ylabel: str) -> None:
     fig, axes = subplots(len(series), 1, figsize=(10, 1.6 * len(series) + 0.8),
-                             sharex=True, squeeze=False)
+                         sharex=True, squeeze=False)
     for ax, (label, t, y) in zip(axes[:, 0], series, strict=True):
         ax.plot(t, y, lw=0.9)
         ax.set_ylabel(label, fontsize=8)

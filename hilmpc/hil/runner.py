@@ -80,7 +80,7 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python",
     write_csv(out / "timeseries_reference.csv", ref_cols)
     mat["reference"] = {k: np.asarray(v, float) for k, v in ref_cols.items()}
     scipy.io.savemat(out / "timeseries.mat", mat, do_compression=True)
-    _plot(panels, ref, out / "hil.png", scenario.name)
+    _plot(panels, ref, out / "hil.png", scenario.name, metrics["runs"])
     identified = [(n, r) for n, r in panels if "identified_static_friction" in r.signals]
     if identified:
         _plot_identification(identified, ref, out / "rock_identification.png",
@@ -115,7 +115,7 @@ def _plot_identification(panels, ref, path: Path, title: str, scenario: Scenario
     kinetic friction, the decay of the falling branch, and the bit speed (the breakaways
     that reveal the static friction) against the reference's."""
     fig, axes = subplots(3, len(panels), figsize=(6.5 * len(panels) + 1, 8.5),
-                             sharex=True, squeeze=False)
+                         sharex=True, squeeze=False)
     truths = _true_laws(scenario)
     rpm = 60.0 / (2.0 * np.pi)
     for col, (name, res) in enumerate(panels):
@@ -147,28 +147,50 @@ def _plot_identification(panels, ref, path: Path, title: str, scenario: Scenario
     fig.savefig(path, dpi=100)
 
 
-def _plot(panels, ref, path: Path, title: str) -> None:
-    """One row per run: bit and cut speed against the reference; with the axial channel a
-    column with the WOB against the reference's, with the lateral channel one with the
-    lateral displacement at the cut (both planes) against the reference's."""
+def _fidelity_label(fid: dict | None) -> str:
+    """The run's fidelity for its title: global bit-speed J2 and the stick-slip period and
+    severity errors against the reference [%]."""
+    if not fid:
+        return ""
+    parts = []
+    j2 = fid.get("global", {}).get("bit_speed", {}).get("J2")
+    if j2 is not None:
+        parts.append(f"J2 bit speed {100 * j2:.2f} %")
+    feats = fid.get("features", {})
+    for key, label in (("period_s_relative_error", "period"),
+                       ("severity_relative_error", "severity")):
+        if feats.get(key) is not None:
+            parts.append(f"{label} {100 * feats[key]:+.1f} %")
+    return "\n" + ", ".join(parts) if parts else ""
+
+
+def _plot(panels, ref, path: Path, title: str, fidelities: dict | None = None) -> None:
+    """One row per run: bit and cut speed [rpm] against the reference, the run's fidelity
+    in its title; with the axial channel a column with the WOB against the reference's,
+    with the lateral channel one with the lateral displacement at the cut (both planes)
+    against the reference's."""
+    rpm = 60.0 / (2.0 * np.pi)
     columns = ["speed"] + (["wob"] if "wob" in panels[0][1].signals else []) + \
         (["lateral"] if "interface_lateral_y" in panels[0][1].signals else [])
     fig, axes = subplots(len(panels), len(columns),
-                             figsize=(11 if len(columns) == 1 else 5.5 * len(columns) + 5,
-                                      2.6 * len(panels) + 0.6),
-                             sharex=True, squeeze=False)
+                         figsize=(11 if len(columns) == 1 else 5.5 * len(columns) + 5,
+                                  2.6 * len(panels) + 0.6),
+                         sharex=True, squeeze=False)
     for row, (name, res) in zip(axes, panels, strict=True):
         ax = row[0]
-        ax.plot(ref.t, ref.signals["omega_bit"], color="0.6", lw=2.0, label="reference (bit)")
-        ax.plot(res.t, res.signals["bit_speed"], lw=1.0, label="HIL (bit)")
-        ax.plot(res.t, res.signals["interface_speed"], lw=0.8, alpha=0.8, label="HIL (cut)")
+        ax.plot(ref.t, rpm * ref.signals["omega_bit"], color="0.6", lw=2.0,
+                label="reference (bit)")
+        ax.plot(res.t, rpm * res.signals["bit_speed"], lw=1.0, label="HIL (bit)")
+        ax.plot(res.t, rpm * res.signals["interface_speed"], lw=0.8, alpha=0.8,
+                label="HIL (cut)")
         state = "stable" if res.stable else f"diverged, stopped at {res.stopped_at:.2f} s"
         ax.set_title(f"{name}: {res.info['mode']}, {res.info['causality']} command, "
                      f"delay sensor {1e3 * res.info['sensor_delay_s']:.0f} ms + actuator "
-                     f"{1e3 * res.info['actuator_delay_s']:.0f} ms ({state})", fontsize=9)
-        lim = 1.5 * float(np.abs(ref.signals["omega_bit"]).max())
+                     f"{1e3 * res.info['actuator_delay_s']:.0f} ms ({state})"
+                     + _fidelity_label((fidelities or {}).get(name)), fontsize=9)
+        lim = 1.5 * rpm * float(np.abs(ref.signals["omega_bit"]).max())
         ax.set_ylim(-0.3 * lim, lim)
-        ax.set_ylabel("speed [rad/s]")
+        ax.set_ylabel("speed [rpm]")
         ax.grid(alpha=0.3)
         for ax, col in zip(row[1:], columns[1:], strict=True):
             if col == "wob":
