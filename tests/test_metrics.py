@@ -57,3 +57,16 @@ def test_steady_rotation():
     assert not m["limit_cycle"]
     assert m["period_s"] is None
     assert m["severity"] == pytest.approx(0.01 / 6.0, rel=1e-2)
+
+
+def test_hil_plot_titles_state_the_fidelity():
+    """Issue [H] 5: each run's title in hil.png states its bit-speed J2 and stick-slip
+    errors (in %), and says nothing it does not have."""
+    from hilmpc.hil.runner import _fidelity_label
+
+    fid = {"global": {"bit_speed": {"J2": 0.0059}},
+           "features": {"period_s_relative_error": -0.012, "severity_relative_error": 0.003}}
+    assert _fidelity_label(fid) == "\nJ2 bit speed 0.59 %, period -1.2 %, severity +0.3 %"
+    assert _fidelity_label({"global": {"bit_speed": {"J2": 0.5}}, "features": {}}) == \
+        "\nJ2 bit speed 50.00 %"
+    assert _fidelity_label(None) == ""
