@@ -2,7 +2,7 @@
 
     hilmpc run SCENARIO.toml [--out DIR] [--set key=value ...] [--model m0|m1]
     hilmpc sweep SCENARIO.toml [--param key=start:stop:count ...] [--jobs N] [--resume]
-    hilmpc modes MODEL.toml [--json] [--count N] [--shapes FILE] [--top ...] [--bottom ...]
+    hilmpc modes MODEL.toml [--json] [--count N] [--shapes FILE] [--dofs ...] [--set k=v]
     hilmpc reduce SCENARIO.toml [--json]
     hilmpc stability SCENARIO.toml [--simulate] [--json]
     hilmpc codegen SCENARIO.toml --out DIR [--set key=value ...]
@@ -234,11 +234,12 @@ def cmd_modes(args) -> int:
     from hilmpc.config.loader import load_model
     from hilmpc.physics.fe import assemble
 
-    model = load_model(args.model)
+    model = load_model(args.model, _overrides(args.set))
     dofs = [d.strip() for d in args.dofs.split(",")]
     for d in dofs:
-        if d not in ("torsion", "axial"):
-            raise InputError(None, "--dofs", f"unknown DOF family {d!r} (torsion, axial)")
+        if d not in ("torsion", "axial", "lateral"):
+            raise InputError(None, "--dofs",
+                             f"unknown DOF family {d!r} (torsion, axial, lateral)")
     top = args.top or model.boundary.top
     bottom = args.bottom or model.boundary.bottom
     try:
@@ -500,6 +501,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--dofs", default="torsion,axial",
                    help="degrees of freedom, comma-separated: torsion, axial, lateral")
     m.add_argument("--element-length", type=_positive_number, help="largest element length [m]")
+    m.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a model value, e.g. sections[0].length=2000")
     m.set_defaults(func=cmd_modes)
 
     w = sub.add_parser("well", help="a survey's well path (minimum curvature)")

@@ -290,3 +290,22 @@ def test_the_wheel_carries_the_examples(tmp_path):
     for p in (ROOT / "hilmpc/examples").rglob("*"):
         if p.is_file():
             assert str(p.relative_to(ROOT)) in names, p
+
+
+def test_modes_takes_set_and_lateral(capsys):
+    """Issue [H] 13: ``modes --set`` overrides the model (the clamped-clamped collar made
+    70 m long: c / (2 L) = 22.7 Hz) and ``--dofs lateral`` gives the bending modes, in
+    pairs (the y and z planes of a round string), a bad ``--set`` key one line (exit 2)."""
+    base = ["modes", str(ROOT / "models/bha_specimen.toml"), "--json", "--bottom", "clamped",
+            "--element-length", "0.5"]
+    assert main([*base, "--count", "1", "--dofs", "torsion",
+                 "--set", "sections[0].length=70"]) == 0
+    assert json.loads(capsys.readouterr().out)["torsion_hz"][0] == pytest.approx(
+        3178.3 / 140.0, rel=5e-3)
+    assert main([*base, "--count", "4", "--dofs", "lateral,torsion"]) == 0
+    lateral = np.array(json.loads(capsys.readouterr().out)["lateral_hz"])
+    assert lateral.size == 4 and np.all(lateral > 0)
+    np.testing.assert_allclose(lateral[0::2], lateral[1::2], rtol=1e-6)
+    assert lateral[2] > 2 * lateral[0]
+    proc = run_cli("modes", "models/bha_specimen.toml", "--set", "sections[0].nope=1")
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
