@@ -193,7 +193,7 @@ def test_the_reference_is_converged_in_its_step():
     -27.9 %, decay x0.86), while a reference at T_c is 8 % off (its breakaway is not
     resolved: the HIL, whose specimen steps at T_c / 4, used to be judged against it)."""
     from hilmpc.hil.fidelity import first_cycle_end
-    from hilmpc.sim.simulate import build_model, simulate
+
 
     violent = {"hil.rock_mismatch.static_friction": 0.0761,
                "hil.rock_mismatch.kinetic_friction": -0.2792,
@@ -204,11 +204,8 @@ def test_the_reference_is_converged_in_its_step():
     Tc = 1.0 / sc.hil.controller_rate
     assert ref.t[0] == pytest.approx(Tc) and np.allclose(np.diff(ref.t), Tc)
 
-    def at(step):
-        s = true_rock(sc).model_copy(deep=True)
-        s.simulation.time_step, s.kind = step, "simulation"
-        r = simulate(s, build_model(s, physical_bha=True), progress=False)
-        return np.interp(ref.t, r.t, r.signals["omega_bit"])
+    def at(substeps):  # the reference's bit speed at T_c / substeps, sampled at T_c
+        return run_reference(sc, substeps=substeps).signals["omega_bit"]
 
     win = ref.t <= first_cycle_end(ref.t, ref.signals["omega_bit"])
     assert ref.t[win][-1] > 3.0  # the window holds the first breakaway and slip
@@ -217,9 +214,9 @@ def test_the_reference_is_converged_in_its_step():
         fine_w = fine[win]
         return float(np.sqrt(np.mean((w[win] - fine_w) ** 2)) / np.sqrt(np.mean(fine_w ** 2)))
 
-    fine = at(Tc / (2 * sc.hil.emulator_substeps))
+    fine = at(2 * sc.hil.emulator_substeps)
     assert j2(ref.signals["omega_bit"]) <= 0.01
-    assert j2(at(Tc)) > 0.03
+    assert j2(at(1)) > 0.03
 
 
 def test_predictive_coupling_on_an_unknown_rock():

@@ -15,6 +15,7 @@ from hilmpc.config.schema import Scenario
 from hilmpc.hil.cosim import run_hil, run_reference
 from hilmpc.hil.fidelity import fidelity
 from hilmpc.results import write_csv
+from hilmpc.units import in_unit
 
 
 def _phases(scenario: Scenario) -> list[tuple[str, Scenario]]:
@@ -117,7 +118,7 @@ def _plot_identification(panels, ref, path: Path, title: str, scenario: Scenario
     fig, axes = subplots(3, len(panels), figsize=(6.5 * len(panels) + 1, 8.5),
                          sharex=True, squeeze=False)
     truths = _true_laws(scenario)
-    rpm = 60.0 / (2.0 * np.pi)
+    rpm = in_unit("rpm")
     for col, (name, res) in enumerate(panels):
         ax_mu, ax_decay, ax_speed = axes[:, col]
         for key, label, color in (("static", "static", "C3"), ("kinetic", "kinetic", "C0")):
@@ -169,7 +170,7 @@ def _plot(panels, ref, path: Path, title: str, fidelities: dict | None = None) -
     in its title; with the axial channel a column with the WOB against the reference's,
     with the lateral channel one with the lateral displacement at the cut (both planes)
     against the reference's."""
-    rpm = 60.0 / (2.0 * np.pi)
+    rpm = in_unit("rpm")
     columns = ["speed"] + (["wob"] if "wob" in panels[0][1].signals else []) + \
         (["lateral"] if "interface_lateral_y" in panels[0][1].signals else [])
     fig, axes = subplots(len(panels), len(columns),

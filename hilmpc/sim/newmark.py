@@ -31,8 +31,7 @@ cancelled by a consistent correction (the bit lifts off).
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
@@ -149,7 +148,7 @@ def substepped(step: StepFunction, substeps: int, op: Operation) -> StepFunction
     for i in range(substeps):
         xi, y = step.fn(xi, start + (i + 1) / substeps * (u - start))
     fn = ca.Function(step.fn.name(), [x, u], [xi, y], ["x", "u"], ["x_next", "y"])
-    return dataclasses.replace(step, fn=fn)
+    return replace(step, fn=fn)
 
 
 def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
