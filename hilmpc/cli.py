@@ -112,6 +112,13 @@ def cmd_run(args) -> int:
             print(f"{m['scenario']} [{name}]: {r['mode']}, {r['causality']} command, "
                   f"stable {r['stable']}, global J2 bit speed {g:.4f} "
                   f"(0-{r['global']['window_s'][1]:.2f} s), tracking J2 cut speed {tr:.4f}")
+        sens = m.get("reference_sensitivity")
+        if sens is not None:
+            warn = "; the reference cannot judge the runs closer than this" \
+                if sens["J2_bit_speed"] > 0.01 else ""
+            print(f"{m['scenario']} [reference]: with its static friction changed by "
+                  f"±{100 * sens['static_friction_relative']:g} % the reference moves by "
+                  f"J2 bit speed {sens['J2_bit_speed']:.4f}{warn}")
     else:
         print(f"{m['scenario']}: frequencies of {len(m['lengths'])} lengths")
     print(f"results in {out}/ (metrics.json, plots *.png, time series)")

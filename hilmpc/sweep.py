@@ -113,6 +113,11 @@ def row_metrics(metrics: dict) -> dict:
             extra.update(uncompensated_J2_bit_speed=naive["global"]["bit_speed"]["J2"],
                          uncompensated_J2_interface_torque=naive["global"]
                          ["interface_torque"]["J2"])
+        sens = metrics.get("reference_sensitivity")
+        if sens is not None:  # the reference against itself on a rock changed a little
+            extra.update(reference_sensitivity_J2_bit_speed=sens["J2_bit_speed"],
+                         reference_sensitivity_static_friction=sens[
+                             "static_friction_relative"])
         if "static_friction" in rock.get("true", {}):
             extra.update({f"true_{k}": rock["true"][k] for k in
                           ("static_friction", "kinetic_friction", "decay")})

@@ -219,6 +219,31 @@ def test_the_reference_is_converged_in_its_step():
     assert j2(at(1)) > 0.03
 
 
+def test_the_reference_sensitivity_finds_a_rock_that_cannot_be_judged():
+    """Point 15 of the two-channel rock sweep (static +4.3 %, kinetic -20 %, decay x1.93):
+    the torque holding the stuck bit touches mu_s W R before the rise that breaks it free,
+    so the reference with its static friction changed by 0.1 % (the load cell's WOB noise)
+    is more than 3 % (the issue's floor) from itself over the first cycle (measured
+    9.6 %); on the model's own rock the same change moves it by less than 1 % (measured
+    0.4 %). The perturbed rock is the true one scaled, not the prior."""
+    from hilmpc.hil.sensitivity import reference_sensitivity, with_static_friction_scaled
+
+    marginal = {"hil.rock_mismatch.static_friction": 0.0432,
+                "hil.rock_mismatch.kinetic_friction": -0.2014,
+                "hil.rock_mismatch.decay": 0.9297, "simulation.duration": 4.0,
+                "simulation.analysis_start": 1.0}
+    sc = load_scenario(ROOT / "scenarios/hil_axial_rock_mismatch_sweep.toml", marginal)
+    scaled = with_static_friction_scaled(sc, 1.001, duration=2.0)
+    assert true_rock(scaled).model.bit.friction.static_friction == pytest.approx(
+        1.001 * true_rock(sc).model.bit.friction.static_friction, rel=1e-12)
+    assert scaled.simulation.duration == 2.0 and sc.simulation.duration == 4.0
+    s = reference_sensitivity(sc, run_reference(sc), 1e-3)
+    assert s["window_s"][1] > 3.0 and s["J2_bit_speed"] > 0.03
+    known = load_scenario(ROOT / "scenarios/hil_axial_rock_mismatch_sweep.toml",
+                          {"simulation.duration": 4.0, "simulation.analysis_start": 1.0})
+    assert reference_sensitivity(known, run_reference(known), 1e-3)["J2_bit_speed"] < 0.01
+
+
 def test_predictive_coupling_on_an_unknown_rock():
     """The issue's combined mismatch (static +20 %, kinetic -20 %, decay x2) at 20 ms, over
     the first stick-slip cycle: with the identification the bit-speed J2 is within 3 %
@@ -260,8 +285,12 @@ def test_rock_sweep_table_and_plot(tmp_path):
                                    "kinetic_friction_relative_error_max_after": 0.025}}
 
     row = row_metrics({"runs": {"uncompensated": run("naive", 0.06),
-                                "predictive": run("predictive", 0.01)}})
+                                "predictive": run("predictive", 0.01)},
+                       "reference_sensitivity": {"static_friction_relative": 1e-3,
+                                                 "J2_bit_speed": 0.002,
+                                                 "J2_interface_torque": 0.001}})
     assert row["global_J2_bit_speed"] == 0.01 and row["uncompensated_J2_bit_speed"] == 0.06
+    assert row["reference_sensitivity_J2_bit_speed"] == 0.002
     assert row["true_static_friction"] == 0.9 and row["identified_kinetic_friction"] == 0.41
     rock_sweep([row, row], tmp_path / "rock_sweep.png")
     assert (tmp_path / "rock_sweep.png").stat().st_size > 10_000

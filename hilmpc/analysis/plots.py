@@ -159,6 +159,10 @@ def rock_sweep(table: list[dict], path: Path, floor: float = 0.03) -> None:
     if "uncompensated_J2_bit_speed" in table[0]:
         ax_j.bar(points + 0.2, 100 * col("uncompensated_J2_bit_speed"), 0.4, color="0.7",
                  label="uncompensated stand, 0 ms")
+    if "reference_sensitivity_J2_bit_speed" in table[0]:
+        p = 100 * float(table[0]["reference_sensitivity_static_friction"])
+        ax_j.plot(points, 100 * col("reference_sensitivity_J2_bit_speed"), "k_", ms=12,
+                  mew=2, label=f"the reference against itself, static friction ±{p:g} %")
     ax_j.axhline(100 * floor, color="C3", ls="--", lw=1, label=f"{100 * floor:g} %")
     ax_j.set_xlabel("sweep point")
     ax_j.set_ylabel("bit-speed J2 [%] (to the end of the first cycle)")

@@ -701,6 +701,11 @@ class Hil(Strict):
     # online identification of the bit-rock law from the rock load cell (torque and WOB
     # on bit): "on" (default when the stand measures them) or "off" (the prior is kept)
     rock_identification: Literal["on", "off"] = "on"
+    # the reference's own sensitivity to its rock, reported beside the fidelity figures
+    # (hilmpc.hil.sensitivity): the reference run again with the true static friction
+    # scaled by 1 +- this (0: not run). 1e-3 is the rock load cell's noise (100 N of WOB
+    # at 100 kN): a HIL run cannot be judged closer to the reference than that
+    reference_sensitivity: float = Field(default=1e-3, ge=0.0, le=0.1)
     divergence_speed: PositiveAngularVelocity = 100.0  # |w| above this: unstable, stop
     divergence_axial_speed: quantity("velocity", gt=0) = 1.0  # |v_bit| above: unstable
     divergence_lateral_speed: quantity("velocity", gt=0) = 5.0  # |lateral speed at cut|

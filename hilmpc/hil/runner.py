@@ -14,6 +14,7 @@ from hilmpc.analysis.figures import subplots
 from hilmpc.config.schema import Scenario
 from hilmpc.hil.cosim import run_hil, run_reference
 from hilmpc.hil.fidelity import fidelity
+from hilmpc.hil.sensitivity import reference_sensitivity
 from hilmpc.results import write_csv
 from hilmpc.units import in_unit
 
@@ -53,6 +54,9 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python",
     ref = run_reference(scenario)
     metrics: dict = {"scenario": scenario.name, "hilmpc_version": __version__, "runs": {},
                      "controller": controller}
+    if scenario.hil.reference_sensitivity > 0:
+        metrics["reference_sensitivity"] = reference_sensitivity(
+            scenario, ref, scenario.hil.reference_sensitivity)
     panels = []
     mat: dict[str, dict[str, np.ndarray]] = {}  # timeseries.mat: one struct per run
     for name, sc in _phases(scenario):
