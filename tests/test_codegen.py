@@ -702,6 +702,74 @@ def test_rig_session_refuses_third_processes_and_takes_a_restarted_stand(torsion
         proc.communicate(timeout=10)
 
 
+def test_the_stand_takes_a_restarted_rig_back_at_the_next_period(torsion):
+    """Issue [I] 4: a restarted rig controller knows no session and dropped the stand's
+    measurements as foreign until the stand's watchdog stopped the run. After a period
+    without a setpoint the stand now says hello again with its token: the restarted rig
+    takes the session (its controller afresh) and the loop is in lock-step at the next
+    period; one missing period counted, the watchdog not tripped, every command finite
+    and within the drive's limits. A hello to a live rig changes nothing (the period
+    after a dropped setpoint, below)."""
+    from hilmpc.rig.udp import LinkFaults, UdpLink
+
+    sc, project, _ = torsion
+    port = _free_port()
+
+    def start():
+        proc = subprocess.Popen([str(project / "hilmpc_rig"), str(port)],
+                                stdout=subprocess.PIPE, text=True)
+        assert proc.stdout.readline().startswith("ready")
+        return proc
+
+    tc, w = 1.0 / sc.hil.controller_rate, sc.operation.rig_speed
+    loads = [6680.0, sc.operation.weight_on_bit]
+
+    def run(link, restart_at=None):
+        nonlocal proc
+        answered, commands = [], []
+        for k in range(60):
+            if k == restart_at:
+                proc.kill()
+                proc.communicate(timeout=10)
+                proc = start()
+            before = link.counters.missing_periods
+            cmd, _, _ = link.step(k * tc, k * tc - 0.01, [0.0], [w], loads)
+            answered.append(link.counters.missing_periods == before)  # a setpoint taken
+            commands.append(cmd.copy())
+        return np.array(answered), np.array(commands)
+
+    proc = start()
+    link = UdpLink(sc, ("127.0.0.1", port), timeout_s=0.2)
+    try:
+        answered, commands = run(link, restart_at=30)
+        assert answered[:30].all() and not answered[30] and answered[31:].all()
+        c = link.counters
+        assert (c.missing_periods, c.hellos_resent, c.welcomes) == (1, 1, 1)
+        assert not link.stopped and c.rejected_setpoints == 0
+        assert np.all(np.isfinite(commands)) and np.all(np.abs(commands) <= link.limit)
+        link.close(bye=True)
+        out, _ = proc.communicate(timeout=10)
+        counts = dict(zip(out.split()[::2], map(int, out.split()[1::2]), strict=True))
+        assert counts["sessions"] == 1 and counts["received"] == 29
+        # a live rig: a dropped setpoint, then a hello of the same session, no restart
+        proc = start()
+        link = UdpLink(sc, ("127.0.0.1", port), LinkFaults(drop_setpoint=0.05, seed=3),
+                       timeout_s=0.2)
+        answered, _ = run(link)
+        c = link.counters
+        # a hello follows every period without a setpoint (but the last)
+        assert c.dropped_setpoints >= 1 and c.missing_periods == c.dropped_setpoints
+        assert c.hellos_resent == int(np.sum(~answered[:-1])) == c.welcomes
+        link.close(bye=True)
+        out, _ = proc.communicate(timeout=10)
+        counts = dict(zip(out.split()[::2], map(int, out.split()[1::2]), strict=True))
+        assert counts["sessions"] == 1 and counts["received"] == 60
+    finally:
+        link.sock.close()
+        proc.kill()
+        proc.communicate(timeout=10)
+
+
 def test_emulate_without_a_rig_fails_in_one_line(capsys):
     """Issue [J]: with no rig listening `hilmpc emulate` exited 0; now one line, exit 1."""
     port = _free_port()

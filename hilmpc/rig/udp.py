@@ -23,7 +23,12 @@ seq is the control tick k (t_k = k T_c); unused channel slots are zero.
 A session: the stand opens it with a hello carrying a random non-zero 32-bit token
 (:meth:`UdpLink.connect`); the rig takes it if it has none, or if its session has been
 silent longer than its watchdog (the stand is gone: a restarted stand takes over), and
-answers welcome, else busy. From then on it answers only datagrams from that address with
+answers welcome, else busy. After a period without a setpoint the stand says hello again
+with its token before each measurement: a live rig answers welcome and goes on, a
+restarted rig (which knows no session and drops the measurements as foreign) takes the
+session with its controller afresh, and the loop is back in lock-step at the next
+period (that controller knows no history of the run: blind, it is in safe mode and ramps
+the drive down). From then on it answers only datagrams from that address with
 that token: a third process can neither steer nor end the loop (its datagrams are
 counted as foreign). A new session starts the controller afresh. (The token is drawn
 from the operating system's random source: it changes no result.)
@@ -152,6 +157,8 @@ class LinkCounters:
     overruns: int = 0  # real-time pacing: periods that started late
     rig_status_nonzero: int = 0
     busy_answers: int = 0  # welcomes saying the rig serves another stand
+    hellos_resent: int = 0  # a hello of the open session after a period without setpoint
+    welcomes: int = 0  # their answers (a restarted rig takes the session afresh)
 
 
 class UdpLink:
@@ -257,6 +264,12 @@ class UdpLink:
                 time.sleep(wait)
             elif wait < -0.1 * self.Tc:
                 self.counters.overruns += 1
+        if self.session is not None and self.missing_run >= 1:
+            # no setpoint last period: a restarted rig knows no session and drops the
+            # measurements as foreign; a hello of this session makes it take it (a live
+            # rig answers it without starting its controller afresh)
+            self.sock.sendto(pack_hello(self.session), self.address)
+            self.counters.hellos_resent += 1
         self._send(pack_measurement(k, t_k, t_sample, np.atleast_1d(efforts),
                                     np.atleast_1d(speeds), self._readings(loads),
                                     session=self.session or 0))
@@ -319,6 +332,13 @@ class UdpLink:
                 data = self.sock.recv(512)
             except (TimeoutError, ConnectionRefusedError):
                 return None
+            welcome = unpack_welcome(data)
+            if welcome is not None and welcome[0] == self.session:
+                if welcome[1] == ACCEPTED:
+                    self.counters.welcomes += 1
+                else:
+                    self.counters.busy_answers += 1
+                continue
             got = unpack_setpoint(data, self.nc, self.session or 0)
             if got is None:
                 self.counters.malformed_setpoints += 1
