@@ -9,7 +9,7 @@ import pytest
 
 from hilmpc.config.loader import load_scenario
 from hilmpc.config.schema import FallingFriction
-from hilmpc.control.rock_identification import RockIdentifier
+from hilmpc.control.rock_identification import MEMORY, RockIdentifier
 from hilmpc.hil.channels import rock_readings
 from hilmpc.hil.cosim import initial_readings, run_hil, run_reference
 from hilmpc.hil.fidelity import fidelity
@@ -137,22 +137,76 @@ def test_identification_recovers_a_known_law(rebound):
     np.testing.assert_allclose(theta[:2], [0.96, 0.4], rtol=0.01)
     assert theta[2] == pytest.approx(1.8, rel=0.05)
     assert mem[2] == 2  # breakaways: the rebounds are not counted
-    # a reaction above the identified static limit is not predicted to break the bit free
+    # a reaction above the static limit believed when the stick began is not predicted
+    # to break the bit free: stuck for 100 samples, peak 1.05, begun under mu_s 0.96
     stuck = (0.99 * wob * R * 1.1, wob, 0.0)
-    mem_stuck = [1.0, 1.05, 2.0, 1.05, 1.05, 100.0]  # stuck for 100 samples, peak 1.05
-    _, _, mem_s, law = ident.update([0.96, 0.4, 1.8], P, mem_stuck, stuck, [0.0])
+    mem_stuck = _memory(ident, stuck=1.0, peak=1.05, breakaways=2.0, highest=1.05,
+                        last=1.05, stuck_samples=100.0, onset=0.96)
+    _, _, mem_s, law = ident.update([1.05, 0.4, 1.8], P, mem_stuck, stuck, [0.0])
     assert float(law[0]) > 1.08
+    # and the same stick begun under a belief it does not exceed is predicted by the law
+    mem_held = _memory(ident, stuck=1.0, peak=1.05, breakaways=2.0, highest=1.05,
+                       last=1.05, stuck_samples=100.0, onset=1.06)
+    _, _, _, law = ident.update([1.06, 0.4, 1.8], P, mem_held, (wob * R, wob, 0.0), [0.0])
+    assert float(law[0]) == pytest.approx(1.06, rel=1e-9)
+
+
+def _memory(ident, **named):
+    """The identifier's memory vector with the named entries set (the rest initial)."""
+    mem = ident.mem0.copy()
+    for key, value in named.items():
+        mem[MEMORY.index(key)] = value
+    return mem
+
+
+def test_the_start_is_fitted_as_a_batch():
+    """The start-up transient of the rock sweep's point 11 (static +29 %, kinetic -29 %:
+    the law (1.029, 0.355, 0.833) against the prior (0.8, 0.5, 0.9)): the bit slows from
+    3.1 rad/s into its first stick, 16 samples read by the load cell (its noise) with the
+    near-bit speed. Fitted as one batch (the last three samples before the stick
+    dropped) the law is within 1 % (decay 3 %) before any breakaway (measured 1.0295 /
+    0.3527 / 0.826); sample by sample (``batch_samples = 0``) the first samples, fitted
+    under a static friction they had not refuted yet, drove the decay far off (measured
+    0.065; to its bound, 0.045, in the closed loop)."""
+    from hilmpc.control.rock_identification import IdentifierSettings
+
+    prior = FallingFriction(static_friction=0.8, kinetic_friction=0.5, decay=0.9,
+                            reference_speed=3.0)
+    truth = FallingFriction(static_friction=1.0289, kinetic_friction=0.3551,
+                            decay=0.8326, reference_speed=3.0)
+    wob, R = 1e5, 0.108
+    rng = np.random.default_rng(11)
+    speeds = np.concatenate([[6.283], np.geomspace(3.1, 0.58, 15), [0.0, 0.0]])
+    readings = [(float(friction_coefficient(w, truth)) * wob * R + rng.normal(0, 5.0),
+                 wob + rng.normal(0, 100.0), w) for w in speeds]
+    for batch, tol in ((32, (0.01, 0.01, 0.03)), (0, None)):
+        ident = RockIdentifier(prior, R, wob, np.zeros(1), 2 * math.pi, speed_sensor=True,
+                               settings=IdentifierSettings(batch_samples=batch))
+        theta, P, mem = ident.theta0, ident.P0, ident.mem0
+        for reading in readings:
+            theta, P, mem, _ = ident.update(theta, P, mem, reading, [0.0])
+        theta = theta.full().ravel()
+        true = [truth.static_friction, truth.kinetic_friction, truth.decay]
+        if tol is not None:
+            for value, exact, rel in zip(theta, true, tol, strict=True):
+                assert value == pytest.approx(exact, rel=rel), theta
+            # 16 slip samples, the last three dropped at the stick's onset
+            assert float(mem[MEMORY.index("batch")]) == 16 - ident.settings.batch_drop
+        else:
+            assert abs(theta[2] / truth.decay - 1.0) > 0.2
 
 
 def test_a_slipping_torque_above_the_believed_static_friction_is_not_fitted():
-    """A slip sample above the static friction believed refutes it: mu_s rises to it, and
+    """After the start's batch, a slip sample above the static friction believed refutes
+    it: mu_s rises to it, and
     mu_c and the decay are left as they were (fitting them under the refuted mu_s drove
     mu_c up to mu_s); a slip sample below it is fitted."""
     prior = FallingFriction(static_friction=0.8, kinetic_friction=0.5, decay=0.9,
                             reference_speed=3.0)
     wob, R = 1e5, 0.108
     ident = RockIdentifier(prior, R, wob, np.zeros(1), 2 * math.pi, speed_sensor=True)
-    theta, P, mem = ident.theta0, ident.P0, ident.mem0
+    # after a breakaway (the start's batch, which fits all three, is over)
+    theta, P, mem = ident.theta0, ident.P0, _memory(ident, breakaways=1.0)
     above = (0.93 * wob * R, wob, 0.8)  # slipping at 0.8 rad/s with mu 0.93 > 0.8
     th1 = ident.update(theta, P, mem, above, [0.0])[0].full().ravel()
     assert th1[0] == pytest.approx(0.93, rel=1e-9)

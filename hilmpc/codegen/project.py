@@ -119,7 +119,9 @@ def _config_header(ctl, sizes: dict, model_source: bytes) -> tuple[str, int]:
     rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", o3.x.size), ("NXA", o3.xa.size),
             ("NSW", ctl.x_sw.size), ("NL", len(ctl.held) + len(ctl.rock_signals)),
             ("NH", len(ctl.held)), ("NR", len(ctl.rock_signals)),
-            ("ROCK_ID", int(o3.identifier is not None)), ("NMEM", len(MEMORY)),
+            ("ROCK_ID", int(o3.identifier is not None)), ("NMEM", o3.identifier.mem0.size
+                                                       if o3.identifier is not None
+                                                       else len(MEMORY)),
             ("MEAS_TORQUE", int(o3.measured_torque)),
             ("TQ_HIST", o3.n_hist), ("HORIZON", ctl.horizon),
             ("NZ", ctl.nc * ctl.horizon),

@@ -34,17 +34,28 @@ after a stick) or slipping (|w| > 2 ``stick_speed``):
   by the first sample that shows it; measured on the combined rock with the string
   substepped, the only breakaway of 2.5 s went uncounted).
 
+The start is a batch (:meth:`RockIdentifier._batch`): until the first breakaway, the
+first ``batch_samples`` slip samples are fitted together, all three parameters, by a
+regularised least squares about the prior (mu_s >= the largest torque seen), and the
+recursion above continues from that fit and its covariance. Sample by sample from the
+prior, the first few samples of a rock far from it were fitted under a static friction
+they had not refuted yet, and their decay ran to its bound (measured on the rock-mismatch
+sweep's point 11, static +29 %, kinetic -29 %: the decay 0.045 for a true 0.83 from the
+start-up transient to the first breakaway; batch: (1.049, 0.400, 1.05) for a true (1.029,
+0.355, 0.833) from the same 17 samples, (1.030, 0.357, 0.839) with the near-bit speed
+sensor). The bit-speed J2 over the first cycle there: 3.4 % -> 2.3 % (0.26 % with the
+true law told).
+
 Between samples theta walks (process noise ``walk`` per sample), so that the estimate
 follows a formation change. The estimate is kept inside ``bounds`` and mu_c <= mu_s.
 
 What the prediction across the loop delay (O1) and the MPC's free response use
-(``law``): the identified theta, except while the bit sticks with a torque already above
-the identified static friction by more than twice the breakaway noise (the belief is
-refuted, the bit holds more than was thought): then mu_s = (1 + ``hold_margin``) times
-the stick's peak, so that the prediction keeps the bit stuck instead of breaking it free
-every period (a premature
-predicted breakaway rings the coupling and frees the real bit early; a late one is
-corrected by the next samples).
+(``law``): the identified theta, except while the bit sticks with a torque above the
+static friction believed when the stick began by more than twice the breakaway noise
+(the belief is refuted, the bit holds more than was thought): then mu_s = (1 +
+``hold_margin``) times the stick's peak, so that the prediction keeps the bit stuck
+instead of breaking it free every period (a premature predicted breakaway rings the
+coupling and frees the real bit early; a late one is corrected by the next samples).
 
 Everything is one CasADi function (:attr:`RockIdentifier.update`), evaluated by the
 Python controller and generated into the C controller alike.
@@ -62,9 +73,14 @@ from hilmpc.config.schema import FallingFriction
 THETA = ("static_friction", "kinetic_friction", "decay")
 # the classifier's state; "highest": the largest torque (as mu) since the last breakaway,
 # stuck or slipping: a floor of mu_s (any torque on the bit is within its static limit)
-MEMORY = ("stuck", "peak", "breakaways", "highest", "last", "stuck_samples")
-# "last": the last sample's torque (as mu); "stuck_samples": the length of the stick
+MEMORY = ("stuck", "peak", "breakaways", "highest", "last", "stuck_samples", "onset",
+          "batch")
+# "last": the last sample's torque (as mu); "stuck_samples": the length of the stick;
+# "onset": the static friction believed when the stick began;
+# "batch": how many slip samples the start's batch holds (their speeds and torques follow
+# the named entries in the memory vector: ``batch_samples`` of each)
 ITERATIONS = 3  # of the iterated update
+BATCH_ITERATIONS = 4  # Gauss-Newton steps of the start's batch per sample
 MAX_FRICTION = 3.0  # the largest static or kinetic friction the estimate may take
 DECAY_WALK = 3  # the decay's walk relative to the frictions' (scaled by gamma_0 / mu_s0):
 # a walk as small as theirs left it 10 % off after two cycles of exact synthetic data,
@@ -81,13 +97,23 @@ class IdentifierSettings:
     breakaway_noise: float = 0.003  # std of the peak about mu_s
     walk: float = 2e-4  # std of the change of mu_s, mu_c per sample (gamma: x gamma_0 / mu)
     prior_spread: float = 0.3  # relative std of the prior
-    hold_margin: float = 0.01  # relative margin above a stick's peak (see the docstring)
+    # relative margin above a stick's peak (see the docstring): the torque a stuck bit
+    # holds rises by up to 8 % across the 30 ms from its measurement to the prediction's
+    # end (the combined rock, 20 ms loop); measured there (bit-speed J2 over the first
+    # cycle): 0.01 2.0 %, 0.1 1.4 %, 1.0 1.4 %
+    hold_margin: float = 0.1
     min_wob_fraction: float = 0.05  # samples with WOB below this x nominal are skipped
     # one sample moves theta at most this many standard deviations of its predicted spread
     # (a larger move is an outlier or a diverging Gauss-Newton iteration)
     step_sigmas: float = 3.0
     breakaway_drop: float = 0.2  # relative torque drop from the peak that still is one
     min_stick_samples: int = 20  # a stick this long held at its peak broke away (docstring)
+    batch_samples: int = 32  # the first slip samples fitted as one batch (docstring)
+    # the batch's samples dropped at a stick's onset (docstring of RockIdentifier._batch).
+    # Measured (bit-speed J2 over the first cycle, rock sweep points 18 / 13 / 11 and the
+    # issue's combined rock): 0: 1.39 / 2.24 / 2.30 / 1.38 %, 3: 0.79 / 1.41 / 2.34 /
+    # 1.47 %, 5: 1.06 / 1.43 / 2.54 / 1.37 %
+    batch_drop: int = 3
 
 
 class RockIdentifier:
@@ -106,7 +132,7 @@ class RockIdentifier:
         self.theta0 = p0
         spread = s.prior_spread * p0
         self.P0 = np.diag(np.square(spread))
-        self.mem0 = np.zeros(len(MEMORY))
+        self.mem0 = np.zeros(len(MEMORY) + 2 * s.batch_samples)
         scale = np.array([1.0, 1.0, DECAY_WALK * prior.decay / max(prior.static_friction, 1e-6)])
         self.Q = np.diag(np.square(s.walk * scale))
         self.lo = np.array([0.02, 0.02, 0.05 * prior.decay])
@@ -117,7 +143,7 @@ class RockIdentifier:
 
         th = ca.SX.sym("theta", 3)
         P = ca.SX.sym("P", 3, 3)
-        mem = ca.SX.sym("mem", len(MEMORY))
+        mem = ca.SX.sym("mem", self.mem0.size)
         reading = ca.SX.sym("reading", n_read)
         x = ca.SX.sym("x", omega_row.size)
         omega = reading[2] if speed_sensor else \
@@ -197,18 +223,78 @@ class RockIdentifier:
         P1 = 0.5 * (P1 + P1.T)
         th1 = ca.fmin(ca.fmax(th1, ca.DM(self.lo)), ca.DM(self.hi))
         th1 = ca.vertcat(th1[0], ca.fmin(th1[1], th1[0]), th1[2])
+        # --- the start: the first slip samples (before any breakaway) as one batch
+        onset_of_stick = ca.logic_and(ok, ca.logic_and(stuck_now, ca.logic_not(stuck_prev)))
+        th_b, P_b, batch = self._batch(th, mem, ca.logic_and(ok, ca.logic_not(breakaway)),
+                                       slipping, onset_of_stick, speed, mu_m, highest, nu)
+        add = batch[0]
+        th1 = ca.if_else(add, th_b, th1)
+        P1 = ca.if_else(add, P_b, P1)
         stuck1 = ca.if_else(ok, ca.if_else(stuck_now, 1.0, 0.0), mem[0])
+        # the belief a stick refutes is the one it began under (the floor raises mu_s
+        # with every stuck torque: compared with it the stick never refutes anything)
+        onset = ca.if_else(ca.logic_and(ok, ca.logic_and(stuck_now, ca.logic_not(stuck_prev))),
+                           th[0], mem[MEMORY.index("onset")])
         peak1 = ca.if_else(ok, peak, mem[1])
         count = mem[2] + ca.if_else(ca.logic_and(ok, breakaway), 1.0, 0.0)
         # the floor restarts at a breakaway (a softer rock may follow)
         mem1 = ca.vertcat(stuck1, peak1, count,
                           ca.if_else(ca.logic_and(ok, breakaway), mu_m, highest),
                           ca.if_else(ok, mu_m, mem[4]),
-                          ca.if_else(ok, ca.if_else(stuck_now, mem[5] + 1.0, 0.0), mem[5]))
-        refuted = ca.logic_and(stuck1 > 0.5, peak1 > th1[0] + 2.0 * s.breakaway_noise)
+                          ca.if_else(ok, ca.if_else(stuck_now, mem[5] + 1.0, 0.0), mem[5]),
+                          onset, *batch[1:])
+        refuted = ca.logic_and(stuck1 > 0.5, peak1 > onset + 2.0 * s.breakaway_noise)
         law_pred = ca.vertcat(ca.if_else(refuted, (1.0 + s.hold_margin) * peak1, th1[0]),
                               th1[1], th1[2])
         self.update = ca.Function("rock_update", [th, P, mem, reading, x],
                                   [th1, P1, mem1, law_pred],
                                   ["theta", "P", "mem", "reading", "x"],
                                   ["theta_next", "P_next", "mem_next", "law"])
+
+    def _batch(self, th, mem, ok, slipping, onset_of_stick, speed, mu_m, highest, nu):
+        """The start of the identification as one batch (module docstring): the slip
+        sample (``ok``: usable and not a breakaway, whose peak is the sequential update's)
+        joins the batch while no breakaway has been counted and the batch is not full; at
+        the onset of a stick its last ``batch_drop`` samples leave it (the estimated bit
+        speed lags the stick by a few periods: their torque is already a reaction; kept,
+        measured on the rock sweep's point 18, they pulled mu_s to 1.20 for a true 1.00).
+        Then theta is the regularised least-squares fit of the law to every sample in it,
+
+            min  sum_i (mu_i - mu(w_i; theta))^2 / r
+                 + (theta - theta_0)' P_0^-1 (theta - theta_0)
+
+        (refitted at every change of the batch: Gauss-Newton from the last estimate, each
+        step at most three prior standard deviations, inside the bounds, mu_s >= the
+        largest torque seen, mu_c <= mu_s),
+        and P its covariance (J' J / r + P_0^-1)^-1. Returns (theta, P, [refitted,
+        count, speeds..., torques...]) for the memory."""
+        s = self.settings
+        n, nb = s.batch_samples, len(MEMORY)
+        count = mem[MEMORY.index("batch")]
+        add = ca.logic_and(ca.logic_and(ok, slipping),
+                           ca.logic_and(mem[2] < 0.5, count < n - 0.5))
+        slot = [ca.logic_and(add, ca.fabs(count - i) < 0.5) for i in range(n)]
+        speeds = [ca.if_else(slot[i], speed, mem[nb + i]) for i in range(n)]
+        torques = [ca.if_else(slot[i], mu_m, mem[nb + n + i]) for i in range(n)]
+        drop = ca.logic_and(onset_of_stick, ca.logic_and(mem[2] < 0.5, count > 0.5))
+        count1 = ca.if_else(drop, ca.fmax(count - s.batch_drop, 0.0),
+                            count + ca.if_else(add, 1.0, 0.0))
+        refit = ca.logic_or(add, drop)
+        weight = [ca.if_else(count1 > i + 0.5, 1.0, 0.0) / s.slip_noise ** 2
+                  for i in range(n)]
+        p0_inv = ca.DM(np.linalg.inv(self.P0))
+        step_max = ca.DM(3.0 * np.sqrt(np.diag(self.P0)))
+        th_b = th
+        for _ in range(BATCH_ITERATIONS):
+            A = p0_inv
+            g = -ca.mtimes(p0_inv, th_b - ca.DM(self.theta0))
+            for i in range(n):
+                e = ca.exp(-th_b[2] * speeds[i] / nu)
+                H = ca.horzcat(e, 1.0 - e, -(th_b[0] - th_b[1]) * e * speeds[i] / nu)
+                A = A + weight[i] * ca.mtimes(H.T, H)
+                g = g + weight[i] * H.T * (torques[i] - th_b[1] - (th_b[0] - th_b[1]) * e)
+            step = ca.fmin(ca.fmax(ca.solve(A, g), -step_max), step_max)
+            th_b = ca.fmin(ca.fmax(th_b + step, ca.DM(self.lo)), ca.DM(self.hi))
+            th_b = ca.vertcat(ca.fmax(th_b[0], highest), ca.fmin(th_b[1], th_b[0]), th_b[2])
+        P_b = ca.inv(A)
+        return th_b, 0.5 * (P_b + P_b.T), [refit, count1, *speeds, *torques]
