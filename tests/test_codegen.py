@@ -770,6 +770,24 @@ def test_the_stand_takes_a_restarted_rig_back_at_the_next_period(torsion):
         proc.communicate(timeout=10)
 
 
+def test_codegen_no_build_needs_no_compiler(tmp_path, monkeypatch, capsys):
+    """Issue [H] 14: `codegen --no-build` (a project generated for another machine) ran the
+    C compiler to find the unused parameters to mark; they are now found by reading the
+    generated definitions, so it runs with nothing on the PATH (the projects every other
+    test builds with -Wall -Wextra -Werror carry those marks). Building there fails in one
+    line naming the build log."""
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    monkeypatch.setenv("PATH", str(empty))
+    out = tmp_path / "project"
+    assert main(["codegen", "hil_phases", "--out", str(out), "--no-build"]) == 0
+    assert (out / "src" / "hilmpc_model.c").read_text().count("(void)") > 20
+    capsys.readouterr()
+    code = main(["codegen", "hil_phases", "--out", str(tmp_path / "built")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1 and ("make" in err[0] or "build" in err[0]), err
+
+
 def test_emulate_without_a_rig_fails_in_one_line(capsys):
     """Issue [J]: with no rig listening `hilmpc emulate` exited 0; now one line, exit 1."""
     port = _free_port()

@@ -143,39 +143,110 @@ def _config_header(ctl, sizes: dict, model_source: bytes) -> tuple[str, int]:
             "\n#endif\n", model_hash)
 
 
-_UNUSED = re.compile(r"^(?P<file>[^:]+):(?P<line>\d+):\d+: warning: unused parameter "
-                     r"['\u2018](?P<name>\w+)['\u2019]")
+def _code_only(text: str) -> str:
+    """``text`` with its comments, string and character literals and preprocessor lines
+    blanked (same length: positions stay), for finding braces and names in C."""
+    out = list(text)
+    i, n = 0, len(text)
+    line_start = True
+    while i < n:
+        c = text[i]
+        if line_start and c == "#":  # a preprocessor line (continued with a backslash)
+            j = i
+            while j < n and (text[j] != "\n" or text[j - 1] == "\\"):
+                j += 1
+            out[i:j] = " " * (j - i)
+            i = j
+            continue
+        if text.startswith("/*", i):
+            j = text.find("*/", i + 2)
+            j = n if j < 0 else j + 2
+        elif text.startswith("//", i):
+            j = text.find("\n", i)
+            j = n if j < 0 else j
+        elif c in "\"'":
+            j = i + 1
+            while j < n and text[j] != c:
+                j += 2 if text[j] == "\\" else 1
+            j += 1
+        else:
+            line_start = c == "\n" or (line_start and c in " \t")
+            i += 1
+            continue
+        out[i:j] = [ch if ch == "\n" else " " for ch in text[i:j]]
+        i = j
+    return "".join(out)
 
 
-def silence_unused_parameters(path: Path, cc: str = "cc") -> int:
-    """Mark the unused parameters of the CasADi runtime templates (print hooks, the
-    ``mem`` argument) with ``(void)name;`` so that the file is warning-free under
-    -Wall -Wextra without switching warnings off. The compiler finds them
-    (-fsyntax-only); each mark goes after the opening brace of its function."""
-    total = 0
-    for _ in range(3):
-        proc = subprocess.run([cc, "-std=c99", "-fsyntax-only", "-Wall", "-Wextra",
-                               f"-I{path.parent}", str(path)], capture_output=True, text=True)
-        hits = [m for m in map(_UNUSED.match, proc.stderr.splitlines()) if m]
-        if not hits:
-            return total
-        lines = path.read_text().splitlines()
-        inserts: dict[int, list[str]] = {}
-        for m in hits:
-            i = int(m["line"]) - 1
-            while "{" not in lines[i]:
-                i += 1
-            inserts.setdefault(i, [])
-            if m["name"] not in inserts[i]:
-                inserts[i].append(m["name"])
-        for i in sorted(inserts, reverse=True):
-            lines.insert(i + 1, "  " + " ".join(f"(void){n};" for n in inserts[i]))
-        path.write_text("\n".join(lines) + "\n")
-        total += len(hits)
-    return total
+def _unconditional(code: str, text: str) -> str:
+    """``code`` (:func:`_code_only` of ``text``) with the lines inside preprocessor
+    conditionals (``#if`` ... ``#endif``) blanked too: what is certainly compiled."""
+    out, depth = [], 0
+    for line, original in zip(code.split("\n"), text.split("\n"), strict=True):
+        directive = original.lstrip()
+        if directive.startswith("#"):
+            word = directive[1:].lstrip().split(maxsplit=1)[:1]
+            depth += {"if": 1, "ifdef": 1, "ifndef": 1, "endif": -1}.get(
+                word[0] if word else "", 0)
+        out.append(" " * len(line) if depth > 0 else line)
+    return "\n".join(out)
 
 
-def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = False,
+def _matching(code: str, i: int, open_: str, close: str, step: int) -> int:
+    """The index of the bracket matching the one at ``i`` (``step`` +1 forwards, -1
+    backwards)."""
+    depth = 0
+    while 0 <= i < len(code):
+        depth += (code[i] == open_) - (code[i] == close)
+        if depth == 0:
+            return i
+        i += step
+    raise ValueError("unbalanced brackets in the generated C")
+
+
+def silence_unused_parameters(path: Path) -> int:
+    """Mark the unused parameters of the generated C functions and the CasADi runtime
+    templates (print hooks, the ``mem`` and work arguments) with ``(void)name;`` after the
+    opening brace, so that the file is warning-free under -Wall -Wextra without switching
+    warnings off. Found without a compiler (``codegen --no-build`` needs none): every
+    function definition at file scope, ``name(parameters) {``, whose body does not name a
+    parameter outside a preprocessor conditional (a parameter used only in a branch that
+    may be compiled out is marked too: the mark is harmless where it is used). Returns the
+    number of marks."""
+    text = path.read_text()
+    code = _code_only(text)
+    certain = _unconditional(code, text)
+    marks: list[tuple[int, list[str]]] = []
+    i = 0
+    while (i := code.find("{", i)) >= 0:
+        close = i - 1  # the last character before the brace
+        while close >= 0 and code[close].isspace():
+            close -= 1
+        if code[max(0, close - 5):close + 1] == "extern":  # extern "C" { ... }: its
+            i += 1  # functions are at file scope
+            continue
+        end = _matching(code, i, "{", "}", 1)
+        if code[close] == ")":  # a function's body (not an initialiser or a struct)
+            open_ = _matching(code, close, ")", "(", -1)
+            if re.search(r"[A-Za-z_]\w*\s*$", code[max(0, open_ - 200):open_]):
+                body = certain[i + 1:end]
+                unused = []
+                for param in code[open_ + 1:close].split(","):
+                    names = re.findall(r"[A-Za-z_]\w*", param.split("[")[0])
+                    if not names or param.strip() == "void":
+                        continue
+                    if not re.search(rf"\b{names[-1]}\b", body):
+                        unused.append(names[-1])
+                if unused:
+                    marks.append((i + 1, unused))
+        i = end + 1
+    for pos, names in reversed(marks):
+        text = text[:pos] + "\n  " + " ".join(f"(void){n};" for n in names) + text[pos:]
+    path.write_text(text)
+    return sum(len(names) for _, names in marks)
+
+
+def generate(scenario: Scenario, out: Path, params_only: bool = False,
              prefix: str = DEFAULT) -> dict:
     """Write the C project of ``scenario``'s predictive controller into ``out`` (created
     atomically: a temporary sibling renamed when complete). Returns a summary.
@@ -196,9 +267,6 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
 
     check_prefix(prefix)
     sc = controller_scenario(scenario)
-    if shutil.which(cc) is None:
-        raise InputError(None, "CC", f"no C compiler {cc!r} on the PATH (codegen checks "
-                         "the generated code with it)")
     ctl = build_controller(sc)
     functions = controller_functions(ctl)
     sizes = work_sizes(functions)
@@ -217,7 +285,7 @@ def generate(scenario: Scenario, out: Path, cc: str = "cc", params_only: bool = 
         for f in functions:
             gen.add(f)
         gen.generate(str(tmp / "src") + "/")
-        marked = silence_unused_parameters(tmp / "src" / "hilmpc_model.c", cc)
+        marked = silence_unused_parameters(tmp / "src" / "hilmpc_model.c")
         config, model_hash = _config_header(
             ctl, sizes, (tmp / "src" / "hilmpc_model.c").read_bytes())
         (tmp / "include" / "hilmpc_config.h").write_text(config)
