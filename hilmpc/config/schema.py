@@ -716,7 +716,10 @@ class Hil(Strict):
     # the torsional one drives the lateral loop unstable at any delay (measured at 0 ms on
     # hil_lateral_phases: 1e-2 and 1 diverge). At 20 ms with the rock load cell, J2 at the
     # cut through the shock / whole 6 s run: 3: 0.94 / 1.9, 10: 0.39 / 0.50, 20: 0.024 /
-    # 0.17, 30: 0.025 / 0.10, 50: 0.028 / 0.17, 100: 0.035 / 0.35 (the cliff below 15)
+    # 0.17, 30: 0.025 / 0.10, 50: 0.028 / 0.17, 100: 0.035 / 0.35 (the cliff below 15).
+    # Session 10 (converged reference, substepped string, batch identification): 12:
+    # 0.044 / 0.88, 16: 0.022 / 0.103, 20: 0.023 / 0.124, 30: 0.022 / 0.163, 45: 0.025 /
+    # 0.211 (30 kept: twice the cliff's weight)
     mpc_move_weight_lateral: float = Field(default=30.0, ge=0.0)
     # the lateral channels' position correction of the virtual string's cut, v = v_hat +
     # (q_top - q_cut) / lateral_position_time (0: none). Measured on hil_lateral_phases at
