@@ -297,6 +297,12 @@ def _rig(project: Path):
     return proc, port
 
 
+def _rig_counts(out: str) -> dict:
+    """hilmpc_rig's exit line, ``name count ...``, as a dict."""
+    words = out.split()
+    return dict(zip(words[::2], map(int, words[1::2]), strict=True))
+
+
 def _udp_run(sc, project, faults=None, timeout_s=0.5):
     """A HIL run over loopback against hilmpc_rig. The setpoint timeout is long against the
     round trip (tens of microseconds) so that a loaded CI machine loses nothing by itself;
@@ -310,8 +316,7 @@ def _udp_run(sc, project, faults=None, timeout_s=0.5):
     finally:
         link.close(bye=True)
     out, _ = proc.communicate(timeout=10)
-    counts = out.split()
-    return result, link.counters, {counts[i]: int(counts[i + 1]) for i in range(0, len(counts), 2)}
+    return result, link.counters, _rig_counts(out)
 
 
 def test_udp_rig_link_gives_the_in_process_result(torsion):
@@ -642,7 +647,7 @@ def test_rig_survives_forged_and_jumping_sequences(torsion):
         assert answers[10**6 + 2][1] & 8  # blind for 0.5 s: safe mode, ramping down
         sock.sendto(pack_bye(token), ("127.0.0.1", port))
         out, _ = proc.communicate(timeout=10)
-        counts = dict(zip(out.split()[::2], map(int, out.split()[1::2]), strict=True))
+        counts = _rig_counts(out)
         assert counts["future"] == 2 and counts["received"] == 7 and counts["sessions"] == 1
     finally:
         sock.close()
@@ -692,7 +697,7 @@ def test_rig_session_refuses_third_processes_and_takes_a_restarted_stand(torsion
         measure(stand, 2, 11)  # the old session is over
         other.sendto(pack_bye(22), ("127.0.0.1", port))
         out, _ = proc.communicate(timeout=10)
-        counts = dict(zip(out.split()[::2], map(int, out.split()[1::2]), strict=True))
+        counts = _rig_counts(out)
         assert counts["foreign"] == 4 and counts["refused"] == 1
         assert counts["sessions"] == 2 and counts["received"] == 3
     finally:
@@ -749,7 +754,7 @@ def test_the_stand_takes_a_restarted_rig_back_at_the_next_period(torsion):
         assert np.all(np.isfinite(commands)) and np.all(np.abs(commands) <= link.limit)
         link.close(bye=True)
         out, _ = proc.communicate(timeout=10)
-        counts = dict(zip(out.split()[::2], map(int, out.split()[1::2]), strict=True))
+        counts = _rig_counts(out)
         assert counts["sessions"] == 1 and counts["received"] == 29
         # a live rig: a dropped setpoint, then a hello of the same session, no restart
         proc = start()
@@ -762,7 +767,7 @@ def test_the_stand_takes_a_restarted_rig_back_at_the_next_period(torsion):
         assert c.hellos_resent == int(np.sum(~answered[:-1])) == c.welcomes
         link.close(bye=True)
         out, _ = proc.communicate(timeout=10)
-        counts = dict(zip(out.split()[::2], map(int, out.split()[1::2]), strict=True))
+        counts = _rig_counts(out)
         assert counts["sessions"] == 1 and counts["received"] == 60
     finally:
         link.sock.close()

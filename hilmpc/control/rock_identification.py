@@ -69,6 +69,7 @@ import casadi as ca
 import numpy as np
 
 from hilmpc.config.schema import FallingFriction
+from hilmpc.physics.bitrock import falling_friction
 
 THETA = ("static_friction", "kinetic_friction", "decay")
 # the classifier's state; "highest": the largest torque (as mu) since the last breakaway,
@@ -86,6 +87,15 @@ DECAY_WALK = 3  # the decay's walk relative to the frictions' (scaled by gamma_0
 # a walk as small as theirs left it 10 % off after two cycles of exact synthetic data,
 # 10 times theirs let it wander in the closed loop (two channels: mu_c ran to its bound)
 
+
+
+def _law_and_gradient(theta, speed, nu):
+    """The falling law (:func:`hilmpc.physics.bitrock.falling_friction`) at the speed
+    magnitude ``speed`` >= 0, and its gradient in theta = (mu_s, mu_c, gamma):
+    (e, 1 - e, -(mu_s - mu_c) e |w| / nu_f), e = exp(-gamma |w| / nu_f)."""
+    e = ca.exp(-theta[2] * speed / nu)
+    return (falling_friction(speed, theta[0], theta[1], theta[2], nu),
+            ca.horzcat(e, 1.0 - e, -(theta[0] - theta[1]) * e * speed / nu))
 
 
 @dataclass(frozen=True)
@@ -196,11 +206,9 @@ class RockIdentifier:
             PM = ca.mtimes([M, Pp, M])
             th_i = th
             for _ in range(ITERATIONS):
-                e = ca.exp(-th_i[2] * speed / nu)
-                H = ca.if_else(breakaway, ca.DM([[1.0, 0.0, 0.0]]),
-                               ca.horzcat(e, 1.0 - e,
-                                          -(th_i[0] - th_i[1]) * e * speed / nu))
-                h = ca.if_else(breakaway, th_i[0], th_i[1] + (th_i[0] - th_i[1]) * e)
+                law, gradient = _law_and_gradient(th_i, speed, nu)
+                H = ca.if_else(breakaway, ca.DM([[1.0, 0.0, 0.0]]), gradient)
+                h = ca.if_else(breakaway, th_i[0], law)
                 K = ca.mtimes(PM, H.T) / (ca.mtimes([H, PM, H.T]) + r)
                 th_i = th + use * K * (z - h - ca.mtimes(H, th - th_i))
             A = ca.DM.eye(3) - use * ca.mtimes(K, H)
@@ -233,8 +241,7 @@ class RockIdentifier:
         stuck1 = ca.if_else(ok, ca.if_else(stuck_now, 1.0, 0.0), mem[0])
         # the belief a stick refutes is the one it began under (the floor raises mu_s
         # with every stuck torque: compared with it the stick never refutes anything)
-        onset = ca.if_else(ca.logic_and(ok, ca.logic_and(stuck_now, ca.logic_not(stuck_prev))),
-                           th[0], mem[MEMORY.index("onset")])
+        onset = ca.if_else(onset_of_stick, th[0], mem[MEMORY.index("onset")])
         peak1 = ca.if_else(ok, peak, mem[1])
         count = mem[2] + ca.if_else(ca.logic_and(ok, breakaway), 1.0, 0.0)
         # the floor restarts at a breakaway (a softer rock may follow)
@@ -289,10 +296,9 @@ class RockIdentifier:
             A = p0_inv
             g = -ca.mtimes(p0_inv, th_b - ca.DM(self.theta0))
             for i in range(n):
-                e = ca.exp(-th_b[2] * speeds[i] / nu)
-                H = ca.horzcat(e, 1.0 - e, -(th_b[0] - th_b[1]) * e * speeds[i] / nu)
+                law, H = _law_and_gradient(th_b, speeds[i], nu)
                 A = A + weight[i] * ca.mtimes(H.T, H)
-                g = g + weight[i] * H.T * (torques[i] - th_b[1] - (th_b[0] - th_b[1]) * e)
+                g = g + weight[i] * H.T * (torques[i] - law)
             step = ca.fmin(ca.fmax(ca.solve(A, g), -step_max), step_max)
             th_b = ca.fmin(ca.fmax(th_b + step, ca.DM(self.lo)), ca.DM(self.hi))
             th_b = ca.vertcat(ca.fmax(th_b[0], highest), ca.fmin(th_b[1], th_b[0]), th_b[2])

@@ -26,11 +26,17 @@ from hilmpc.config.schema import Bit, FallingFriction, Formation, Operation
 from hilmpc.physics.formation import FaceLoad, face_load
 
 
+def falling_friction(omega, static, kinetic, decay, reference_speed):
+    """mu(w) = mu_c + (mu_s - mu_c) exp(-decay |w| / reference_speed) (dimensionless), its
+    parameters given one by one (symbols where the law is identified online)."""
+    return kinetic + (static - kinetic) * ca.exp(-decay * ca.fabs(omega) / reference_speed)
+
+
 def friction_coefficient(omega, friction: FallingFriction):
-    """mu(w) = mu_c + (mu_s - mu_c) exp(-decay |w| / reference_speed) (dimensionless)."""
+    """:func:`falling_friction` of the law ``friction``."""
     f = friction
-    return f.kinetic_friction + (f.static_friction - f.kinetic_friction) * ca.exp(
-        -f.decay * ca.fabs(omega) / f.reference_speed)
+    return falling_friction(omega, f.static_friction, f.kinetic_friction, f.decay,
+                            f.reference_speed)
 
 
 def friction_torque_magnitude(omega, wob, bit: Bit, friction=None):
