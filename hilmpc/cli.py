@@ -6,7 +6,7 @@
     hilmpc reduce SCENARIO.toml [--json]
     hilmpc stability SCENARIO.toml [--simulate] [--json]
     hilmpc codegen SCENARIO.toml --out DIR [--set key=value ...]
-    hilmpc bench [SCENARIO.toml] [--steps N] [--tight F] [--json]
+    hilmpc bench [SCENARIO.toml] [--steps N] [--tight F] [--rt] [--json]
     hilmpc well SURVEY.csv|toml [--out DIR] [--max-dls DEG] [--step M] [--json]
     hilmpc drag SURVEY MODEL.toml [--mu-cased F] [--mu-open F] [--shoe M] [--wob KN] ...
     hilmpc emulate SCENARIO.toml --udp HOST:PORT [--drop P] [--corrupt P] [--bye]
@@ -378,7 +378,7 @@ def cmd_bench(args) -> int:
 
     overrides = {"hil.mpc_solver": "qp-daqp", **_overrides(args.set)}
     scenario, _ = load(args.scenario, overrides)
-    r = bench(scenario, steps=args.steps, tight=args.tight)
+    r = bench(scenario, steps=args.steps, tight=args.tight, rt=args.rt)
     print(json.dumps(r, indent=2) if args.json else format_report(r))
     return 0
 
@@ -572,6 +572,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="controller steps the C bench times")
     b.add_argument("--tight", type=_positive_number, metavar="F",
                    help="scale the drive's amplitude and rate limits by F so that they bind")
+    b.add_argument("--rt", action="store_true",
+                   help="also run the recording through the real-time loop hilmpc_rt "
+                        "(wake-up latency, overruns; the scenario's duration in wall time)")
     b.add_argument("--set", action="append", metavar="KEY=VALUE")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)

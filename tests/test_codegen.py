@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -141,9 +142,10 @@ def test_warning_free_with_clang(torsion, tmp_path):
     cl = tmp_path / "clang"
     shutil.copytree(project, cl)
     subprocess.run(["make", "-s", "-C", str(cl), "clean"], check=True)
-    proc = build(cl, cflags="-O2 -Werror", cc=f"{sys.executable} -m ziglang cc",
-                 target="hilmpc_replay")
-    assert "warning" not in proc.stderr
+    for target in ("hilmpc_replay", "hilmpc_rt"):
+        proc = build(cl, cflags="-O2 -Werror", cc=f"{sys.executable} -m ziglang cc",
+                     target=target)
+        assert "warning" not in proc.stderr
 
 
 def _equivalence(tmp_path, name: str, channels: int, **extra) -> float:
@@ -258,10 +260,12 @@ def test_codegen_cli_and_bad_input(tmp_path, capsys):
 
 def test_bench_command_runs(capsys):
     assert main(["bench", str(ROOT / "scenarios/hil_phases.toml"), "--steps", "3000",
-                 "--set", "simulation.duration=1.0", "--set",
+                 "--rt", "--set", "simulation.duration=1.0", "--set",
                  "simulation.analysis_start=0.5"]) == 0
     out = capsys.readouterr().out
     assert "p99" in out and "ratio of means" in out
+    # --rt: the recording through the real-time loop, one record per period
+    assert "real-time loop hilmpc_rt (1000 periods of 1000 us): wake-up latency p50" in out
 
 
 def test_constrained_bench_reports_the_qp_and_the_parts(capsys):
@@ -279,6 +283,67 @@ def test_constrained_bench_reports_the_qp_and_the_parts(capsys):
     assert 0 < c["qp_cpu_p99_us"] <= c["cpu_max_us"]
     for part in ("estimation", "prediction", "o2"):
         assert 0 < c[f"{part}_cpu_p99_us"] <= c[f"{part}_cpu_max_us"] <= c["cpu_max_us"]
+
+
+def test_the_real_time_loop_runs_the_step_on_the_clock(torsion, tmp_path):
+    """Issue [I] 2: hilmpc_rt paces hilmpc_step by absolute clock_nanosleep, one record of
+    the replay file per control period. Its setpoints are the replay's up to the first
+    period it missed (an overrun: the drive held, the controller told by hilmpc_miss), all
+    finite and within the drive's limit; the summary reports the wake-up latency
+    quantiles, matching the histogram it writes. Run without privileges (as root: under
+    setpriv as nobody), SCHED_FIFO is refused and said, in the summary and on stderr, and
+    the loop runs anyway. Bad input: one line, exit 2."""
+    from hilmpc.codegen.bench import rt_loop
+
+    sc, project, rec = torsion
+    replayed = _replay(project, rec)
+    periods = 600
+    work = Path(tempfile.mkdtemp(prefix="hilmpc_rt."))  # readable by an unprivileged user
+    try:
+        work.chmod(0o777)
+        shutil.copy(project / "hilmpc_rt", work)
+        rec.write_inputs(work / "recorded.txt")
+        (work / "recorded.txt").chmod(0o644)
+        loop = rt_loop(work, work / "recorded.txt", periods,
+                       ("-o", str(work / "out.txt"), "-H", str(work / "hist.txt")))
+        assert loop["periods"] == periods
+        assert loop["period_us"] == pytest.approx(1e6 / sc.hil.controller_rate)
+        assert loop["steps"] + loop["missed"] == periods and loop["lost"] == 0
+        assert 0 <= loop["wake_p50_us"] <= loop["wake_p99_us"] <= loop["wake_p999_us"] \
+            <= loop["wake_max_us"]
+        hist = np.loadtxt(work / "hist.txt", ndmin=2)
+        assert hist[:, 1].sum() == loop["steps"]
+        woken = np.repeat(hist[:, 0] + 1, hist[:, 1].astype(int))  # upper bin edges [us]
+        assert np.quantile(woken, 0.99, method="inverted_cdf") == loop["wake_p99_us"]
+        out = np.loadtxt(work / "out.txt", ndmin=2)
+        assert out.shape == (periods, 2)
+        status = out[:, 1]
+        first_miss = int(np.argmax(status < 0)) if (status < 0).any() else periods
+        assert (status < 0).sum() == loop["missed"] and first_miss > 0
+        np.testing.assert_allclose(out[:first_miss, 0], replayed[:first_miss, 0],
+                                   rtol=1e-12, atol=1e-9)
+        limit = sc.hil.stand.actuator.torque_limit
+        assert np.all(np.isfinite(out[:, 0])) and np.all(np.abs(out[:, 0]) <= limit)
+        for field in ("sched_fifo", "mlockall"):
+            refused = loop[field] != "yes"
+            assert loop[field] == "yes" or loop[field].startswith("no(")
+            assert refused == any(field.replace("sched_fifo", "SCHED_FIFO") in line
+                                  for line in loop["refused"])
+        # without privileges
+        unprivileged = (["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups",
+                         "--inh-caps=-all"] if os.geteuid() == 0 else ["prlimit", "--rtprio=0"])
+        proc = subprocess.run([*unprivileged, str(work / "hilmpc_rt"), "-n", "50",
+                               str(work / "recorded.txt")], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        assert " sched_fifo no(" in proc.stdout and "SCHED_FIFO priority 80 refused" in \
+            proc.stderr and " periods 50 " in proc.stdout
+        for bad in (["-n", "0"], ["-p", "200"], ["-c", "x"], [str(work / "none.txt")], []):
+            proc = subprocess.run([str(work / "hilmpc_rt"), *bad, *(
+                [str(work / "recorded.txt")] if bad and bad[0].startswith("-") else [])],
+                                  capture_output=True, text=True)
+            assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, bad
+    finally:
+        shutil.rmtree(work)
 
 
 def _free_port() -> int:
@@ -494,13 +559,15 @@ def test_cmake_build(torsion, tmp_path):
     src = tmp_path / "src"
     shutil.copytree(project, src, ignore=shutil.ignore_patterns("*.o", "libhilmpc.*",
                                                                 "hilmpc_replay",
-                                                                "hilmpc_bench", "hilmpc_rig"))
+                                                                "hilmpc_bench", "hilmpc_rig",
+                                                                "hilmpc_rt"))
     for cmd in ([CMAKE, "-S", str(src), "-B", str(tmp_path / "build"),
                  "-DCMAKE_C_FLAGS=-Werror"],
                 [CMAKE, "--build", str(tmp_path / "build"), "-j", "2"]):
         proc = subprocess.run(cmd, capture_output=True, text=True)
         assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (tmp_path / "build" / "hilmpc_rig").is_file()
+    assert (tmp_path / "build" / "hilmpc_rt").is_file()
     assert (tmp_path / "build" / "libhilmpc.a").is_file()
     # Issue [I]: installed as a CMake package, a user's project finds and links it
     inst, user = tmp_path / "installed", tmp_path / "user"

@@ -23,6 +23,12 @@ QP in many periods; the report gives that fraction and the thread CPU p99 of tho
 steps. The bench's project is built with ``-DHILMPC_PROFILE``: the step's parts
 (estimation, prediction, O2) are timed too (four clock reads per step, included in the
 step's figures).
+
+``rt`` (``hilmpc bench --rt``): the recording also goes through ``hilmpc_rt``, the
+generated project's real-time loop (absolute ``clock_nanosleep``, SCHED_FIFO and
+``mlockall`` where permitted), one record per control period: the wake-up latency (the
+operating system's part, which the step's figures above leave out), overruns and missed
+periods, and what the loop could not get.
 """
 
 from __future__ import annotations
@@ -63,6 +69,28 @@ def c_step_times(project: Path, recording: Path, steps: int) -> dict[str, float]
     return {fields[i]: float(fields[i + 1]) for i in range(0, len(fields), 2)}
 
 
+def rt_loop(project: Path, recording: Path, periods: int | None = None,
+            extra: tuple[str, ...] = ()) -> dict:
+    """``hilmpc_rt`` of a built project on a recording: the real-time loop paced by the
+    monotonic clock (one period per record, at most ``periods``), its one-line summary as
+    a dict (numbers as numbers; ``sched_fifo``, ``mlockall``, ``cpu`` as said) and the
+    lines on stderr of what it could not get (``refused``)."""
+    args = [str(project / "hilmpc_rt"), *extra]
+    if periods is not None:
+        args += ["-n", str(periods)]
+    proc = subprocess.run([*args, str(recording)], capture_output=True, text=True,
+                          check=True)
+    fields = proc.stdout.split()
+    out: dict = {}
+    for key, value in zip(fields[::2], fields[1::2], strict=True):
+        try:
+            out[key] = float(value) if "." in value else int(value)
+        except ValueError:
+            out[key] = value
+    out["refused"] = [line for line in proc.stderr.splitlines() if line.strip()]
+    return out
+
+
 def tightened(scenario: Scenario, factor: float) -> Scenario:
     """A copy of ``scenario`` whose stand drive limits (amplitude and rate, every channel)
     are scaled by ``factor``, the amplitude at least 1.05 x the static interface effort."""
@@ -82,8 +110,10 @@ def tightened(scenario: Scenario, factor: float) -> Scenario:
 
 
 def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
-          tight: float | None = None) -> dict:
-    """Time the C and the Python controller of ``scenario`` (see the module docstring)."""
+          tight: float | None = None, rt: bool = False) -> dict:
+    """Time the C and the Python controller of ``scenario`` (see the module docstring);
+    ``rt``: also run the recording through ``hilmpc_rt`` (:func:`rt_loop`), one period of
+    the controller's clock per record (the scenario's duration in wall time)."""
     sc = controller_scenario(scenario)
     if tight is not None:
         sc = tightened(sc, tight)
@@ -99,10 +129,13 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
         c_result, rec = record(sc, c_controller_factory(project))
         rec.write_inputs(project / "recorded.txt")
         c = c_step_times(project, project / "recorded.txt", steps)
+        if rt:
+            build(project, target="hilmpc_rt")
+            loop = rt_loop(project, project / "recorded.txt")
     py = np.array(py_times[10:]) * 1e6  # the first steps build the look-ahead functions
     py_cpu = np.array(py_cpu[10:]) * 1e6
     period_us = 1e6 / sc.hil.controller_rate
-    return {
+    report = {
         "scenario": sc.name, "problem": summary, "recorded_steps": len(rec.inputs),
         "tight": tight,
         "stable": result.stable, "c_loop_stable": c_result.stable,
@@ -120,6 +153,9 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
         "fits_period": bool(c["max_us"] < period_us),
         "p999_fraction_of_period": c["p999_us"] / period_us,
     }
+    if rt:
+        report["rt"] = loop
+    return report
 
 
 def format_report(r: dict) -> str:
@@ -150,4 +186,15 @@ def format_report(r: dict) -> str:
         f"  control period {r['control_period_us']:.0f} us: p99.9 is "
         f"{100 * r['p999_fraction_of_period']:.1f} % of it; "
         + ("the worst step fits" if r["fits_period"] else "the worst step does NOT fit"),
+        *_rt_lines(r.get("rt")),
     ])
+
+
+def _rt_lines(rt: dict | None) -> list[str]:
+    if rt is None:
+        return []
+    return [f"  real-time loop hilmpc_rt ({rt['periods']} periods of {rt['period_us']:.0f} us):"
+            f" wake-up latency p50 {rt['wake_p50_us']}, p99 {rt['wake_p99_us']}, p99.9 "
+            f"{rt['wake_p999_us']}, max {rt['wake_max_us']} us; step thread CPU p99 "
+            f"{rt['step_cpu_p99_us']} us; overruns {rt['overruns']}, missed periods "
+            f"{rt['missed']}; SCHED_FIFO {rt['sched_fifo']}, mlockall {rt['mlockall']}"]

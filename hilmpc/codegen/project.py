@@ -12,7 +12,9 @@ DIR/
   src/hilmpc_qp.c/.h         the O2 QP's blocks solved by DAQP, its workspace in the struct
   src/hilmpc_params.c        the default run-time parameters (tuning, initial state)
   programs/                  hilmpc_replay (recorded measurements in, setpoints out),
-                             hilmpc_bench (timing)
+                             hilmpc_bench (timing), hilmpc_rig (the UDP rig link),
+                             hilmpc_rt (the real-time loop; its I/O in hilmpc_rt_io.h,
+                             shipped as a replay of recorded measurements)
   Makefile, CMakeLists.txt, README.md, scenario.resolved.toml
 """
 
@@ -295,7 +297,8 @@ def generate(scenario: Scenario, out: Path, params_only: bool = False,
         for name in ("hilmpc_controller.c", "hilmpc_qp.c", "hilmpc_qp.h"):
             shutil.copy(TEMPLATES / name, tmp / "src")
         copy_daqp(tmp)
-        for prog in ("hilmpc_replay.c", "hilmpc_bench.c", "hilmpc_rig.c"):
+        for prog in ("hilmpc_replay.c", "hilmpc_bench.c", "hilmpc_rig.c", "hilmpc_rt.c",
+                     "hilmpc_rt_io.h", "hilmpc_rt_replay.c"):
             shutil.copy(TEMPLATES / prog, tmp / "programs")
         for name in ("Makefile", "CMakeLists.txt"):
             shutil.copy(TEMPLATES / name, tmp / name)

@@ -53,6 +53,16 @@ if(HILMPC_HAVE_SOCKETS)
   target_link_libraries(hilmpc_rig hilmpc)
   list(APPEND PROGRAMS hilmpc_rig)
 endif()
+# the real-time loop where POSIX clocks and mlockall exist
+include(CheckSymbolExists)
+check_symbol_exists(clock_nanosleep time.h HILMPC_HAVE_CLOCK_NANOSLEEP)
+check_include_file(sys/mman.h HILMPC_HAVE_MMAN)
+if(HILMPC_HAVE_CLOCK_NANOSLEEP AND HILMPC_HAVE_MMAN)
+  add_executable(hilmpc_rt programs/hilmpc_rt.c programs/hilmpc_rt_replay.c)
+  target_include_directories(hilmpc_rt PRIVATE programs)
+  target_link_libraries(hilmpc_rt hilmpc)
+  list(APPEND PROGRAMS hilmpc_rt)
+endif()
 
 install(TARGETS hilmpc hilmpc_shared ${PROGRAMS} EXPORT hilmpcTargets
         ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
