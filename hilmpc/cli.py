@@ -352,13 +352,20 @@ def cmd_codegen(args) -> int:
     from hilmpc.runner import load
 
     scenario, _ = load(args.scenario, _overrides(args.set))
+    if args.fmu and args.no_build:
+        raise InputError(None, "--fmu", "the FMU is a build: it cannot go with --no-build")
     s = generate(scenario, Path(args.out), params_only=args.params_only, prefix=args.prefix)
     if not args.no_build:
         build(Path(args.out))
+    fmu = ""
+    if args.fmu:
+        from hilmpc.codegen.fmu import build_fmu
+
+        fmu = f"; FMU {build_fmu(Path(args.out), scenario, prefix=args.prefix)}"
     print(f"{s['scenario']}: C controller in {args.out}/ ({s['channels']} channel(s), "
           f"observer {s['observer_states']} states, virtual string "
           f"{s['virtual_string_states']} states, MPC {s['qp_variables']} variables / "
-          f"{s['qp_constraints']} constraints)" + ("" if args.no_build else "; built"))
+          f"{s['qp_constraints']} constraints)" + ("" if args.no_build else "; built") + fmu)
     return 0
 
 
@@ -476,8 +483,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "model.sections[0].length=2000")
     r.add_argument("--model", choices=["m0", "m1"], help="drill-string model to simulate")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--controller", choices=["python", "c"], default="python",
-                   help="c: the predictive phases run the generated C controller (SIL)")
+    r.add_argument("--controller", choices=["python", "c", "fmu"], default="python",
+                   help="c: the predictive phases run the generated C controller (SIL); "
+                        "fmu: its FMI 2.0 FMU, through FMPy")
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("sweep", help="run a parameter sweep of a scenario")
@@ -563,6 +571,9 @@ def build_parser() -> argparse.ArgumentParser:
     cg.add_argument("--prefix", default="hilmpc",
                     help="prefix of the C names, files and libraries (default: hilmpc), "
                          "so that two controllers link into one program")
+    cg.add_argument("--fmu", action="store_true",
+                    help="also build DIR/PREFIX.fmu, the controller as an FMI 2.0 "
+                         "co-simulation FMU (needs FMPy: pip install 'hilmpc[fmu]')")
     cg.set_defaults(func=cmd_codegen)
 
     b = sub.add_parser("bench", help="time the C and the Python controller step")

@@ -93,6 +93,91 @@ def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, t
     _, project, rec = torsion
     c = _sanitized_replay(project, tmp_path, rec)
     assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
+    # the real-time loop (issue [I] 2) under the sanitizers: its setpoints are the replay's
+    san = tmp_path / "sanitized"
+    build(san, cflags=SANITIZE, target="hilmpc_rt",
+          extra_env={"LDFLAGS": "-fsanitize=address,undefined"})
+    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
+           "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
+    subprocess.run([str(san / "hilmpc_rt"), "-p", "0", "-n", "300", "-o",
+                    str(san / "rt.txt"), str(san / "recorded.txt")], check=True, env=env,
+                   capture_output=True)
+    rt = np.loadtxt(san / "rt.txt", ndmin=2)
+    ok = rt[:, 1] >= 0  # up to the first period the loop missed
+    first = int(np.argmin(ok)) if not ok.all() else len(ok)
+    assert first > 0
+    np.testing.assert_allclose(rt[:first, 0], c[:first, 0], rtol=1e-12, atol=1e-9)
+
+
+def test_the_fmu_wrapper_under_address_and_undefined_behaviour_sanitizers(torsion,
+                                                                          tmp_path):
+    """Issue [I] 1: the FMU's C (the FMI functions around hilmpc_step) linked into a
+    program with ASan and UBSan, driven as a master would (instantiate, a parameter, 500
+    steps of the recorded measurements, an FMU state got and set back, free): no report,
+    and its commands are the replay's."""
+    from hilmpc.codegen.fmu import build_fmu
+
+    sc, project, rec = torsion
+    build_fmu(project, sc)
+    md = (project / "fmu" / "modelDescription.xml").read_text()
+    import re
+
+    vr = dict(re.findall(r'name="(\w+)" valueReference="(\d+)"', md))
+    guid = re.search(r'guid="([^"]+)"', md).group(1)
+    period = 1.0 / sc.hil.controller_rate
+    driver = tmp_path / "driver.c"
+    driver.write_text(f"""#include <stdio.h>
+#include <stdlib.h>
+#include "fmi2Functions.h"
+static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2String c,
+                   fmi2String m, ...) {{ (void)e; (void)n; (void)s; (void)c; puts(m); }}
+int main(int argc, char **argv) {{
+    (void)argc;
+    fmi2CallbackFunctions cb = {{logger, calloc, free, NULL, NULL}};
+    fmi2Component f = fmi2Instantiate("san", fmi2CoSimulation, "{guid}", "", &cb, 0, 0);
+    if (!f || fmi2SetupExperiment(f, 0, 0.0, 0.0, 0, 0.0) || fmi2EnterInitializationMode(f))
+        return 1;
+    fmi2Boolean on = fmi2True;
+    fmi2ValueReference constrained = {vr["constrained"]};
+    if (fmi2SetBoolean(f, &constrained, 1, &on) || fmi2ExitInitializationMode(f)) return 1;
+    fmi2ValueReference in[5] = {{{vr["t_sample"]}, {vr["measured_torque"]},
+                                 {vr["measured_speed"]}, {vr["rock_torque_bit"]},
+                                 {vr["rock_wob"]}}}, out = {vr["command_torque"]};
+    FILE *rec = fopen(argv[1], "r");
+    double row[6], cmd;
+    fmi2FMUstate state = NULL;
+    for (int k = 0; k < 500 && fscanf(rec, "%lf %lf %lf %lf %lf %lf", &row[0], &row[1],
+                                      &row[2], &row[3], &row[4], &row[5]) == 6; ++k) {{
+        if (k == 250 && fmi2GetFMUstate(f, &state)) return 1;
+        if (fmi2SetReal(f, in, 5, row + 1) || fmi2DoStep(f, row[0], {period!r}, 1) ||
+            fmi2GetReal(f, &out, 1, &cmd)) return 1;
+        printf("%.17g\\n", cmd);
+    }}
+    if (fmi2SetFMUstate(f, state) || fmi2FreeFMUstate(f, &state)) return 1;
+    fclose(rec);
+    fmi2Terminate(f);
+    fmi2FreeInstance(f);
+    return 0;
+}}
+""")
+    exe = tmp_path / "driver"
+    sources = [*map(str, sorted((project / "src").glob("*.c"))),
+               str(project / "fmu" / "hilmpc_fmu.c")]
+    subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", *SANITIZE.split(),
+                    f"-I{project / 'include'}", f"-I{project / 'src'}",
+                    f"-I{project / 'fmu'}", str(driver), *sources,
+                    str(project / "external/daqp/libdaqpstat.a"), "-lm", "-o", str(exe)],
+                   check=True, capture_output=True)
+    rec.write_inputs(tmp_path / "recorded.txt")
+    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
+           "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
+    proc = subprocess.run([str(exe), str(tmp_path / "recorded.txt")], env=env,
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    commands = np.array(proc.stdout.split(), float)
+    assert commands.size == 500
+    np.testing.assert_allclose(commands, np.array(rec.outputs)[:500, 0], rtol=1e-9,
+                               atol=1e-9)
 
 
 def _config_value(project: Path, name: str) -> int:
@@ -256,6 +341,11 @@ def test_codegen_cli_and_bad_input(tmp_path, capsys):
                  "--set", "hil.estimator=particle"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "hil.estimator" in err and not (tmp_path / "s").exists()
+    # the FMU is a build (issue [I] 1)
+    code = main(["codegen", str(s), "--out", str(tmp_path / "t"), "--no-build", "--fmu"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "--fmu" in err
+    assert not (tmp_path / "t").exists()
 
 
 def test_bench_command_runs(capsys):
@@ -530,8 +620,18 @@ def test_run_with_the_c_controller_gives_the_python_metrics(tmp_path):
     s = str(ROOT / "scenarios/hil_phases.toml")
     assert main(["run", s, "--controller", "c", "--out", str(tmp_path / "c"), *args]) == 0
     assert main(["run", s, "--out", str(tmp_path / "py"), *args]) == 0
+    # issue [I] 1: --controller fmu, the FMU of the same C through FMPy
+    assert main(["run", s, "--controller", "fmu", "--out", str(tmp_path / "f"), *args]) == 0
     c = json.loads((tmp_path / "c" / "metrics.json").read_text())
     py = json.loads((tmp_path / "py" / "metrics.json").read_text())
+    fmu = json.loads((tmp_path / "f" / "metrics.json").read_text())
+    assert fmu["controller"] == "fmu"
+    assert (tmp_path / "f" / "c_controller_4_predictive" / "hilmpc.fmu").is_file()
+    for name, run in c["runs"].items():
+        for key, value in run["global"].items():
+            if key != "window_s":
+                assert fmu["runs"][name]["global"][key]["J2"] == pytest.approx(
+                    value["J2"], rel=1e-9, abs=1e-12), (name, key)
     assert c["controller"] == "c" and (tmp_path / "c" / "c_controller_4_predictive").is_dir()
     # issue [H]: a HIL run writes its time series as .mat too, a struct per run
     import scipy.io
@@ -547,6 +647,87 @@ def test_run_with_the_c_controller_gives_the_python_metrics(tmp_path):
             if key != "window_s":
                 assert c["runs"][name]["global"][key]["J2"] == pytest.approx(
                     value["J2"], rel=1e-6, abs=1e-12), (name, key)
+
+
+def _largest_difference(a, b) -> float:
+    """Largest |a - b| / max(|a|, 1) over every signal of two HIL results."""
+    worst = 0.0
+    for key, value in a.signals.items():
+        x, y = np.asarray(value, float), np.asarray(b.signals[key], float)
+        assert x.shape == y.shape, key
+        if x.size:
+            worst = max(worst, float(np.nanmax(np.abs(x - y) / np.maximum(np.abs(x), 1.0))))
+    return worst
+
+
+@pytest.mark.parametrize("name", ["hil_phases", "hil_axial_phases"])
+def test_the_fmu_in_the_loop_gives_the_sil_run(torsion, tmp_path, name):
+    """Issue [I] 1: the controller as an FMI 2.0 co-simulation FMU. FMPy's validation finds
+    no problem in it; in the HIL loop (through FMPy) every signal equals the SIL run of
+    the same C to 1e-9 (torsion with the rock identification, and two channels), the
+    identified law too; only the fmi2 functions are exported. A parameter set before
+    initialisation acts (a lower torque limit bounds every command), one set after is
+    refused, and a step that is not the control period is an error."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.validation import validate_fmu
+
+    from hilmpc.codegen.fmu import build_fmu, fmu_controller_factory
+
+    if name == "hil_phases":
+        sc, project, _ = torsion
+    else:
+        sc, project = _scenario(name), tmp_path / "axial"
+        generate(sc, project)
+        build(project, target="libhilmpc.so")
+    fmu = build_fmu(project, sc, cflags="-O2 -Werror")  # warning-free, -Wall -Wextra
+    assert validate_fmu(str(fmu)) == []
+    sil = run_hil(sc, controller_factory=c_controller_factory(project))
+    box = {}
+
+    def factory(*args):
+        box["c"] = fmu_controller_factory(fmu)(*args)
+        return box["c"]
+
+    in_loop = run_hil(sc, controller_factory=factory)
+    assert sil.stable and in_loop.stable and len(box["c"].status) == len(sil.t)
+    assert _largest_difference(sil, in_loop) <= 1e-9
+    exported = subprocess.run(["nm", "-D", "--defined-only", str(project / "fmu" / "hilmpc.so")],
+                              capture_output=True, text=True, check=True).stdout.split()
+    names = [w for w in exported if w.startswith(("fmi", "hilmpc", "hm_", "daqp", "update"))]
+    assert names and all(w.startswith("fmi2") for w in names)
+    if name != "hil_phases":
+        return
+    assert box["c"].identified_law() is not None
+    # parameters: before initialisation they act, after it they are refused
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), str(tmp_path / "x")),
+                      modelIdentifier="hilmpc", instanceName="check")
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    rec = record(sc)[1]
+    inputs, free = np.asarray(rec.inputs)[:200], np.asarray(rec.outputs)[:200, 0]
+    limit = 0.5 * np.max(np.abs(free))  # binds: the free run's commands go beyond it
+    slave.setReal([vr["limit_torque"]], [limit])
+    slave.exitInitializationMode()
+    with pytest.raises(Exception, match="fmi2SetReal"):
+        slave.setReal([vr["limit_torque"]], [2 * limit])
+    period = 1.0 / sc.hil.controller_rate
+    commands = []
+    for k, row in enumerate(inputs):
+        slave.setReal([vr["t_sample"], vr["measured_torque"], vr["measured_speed"],
+                       vr["rock_torque_bit"], vr["rock_wob"]], list(row[1:6]))
+        slave.doStep(currentCommunicationPoint=k * period, communicationStepSize=period)
+        commands.append(slave.getReal([vr["command_torque"]])[0])
+    assert np.all(np.isfinite(commands))
+    assert limit * (1 - 1e-9) <= max(np.abs(commands)) <= limit * (1 + 1e-12)
+    with pytest.raises(Exception, match="fmi2DoStep"):
+        slave.doStep(currentCommunicationPoint=200 * period,
+                     communicationStepSize=0.5 * period)
+    slave.terminate()
+    slave.freeInstance()
 
 
 # cmake: the test extra's (the cmake wheel, beside this Python), else the system's

@@ -49,7 +49,8 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python",
             progress: bool = False) -> dict:
     """Every phase against the reference. ``controller = "c"``: each predictive phase runs
     the C controller generated for it (in ``out/c_controller_<phase>/``, built with the
-    default flags) in place of the Python one."""
+    default flags) in place of the Python one; ``"fmu"``: that controller's FMU
+    (:mod:`hilmpc.codegen.fmu`) through FMPy."""
     start = scenario.simulation.analysis_start or 0.5 * scenario.simulation.duration
     ref = run_reference(scenario)
     metrics: dict = {"scenario": scenario.name, "hilmpc_version": __version__, "runs": {},
@@ -61,14 +62,19 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python",
     mat: dict[str, dict[str, np.ndarray]] = {}  # timeseries.mat: one struct per run
     for name, sc in _phases(scenario):
         factory = None
-        if controller == "c" and sc.hil.mode == "predictive":
+        if controller in ("c", "fmu") and sc.hil.mode == "predictive":
             from hilmpc.codegen.project import build, generate
             from hilmpc.codegen.sil import c_controller_factory
 
             project = out / f"c_controller_{name}"
             generate(sc, project)
-            build(project, target="libhilmpc.so")
-            factory = c_controller_factory(project)
+            if controller == "c":
+                build(project, target="libhilmpc.so")
+                factory = c_controller_factory(project)
+            else:
+                from hilmpc.codegen.fmu import build_fmu, fmu_controller_factory
+
+                factory = fmu_controller_factory(build_fmu(project, sc))
         t0 = time.perf_counter()
         res = run_hil(sc, progress=f"{scenario.name} [{name}]" if progress else False,
                       controller_factory=factory)
