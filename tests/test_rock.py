@@ -144,11 +144,27 @@ def test_identification_recovers_a_known_law(rebound):
                         last=1.05, stuck_samples=100.0, onset=0.96)
     _, _, mem_s, law = ident.update([1.05, 0.4, 1.8], P, mem_stuck, stuck, [0.0])
     assert float(law[0]) > 1.08
-    # and the same stick begun under a belief it does not exceed is predicted by the law
+    # and the same stick begun under a belief it does not exceed is predicted by the law,
+    # its static friction raised by hold_sigmas of its standard deviations (after two
+    # cycles a few thousandths) ...
     mem_held = _memory(ident, stuck=1.0, peak=1.05, breakaways=2.0, highest=1.05,
                        last=1.05, stuck_samples=100.0, onset=1.06)
-    _, _, _, law = ident.update([1.06, 0.4, 1.8], P, mem_held, (wob * R, wob, 0.0), [0.0])
-    assert float(law[0]) == pytest.approx(1.06, rel=1e-9)
+    th1, P1, _, law = ident.update([1.06, 0.4, 1.8], P, mem_held, (wob * R, wob, 0.0), [0.0])
+    sigma = math.sqrt(float(P1[0, 0]))
+    assert 0 < sigma < 0.01
+    assert float(law[0]) == pytest.approx(float(th1[0]) + ident.settings.hold_sigmas * sigma,
+                                          rel=1e-9)
+    # ... while a slipping bit's law is the identified one
+    th_slip, _, _, law = ident.update([1.06, 0.4, 1.8], P, _memory(ident, breakaways=2.0),
+                                      (0.5 * wob * R, wob, 10.0), [0.0])
+    assert float(law[0]) == float(th_slip[0])
+    # before the first breakaway (the prior's spread) a stuck bit is held: no breakaway is
+    # predicted below the prior's mu_s plus its standard deviation, 0.8 + 0.24
+    _, _, _, law = ident.update(ident.theta0, ident.P0, _memory(ident, stuck=1.0, peak=0.5,
+                                                                  highest=0.5, last=0.5,
+                                                                  onset=0.8),
+                                (0.5 * wob * R, wob, 0.0), [0.0])
+    assert float(law[0]) > 1.0
 
 
 def _memory(ident, **named):

@@ -50,12 +50,19 @@ Between samples theta walks (process noise ``walk`` per sample), so that the est
 follows a formation change. The estimate is kept inside ``bounds`` and mu_c <= mu_s.
 
 What the prediction across the loop delay (O1) and the MPC's free response use
-(``law``): the identified theta, except while the bit sticks with a torque above the
-static friction believed when the stick began by more than twice the breakaway noise
-(the belief is refuted, the bit holds more than was thought): then mu_s = (1 +
-``hold_margin``) times the stick's peak, so that the prediction keeps the bit stuck
-instead of breaking it free every period (a premature predicted breakaway rings the
-coupling and frees the real bit early; a late one is corrected by the next samples).
+(``law``): the identified theta, except while the bit sticks. A stuck bit's breakaway is
+predicted only where the belief is sure of it: its static friction is the identified
+mu_s plus ``hold_sigmas`` of its standard deviations (before the first breakaway, when
+mu_s is still the prior's or the batch's guess, that holds the predicted bit stuck until
+the measurements show it free; after breakaways the deviation is a few thousandths, and
+the breakaway is predicted where the peaks put it). Where the stick's torque exceeds the
+static friction believed when it began by more than twice the breakaway noise (the
+belief is refuted, the bit holds more than was thought), at least (1 + ``hold_margin``)
+times the stick's peak. A premature predicted breakaway rings the coupling and frees the
+real bit early; a late one is corrected by the next samples (measured on the issue's
+combined rock, two channels, bit-speed / interface-force J2 over the first cycle:
+``hold_sigmas`` 0 2.70 / 5.3 %, 0.1 2.74 / 5.4 %, 0.3 1.67 / 3.8 %, 1 1.23 / 4.3 %;
+the rock sweeps at :attr:`IdentifierSettings.hold_sigmas`).
 
 Everything is one CasADi function (:attr:`RockIdentifier.update`), evaluated by the
 Python controller and generated into the C controller alike.
@@ -112,6 +119,13 @@ class IdentifierSettings:
     # end (the combined rock, 20 ms loop); measured there (bit-speed J2 over the first
     # cycle): 0.01 2.0 %, 0.1 1.4 %, 1.0 1.4 %
     hold_margin: float = 0.1
+    # the standard deviations of mu_s added to it while the bit sticks (docstring).
+    # Measured, rock sweeps (30 rocks each, bit-speed J2 <= 3 %, median): torsional 0:
+    # 30/30, 0.66 %; 1: 29/30, 0.68 % (point 25, whose reference moves 11 % with its own
+    # static friction x(1 +- 0.001), 1.6 -> 4.5 %); two channels 0: 28/30, 0.71 %; 1:
+    # 27/30, 0.93 % (17 3.07 -> 3.57 %, 22 2.46 -> 3.13 %, 15 33 -> 8.3 %); the combined
+    # rock 2.70 / 5.3 % -> 1.23 / 4.3 % (bit / force, whose floors are 3 / 5 %)
+    hold_sigmas: float = 1.0
     min_wob_fraction: float = 0.05  # samples with WOB below this x nominal are skipped
     # one sample moves theta at most this many standard deviations of its predicted spread
     # (a larger move is an outlier or a diverging Gauss-Newton iteration)
@@ -251,7 +265,9 @@ class RockIdentifier:
                           ca.if_else(ok, ca.if_else(stuck_now, mem[5] + 1.0, 0.0), mem[5]),
                           onset, *batch[1:])
         refuted = ca.logic_and(stuck1 > 0.5, peak1 > onset + 2.0 * s.breakaway_noise)
-        law_pred = ca.vertcat(ca.if_else(refuted, (1.0 + s.hold_margin) * peak1, th1[0]),
+        held = ca.fmax(th1[0] + s.hold_sigmas * ca.sqrt(ca.fmax(P1[0, 0], 0.0)),
+                       ca.if_else(refuted, (1.0 + s.hold_margin) * peak1, 0.0))
+        law_pred = ca.vertcat(ca.if_else(stuck1 > 0.5, held, th1[0]),
                               th1[1], th1[2])
         self.update = ca.Function("rock_update", [th, P, mem, reading, x],
                                   [th1, P1, mem1, law_pred],
