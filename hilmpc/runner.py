@@ -12,9 +12,10 @@ from hilmpc import __version__
 from hilmpc.analysis import plots
 from hilmpc.analysis.animation import twist_animation
 from hilmpc.analysis.drilling import drilling_metrics
-from hilmpc.analysis.modes import natural_modes
+from hilmpc.analysis.modes import bha_span_frequencies, natural_modes
 from hilmpc.analysis.reduction_report import reduction_error
 from hilmpc.analysis.stick_slip import stick_slip_metrics
+from hilmpc.analysis.titles import physics_title
 from hilmpc.config.loader import (
     apply_overrides,
     load_model,
@@ -114,23 +115,24 @@ def write_timeseries(result: SimulationResult, out: Path) -> None:
 
 def write_plots(scenario: Scenario, result: SimulationResult, metrics: dict, out: Path) -> None:
     s, t = result.signals, result.t
-    plots.stick_slip_timeseries(t, s, out / "stick_slip.png",
-                                f"{scenario.name} ({result.model_info['name'].upper()})")
+    title = f"{physics_title(scenario)} ({result.model_info['name'].upper()})"
+    plots.stick_slip_timeseries(t, s, out / "stick_slip.png", title)
     ss = metrics["stick_slip"]
     period = ss.get("period_s")
     if period:
         t1 = t[-1]
         plots.stick_slip_timeseries(t, s, out / "stick_slip_zoom.png",
-                                    f"{scenario.name}: last cycles",
+                                    f"{title}: last cycles",
                                     window=(max(0.0, t1 - 4 * period), t1))
     if "drilling" in metrics:
         spans = metrics["drilling"].get("phases", [])
-        name = f"{scenario.name} ({result.model_info['name'].upper()})"
         if "depth" in s:
-            plots.drilling_timeseries(t, s, spans, out / "drilling.png", name)
+            plots.drilling_timeseries(t, s, spans, out / "drilling.png", title)
         if "y_cut" in s:
             plots.lateral_spectrum(t, s, spans, out / "lateral_spectrum.png",
-                                   f"{name}: lateral motion at the cut (2)")
+                                   f"{title}:\nlateral motion at the cut (2)",
+                                   bha_span_frequencies(scenario.model,
+                                                        scenario.operation.weight_on_bit, 3))
     if scenario.outputs.animation:
         if period:
             t1 = result.field_t[-1]
@@ -139,7 +141,9 @@ def write_plots(scenario: Scenario, result: SimulationResult, metrics: dict, out
             t0, t1 = result.field_t[0], result.field_t[-1]
         n = twist_animation(result.field_t, result.twist, result.node_x, t0, t1,
                             scenario.outputs.animation_frames, out / "twist.gif",
-                            f"{scenario.name}: twist through one cycle")
+                            f"{physics_title(scenario)}:\ntwist through one cycle",
+                            cut_x=scenario.model.cut,
+                            speed=(t, s["omega_bit"], s["stick"]) if "stick" in s else None)
         metrics["animation"] = {"file": "twist.gif", "frames": n, "t_start_s": t0,
                                 "t_end_s": t1}
 

@@ -213,3 +213,22 @@ def test_m1_lateral_modes_and_admittance():
     assert lat["max_abs_relative_error"] < 1e-4
     assert rep["interface_admittance_lateral"]["relative_l2_error"] < 0.03
     assert rep["interface_admittance"]["relative_l2_error"] < 1e-3
+
+
+def test_bha_span_frequencies_are_the_fe_beam_between_the_stabilisers():
+    """Issue [H] 7: the lateral frequencies marked on the formation scenario's spectrum,
+    its BHA span between the two stabilisers (17 m of collar, pinned-pinned under the WOB's
+    compression), against the FE model of that span alone."""
+    from hilmpc.analysis.modes import bha_span_frequencies
+    from hilmpc.config.loader import load_scenario
+
+    sc = load_scenario(ROOT / "scenarios/formation_89.toml")
+    spans = bha_span_frequencies(sc.model, sc.operation.weight_on_bit, 3)
+    assert [label for label, _ in spans] == ["1017-1034 m"]  # the 1 m to the bit left out
+    collar = sc.model.sections[-1]
+    m = beam(17.0, (collar.outer_diameter, collar.inner_diameter), 0.25,
+             dict(lateral_top="pinned", lateral_bottom="pinned"))
+    fe = assemble(m, ("torsion", "axial", "lateral"), top="drive",
+                  weight_on_bit=sc.operation.weight_on_bit)
+    f = natural_modes(fe, count=6).of_family("lateral", 6)[::2]  # one per plane pair
+    np.testing.assert_allclose(spans[0][1], f, rtol=1e-3)

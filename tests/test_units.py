@@ -34,3 +34,30 @@ def test_conversion_to_si(value, dim, expected):
 def test_bad_quantities(value, dim, fragment):
     with pytest.raises(ValueError, match=fragment):
         parse_quantity(value, dim)
+
+
+def test_figure_titles_state_the_physics_in_engineering_units():
+    """Issue [H] 4: a figure's title says the string's length, the rig speed in rpm, the
+    WOB in kN and the rock (for a HIL scenario the true rock on the stand, beside the
+    controller's prior when they differ; a formation by its layers), not only the file."""
+    from hilmpc.analysis.titles import physics_title
+    from hilmpc.config.loader import load_scenario
+    from tests.conftest import ROOT
+
+    sc = load_scenario(ROOT / "scenarios/stick_slip.toml")
+    length = sum(s.length for s in sc.model.sections)
+    title = physics_title(sc)
+    assert title.startswith(f"stick_slip: {length:.0f} m string, ")
+    assert f"{sc.operation.rig_speed * 30 / math.pi:.0f} rpm" in title
+    assert f"WOB {sc.operation.weight_on_bit / 1e3:.0f} kN" in title
+    f = sc.model.bit.friction
+    assert f"mu_s {f.static_friction:.2f}" in title
+    hil = load_scenario(ROOT / "scenarios/hil_phases.toml",
+                        {"hil.rock_mismatch.static_friction": 0.25})
+    f = hil.model.bit.friction
+    title = physics_title(hil)
+    assert f"rock mu_s {1.25 * f.static_friction:.2f}" in title
+    assert f"(controller's prior mu_s {f.static_friction:.2f}" in title
+    formation = load_scenario(ROOT / "scenarios/hil_unknown_formation.toml")
+    names = [layer.name for layer in formation.formation.layers]
+    assert "rock " + " over ".join(names) in physics_title(formation)

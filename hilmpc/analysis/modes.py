@@ -80,3 +80,39 @@ def reduced_frequencies(M: np.ndarray, K: np.ndarray) -> np.ndarray:
     """All natural frequencies [Hz] of a small dense model (e.g. M1)."""
     w2 = sla.eigh(K, M, eigvals_only=True)
     return np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi)
+
+
+def bha_span_frequencies(model, weight_on_bit: float, count: int = 2,
+                         shortest: float = 2.0) -> list[tuple[str, np.ndarray]]:
+    """The lateral natural frequencies of the BHA's spans between its lateral supports
+    (the stabilisers and the bit), each a pinned-pinned beam of the section at its middle
+    under the compression of the WOB
+    (:func:`hilmpc.physics.closed_forms.pinned_pinned_lateral` with T = -WOB): what the
+    wall contact at the stabilisers makes of the string's lateral modes near the bit.
+    Spans shorter than ``shortest`` [m] are left out; a buckled span (no real frequency)
+    gives none. Returns (label, the first ``count`` frequencies [Hz]) per span."""
+    from hilmpc.physics.closed_forms import pinned_pinned_lateral
+    from hilmpc.physics.sections import pipe_properties
+
+    supports = sorted({s.at for s in model.stabilisers} | {model.total_length})
+    out = []
+    for top, bottom in zip(supports[:-1], supports[1:], strict=True):
+        length = bottom - top
+        if length < shortest:
+            continue
+        middle, pos, section = 0.5 * (top + bottom), 0.0, model.sections[-1]
+        for s in model.sections:
+            if pos <= middle < pos + s.length:
+                section = s
+                break
+            pos += s.length
+        if not hasattr(section, "outer_diameter"):
+            continue
+        p = pipe_properties(section, model)
+        with np.errstate(invalid="ignore"):
+            f = pinned_pinned_lateral(length, p.bending_stiffness, p.mass_per_length,
+                                      -weight_on_bit, count)
+        f = f[np.isfinite(f)]
+        if f.size:
+            out.append((f"{top:.0f}-{bottom:.0f} m", f))
+    return out

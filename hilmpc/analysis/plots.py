@@ -280,11 +280,21 @@ def drilling_timeseries(t, signals: dict, spans: list[dict], path: Path, title: 
     fig.savefig(path, dpi=110)
 
 
-def lateral_spectrum(t, signals: dict, spans: list[dict], path: Path, title: str) -> None:
-    """Amplitude spectra of the lateral displacement at the cut, one line per phase."""
+def lateral_spectrum(t, signals: dict, spans: list[dict], path: Path, title: str,
+                     natural=()) -> None:
+    """Amplitude spectra of the lateral displacement at the cut, one line per phase: Welch
+    averages (Hann segments of 4 s, or the phase's length if shorter, half overlapping) of
+    both planes, as the RMS amplitude per frequency bin [mm] (sqrt of the power spectrum,
+    y and z summed). ``natural``: (label, frequencies [Hz]) marked as dashed lines (the
+    BHA spans' lateral frequencies, :func:`hilmpc.analysis.modes.bha_span_frequencies`).
+    Shown from the segment's resolution to 3 x the highest of them (at least 50 Hz, at most
+    the Nyquist frequency)."""
+    from scipy.signal import welch
+
     fig, ax = subplots(figsize=(9, 4.5))
     dt = float(np.mean(np.diff(t)))
     phases = list(dict.fromkeys(s["phase"] for s in spans)) if spans else ["run"]
+    f_lo, top = None, 0.0
     for name in phases:
         sel = np.zeros(len(t), dtype=bool)
         for s in spans or [{"phase": "run", "t_start_s": t[0], "t_end_s": t[-1]}]:
@@ -292,11 +302,27 @@ def lateral_spectrum(t, signals: dict, spans: list[dict], path: Path, title: str
                 sel |= (t >= s["t_start_s"]) & (t <= s["t_end_s"])
         if sel.sum() < 64:
             continue
-        f = np.fft.rfftfreq(int(sel.sum()), dt)
-        amp = sum(np.abs(np.fft.rfft((v - v.mean()) * np.hanning(len(v)))) ** 2
-                  for v in (signals["y_cut"][sel], signals["z_cut"][sel]))
-        amp = 2 * np.sqrt(amp) / (0.5 * len(f) * 2)
-        ax.loglog(f[1:], amp[1:] * 1e3, lw=0.8, label=name)
+        nper = int(min(sel.sum(), round(4.0 / dt)))
+        power = 0.0
+        for key in ("y_cut", "z_cut"):
+            f, p = welch(signals[key][sel], fs=1.0 / dt, window="hann", nperseg=nper,
+                         detrend="constant", scaling="spectrum")
+            power = power + p
+        ax.loglog(f[1:], 1e3 * np.sqrt(power[1:]), lw=0.9, label=name)
+        f_lo = f[1] if f_lo is None else min(f_lo, f[1])
+        top = max(top, 1e3 * float(np.sqrt(power[1:].max())))
+    nyquist = 0.5 / dt
+    marked = []
+    for k, (label, freqs) in enumerate(natural):
+        for i, fn in enumerate(f for f in freqs if 0 < f < nyquist):
+            marked.append(fn)
+            ax.axvline(fn, color=f"{0.2 + 0.25 * (k % 3):.2f}", ls=("--", ":", "-.")[k % 3],
+                       lw=0.9, label=f"BHA span {label}, pinned (lateral modes)"
+                       if i == 0 else None)
+    if f_lo is not None:
+        ax.set_xlim(f_lo, min(nyquist, max(50.0, 3 * max(marked, default=0.0))))
+    if top > 0:  # six decades below the largest amplitude (a still phase is not drawn)
+        ax.set_ylim(1e-6 * top, 2 * top)
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("lateral amplitude at cut [mm]")
     ax.set_title(title)

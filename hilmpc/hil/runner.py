@@ -11,6 +11,7 @@ import scipy.io
 
 from hilmpc import __version__
 from hilmpc.analysis.figures import subplots
+from hilmpc.analysis.titles import physics_title
 from hilmpc.config.schema import Scenario
 from hilmpc.hil.cosim import run_hil, run_reference
 from hilmpc.hil.fidelity import fidelity
@@ -91,11 +92,12 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python",
     write_csv(out / "timeseries_reference.csv", ref_cols)
     mat["reference"] = {k: np.asarray(v, float) for k, v in ref_cols.items()}
     scipy.io.savemat(out / "timeseries.mat", mat, do_compression=True)
-    _plot(panels, ref, out / "hil.png", scenario.name, metrics["runs"])
+    title = physics_title(scenario)
+    _plot(panels, ref, out / "hil.png", title, metrics["runs"])
     identified = [(n, r) for n, r in panels if "identified_static_friction" in r.signals]
     if identified:
-        _plot_identification(identified, ref, out / "rock_identification.png",
-                             scenario.name, scenario)
+        _plot_identification(identified, ref, out / "rock_identification.png", title,
+                             scenario)
     return metrics
 
 
@@ -177,16 +179,18 @@ def _fidelity_label(fid: dict | None) -> str:
 
 def _plot(panels, ref, path: Path, title: str, fidelities: dict | None = None) -> None:
     """One row per run: bit and cut speed [rpm] against the reference, the run's fidelity
-    in its title; with the axial channel a column with the WOB against the reference's,
-    with the lateral channel one with the lateral displacement at the cut (both planes)
-    against the reference's."""
+    in its title (a diverged run with an inset of its growth up to where it was stopped);
+    a column with the torque on bit and at the cut [kN m] against the reference's; with
+    the axial channel a column with the WOB against the reference's, with the lateral
+    channel one with the lateral displacement at the cut (both planes) against the
+    reference's."""
     rpm = in_unit("rpm")
-    columns = ["speed"] + (["wob"] if "wob" in panels[0][1].signals else []) + \
+    columns = ["speed", "torque"] + (["wob"] if "wob" in panels[0][1].signals else []) + \
         (["lateral"] if "interface_lateral_y" in panels[0][1].signals else [])
     fig, axes = subplots(len(panels), len(columns),
-                         figsize=(11 if len(columns) == 1 else 5.5 * len(columns) + 5,
-                                  2.6 * len(panels) + 0.6),
-                         sharex=True, squeeze=False)
+                         figsize=(5.5 * len(columns) + 5, 2.6 * len(panels) + 0.6),
+                         sharex=True, squeeze=False,
+                         gridspec_kw={"width_ratios": [2] + [1] * (len(columns) - 1)})
     for row, (name, res) in zip(axes, panels, strict=True):
         ax = row[0]
         ax.plot(ref.t, rpm * ref.signals["omega_bit"], color="0.6", lw=2.0,
@@ -203,8 +207,25 @@ def _plot(panels, ref, path: Path, title: str, fidelities: dict | None = None) -
         ax.set_ylim(-0.3 * lim, lim)
         ax.set_ylabel("speed [rpm]")
         ax.grid(alpha=0.3)
+        if not res.stable:
+            _growth_inset(ax, res, rpm)
         for ax, col in zip(row[1:], columns[1:], strict=True):
-            if col == "wob":
+            if col == "torque":
+                kNm = 1e-3
+                ax.plot(ref.t, kNm * ref.signals["torque_cut"], color="0.6", lw=2.0,
+                        label="reference (cut)")
+                ax.plot(ref.t, kNm * ref.signals["torque_bit"], color="0.35", lw=0.8,
+                        ls="--", label="reference (bit)")
+                ax.plot(res.t, kNm * res.signals["interface_torque"], color="C1", lw=0.9,
+                        label="HIL (cut)")
+                ax.plot(res.t, kNm * res.signals["bit_torque"], color="C0", lw=0.7,
+                        alpha=0.8, label="HIL (bit)")
+                top = kNm * float(max(np.abs(ref.signals["torque_bit"]).max(),
+                                      np.abs(ref.signals["torque_cut"]).max()))
+                ax.set_ylim(-0.3 * top, 1.4 * top)
+                ax.set_ylabel("torque [kN m]")
+                ax.set_title(f"{name}: torsional channel", fontsize=9)
+            elif col == "wob":
                 wob = ref.signals["wob"] / 1e3
                 ax.plot(ref.t, wob, color="0.6", lw=2.0, label="reference WOB")
                 ax.plot(res.t, res.signals["wob"] / 1e3, lw=1.0, label="HIL WOB")
@@ -231,3 +252,20 @@ def _plot(panels, ref, path: Path, title: str, fidelities: dict | None = None) -
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
+
+
+def _growth_inset(ax, res, rpm: float) -> None:
+    """An inset of a diverged run up to where it was stopped: the bit and cut speeds'
+    deviation from their first value [rpm] on a symmetric log scale, so that the growth
+    (a straight envelope for an exponential one) is visible where the main axes show a
+    spike at the start."""
+    inset = ax.inset_axes([0.42, 0.45, 0.3, 0.5])
+    for key, label in (("bit_speed", "bit"), ("interface_speed", "cut")):
+        v = rpm * np.asarray(res.signals[key], float)
+        inset.plot(res.t, v - v[0], lw=0.8, label=label)
+    inset.set_yscale("symlog", linthresh=1.0)
+    inset.set_xlim(0.0, float(res.t[-1]))
+    inset.set_title("growth until stopped [rpm]", fontsize=7)
+    inset.tick_params(labelsize=6)
+    inset.grid(alpha=0.3)
+    inset.legend(fontsize=6, loc="upper left")
