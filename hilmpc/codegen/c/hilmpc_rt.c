@@ -1,6 +1,7 @@
 /* hilmpc real-time loop: one hilmpc_step per control period, paced by absolute
  * clock_nanosleep on the monotonic clock, with what a real-time loop takes where the
- * system permits it: SCHED_FIFO, mlockall (no page fault inside the loop) and a CPU.
+ * system permits it: SCHED_FIFO, mlockall (no page fault inside the loop) and a CPU
+ * (and, on Linux, no timer slack: a normal thread's sleeps are otherwise 50 us late).
  *   hilmpc_rt [-n STEPS] [-p PRIORITY] [-c CPU] [-o OUT] [-H HISTOGRAM] IN
  * IN and OUT go to the I/O of hilmpc_rt_io.h (as shipped: IN the recorded measurements
  * of a replay file, OUT one line per period, command[NC] status, -1 for a missed
@@ -38,6 +39,9 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/mman.h>
+#if defined(__linux__)
+#include <sys/prctl.h>
+#endif
 #include <time.h>
 #include <unistd.h>
 
@@ -181,6 +185,10 @@ int main(int argc, char **argv) {
         fprintf(stderr, "hilmpc_rt: choosing a CPU is not supported on this system\n");
 #endif
     }
+#if defined(__linux__)
+    /* the timer slack a normal thread's sleeps get (50 us by default): none */
+    prctl(PR_SET_TIMERSLACK, 1UL, 0UL, 0UL, 0UL);
+#endif
     prefault_stack();
 
     hilmpc_rt_sample s;
