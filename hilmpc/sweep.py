@@ -87,14 +87,18 @@ def _run_point(doc: dict, file: str, origins: dict, out: str) -> None:
 
 
 def _load_point(out: Path) -> dict:
-    """A complete point's metrics and its bit speed (every 10th sample) for the plots."""
+    """A complete point's metrics and its bit speed and torque (every 10th sample) for the
+    plots."""
     metrics = json.loads((out / "metrics.json").read_text())
     hil = "runs" in metrics
     series = next(out.glob("timeseries_*.csv")).name if hil else "timeseries.csv"
-    column = "bit_speed" if hil else "omega_bit_rad_s"
+    speed, torque = ("bit_speed", "bit_torque") if hil else ("omega_bit_rad_s",
+                                                             "torque_bit_Nm")
     data = np.loadtxt(out / series, delimiter=",", skiprows=1, ndmin=2)
     header = (out / series).read_text().splitlines()[0].split(",")
-    return {"metrics": metrics, "t": data[::10, 0], "omega_bit": data[::10, header.index(column)]}
+    return {"metrics": metrics, "t": data[::10, 0],
+            "omega_bit": data[::10, header.index(speed)],
+            "torque_bit": data[::10, header.index(torque)] if torque in header else None}
 
 
 def row_metrics(metrics: dict) -> dict:
@@ -346,9 +350,11 @@ def _sweep_plots(table, keys, results, out: Path, overlay: str | None,
     elif len(keys) == 1:
         plots.sweep_lines(table, keys[0], list(numeric), out / "sweep_metrics.png")
         if overlay:
-            series = [(f"{keys[0].split('.')[-1]}={row[keys[0]]:g}", r["t"], r["omega_bit"])
+            label, factor = plots.display(keys[0])
+            series = [(f"{label.split(' [')[0]} {factor * row[keys[0]]:g}", r["t"],
+                       r["omega_bit"], r.get("torque_bit"))
                       for row, r in zip(table, results, strict=True)]
-            plots.sweep_overlay(series, out / "sweep_omega_bit.png", "bit speed [rad/s]")
+            plots.sweep_overlay(series, out / "sweep_omega_bit.png")
     elif len(keys) == 2 and any(isinstance(row[k], str) for row in table for k in keys):
         cat = next(k for k in keys if isinstance(table[0][k], str))
         num = next(k for k in keys if k != cat)

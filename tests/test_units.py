@@ -61,3 +61,23 @@ def test_figure_titles_state_the_physics_in_engineering_units():
     formation = load_scenario(ROOT / "scenarios/hil_unknown_formation.toml")
     names = [layer.name for layer in formation.formation.layers]
     assert "rock " + " over ".join(names) in physics_title(formation)
+
+
+def test_sweep_axes_are_readable_and_constant_panels_dropped(tmp_path):
+    """Issue [H] 6: sweep plots name parameters and metrics in words and engineering
+    units (a mismatch in %, J2 in %, the peak torque in kN m), and leave out a metric that
+    does not vary over the sweep (nor one varying by round-off)."""
+    from hilmpc.analysis import plots
+
+    assert plots.display("hil.rock_mismatch.static_friction") == (
+        "rock static friction mismatch [%]", 100.0)
+    assert plots.display("model.sections[0].length") == ("section 0 length [m]", 1.0)
+    assert plots.display("global_J2_bit_speed") == ("bit-speed J2 [%]", 100.0)
+    assert plots.display("torque_bit_peak_Nm")[1] == pytest.approx(1e-3)
+    table = [{"k": float(i), "severity": 1.0 + 0.1 * i, "period_s": 0.5,
+              "torque_bit_peak_Nm": 8635.4 + 1e-3 * i} for i in range(3)]
+    assert plots._varying(table, ["severity", "period_s", "torque_bit_peak_Nm"]) == [
+        "severity"]
+    plots.sweep_lines(table, "k", ["severity", "period_s", "torque_bit_peak_Nm"],
+                      tmp_path / "lines.png")
+    assert (tmp_path / "lines.png").stat().st_size > 0

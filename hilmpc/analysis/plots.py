@@ -23,19 +23,52 @@ DISPLAY = {
 }
 
 
+# how sweep metrics (SI, fractions) are shown on plot axes
+METRIC_DISPLAY = {
+    "severity": ("stick-slip severity [-]", 1.0),
+    "stick_time_fraction": ("stick time fraction [%]", 100.0),
+    "period_s": ("stick-slip period [s]", 1.0),
+    "torque_bit_peak_Nm": ("peak torque on bit [kN m]", in_unit("kN")),
+    "global_J2_bit_speed": ("bit-speed J2 [%]", 100.0),
+    "tracking_J2_interface_speed": ("cut-speed tracking J2 [%]", 100.0),
+    "stable": ("stable (1 yes, 0 no)", 1.0),
+}
+
+
 def display(key: str) -> tuple[str, float]:
-    """Axis label and factor from SI for a sweep key."""
+    """Axis label and factor from SI for a sweep key: the table's, else a mismatch key's
+    relative change in %, a length in m, or the key's last part in words."""
     if key in DISPLAY:
         return DISPLAY[key]
+    if key in METRIC_DISPLAY:
+        return METRIC_DISPLAY[key]
+    last = key.split(".")[-1].replace("_", " ")
+    if ".rock_mismatch." in key or ".mismatch." in key:
+        return (f"{'rock ' if '.rock_' in key else ''}{last} mismatch [%]", 100.0)
     if key.endswith(".length"):
-        return (f"{key} [m]", 1.0)
-    return (key, 1.0)
+        section = key.split(".")[-2].replace("sections[", "section ").rstrip("]")
+        return (f"{section} length [m]", 1.0)
+    return (last, 1.0)
+
+
+def _varying(table: list[dict], metrics: list[str], tolerance: float = 1e-3) -> list[str]:
+    """The metrics that vary over the table by more than ``tolerance`` of their largest
+    magnitude (a panel of a constant says nothing, least of all on an axis that
+    magnifies the round-off); all of them if none varies."""
+    def varies(m):
+        v = np.array([float(r[m]) for r in table if r.get(m) is not None], float)
+        v = v[np.isfinite(v)]
+        return v.size > 1 and np.ptp(v) > tolerance * max(np.abs(v).max(), 1e-300)
+    return [m for m in metrics if varies(m)] or metrics
 
 
 def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
                           window: tuple[float, float] | None = None) -> None:
-    """Angular speed at rig, cut (top of BHA) and bit; torque at bit and at the cut."""
-    fig, axes = subplots(2, 1, figsize=(11, 6.5), sharex=True)
+    """Angular speed at rig, cut (top of BHA) and bit; torque at bit and at the cut; with
+    the axial DOFs the weight on bit and the compression through the cut [kN]."""
+    axial = "force_cut" in signals
+    fig, axes = subplots(3 if axial else 2, 1, figsize=(11, 9 if axial else 6.5),
+                         sharex=True)
     sel = slice(None) if window is None else (t >= window[0]) & (t <= window[1])
     ax = axes[0]
     for key, label in (("omega_rig", "rig"), ("omega_cut", "cut / top of BHA (2)"),
@@ -53,9 +86,17 @@ def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
     ax.plot(t[sel], signals["torque_bit"][sel] / 1e3, label="bit", lw=1.0)
     ax.plot(t[sel], signals["torque_cut"][sel] / 1e3, label="cut", lw=1.0)
     ax.set_ylabel("torque [kN m]")
-    ax.set_xlabel("time [s]")
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
+    if axial:
+        ax = axes[2]
+        ax.plot(t[sel], signals["wob"][sel] / 1e3, label="weight on bit", lw=1.0)
+        ax.plot(t[sel], signals["force_cut"][sel] / 1e3, label="compression at the cut",
+                lw=1.0)
+        ax.set_ylabel("axial force [kN]")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -96,14 +137,17 @@ def frequency_vs_length(lengths, freqs, path: Path, specimen_hz: float | None,
 
 
 def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> None:
+    """Metrics against one parameter (constant metrics left out), in engineering units."""
     label, factor = display(key)
+    metrics = _varying(table, metrics)
     xs = [row[key] * factor for row in table]
     fig, axes = subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True)
     axes = np.atleast_1d(axes)
     for ax, m in zip(axes, metrics, strict=True):
-        ax.plot(xs, [row.get(m, np.nan) if row.get(m) is not None else np.nan for row in table],
-                "o-")
-        ax.set_ylabel(m, fontsize=8)
+        name, scale = display(m)
+        ax.plot(xs, [float(row[m]) * scale if row.get(m) is not None else np.nan
+                     for row in table], "o-")
+        ax.set_ylabel(name, fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel(label)
     fig.tight_layout()
@@ -112,36 +156,43 @@ def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> 
 
 def sweep_lines_by(table: list[dict], key: str, group: str, metrics: list[str],
                    path: Path) -> None:
-    """Metrics against a numeric parameter, one line per value of a categorical one."""
+    """Metrics against a numeric parameter, one line per value of a categorical one
+    (constant metrics left out)."""
     label, factor = display(key)
+    metrics = _varying(table, metrics)
     fig, axes = subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True)
     axes = np.atleast_1d(axes)
     for g in sorted({row[group] for row in table}):
         rows = sorted((r for r in table if r[group] == g), key=lambda r: r[key])
         for ax, m in zip(axes, metrics, strict=True):
+            name, scale = display(m)
             ax.plot([r[key] * factor for r in rows],
-                    [float(r[m]) if r.get(m) is not None else np.nan for r in rows],
+                    [float(r[m]) * scale if r.get(m) is not None else np.nan for r in rows],
                     "o-", label=str(g))
-            ax.set_ylabel(m, fontsize=8)
+            ax.set_ylabel(name, fontsize=8)
             ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, title=group.split(".")[-1])
+    axes[0].legend(fontsize=8, title=display(group)[0])
     axes[-1].set_xlabel(label)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
 
 def sweep_scatter(table: list[dict], keys: list[str], metrics: list[str], path: Path) -> None:
-    """Monte-Carlo study: each metric against each sampled parameter."""
+    """Monte-Carlo study: each metric against each sampled parameter (constant metrics
+    left out)."""
+    metrics = _varying(table, metrics)
     fig, axes = subplots(len(metrics), len(keys), figsize=(3.2 * len(keys),
                          2.3 * len(metrics)), squeeze=False, sharey="row")
     for i, m in enumerate(metrics):
-        ys = [float(row[m]) if row.get(m) is not None else np.nan for row in table]
+        name, scale = display(m)
+        ys = [float(row[m]) * scale if row.get(m) is not None else np.nan for row in table]
         for j, k in enumerate(keys):
-            axes[i, j].plot([row[k] for row in table], ys, "o", ms=4)
+            label, factor = display(k)
+            axes[i, j].plot([row[k] * factor for row in table], ys, "o", ms=4)
             axes[i, j].grid(alpha=0.3)
             if i == len(metrics) - 1:
-                axes[i, j].set_xlabel(k.split(".")[-1], fontsize=8)
-        axes[i, 0].set_ylabel(m, fontsize=8)
+                axes[i, j].set_xlabel(label, fontsize=8)
+        axes[i, 0].set_ylabel(name, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
 
@@ -184,16 +235,26 @@ def rock_sweep(table: list[dict], path: Path, floor: float = 0.03) -> None:
     fig.savefig(path, dpi=100)
 
 
-def sweep_overlay(series: list[tuple[str, np.ndarray, np.ndarray]], path: Path,
-                  ylabel: str) -> None:
-    fig, axes = subplots(len(series), 1, figsize=(10, 1.6 * len(series) + 0.8),
+def sweep_overlay(series: list[tuple], path: Path) -> None:
+    """Per sweep point (label, t, bit speed [rad/s], torque on bit [N m] or None) a row:
+    the bit speed [rpm] and beside it the torque on bit [kN m], as the source study's
+    Fig. 3 shows stick-slip growing with the string's length."""
+    torque = any(s[3] is not None for s in series)
+    fig, axes = subplots(len(series), 2 if torque else 1,
+                         figsize=(14 if torque else 10, 1.6 * len(series) + 0.8),
                          sharex=True, squeeze=False)
-    for ax, (label, t, y) in zip(axes[:, 0], series, strict=True):
-        ax.plot(t, y, lw=0.9)
-        ax.set_ylabel(label, fontsize=8)
-        ax.grid(alpha=0.3)
-    axes[0, 0].set_title(ylabel)
-    axes[-1, 0].set_xlabel("time [s]")
+    for row, (label, t, omega, tq) in zip(axes, series, strict=True):
+        row[0].plot(t, RPM * omega, lw=0.9)
+        row[0].set_ylabel(label, fontsize=8)
+        if torque and tq is not None:
+            row[1].plot(t, in_unit("kN") * tq, lw=0.9, color="C3")
+        for ax in row:
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_title("bit speed [rpm]")
+    if torque:
+        axes[0, 1].set_title("torque on bit [kN m]")
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
 
