@@ -81,6 +81,8 @@ def simulation_run(scenario: Scenario, out: Path, progress: bool = True,
         "performance": {"wall_time_s": wall, "simulated_s": sim.duration,
                         "real_time_factor": sim.duration / wall},
     }
+    metrics["stick_slip"].update(torsional_mode_metrics(scenario.model,
+                                                        metrics["stick_slip"].get("period_s")))
     drilling = drilling_metrics(result.t, s, scenario.formation, scenario.model.bit.diameter)
     if drilling:
         metrics["drilling"] = drilling
@@ -146,6 +148,18 @@ def write_plots(scenario: Scenario, result: SimulationResult, metrics: dict, out
                             speed=(t, s["omega_bit"], s["stick"]) if "stick" in s else None)
         metrics["animation"] = {"file": "twist.gif", "frames": n, "t_start_s": t0,
                                 "t_end_s": t1}
+
+
+def torsional_mode_metrics(model: ModelDescription, period: float | None) -> dict:
+    """The string's first two torsional natural frequencies (M0, rig clamped, bit free:
+    the stick-slip cycle's candidates) and the stick-slip period in units of the first
+    mode's period, period x f1: near 1 the cycle rides the first mode, near f1 / f2 the
+    second (issue [H] 1: which mode a run's stick-slip takes depends on the damping and
+    the start)."""
+    fe = assemble(model, ("torsion",), top="clamped", bottom="free")
+    f1, f2 = (float(v) for v in natural_modes(fe, 2).of_family("torsion", 2))
+    return {"f1_torsion_hz": f1, "f2_torsion_hz": f2,
+            "period_times_f1": period * f1 if period else None}
 
 
 def frequency_study(scenario: Scenario, spath: Path, out: Path) -> dict:

@@ -51,7 +51,8 @@ from hilmpc.results import (
 )
 
 TABLE_METRICS = ("severity", "stick_time_fraction", "period_s", "torque_bit_mean_Nm",
-                 "torque_bit_peak_Nm", "omega_bit_max_rad_s", "limit_cycle")
+                 "torque_bit_peak_Nm", "omega_bit_max_rad_s", "limit_cycle",
+                 "f1_torsion_hz", "f2_torsion_hz", "period_times_f1")
 
 
 def parse_param(text: str) -> SweepParameter:
@@ -360,5 +361,6 @@ def _sweep_plots(table, keys, results, out: Path, overlay: str | None,
         num = next(k for k in keys if k != cat)
         plots.sweep_lines_by(table, num, cat, list(numeric), out / "sweep_metrics.png")
     elif len(keys) == 2:
-        for m in numeric[:2]:
+        maps = numeric[:2] + (("period_times_f1",) if "period_times_f1" in table[0] else ())
+        for m in maps:
             plots.sweep_map(table, keys[0], keys[1], m, out / f"map_{m}.png")

@@ -7,6 +7,7 @@ import pytest
 import scipy.io
 
 from hilmpc.cli import main
+from hilmpc.config.loader import load_scenario
 from hilmpc.errors import NumericalFailure
 from tests.conftest import ROOT, run_cli
 
@@ -28,6 +29,25 @@ def test_run_writes_a_complete_directory(tmp_path, capsys):
                 "torque_bit_peak_Nm", "limit_cycle"):
         assert key in ss
     assert ss["state"] == "stick-slip"
+    # issue [H] 1: the string's first two torsional modes beside the cycle (the two-section
+    # closed form, DESIGN.md §2; the bit's own inertia moves them by < 0.5 %) and the
+    # period in units of the first mode's
+    from hilmpc.physics.closed_forms import two_section_clamped_free
+    from hilmpc.physics.sections import polar_moment, torsional_wave_speed
+
+    sc = load_scenario(ROOT / "scenarios/stick_slip.toml")
+    pipe, collar = sc.model.sections
+    f = two_section_clamped_free(pipe.length, polar_moment(pipe.outer_diameter,
+                                                           pipe.inner_diameter),
+                                 collar.length, polar_moment(collar.outer_diameter,
+                                                             collar.inner_diameter),
+                                 torsional_wave_speed(sc.model.material_of(pipe)), count=2)
+    assert [ss["f1_torsion_hz"], ss["f2_torsion_hz"]] == pytest.approx(f, rel=5e-3)
+    assert ss["period_s"] is None and ss["period_times_f1"] is None  # 6 s: no cycle yet
+    from hilmpc.runner import torsional_mode_metrics
+
+    assert torsional_mode_metrics(sc.model, 0.516)["period_times_f1"] == pytest.approx(
+        0.516 * f[0], rel=5e-3)  # the 60 s run's cycle: 0.34, near f1 / f2 (the 2nd mode)
     assert m["reduction"]["frequencies"]["torsion"]["max_abs_relative_error"] < 0.01
     csv = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
     assert csv.shape == (6000, 12)  # t, nine signals, axial cut force and speed

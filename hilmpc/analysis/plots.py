@@ -32,6 +32,7 @@ METRIC_DISPLAY = {
     "global_J2_bit_speed": ("bit-speed J2 [%]", 100.0),
     "tracking_J2_interface_speed": ("cut-speed tracking J2 [%]", 100.0),
     "stable": ("stable (1 yes, 0 no)", 1.0),
+    "period_times_f1": ("stick-slip period x f1 [-] (1: first mode, f1/f2: second)", 1.0),
 }
 
 
@@ -147,6 +148,13 @@ def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> 
         name, scale = display(m)
         ax.plot(xs, [float(row[m]) * scale if row.get(m) is not None else np.nan
                      for row in table], "o-")
+        if m == "period_s" and all(row.get("f2_torsion_hz") for row in table):
+            # the first two torsional modes' periods: which one the cycle rides
+            for f, style, text in (("f1_torsion_hz", "--", "1/f1"),
+                                   ("f2_torsion_hz", ":", "1/f2")):
+                ax.plot(xs, [1.0 / row[f] for row in table], style, color="0.4", lw=1.0,
+                        label=f"{text} (torsional mode, rig clamped)")
+            ax.legend(fontsize=7)
         ax.set_ylabel(name, fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel(label)
@@ -268,10 +276,12 @@ def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> N
         v = row.get(metric)
         if v is not None:
             Z[ys.index(row[ky]), xs.index(row[kx])] = v
+    name, scale = display(metric)
+    Z = Z * scale
     fig, ax = subplots(figsize=(7.5, 5.5))
     mesh = ax.pcolormesh(_edges(np.array(xs) * fx), _edges(np.array(ys) * fy), Z,
                          shading="flat", cmap="viridis")
-    fig.colorbar(mesh, ax=ax, label=metric)
+    fig.colorbar(mesh, ax=ax, label=name)
     for i, y in enumerate(ys):
         for j, x in enumerate(xs):
             if np.isfinite(Z[i, j]):
@@ -279,7 +289,7 @@ def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> N
                         fontsize=7, color="w")
     ax.set_xlabel(lx)
     ax.set_ylabel(ly)
-    ax.set_title(f"{metric} map")
+    ax.set_title(f"{name.split(' [')[0]} map")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
