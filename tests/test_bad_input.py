@@ -296,3 +296,16 @@ def test_bad_lateral_hil_input(write, capsys, stand_edit, key, problem):
     check_error(capsys, ["run", str(s), "--out", str(Path(s).parent / "out")], "stand.toml",
                 key, problem)
     assert not (Path(s).parent / "out").exists()
+
+
+def test_bad_initial_state(capsys):
+    """Issue [H] 1: an unknown initial state, or one a HIL scenario cannot start from, is
+    a one-line error naming the key."""
+    from tests.conftest import ROOT
+
+    check_error(capsys, ["run", str(ROOT / "scenarios/stick_slip.toml"), "--set",
+                         "simulation.initial_state=sideways"], "stick_slip.toml",
+                "simulation.initial_state", "'steady_rotation' or 'from_rest'")
+    check_error(capsys, ["run", str(ROOT / "scenarios/hil_phases.toml"), "--set",
+                         "simulation.initial_state=from_rest"], "hil_phases.toml",
+                "simulation.initial_state", "is for kind = \"simulation\" runs")

@@ -70,3 +70,33 @@ def test_hil_plot_titles_state_the_fidelity():
     assert _fidelity_label({"global": {"bit_speed": {"J2": 0.5}}, "features": {}}) == \
         "\nJ2 bit speed 50.00 %"
     assert _fidelity_label(None) == ""
+
+
+def test_the_start_chooses_the_stick_slip_cycle():
+    """Issue [H] 1: `stick_slip` (1000 m, 100 kN, 60 rpm) from the steady rotation settles
+    on a cycle near the second torsional mode (period x f1 near f1 / f2 = 0.33, 0.516 s),
+    from rest on one of the first mode (period x f1 above 1: 2.06 s); the run from rest
+    starts with the string at rest below the constant-speed rig."""
+    from hilmpc.analysis.stick_slip import stick_slip_metrics
+    from hilmpc.config.loader import load_scenario
+    from hilmpc.runner import torsional_mode_metrics
+    from hilmpc.sim.simulate import simulate
+    from tests.conftest import ROOT
+
+    out = {}
+    for start in ("steady_rotation", "from_rest"):
+        sc = load_scenario(ROOT / "scenarios/stick_slip.toml",
+                           {"simulation.model": "m1", "simulation.initial_state": start,
+                            "outputs.animation": False})
+        res = simulate(sc)
+        s = res.signals
+        ss = stick_slip_metrics(res.t, s["omega_bit"], s["torque_bit"], s["stick"],
+                                sc.simulation.analysis_start)
+        out[start] = torsional_mode_metrics(sc.model, ss["period_s"])
+        if start == "from_rest":
+            w = sc.operation.rig_speed
+            assert abs(s["omega_bit"][0]) < 1e-3 * w and abs(s["omega_cut"][0]) < 0.01 * w
+            assert s["omega_rig"][0] == pytest.approx(w)
+    ratio = out["steady_rotation"]["f1_torsion_hz"] / out["steady_rotation"]["f2_torsion_hz"]
+    assert out["steady_rotation"]["period_times_f1"] == pytest.approx(ratio, rel=0.1)
+    assert out["from_rest"]["period_times_f1"] > 1.0

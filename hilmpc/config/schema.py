@@ -536,6 +536,9 @@ class Simulation(Strict):
     lateral_cutoff: PositiveFrequency = 5.0
     contact_spacing: PositiveLength = 100.0
     analysis_start: NonNegTime | None = None
+    # where a simulation run starts (hilmpc.sim.initial): the string turning steadily at
+    # the rig speed, or at rest (the same case can settle on another stick-slip cycle)
+    initial_state: Literal["steady_rotation", "from_rest"] = "steady_rotation"
     jit: StrictBool = False  # compile the step function to C first (pays off on long runs)
 
     @model_validator(mode="after")
@@ -783,6 +786,10 @@ class Scenario(Strict):
                 "operation.wob_mode: 'axial' needs 'axial' in simulation.dofs")
         if self.hil is not None:
             self._check_true_rock()
+        if self.kind != "simulation" and self.simulation.initial_state != "steady_rotation":
+            raise ValueError(f"simulation.initial_state: {self.simulation.initial_state!r} "
+                             f"is for kind = \"simulation\" runs (a {self.kind} scenario "
+                             "starts from the steady rotation)")
         if self.kind == "hil":
             if self.hil is None or (self.hil.stand is None and self.hil.mode != "ideal"):
                 raise ValueError("hil.stand: a hil scenario needs a test stand (hil.stand = "

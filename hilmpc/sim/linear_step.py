@@ -127,8 +127,10 @@ class SparseTrapezoid(_Common):
         z[k * self.n:(k + 1) * self.n] = r
         return z
 
-    def initial(self, q0: np.ndarray) -> np.ndarray:
-        return np.concatenate([q0, np.zeros(self.n)])
+    def initial(self, q0: np.ndarray, v0: np.ndarray | None = None) -> np.ndarray:
+        """The state of displacements q0 and velocities v0 (default zero: the reference
+        motion)."""
+        return np.concatenate([q0, np.zeros(self.n) if v0 is None else v0])
 
 
 class DenseTransition(_Common):
@@ -182,8 +184,10 @@ class DenseTransition(_Common):
         s[k * self.n:(k + 1) * self.n] = r
         return s @ self.W
 
-    def initial(self, q0: np.ndarray) -> np.ndarray:
-        return self.Winv @ np.concatenate([q0, np.zeros(self.n)])
+    def initial(self, q0: np.ndarray, v0: np.ndarray | None = None) -> np.ndarray:
+        """The state of displacements q0 and velocities v0 (default zero: the reference
+        motion)."""
+        return self.Winv @ np.concatenate([q0, np.zeros(self.n) if v0 is None else v0])
 
 
 def _real_block_basis(P: np.ndarray) -> np.ndarray:

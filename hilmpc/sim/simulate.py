@@ -13,6 +13,7 @@ from hilmpc.errors import NumericalFailure
 from hilmpc.physics.fe import FESystem, assemble
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.reduction.craig_bampton import craig_bampton
+from hilmpc.sim.initial import initial_state
 from hilmpc.sim.loads import operating_loads
 from hilmpc.sim.newmark import StepFunction, build_step
 
@@ -84,7 +85,7 @@ def simulate(scenario: Scenario, model: StructuralModel | None = None,
     chunk = every * max(1, 1000 // every)
     n_chunks = -(-n_steps // chunk)
     fn = chunked(step, chunk, every, jit=sim.jit)
-    x = step.x0.copy()
+    x = initial_state(step, scenario.operation, sim.initial_state)
     reader = _theta_rows(model) @ step.q_rows
     ys, snaps = [], [reader @ x]
     for _ in tqdm(range(n_chunks), desc=scenario.name, unit="s" if chunk == 1000 else "chunk",
