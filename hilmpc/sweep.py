@@ -360,6 +360,9 @@ def _sweep_plots(table, keys, results, out: Path, overlay: str | None,
         cat = next(k for k in keys if isinstance(table[0][k], str))
         num = next(k for k in keys if k != cat)
         plots.sweep_lines_by(table, num, cat, list(numeric), out / "sweep_metrics.png")
+    elif len(keys) == 3 and "simulation.initial_state" in keys:
+        kx, ky = (k for k in keys if k != "simulation.initial_state")
+        plots.regime_map(table, kx, ky, "simulation.initial_state", out / "regime_map.png")
     elif len(keys) == 2:
         maps = numeric[:2] + (("period_times_f1",) if "period_times_f1" in table[0] else ())
         for m in maps:

@@ -138,7 +138,18 @@ def test_two_parameter_sweep_map(tmp_path, capsys):
                  "--param", "operation.weight_on_bit=50000,150000",
                  "--param", "operation.rig_speed=3,12"]) == 0
     assert (out / "map_severity.png").is_file()
+    assert (out / "map_period_times_f1.png").is_file()
     assert len((out / "table.csv").read_text().splitlines()) == 5
+    # issue [H] 1: the shipped map from both starts gives the regime map
+    out = tmp_path / "regime"
+    assert main(["sweep", str(ROOT / "scenarios/wob_speed_map.toml"), "--out", str(out),
+                 "--quiet", "--set", "simulation.duration=4", "--set",
+                 "simulation.analysis_start=2",
+                 "--param", "operation.weight_on_bit=50000,150000",
+                 "--param", "operation.rig_speed=3,12",
+                 "--param", "simulation.initial_state=steady_rotation,from_rest"]) == 0
+    assert (out / "regime_map.png").is_file()
+    assert len((out / "table.csv").read_text().splitlines()) == 9
     capsys.readouterr()
 
 

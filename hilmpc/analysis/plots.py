@@ -267,8 +267,9 @@ def sweep_overlay(series: list[tuple], path: Path) -> None:
     fig.savefig(path, dpi=100)
 
 
-def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> None:
-    (lx, fx), (ly, fy) = display(kx), display(ky)
+def _grid(table: list[dict], kx: str, ky: str, metric: str):
+    """(xs, ys, Z[len(ys), len(xs)]) of a metric over a two-parameter grid (NaN where a
+    point has none)."""
     xs = sorted({row[kx] for row in table})
     ys = sorted({row[ky] for row in table})
     Z = np.full((len(ys), len(xs)), np.nan)
@@ -276,6 +277,66 @@ def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> N
         v = row.get(metric)
         if v is not None:
             Z[ys.index(row[ky]), xs.index(row[kx])] = v
+    return xs, ys, Z
+
+
+def regime_map(table: list[dict], kx: str, ky: str, start: str, path: Path,
+               differ: float = 0.2) -> None:
+    """The stick-slip regime over a two-parameter grid (WOB x rpm) from each initial state
+    (``start``: the sweep's categorical key, simulation.initial_state): per cell the
+    period in units of the first torsional mode's, period x f1 (near 1 or above: the cycle
+    rides the first mode; near f1 / f2: the second; the colour), and the severity (the
+    number); "no stick": a torsional oscillation in which the bit never stops. Cells where
+    the starts settle on different cycles (period x f1 apart by more than ``differ``, or
+    the bit sticking from one start and not from the other) are outlined in red on every
+    panel: there more than one cycle exists."""
+    starts = sorted({row[start] for row in table}, key=lambda v: v != "steady_rotation")
+    (lx, fx), (ly, fy) = display(kx), display(ky)
+    grids = {}
+    for st in starts:
+        rows = [r for r in table if r[start] == st]
+        xs, ys, P = _grid(rows, kx, ky, "period_times_f1")
+        _, _, S = _grid(rows, kx, ky, "severity")
+        _, _, F = _grid(rows, kx, ky, "stick_time_fraction")
+        grids[st] = (P, S, np.nan_to_num(F) > 0)
+    P_all = np.array([g[0] for g in grids.values()])
+    sticks = np.array([g[2] for g in grids.values()])
+    finite = np.isfinite(P_all)
+    lo = np.where(finite, P_all, np.inf).min(axis=0)
+    hi = np.where(finite, P_all, -np.inf).max(axis=0)
+    differs = ((hi - lo) > differ) | (sticks.any(axis=0) & ~sticks.all(axis=0))
+    titles = {"steady_rotation": "from the steady rotation", "from_rest": "from rest"}
+    fig, axes = subplots(1, len(starts), figsize=(6.2 * len(starts) + 1, 5.6),
+                         squeeze=False)
+    ex, ey = _edges(np.array(xs) * fx), _edges(np.array(ys) * fy)
+    for ax, st in zip(axes[0], starts, strict=True):
+        P, S, stick = grids[st]
+        mesh = ax.pcolormesh(ex, ey, P, shading="flat", cmap="coolwarm_r", vmin=0.0,
+                             vmax=2.0)
+        for i, y in enumerate(ys):
+            for j, x in enumerate(xs):
+                mode = "-" if not np.isfinite(P[i, j]) else \
+                    ("2nd" if P[i, j] < 0.7 else "1st")
+                if not stick[i, j]:
+                    mode = "no stick"
+                ax.text(x * fx, y * fy, f"{mode}\n{S[i, j]:.2f}", ha="center",
+                        va="center", fontsize=7)
+                if differs[i, j]:
+                    ax.add_patch(Rectangle((ex[j], ey[i]), ex[j + 1] - ex[j],
+                                           ey[i + 1] - ey[i], fill=False, ec="red", lw=1.8))
+        ax.set_xlabel(lx)
+        ax.set_ylabel(ly)
+        ax.set_title(titles.get(st, f"from {st}"), fontsize=10)
+    fig.colorbar(mesh, ax=axes[0].tolist(),
+                 label="stick-slip period x f1 [-] (1: first mode, f1/f2: second)")
+    fig.suptitle("which torsional mode the stick-slip rides (colour) and its severity "
+                 "(number);\nred: the two starts settle on different cycles", fontsize=10)
+    fig.savefig(path, dpi=110)
+
+
+def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> None:
+    (lx, fx), (ly, fy) = display(kx), display(ky)
+    xs, ys, Z = _grid(table, kx, ky, metric)
     name, scale = display(metric)
     Z = Z * scale
     fig, ax = subplots(figsize=(7.5, 5.5))
