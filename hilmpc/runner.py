@@ -28,6 +28,7 @@ from hilmpc.errors import InputError
 from hilmpc.physics.fe import assemble
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.results import atomic_directory, write_csv, write_json, write_table, write_toml
+from hilmpc.sim.initial import write_state
 from hilmpc.sim.simulate import SimulationResult, build_model, simulate
 
 
@@ -87,6 +88,8 @@ def simulation_run(scenario: Scenario, out: Path, progress: bool = True,
     if drilling:
         metrics["drilling"] = drilling
     write_timeseries(result, out)
+    write_state(out / "final_state.npz", result.final_state, result.state_signature,
+                sim.duration)
     if model.name == "m1":
         m0 = StructuralModel.full(model.fe)
         rep = reduction_error(m0, model)

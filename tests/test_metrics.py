@@ -100,3 +100,39 @@ def test_the_start_chooses_the_stick_slip_cycle():
     ratio = out["steady_rotation"]["f1_torsion_hz"] / out["steady_rotation"]["f2_torsion_hz"]
     assert out["steady_rotation"]["period_times_f1"] == pytest.approx(ratio, rel=0.1)
     assert out["from_rest"]["period_times_f1"] > 1.0
+
+
+def test_a_run_restarts_from_the_state_another_ended_in(tmp_path, capsys):
+    """Issue [H] 1: `hilmpc run` writes its final state (final_state.npz); a run started
+    from it goes on exactly as the uninterrupted run (2 s + 2 s against 4 s, M1 torsion:
+    every signal equal to 1e-9), and a state of another structure is refused in one line
+    naming what differs."""
+    import numpy as np
+
+    from hilmpc.cli import main
+    from hilmpc.config.loader import load_scenario
+    from hilmpc.sim.simulate import simulate
+    from tests.conftest import ROOT
+
+    base = {"simulation.model": "m1", "simulation.analysis_start": 0.5,
+            "outputs.animation": False}
+    s = str(ROOT / "scenarios/stick_slip.toml")
+    assert main(["run", s, "--out", str(tmp_path / "a"), "--quiet", "--set",
+                 "simulation.duration=2", "--set", "simulation.model=m1", "--set",
+                 "simulation.analysis_start=0.5", "--set", "outputs.animation=false"]) == 0
+    state = tmp_path / "a" / "final_state.npz"
+    whole = simulate(load_scenario(s, {**base, "simulation.duration": 4.0}))
+    second = simulate(load_scenario(s, {**base, "simulation.duration": 2.0,
+                                        "simulation.initial_state": str(state)}))
+    n = len(second.t)
+    for key, v in second.signals.items():
+        np.testing.assert_allclose(v, whole.signals[key][-n:], rtol=1e-9, atol=1e-9,
+                                   err_msg=key)
+    capsys.readouterr()
+    assert main(["run", s, "--out", str(tmp_path / "b"), "--quiet", "--set",
+                 f"simulation.initial_state={state}", "--set", "simulation.duration=1",
+                 "--set", "simulation.analysis_start=0.5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "final_state.npz" in err
+    assert "another structure" in err and "model m1 (this run: m0)" in err
+    assert not (tmp_path / "b").exists()

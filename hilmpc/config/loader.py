@@ -280,6 +280,13 @@ def resolve_model_reference(doc: dict, scenario_path: Path) -> tuple[dict, dict[
     doc, formation_file = _include(doc, ["formation"], scenario_path, required=False)
     if formation_file:
         origins["formation"] = formation_file
+    state = (doc.get("simulation") or {}).get("initial_state")
+    if isinstance(state, str) and state.endswith(".npz"):  # a state file: its path
+        path = (scenario_path.parent / state).resolve()
+        if not path.is_file():
+            raise InputError(str(scenario_path), "simulation.initial_state",
+                             f"state file not found: {state}")
+        doc["simulation"]["initial_state"] = str(path)
     return doc, origins
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator, model_validator
 
 from hilmpc.config import budget
 from hilmpc.config.quantities import (
@@ -537,9 +537,19 @@ class Simulation(Strict):
     contact_spacing: PositiveLength = 100.0
     analysis_start: NonNegTime | None = None
     # where a simulation run starts (hilmpc.sim.initial): the string turning steadily at
-    # the rig speed, or at rest (the same case can settle on another stick-slip cycle)
-    initial_state: Literal["steady_rotation", "from_rest"] = "steady_rotation"
+    # the rig speed, at rest (the same case can settle on another stick-slip cycle), or
+    # the state a run ended in (a .npz file, hilmpc run's final_state.npz; relative to the
+    # scenario file)
+    initial_state: str = "steady_rotation"
     jit: StrictBool = False  # compile the step function to C first (pays off on long runs)
+
+    @field_validator("initial_state")
+    @classmethod
+    def _initial_state(cls, v: str) -> str:
+        if v in ("steady_rotation", "from_rest") or v.endswith(".npz"):
+            return v
+        raise ValueError("expected 'steady_rotation' or 'from_rest', or a state file "
+                         "(.npz: hilmpc run writes final_state.npz)")
 
     @model_validator(mode="after")
     def _check(self) -> Simulation:

@@ -11,21 +11,70 @@ constrained: the rig starts at W, the string below it at rest; a PI drive starts
 with its integrator empty, since its integral is the rig's angle from the reference);
 the axial and lateral state stays the static one (hanging, the WOB on). The same
 scenario can settle on different stick-slip cycles from the two starts (issue [H] 1).
+A state file (``.npz``, written by ``hilmpc run`` as ``final_state.npz``) starts a run
+where another ended: its state vector, taken only by a step of the same structure (the
+:func:`state_signature` it carries: the model file's content, the DOFs, M0 or M1 and the
+state's size).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+from pathlib import Path
+
 import numpy as np
 
-from hilmpc.config.schema import Operation
+from hilmpc.config.schema import Operation, Scenario
+from hilmpc.errors import InputError
 from hilmpc.sim.loads import reference_speed
 from hilmpc.sim.newmark import StepFunction
 
+KEY = "simulation.initial_state"
 
-def initial_state(step: StepFunction, op: Operation, kind: str) -> np.ndarray:
-    """The state vector of ``step`` for the initial state ``kind`` (module docstring)."""
+
+def state_signature(scenario: Scenario, model, step: StepFunction) -> dict:
+    """What a state vector belongs to: a hash of the model description, the DOFs, M0 or
+    M1 and the state's size (a state of another structure would be read as garbage)."""
+    text = json.dumps(scenario.model.model_dump(mode="json"), sort_keys=True)
+    return {"model_hash": hashlib.sha256(text.encode()).hexdigest()[:16],
+            "dofs": ",".join(scenario.simulation.dofs), "model": model.name,
+            "states": int(step.nx)}
+
+
+def write_state(path: Path, x: np.ndarray, signature: dict, time_s: float) -> None:
+    """A run's final state and its signature as ``.npz`` (a start for another run)."""
+    np.savez(path, state=np.asarray(x, float), time_s=float(time_s),
+             **{k: np.asarray(v) for k, v in signature.items()})
+
+
+def _from_file(path: str, signature: dict) -> np.ndarray:
+    try:
+        data = np.load(path)
+        x = np.asarray(data["state"], float)
+        theirs = {k: data[k].item() if data[k].ndim == 0 else data[k].tolist()
+                  for k in signature}
+    except (OSError, KeyError, ValueError) as exc:
+        raise InputError(path, KEY, f"not a state file written by hilmpc run ({exc})") \
+            from None
+    if theirs != signature:
+        diff = ", ".join(f"{k} {theirs[k]} (this run: {signature[k]})" for k in signature
+                         if theirs[k] != signature[k])
+        raise InputError(path, KEY, f"the state is of another structure: {diff}")
+    if x.shape != (signature["states"],) or not np.all(np.isfinite(x)):
+        raise InputError(path, KEY, "the state vector is malformed or not finite")
+    return x
+
+
+def initial_state(step: StepFunction, op: Operation, kind: str,
+                  signature: dict | None = None) -> np.ndarray:
+    """The state vector of ``step`` for the initial state ``kind`` (module docstring):
+    ``steady_rotation``, ``from_rest`` or the path of a state file (checked against
+    ``signature``)."""
     if kind == "steady_rotation":
         return step.x0.copy()
+    if kind.endswith(".npz"):
+        return _from_file(kind, signature or {})
     if kind != "from_rest":
         raise ValueError(f"unknown initial state {kind!r}")
     model, lin = step.model, step.linear

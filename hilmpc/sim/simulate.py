@@ -13,7 +13,7 @@ from hilmpc.errors import NumericalFailure
 from hilmpc.physics.fe import FESystem, assemble
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.reduction.craig_bampton import craig_bampton
-from hilmpc.sim.initial import initial_state
+from hilmpc.sim.initial import initial_state, state_signature
 from hilmpc.sim.loads import operating_loads
 from hilmpc.sim.newmark import StepFunction, build_step
 
@@ -26,6 +26,8 @@ class SimulationResult:
     twist: np.ndarray  # angle relative to the rig along the string [rad], (snapshots, nodes)
     node_x: np.ndarray  # node positions from the rig [m]
     model_info: dict = field(default_factory=dict)
+    final_state: np.ndarray | None = None  # the step's state at the end (a restart's start)
+    state_signature: dict = field(default_factory=dict)  # what that state belongs to
 
 
 def build_model(scenario: Scenario, which: str | None = None,
@@ -85,7 +87,8 @@ def simulate(scenario: Scenario, model: StructuralModel | None = None,
     chunk = every * max(1, 1000 // every)
     n_chunks = -(-n_steps // chunk)
     fn = chunked(step, chunk, every, jit=sim.jit)
-    x = initial_state(step, scenario.operation, sim.initial_state)
+    signature = state_signature(scenario, model, step)
+    x = initial_state(step, scenario.operation, sim.initial_state, signature)
     reader = _theta_rows(model) @ step.q_rows
     ys, snaps = [], [reader @ x]
     for _ in tqdm(range(n_chunks), desc=scenario.name, unit="s" if chunk == 1000 else "chunk",
@@ -106,7 +109,8 @@ def simulate(scenario: Scenario, model: StructuralModel | None = None,
     info = dict(model.info)
     info.update(name=model.name, states=int(step.nx))
     return SimulationResult(t=t, signals=signals, field_t=field_t[keep], twist=twist[keep],
-                            node_x=model.fe.mesh.x.copy(), model_info=info)
+                            node_x=model.fe.mesh.x.copy(), model_info=info,
+                            final_state=x, state_signature=signature)
 
 
 def _theta_rows(model: StructuralModel) -> np.ndarray:
