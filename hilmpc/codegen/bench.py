@@ -150,8 +150,12 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
                    "cpu_p99_us": float(np.percentile(py_cpu, 99))},
         "ratio_mean_python_to_c": float(py.mean() / c["mean_us"]),
         "control_period_us": period_us,
-        "fits_period": bool(c["max_us"] < period_us),
-        "p999_fraction_of_period": c["p999_us"] / period_us,
+        # the step's own worst cost (thread CPU) against the period; the wall-clock worst
+        # case adds the time the shared machine took the thread away (hilmpc_rt, --rt,
+        # measures what the operating system adds)
+        "fits_period": bool(c["cpu_max_us"] < period_us),
+        "fits_period_wall": bool(c["max_us"] < period_us),
+        "p999_fraction_of_period": c["cpu_p999_us"] / period_us,
     }
     if rt:
         report["rt"] = loop
@@ -184,8 +188,12 @@ def format_report(r: dict) -> str:
         f"{py['p99_us']:.0f} us wall; thread CPU mean {py['cpu_mean_us']:.0f}, p99 "
         f"{py['cpu_p99_us']:.0f} us; ratio of means {r['ratio_mean_python_to_c']:.1f}x",
         f"  control period {r['control_period_us']:.0f} us: p99.9 is "
-        f"{100 * r['p999_fraction_of_period']:.1f} % of it; "
-        + ("the worst step fits" if r["fits_period"] else "the worst step does NOT fit"),
+        f"{100 * r['p999_fraction_of_period']:.1f} % of it (thread CPU); "
+        + (f"the worst step fits (thread CPU max {c['cpu_max_us']:.0f} us)"
+           if r["fits_period"] else
+           f"the worst step does NOT fit (thread CPU max {c['cpu_max_us']:.0f} us)")
+        + ("" if r["fits_period_wall"] else
+           f"; by the wall clock {c['max_us']:.0f} us, the machine's preemption included"),
         *_rt_lines(r.get("rt")),
     ])
 
