@@ -337,6 +337,24 @@ def test_predictive_coupling_on_an_unknown_rock():
         assert on.info["rock"]["identified"][key] == pytest.approx(truth[key], rel=0.05)
 
 
+def test_two_channels_on_the_combined_rock_meet_their_floors():
+    """The issue's two-channel figure: the combined mismatch on hil_axial_phases's
+    predictive coupling at 20 ms, over the reference's first stick-slip cycle (to 4.6 s):
+    bit-speed J2 within 3 % and interface-force J2 (dynamic) within 5 % (measured 1.23 %
+    and 4.3 %; before the hold while stuck, session 10: 2.70 % and 5.3 %)."""
+    sc = load_scenario(ROOT / "scenarios/hil_axial_phases.toml", {
+        "simulation.duration": 5.5, "simulation.analysis_start": 2.75,
+        "hil.mode": "predictive", "hil.phases": [], "hil.stand.delays.sensor": 0.010,
+        "hil.stand.delays.actuator": 0.009, **COMBINED})
+    ref = run_reference(sc)
+    res = run_hil(sc)
+    f = fidelity(res, ref, sc.simulation.analysis_start)
+    assert f["stable"] and not res.info["safe_mode"]
+    assert f["global"]["window_s"][1] < 5.5  # the whole first cycle is in the window
+    assert f["global"]["bit_speed"]["J2"] <= 0.03
+    assert f["global"]["interface_force"]["J2_dynamic"] <= 0.05
+
+
 def test_rock_sweep_table_and_plot(tmp_path):
     """The sweep table's rock columns from a run's metrics (predictive beside the
     uncompensated phase, truth and identified law) and the study's plot."""
