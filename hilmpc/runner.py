@@ -12,7 +12,7 @@ from hilmpc import __version__
 from hilmpc.analysis import plots
 from hilmpc.analysis.animation import twist_animation
 from hilmpc.analysis.drilling import drilling_metrics
-from hilmpc.analysis.modes import bha_span_frequencies, natural_modes
+from hilmpc.analysis.modes import bha_span_frequencies, natural_modes, torsional_frequencies
 from hilmpc.analysis.reduction_report import reduction_error
 from hilmpc.analysis.stick_slip import stick_slip_metrics
 from hilmpc.analysis.titles import physics_title
@@ -159,8 +159,7 @@ def torsional_mode_metrics(model: ModelDescription, period: float | None) -> dic
     mode's period, period x f1: near 1 the cycle rides the first mode, near f1 / f2 the
     second (issue [H] 1: which mode a run's stick-slip takes depends on the damping and
     the start)."""
-    fe = assemble(model, ("torsion",), top="clamped", bottom="free")
-    f1, f2 = (float(v) for v in natural_modes(fe, 2).of_family("torsion", 2))
+    f1, f2 = (float(v) for v in torsional_frequencies(model, 2))
     return {"f1_torsion_hz": f1, "f2_torsion_hz": f2,
             "period_times_f1": period * f1 if period else None}
 
@@ -174,8 +173,7 @@ def frequency_study(scenario: Scenario, spath: Path, out: Path) -> dict:
         doc = apply_overrides(base, {f"sections[{st.section}].length": L}, str(spath))
         doc.pop("cut_position", None)
         model = ModelDescription.model_validate(doc)
-        fe = assemble(model, ("torsion",), top="clamped", bottom="free")
-        f = natural_modes(fe, st.count).of_family("torsion", st.count)
+        f = torsional_frequencies(model, st.count)
         freqs.append(f)
         rows.append({"length_m": L, **{f"f{k + 1}_hz": float(v) for k, v in enumerate(f)}})
     specimen_hz = None

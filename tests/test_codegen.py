@@ -24,6 +24,9 @@ KALMAN = {"hil.estimator": "kalman", "hil.mpc_solver": "qp-daqp",
           "simulation.duration": 2.0, "simulation.analysis_start": 1.0}
 SANITIZE = "-O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined " \
            "-fno-sanitize-recover=all"
+# any sanitizer report aborts the program
+SANITIZER_ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
+                 "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
 
 
 def _scenario(name: str, **extra):
@@ -84,8 +87,7 @@ def _sanitized_replay(project: Path, tmp_path: Path, rec) -> np.ndarray:
     subprocess.run(["make", "-s", "-C", str(san), "clean"], check=True)
     build(san, cflags=SANITIZE, target="hilmpc_replay",
           extra_env={"LDFLAGS": "-fsanitize=address,undefined"})
-    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
-           "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
+    env = {**os.environ, **SANITIZER_ENV}
     return _replay(san, rec, env)
 
 
@@ -97,8 +99,7 @@ def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, t
     san = tmp_path / "sanitized"
     build(san, cflags=SANITIZE, target="hilmpc_rt",
           extra_env={"LDFLAGS": "-fsanitize=address,undefined"})
-    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
-           "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
+    env = {**os.environ, **SANITIZER_ENV}
     subprocess.run([str(san / "hilmpc_rt"), "-p", "0", "-n", "300", "-o",
                     str(san / "rt.txt"), str(san / "recorded.txt")], check=True, env=env,
                    capture_output=True)
@@ -169,8 +170,7 @@ int main(int argc, char **argv) {{
                     str(project / "external/daqp/libdaqpstat.a"), "-lm", "-o", str(exe)],
                    check=True, capture_output=True)
     rec.write_inputs(tmp_path / "recorded.txt")
-    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
-           "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
+    env = {**os.environ, **SANITIZER_ENV}
     proc = subprocess.run([str(exe), str(tmp_path / "recorded.txt")], env=env,
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
@@ -210,8 +210,7 @@ def test_fuzz_rig_datagram_path_under_sanitizers(torsion, tmp_path):
                    cwd=san, check=True)
     corpus = write_corpus(tmp_path / "corpus", _config_value(san, "HILMPC_NC"),
                           _config_value(san, "HILMPC_NL"), 1.0 / sc.hil.controller_rate)
-    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
-           "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
+    env = {**os.environ, **SANITIZER_ENV}
     run = subprocess.run([str(san / "fuzz_rig"), "1000", "7", *map(str, corpus)],
                          capture_output=True, text=True, env=env, timeout=900)
     assert run.returncode == 0, run.stderr[-3000:]

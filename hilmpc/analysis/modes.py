@@ -82,6 +82,15 @@ def reduced_frequencies(M: np.ndarray, K: np.ndarray) -> np.ndarray:
     return np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi)
 
 
+def torsional_frequencies(model, count: int) -> np.ndarray:
+    """The string's first ``count`` torsional natural frequencies [Hz], rig clamped and
+    bit free (M0): the stick-slip cycle's candidates."""
+    from hilmpc.physics.fe import assemble
+
+    fe = assemble(model, ("torsion",), top="clamped", bottom="free")
+    return natural_modes(fe, count).of_family("torsion", count)
+
+
 def bha_span_frequencies(model, weight_on_bit: float, count: int = 2,
                          shortest: float = 2.0) -> list[tuple[str, np.ndarray]]:
     """The lateral natural frequencies of the BHA's spans between its lateral supports

@@ -65,8 +65,22 @@ def c_step_times(project: Path, recording: Path, steps: int) -> dict[str, float]
     (``cpu_*_us``)."""
     proc = subprocess.run([str(project / "hilmpc_bench"), str(recording), str(steps)],
                           capture_output=True, text=True, check=True)
-    fields = proc.stdout.split()
-    return {fields[i]: float(fields[i + 1]) for i in range(0, len(fields), 2)}
+    return _summary(proc.stdout)
+
+
+def _summary(line: str) -> dict:
+    """A generated program's one-line summary "key value key value ..." as a dict (a
+    value that is no number stays text)."""
+    fields = line.split()
+    out: dict = {}
+    for key, value in zip(fields[::2], fields[1::2], strict=True):
+        for kind in (int, float, str):
+            try:
+                out[key] = kind(value)
+                break
+            except ValueError:
+                continue
+    return out
 
 
 def rt_loop(project: Path, recording: Path, periods: int | None = None,
@@ -80,13 +94,7 @@ def rt_loop(project: Path, recording: Path, periods: int | None = None,
         args += ["-n", str(periods)]
     proc = subprocess.run([*args, str(recording)], capture_output=True, text=True,
                           check=True)
-    fields = proc.stdout.split()
-    out: dict = {}
-    for key, value in zip(fields[::2], fields[1::2], strict=True):
-        try:
-            out[key] = float(value) if "." in value else int(value)
-        except ValueError:
-            out[key] = value
+    out = _summary(proc.stdout)
     out["refused"] = [line for line in proc.stderr.splitlines() if line.strip()]
     return out
 
