@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import textwrap
 import time
 from pathlib import Path
 
@@ -155,7 +156,8 @@ def _plot_identification(panels, ref, path: Path, title: str, scenario: Scenario
         for ax in (ax_mu, ax_decay, ax_speed):
             ax.grid(alpha=0.3)
             ax.legend(loc="upper right", fontsize=7)
-    fig.suptitle(f"{title}: identified bit-rock law against the true rock")
+    fig.suptitle(textwrap.fill(f"{title}: identified bit-rock law against the true rock",
+                               int(9 * fig.get_figwidth())), fontsize=11)  # chars per line
     fig.tight_layout()
     fig.savefig(path, dpi=100)
 
