@@ -283,3 +283,39 @@ def test_the_substepped_string_is_its_steps_with_the_cut_speed_ramped():
     fine = cut_torque(32)
     err = {m: float(np.sqrt(np.mean((cut_torque(m) - fine) ** 2))) for m in (1, 4)}
     assert err[4] < 0.3 * err[1]  # measured 0.24: first order in the substeps (the ramp)
+
+
+def test_the_linearised_free_response_is_the_nonlinear_one_to_first_order():
+    """hil.free_response_nonlinear: the first n periods are the nonlinear block's exactly,
+    the rest its linearisation at the initial steady state, whose error from the
+    nonlinear rollout grows as the square of the state's distance from it (first-order
+    exact), on the bit's slipping branch."""
+    from hilmpc.hil.cosim import emulator, software_string
+    from hilmpc.hil.predictive import PredictiveController
+
+    def controller(n):
+        sc = phases(**{"hil.mode": "predictive", "hil.free_response_nonlinear": n})
+        sw, _ = software_string(sc)
+        return PredictiveController(sc, sw, emulator)
+
+    full, part, linear = controller(None), controller(3), controller(0)
+    nom, N = full.nominal, full.horizon
+    rock = full.o3.rock_prediction()
+    # a direction: the observer's state after a torque step of 2 % of the drive's limit
+    x1, xa1, _ = nom.block(nom.x0, nom.xa0, nom.effort0 + 0.02 * full.limit, nom.ref_speed,
+                           rock)
+    dx, dxa = (np.asarray(a).ravel() - b for a, b in ((x1, nom.x0), (xa1, nom.xa0)))
+
+    def free(ctl, eps):
+        return np.asarray(ctl.o1.tail(nom.x0 + eps * dx, nom.xa0 + eps * dxa, nom.ref_speed,
+                                      ctl.x_sw, nom.effort0, rock)[2]).ravel()
+
+    assert np.allclose(free(linear, 0.0), free(full, 0.0), rtol=0, atol=1e-6)
+    e1, e2 = (np.max(np.abs(free(linear, e) - free(full, e))) for e in (0.5, 1.0))
+    spread = np.max(np.abs(free(full, 1.0) - free(full, 0.0)))
+    assert e2 < 0.05 * spread  # the linear map carries the response
+    assert 3.0 < e2 / e1 < 5.0  # second order
+    f_full, f_part = free(full, 1.0), free(part, 1.0)
+    head = np.arange(N) < 3  # channel-major, one channel
+    assert np.array_equal(f_part[head], f_full[head])
+    assert np.max(np.abs(f_part[~head] - f_full[~head])) < 0.05 * spread

@@ -723,6 +723,15 @@ class Hil(Strict):
     divergence_axial_speed: quantity("velocity", gt=0) = 1.0  # |v_bit| above: unstable
     divergence_lateral_speed: quantity("velocity", gt=0) = 5.0  # |lateral speed at cut|
     mpc_horizon: int = Field(default=20, ge=1, le=200)  # control periods
+    # the MPC's free response: the nonlinear block over its first this many periods, the
+    # block linearised at the initial steady state (with the prior law) over the rest of
+    # the horizon (None: nonlinear over all of it). The five-channel block is 15 000
+    # operations, twenty of them half the step (issue [F]). Measured on hil_lateral_phases
+    # at 20 ms, bit-speed J2 / lateral J2 at the cut through the shock / whole run:
+    # nonlinear 1.319 % / 0.0230 / 0.181; 2: 1.318 % / 0.0238 / 0.169; 1: 1.301 % / 0.0253
+    # / 0.149; 0 (all linear): 1.373 % / 0.0264 / 0.126. On hil_phases all linear gives
+    # 0.589 % for 0.553 %, and a wrong prior law would be linearised too: nonlinear there
+    free_response_nonlinear: int | None = Field(default=None, ge=0, le=200)
     mpc_move_weight: float = Field(default=1e-2, ge=0.0)  # r on (u_i - u_{i-1})^2
     # the lateral channels' (force and moment, limit-scaled like the others): the virtual
     # string's lateral cut is stiff at the control rate, and a compensation as eager as

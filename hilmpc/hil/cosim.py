@@ -19,7 +19,7 @@ The two sides meet only through measurements and setpoints, as on the rig.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import casadi as ca
@@ -47,7 +47,7 @@ from hilmpc.hil.rock import believed_rock, prior_friction, true_rock
 from hilmpc.physics.bitrock import BitRockLaw
 from hilmpc.physics.fe import assemble, buoyed_weight
 from hilmpc.physics.structure import StructuralModel
-from hilmpc.reduction.craig_bampton import craig_bampton
+from hilmpc.reduction.craig_bampton import contact_nodes, craig_bampton
 from hilmpc.sim.loads import buoyancy, operating_loads
 from hilmpc.sim.newmark import ROCK_INPUTS, Port, build_step, substepped
 from hilmpc.sim.simulate import build_model, simulate
@@ -160,6 +160,15 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     rock = scenario.operation.wob_mode == "axial"
     model = _structure(desc, "m0", 0.0, "free", dofs, rock,
                        weight_on_bit=scenario.operation.weight_on_bit)
+    if nominal and "y" in dofs:
+        # the controller's copy meets the wall where M1 does (the stabilisers, the cut and
+        # every contact_spacing): each contact node costs a read and an impulse over the
+        # whole state per substep. Measured on hil_lateral_phases at 20 ms (bit-speed J2,
+        # lateral J2 at the cut through the shock / whole run): every node 1.320 % /
+        # 0.0230 / 0.182, M1's 4 nodes 1.319 % / 0.0230 / 0.181; the block's operations
+        # 28 871 -> 15 249
+        model = replace(model, contact_nodes=contact_nodes(model.fe,
+                                                           scenario.simulation.contact_spacing))
     fe = model.fe
     axial = "u" in dofs
     f_int = interface_preload(scenario)

@@ -104,6 +104,22 @@ class NominalStand:
         return Linearisation(*(np.asarray(v) for v in self._jacobians(
             self.x0, self.xa0, self.effort0, self.ref_speed, rock)))
 
+    def free_response_map(self, n: int, rock: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(c, J): the coupling efforts over n periods with the commands held (channel-
+        major, as the MPC's free response) linearised at the initial steady state z0 =
+        (x0, xa0, the reference speeds, the initial efforts) with the bit law's inputs
+        ``rock``: e ~ c + J z for z = (x, xa, w, T_prev), c = e(z0) - J z0."""
+        x, xa, w, _ = self.symbols(0)
+        t_prev = ca.SX.sym("T_prev", self.nc)
+        r = ca.SX.sym("rock", len(ROCK_INPUTS))
+        _, _, _, Y = self.rollout(x, xa, w, [t_prev] * n, [r] * n)
+        e = ca.vec(ca.horzcat(*[y[:self.nc] for y in Y]).T)
+        z = ca.vertcat(x, xa, w, t_prev)
+        fn = ca.Function("free_map", [z, r], [e, ca.jacobian(e, z)])
+        z0 = np.concatenate([self.x0, self.xa0, self.ref_speed, self.effort0])
+        e0, J = (np.asarray(v) for v in fn(z0, rock))
+        return e0.ravel() - J @ z0, J
+
     def state_row(self, where: str, what: str, dof: str | None = None) -> np.ndarray:
         """A row of the structure's read-out (:meth:`read_row` of the step) over the whole
         observer state (zero on the offsets and held loads)."""

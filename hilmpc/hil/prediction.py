@@ -36,8 +36,11 @@ class DelayPredictor:
     and fused predictions up to ``longest`` periods."""
 
     def __init__(self, scenario: Scenario, nominal: NominalStand, software_step,
-                 horizon: int, longest: int):
+                 horizon: int, longest: int, rock_prior: np.ndarray):
         self.nominal, self.sw, self.horizon = nominal, software_step, horizon
+        n_nl = scenario.hil.free_response_nonlinear
+        self.nonlinear_periods = horizon if n_nl is None else min(n_nl, horizon)
+        self.rock_prior = np.asarray(rock_prior, float)
         self.longest = max(int(longest), 1)
         nc, dofs = nominal.nc, nominal.dofs
         # position-correction rows: q_top / tau of the observer's state and q_cut / tau of
@@ -62,7 +65,10 @@ class DelayPredictor:
         """(xp, xap, wp, x_sw, T_prev, rock) -> (x_sw+, T_des, free): with the bit law's
         inputs ``rock``, from the state predicted to the landing time of the command, the
         MPC's free response (the coupling efforts over the horizon with the commands held
-        at T_prev, channel-major) and the virtual string's step over the landing period,
+        at T_prev, channel-major: the nonlinear block over its first
+        ``hil.free_response_nonlinear`` periods, its linearisation at the initial steady
+        state with the prior law over the rest) and the virtual string's step over the
+        landing period,
         its cut following the top motion of that free response at the end of the period
         (T_des: the string's efforts on the specimen). The string's speed port imposes the
         cut speed at the end of its step: fed the top speed at the start of the period
@@ -75,9 +81,18 @@ class DelayPredictor:
         xp, w, t_prev = ca.SX.sym("xp", nominal.nx), ca.SX.sym("wp", nc), ca.SX.sym("T_prev", nc)
         xap, x_sw = ca.SX.sym("xap", 2 * nc), ca.SX.sym("x_sw", self.sw.nx)
         rock = ca.SX.sym("rock", len(ROCK_INPUTS))
-        X, _, _, Y = nominal.rollout(xp, xap, w, [t_prev] * N, [rock] * N)
+        n1 = max(self.nonlinear_periods, 1)  # the string's step needs the first period
+        X, XA, WW, Y = nominal.rollout(xp, xap, w, [t_prev] * n1, [rock] * n1)
         x_sw1, ys = self.sw.fn(x_sw, self.string_input(X[0], x_sw, Y[0][nc:2 * nc]))
-        free = ca.vec(ca.horzcat(*[y[:nc] for y in Y]).T)
+        n0 = self.nonlinear_periods
+        head = ca.horzcat(*[y[:nc] for y in Y[:n0]]) if n0 else ca.SX(nc, 0)
+        if n0 < N:  # the rest of the horizon linearised, from the state after n0 periods
+            c, J = nominal.free_response_map(N - n0, self.rock_prior)
+            z = ca.vertcat(X[n0 - 1], XA[n0 - 1], WW[n0 - 1], t_prev) if n0 else \
+                ca.vertcat(xp, xap, w, t_prev)
+            rest = ca.reshape(ca.DM(c) + ca.mtimes(ca.DM(J), z), N - n0, nc).T
+            head = ca.horzcat(head, rest)
+        free = ca.vec(head.T)
         return ca.Function("tail", [xp, xap, w, x_sw, t_prev, rock],
                            [x_sw1, -ys[ys.size1() - nc:], free],
                            ["xp", "xap", "wp", "x_sw", "T_prev", "rock"],

@@ -81,7 +81,8 @@ class PredictiveController:
         self.sampling_periods = math.ceil((stand.delays.sensor + stand.delays.jitter)
                                           * hil.controller_rate)
         self.o1 = DelayPredictor(scenario, nominal, software_step, self.horizon,
-                                 longest=self.n_a + self.sampling_periods + 2)
+                                 longest=self.n_a + self.sampling_periods + 2,
+                                 rock_prior=self.o3.rock_prediction())
         # O2: block impulse response of the coupling efforts to command moves
         nx = nominal.nx
         Af = np.block([[lin.A_xx, lin.A_xa], [np.zeros((2 * self.nc, nx)), lin.A_aa]])
