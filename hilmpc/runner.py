@@ -107,7 +107,7 @@ def write_timeseries(result: SimulationResult, out: Path) -> None:
     cols = {"t_s": result.t}
     units = {"omega_rig": "rad_s", "omega_cut": "rad_s", "omega_bit": "rad_s",
              "torque_bit": "Nm", "torque_cut": "Nm", "wob": "N", "stick": "1",
-             "u_bit": "m", "v_bit": "m_s", "force_cut": "N", "v_cut": "m_s",
+             "u_bit": "m", "v_bit": "m_s", "force_cut": "N", "v_cut": "m_s", "hook_load": "N",
              "depth": "m", "moment_bit_y": "Nm", "moment_bit_z": "Nm", "y_cut": "m",
              "z_cut": "m", "contact_force_max": "N", "contact_nodes": "1"}
     for k, v in result.signals.items():

@@ -128,8 +128,8 @@ def test_formation_scenarios_run_from_the_cli(tmp_path, capsys, name):
     assert main(["run", str(ROOT / f"scenarios/{name}.toml"), "--out", str(out), "--quiet",
                  "--model", "m1", "--set", "simulation.duration=3",
                  "--set", "simulation.analysis_start=1.5",
-                 "--set", "formation.start_depth=0.16" if name == "formation_45" else
-                 "formation.start_depth=0.0547"]) == 0
+                 "--set", "formation.start_depth=0.3822" if name == "formation_45" else
+                 "formation.start_depth=0.2769"]) == 0
     m = json.loads((out / "metrics.json").read_text())["drilling"]
     assert {p["phase"] for p in m["phases"]} >= {"transition 1"}
     assert m["bending_moment"]["peak_Nm"] > 0
@@ -152,7 +152,7 @@ def test_m1_follows_m0_through_the_89_deg_shock():
     for which in ("m0", "m1"):
         sc, _ = load(ROOT / "scenarios/formation_89.toml",
                      {"simulation.model": which, "simulation.duration": 6.0,
-                      "simulation.analysis_start": 3.0, "formation.start_depth": 0.0542})
+                      "simulation.analysis_start": 3.0, "formation.start_depth": 0.2764})
         r = simulate(sc, progress=False)
         out[which] = drilling_metrics(r.t, r.signals, sc.formation, sc.model.bit.diameter)
     a, b = out["m0"]["lateral_cut"], out["m1"]["lateral_cut"]

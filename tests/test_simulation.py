@@ -194,3 +194,31 @@ def test_constant_torque_drive_comes_to_rest_against_static_friction():
     # of round-off that the mean speed is)
     ss = stick_slip_metrics(r.t, s["omega_bit"], s["torque_bit"], s["stick"], 30.0)
     assert ss["state"] == "stuck" and ss["severity"] is None and ss["period_s"] is None
+
+
+@pytest.mark.parametrize("model", ["m0", "m1"])
+@pytest.mark.parametrize("wob_mode", ["constant", "axial"])
+def test_the_hook_carries_the_buoyed_weight_less_the_wob(model, wob_mode):
+    """Hook load: static, the buoyed weight along the hole less the WOB and the drag of
+    the string's descent at the ROP (sum of C_abs r' over the axial DOFs), to 1e-7;
+    through axial stick-slip its mean plus the mean WOB is the same, up to the change of
+    the string's axial momentum over the run (Delta p / T: 2 x 36 t x 6 mm/s / 3 s = 0.15
+    kN at most), while the hook load itself swings by kilonewtons."""
+    from hilmpc.physics.fe import assemble, buoyed_weight
+    from hilmpc.sim.loads import reference_velocity
+
+    sc = load_scenario(ROOT / "scenarios/stick_slip_axial.toml",
+                       {"simulation.duration": 3.0, "simulation.analysis_start": 1.0,
+                        "simulation.model": model, "operation.wob_mode": wob_mode})
+    s = simulate(sc, progress=False).signals
+    fe = assemble(sc.model, ("torsion", "axial"))
+    c_abs = fe.full_components["string"].C + fe.full_components["bha"].C
+    axial = [i for i, (_, name) in enumerate(fe.all_labels) if name == "u"]
+    drag = float((c_abs @ reference_velocity(fe, sc.operation))[axial].sum())
+    W = buoyed_weight(sc.model)
+    static = W - sc.operation.weight_on_bit - drag
+    assert s["hook_load"][0] == pytest.approx(static, rel=1e-7)
+    residual = s["hook_load"] + s["wob"] - (W - drag)
+    if wob_mode == "axial":
+        assert np.ptp(s["hook_load"]) > 1e3
+        assert abs(residual.mean()) < 150.0

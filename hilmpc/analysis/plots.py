@@ -66,10 +66,12 @@ def _varying(table: list[dict], metrics: list[str], tolerance: float = 1e-3) -> 
 def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
                           window: tuple[float, float] | None = None) -> None:
     """Angular speed at rig, cut (top of BHA) and bit; torque at bit and at the cut; with
-    the axial DOFs the weight on bit and the compression through the cut [kN]."""
+    the axial DOFs the weight on bit and the compression through the cut [kN], and the
+    hook load [kN] where the hook holds the string."""
     axial = "force_cut" in signals
-    fig, axes = subplots(3 if axial else 2, 1, figsize=(11, 9 if axial else 6.5),
-                         sharex=True)
+    hook = "hook_load" in signals
+    rows = 2 + int(axial) + int(hook)
+    fig, axes = subplots(rows, 1, figsize=(11, 3.25 * rows), sharex=True)
     sel = slice(None) if window is None else (t >= window[0]) & (t <= window[1])
     ax = axes[0]
     for key, label in (("omega_rig", "rig"), ("omega_cut", "cut / top of BHA (2)"),
@@ -96,6 +98,11 @@ def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
                 lw=1.0)
         ax.set_ylabel("axial force [kN]")
         ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    if hook:
+        ax = axes[-1]
+        ax.plot(t[sel], signals["hook_load"][sel] / 1e3, color="tab:green", lw=1.0)
+        ax.set_ylabel("hook load [kN]")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()

@@ -57,6 +57,9 @@ FRICTION_ITERATIONS = 12  # contraction d |dT/dw| < 0.5 on the reference: error 
 SIGNALS = ("omega_rig", "omega_cut", "omega_bit", "torque_bit", "torque_cut", "wob",
            "stick", "u_bit", "v_bit")
 AXIAL_SIGNALS = ("force_cut", "v_cut")  # added when the structure has axial DOFs
+# added when the hook holds the axial DOF at the rig: the hook load [N], the force with
+# which the hook carries the string (:func:`hook_rows`)
+HOOK_SIGNALS = ("hook_load",)
 # added on a formation: bit depth [m] and the bending moment of the face pressure [N*m]
 FORMATION_SIGNALS = ("depth", "moment_bit_y", "moment_bit_z")
 # added with lateral DOFs: displacement at the cut [m], largest wall contact force [N], the
@@ -330,6 +333,10 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         y += [_interface_effort(model, loads, lin, xi, state, "u"),
               reference_speed(op, "u") + read(model.row("cut", "u"), "v", state)]
         names += list(AXIAL_SIGNALS)
+    hook = hook_rows(model, loads)
+    if hook is not None:
+        y.append(_momentum_balance(lin, hook, xi, state))
+        names += list(HOOK_SIGNALS)
     if wc is not None:
         y += [read(model.row("cut", "y"), "q", state), read(model.row("cut", "z"), "q", state),
               ca.mmax(contact.normal), ca.sum1(ca.if_else(contact.normal > 0, 1.0, 0.0)),
@@ -500,6 +507,41 @@ def cut_rows(model: StructuralModel, loads: OperatingLoads, name: str):
     return (*rows, float((fe.selection @ f_s)[cut]))
 
 
+def hook_rows(model: StructuralModel, loads: OperatingLoads):
+    """The rows (rM, rC, rK) of the hook's axial DOF (the rig's, held on the reference
+    motion) on the generalised coordinates, and its constant load f_hook = (M a_g -
+    C_abs r')_hook (the buoyed weight and drag of the top half element); None when the
+    axial DOF at the rig is not held (no axial DOFs, or a free top). The hook carries
+    the string with H = f_hook - (M (v+ - v)/h + C (v + v+)/2 + K (q + q+)/2)_hook
+    (:func:`_momentum_balance`), +u pointing down the hole: in static equilibrium in a
+    straight hole, the buoyed weight along the hole less the WOB."""
+    fe = model.fe
+    if (0, "u") not in fe.constrained or (0, "u") not in fe.all_labels:
+        return None
+    i = fe.all_labels.index((0, "u"))
+    full = fe.full_components
+    to_full = fe.selection.T @ model.T  # all mesh DOFs from the generalised coordinates
+    rows = []
+    for A in ("M", "C", "K"):
+        row = sum(getattr(full[k], A)[i, :] for k in ("string", "bha", "reference")) @ to_full
+        rows.append(np.asarray(row.todense() if sp.issparse(row) else row).ravel())
+    absolute = [full[k] for k in ("string", "bha")]  # dampers on absolute velocity
+    f_hook = sum(float((p.M @ gravity_field(fe))[i] - (p.C @ loads.r_dot_full)[i])
+                 for p in absolute)
+    return (*rows, f_hook)
+
+
+def _momentum_balance(lin, rows, old, new) -> ca.SX:
+    """f - (rM (v+ - v)/h + rC (v + v+)/2 + rK (q + q+)/2) over the step from ``old`` to
+    ``new`` for rows = (rM, rC, rK, f) on the generalised coordinates: the force of a
+    part on the rest, from its discrete momentum balance (the trapezoid's midpoint)."""
+    rM, rC, rK, f = rows
+    h = lin.h
+    row_new = lin.rows(rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
+    row_old = lin.rows(-rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
+    return f - (ca.mtimes(sparse_dm(row_new).T, new) + ca.mtimes(sparse_dm(row_old).T, old))
+
+
 def _interface_effort(model: StructuralModel, loads: OperatingLoads, lin, old, new,
                       name: str) -> ca.SX:
     """Torque [N*m] (``name = "theta"``) or axial force [N] (``"u"``) transmitted down
@@ -509,9 +551,4 @@ def _interface_effort(model: StructuralModel, loads: OperatingLoads, lin, old, n
     rows = cut_rows(model, loads, name)
     if rows is None:
         return ca.SX(0)
-    rM, rC, rK, f_cut = rows
-    h = lin.h
-    row_new = lin.rows(rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
-    row_old = lin.rows(-rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
-    return f_cut - (ca.mtimes(sparse_dm(row_new).T, new)
-                    + ca.mtimes(sparse_dm(row_old).T, old))
+    return _momentum_balance(lin, rows, old, new)
