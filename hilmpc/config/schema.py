@@ -194,12 +194,24 @@ class TopDrive(Strict):
 
 
 class Damping(Strict):
-    """Rayleigh damping C = a M + b K (ratio at two frequencies) plus viscous drag."""
+    """Rayleigh damping C = a M + b K (ratio at two frequencies), viscous drag of the mud
+    per length on the absolute speed, and modal damping: every mode of the structure
+    damped by ``modal_ratio`` alone (:func:`hilmpc.physics.fe.modal_damping`; on the
+    relative motion; dense and non-local, so a simulation's torque through the cut leaves
+    it out and a HIL scenario refuses it).
+
+    Which to choose (issue [H] 2, ``tests/test_damping.py``): without damping of the
+    BHA's own torsional modes the falling bit law makes them chatter (the reference
+    string's collars free-free at c / 2 L = 45 and 91 Hz); an exact solution of the
+    undamped wave equation does the same, so the chatter is the model's physics, not the
+    integrator's. The stiffness-proportional part of Rayleigh damping, or a modal ratio,
+    damps them; mass-proportional damping and mud drag, falling as 1 / f, do not."""
 
     rayleigh_ratio: NonNegDimensionless = 0.0
     rayleigh_frequencies: tuple[PositiveFrequency, PositiveFrequency] = (0.5, 50.0)
     torsional_viscous: quantity("torsional_damping_per_length", ge=0) = 0.0
     axial_viscous: quantity("damping_per_length", ge=0) = 0.0
+    modal_ratio: float = Field(default=0.0, ge=0.0, lt=1.0)
 
     @model_validator(mode="after")
     def _order(self) -> Damping:
@@ -824,6 +836,11 @@ class Scenario(Strict):
                                      f"(not \"{causality}\")")
             if not 0 < self.model.cut < self.model.total_length:
                 raise ValueError("model.cut_position: the cut must lie inside the string")
+            if self.model.damping.modal_ratio > 0:
+                raise ValueError("model.damping.modal_ratio: modal damping couples every "
+                                 "DOF to every other, across the cut too, so the string "
+                                 "cannot be split at the cut: use Rayleigh damping or "
+                                 "viscous drag in a hil scenario")
             stand = self.hil.stand
             if stand is not None and self.hil.mode != "ideal":
                 if "axial" in self.simulation.dofs and self.operation.wob_mode != "axial":

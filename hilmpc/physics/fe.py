@@ -46,6 +46,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 
 from hilmpc.config.schema import ModelDescription, PipeSection, SpringSection
@@ -458,10 +459,28 @@ def assemble(
         raise InputError(None, "lumped",
                          f"the node at {mesh.x[node]:g} m has no {name} inertia/mass: "
                          "add a lumped inertia or mass there")
+    if model.damping.modal_ratio > 0:  # on the relative motion, like the reference's parts
+        Cm = sp.csr_matrix(modal_damping(M, K, model.damping.modal_ratio))
+        comps_free["reference"].C = (comps_free["reference"].C + Cm).tocsr()
+        components["reference"].C = (components["reference"].C + sel.T @ Cm @ sel).tocsr()
+        C = (C + Cm).tocsr()
     return FESystem(mesh=mesh, dofs=dofs, labels=labels, M=M.tocsr(), C=C.tocsr(),
                     K=K.tocsr(), components=comps_free, model=model,
                     constrained=sorted(constrained), full_components=components,
                     all_labels=all_labels, selection=sel)
+
+
+def modal_damping(M: sp.spmatrix, K: sp.spmatrix, ratio: float) -> np.ndarray:
+    """C = M Phi diag(2 zeta w_i) Phi^T M: every undamped mode (K phi = w^2 M phi, Phi^T M
+    Phi = I) damped by the ratio zeta alone (Phi^T C Phi = diag(2 zeta w_i)); modes of
+    zero or negative stiffness (a rigid rotation, a span beyond buckling) get none. Dense,
+    and non-local: it couples every DOF to every other, so no force through a cut holds
+    its share."""
+    Md, Kd = M.toarray(), K.toarray()
+    w2, Phi = sla.eigh(Kd, Md)
+    w = np.sqrt(np.clip(w2, 0.0, None))
+    MPhi = Md @ Phi
+    return (MPhi * (2.0 * ratio * w)) @ MPhi.T
 
 
 def _add_viscous(model, mesh, names, gidx, components) -> None:

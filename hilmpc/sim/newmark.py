@@ -207,7 +207,9 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     k_u = (1 if e_t is not None else 0) if e_u is not None else None
     k_ports = list(range(len(forces) - len(ports), len(forces)))
     if linear == "auto":
-        linear = "dense" if model.n < 200 or model.name == "m1" else "sparse"
+        # modal damping makes C dense: the diagonalised map steps it in O(n)
+        linear = "dense" if model.n < 200 or model.name == "m1" \
+            or fe.model.damping.modal_ratio > 0 else "sparse"
     lin = (DenseTransition if linear == "dense" else SparseTrapezoid)(
         model.M, model.C, model.K, f0, dt, forces)
 
