@@ -125,8 +125,11 @@ def test_sweep_on_a_local_dask_cluster(tmp_path, capsys):
     d = json.loads((out_d / "sweep.json").read_text())
     p = json.loads((out_p / "sweep.json").read_text())
     assert d["executor"].startswith("dask:")
+    # the same to rounding across executors: a dask worker runs its BLAS on one thread
+    # (distributed sets OMP/OPENBLAS_NUM_THREADS=1), this process on every core, and
+    # OpenBLAS sums in another order with another thread count (measured 7e-13)
     for row_d, row_p in zip(d["table"], p["table"], strict=True):
-        assert row_d["severity"] == row_p["severity"]  # deterministic across executors
+        assert row_d["severity"] == pytest.approx(row_p["severity"], rel=1e-9)
     capsys.readouterr()
 
 

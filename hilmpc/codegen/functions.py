@@ -158,10 +158,10 @@ BIG = 1e300  # an infinite bound in the C parameters
 def mhe_parameters(mhe) -> dict:
     """The MHE of a regular window (every period one sample on the grid) in closed form:
     z = Kz r with Kz = H^-1 M^T R^-1 (the unconstrained window solution for output
-    residuals r), the window end and the arrival update d_N = E_N z, d_1 = E_1 z; the
-    bounds on z and H for the bounded case (:class:`hilmpc.control.estimation.
-    MovingHorizonEstimator`)."""
-    Kz = np.linalg.solve(mhe._hessian(np.ones(mhe.N, bool)), mhe.M.T @ mhe.Rinv)
+    residuals r: the estimator's own gain ``K_r``, from the cost's square-root form), the
+    window end and the arrival update d_N = E_N z, d_1 = E_1 z; the bounds on z and H for
+    the bounded case (:class:`hilmpc.control.estimation.MovingHorizonEstimator`)."""
+    Kz = mhe.K_r
     E = [np.hstack([mhe.Phi[j], mhe.Gam[j]]) for j in (mhe.N, 1)]
     return {"mhe_Kz": Kz, "mhe_EN": E[0], "mhe_E1": E[1],
             "mhe_lo": np.clip(mhe.lo, -BIG, BIG), "mhe_hi": np.clip(mhe.hi, -BIG, BIG),

@@ -41,17 +41,33 @@ def steady_kalman(A, C, Q, R) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return L, P, (np.eye(A.shape[0]) - L @ C) @ P
 
 
-def information(P: np.ndarray, floor: float = 1e-12) -> np.ndarray:
-    """P^-1 of a covariance whose states span many units (rad, m, N): with D = diag(P)^-1/2
-    the correlation D P D is inverted through its eigenvalues, those below ``floor``
-    raised to it, so that the result is symmetric positive definite even when P is
-    numerically singular (a direct inverse of a P of condition 1e20 is not)."""
+def sqrt_information(P: np.ndarray, floor: float = 1e-12) -> np.ndarray:
+    """S with S^T S = P^-1 for a covariance whose states span many units (rad, m, N):
+    with D = diag(P)^-1/2 the correlation D P D = V diag(l) V^T is inverted through its
+    eigenvalues, those below ``floor`` raised to it, S = diag(l)^-1/2 V^T D, so that the
+    result is of full rank even when P is numerically singular (a direct inverse of a P
+    of condition 1e20 is not)."""
     P = 0.5 * (np.asarray(P, float) + np.asarray(P, float).T)
     var = np.diag(P)
     d = np.where(var > 0, 1.0 / np.sqrt(np.where(var > 0, var, 1.0)), 1.0)
     w, V = np.linalg.eigh(d[:, None] * P * d[None, :])
-    inv = (V / np.maximum(w, floor)) @ V.T
-    return 0.5 * (inv + inv.T) * d[:, None] * d[None, :]
+    return (V.T / np.sqrt(np.maximum(w, floor))[:, None]) * d[None, :]
+
+
+def information(P: np.ndarray, floor: float = 1e-12) -> np.ndarray:
+    """P^-1 = S^T S of :func:`sqrt_information` (symmetric positive definite)."""
+    S = sqrt_information(P, floor)
+    inv = S.T @ S
+    return 0.5 * (inv + inv.T)
+
+
+def least_squares(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """X minimising |A X - B| (A of full column rank) by a QR factorisation of A with its
+    columns scaled to unit norm: the error grows with cond(A), not with cond(A^T A) =
+    cond(A)^2 as through the normal equations (an MHE window's Hessian reaches 1e18)."""
+    scale = 1.0 / np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+    Q, R = np.linalg.qr(A * scale[None, :])
+    return scale.reshape((-1,) + (1,) * (np.ndim(B) - 1)) * sla.solve_triangular(R, Q.T @ B)
 
 
 class MovingHorizonEstimator:
@@ -83,6 +99,11 @@ class MovingHorizonEstimator:
         self.H_prior = sla.block_diag(Pinv, Qinv)
         Rj = np.linalg.inv(R)
         self._Rj = Rj
+        # the square-root form of the same cost, |S_prior (z - z_prior)|^2 + sum_j
+        # |S_R (r_j - M_j z)|^2, which the unconstrained window solution is computed from
+        self._S_prior = sla.block_diag(sqrt_information(P_arrival), *[
+            np.linalg.cholesky(np.linalg.inv(np.atleast_2d(Q_w))).T] * horizon)
+        self._S_R = np.linalg.cholesky(Rj).T
         self._terms = [M[j * ny:(j + 1) * ny].T @ Rj @ M[j * ny:(j + 1) * ny]
                        for j in range(horizon)]
         self.H = self._hessian(np.ones(horizon, bool))
@@ -92,8 +113,10 @@ class MovingHorizonEstimator:
         if w_bounds is not None:
             lo[nx:], hi[nx:] = w_bounds
         self.lo, self.hi = lo, hi
-        self._chol = sla.cho_factor(self.H)
         self._mask = np.ones(horizon, bool)
+        # the regular window (a sample on the grid every period): z = K_prior d_prior +
+        # K_r r, the gain the generated C uses too (hilmpc.codegen.functions.mhe_parameters)
+        self.K_prior, self.K_r = self._gains([M[j * ny:(j + 1) * ny] for j in range(horizon)])
         self.qp_calls = 0
         # the full upper triangle as the QP's pattern, so that masks can change values
         rows, cols = np.triu_indices(nz)
@@ -112,6 +135,19 @@ class MovingHorizonEstimator:
     def _hessian(self, mask: np.ndarray) -> np.ndarray:
         H = self.H_prior + sum(t for t, m in zip(self._terms, mask, strict=True) if m)
         return 0.5 * (H + H.T)
+
+    def _gains(self, rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """(K_prior, K_r): the unconstrained window solution z = K_prior d_prior + K_r r
+        for output residuals r of the sampled periods, whose output maps from z are
+        ``rows``: the least-squares solution of the cost's square-root form."""
+        nx, ny, nz = self.nx, self.ny, self.H_prior.shape[0]
+        A = np.vstack([self._S_prior] + [self._S_R @ R for R in rows])
+        rhs = np.zeros((A.shape[0], nx + ny * len(rows)))
+        rhs[:nz, :nx] = self._S_prior[:, :nx]
+        for i in range(len(rows)):
+            rhs[nz + i * ny:nz + (i + 1) * ny, nx + i * ny:nx + (i + 1) * ny] = self._S_R
+        K = least_squares(A, rhs)
+        return K[:, :nx], K[:, nx:]
 
     def _row(self, j: int, f: float) -> np.ndarray:
         """Output map from z of a sample taken a fraction f of a step after step j
@@ -135,26 +171,33 @@ class MovingHorizonEstimator:
         """
         mask = np.ones(self.N, bool) if mask is None else np.asarray(mask, bool)
         r = np.asarray(residuals, float).reshape(self.N, self.ny) * mask[:, None]
+        d_prior = np.asarray(d_prior, float)
         if fractions is not None and np.any(np.asarray(fractions)[mask] > 0):
             rows = [self._row(j + 1, float(f)) for j, f in enumerate(fractions)]
             H = self.H_prior + sum(R.T @ self._Rj @ R for R, m in zip(rows, mask, strict=True)
                                    if m)
             self.H = 0.5 * (H + H.T)
-            self._chol = sla.cho_factor(self.H)
             self.qp.update(Px=self.H[self._P_rows, self._P_cols])
             self._mask = None  # the cached Hessian no longer matches any mask
             Mr = sum(R.T @ self._Rj @ rr for R, rr, m in zip(rows, r, mask, strict=True) if m)
             g = np.concatenate([-(self.Pinv @ d_prior), np.zeros(self.nw * self.N)]) - Mr
+            K_prior, K_r = self._gains([R for R, m in zip(rows, mask, strict=True) if m])
+            z = K_prior @ d_prior + K_r @ r[mask].reshape(-1)
         else:
             if self._mask is None or not np.array_equal(mask, self._mask):
                 self._mask = mask.copy()
                 self.H = self._hessian(mask)
-                self._chol = sla.cho_factor(self.H)
                 self.qp.update(Px=self.H[self._P_rows, self._P_cols])
             g = -(self.Pinv @ d_prior)
             g = np.concatenate([g, np.zeros(self.nw * self.N)]) \
                 - self.M.T @ self.Rinv @ r.reshape(-1)
-        z = sla.cho_solve(self._chol, -g)
+            if mask.all():
+                z = self.K_prior @ d_prior + self.K_r @ r.reshape(-1)
+            else:
+                ny = self.ny
+                K_prior, K_r = self._gains([self.M[j * ny:(j + 1) * ny]
+                                            for j in np.flatnonzero(mask)])
+                z = K_prior @ d_prior + K_r @ r[mask].reshape(-1)
         # convex QP: an unconstrained minimiser inside the bounds is the optimum
         if np.all(z >= self.lo) and np.all(z <= self.hi):
             return z, True
