@@ -78,6 +78,9 @@ def test_a_key_the_top_drive_kind_ignores_is_an_error(write, capsys):
                                          'kp = "5 N*m*s/rad"'))
     check_error(capsys, ["modes", str(m)], "m.toml", "top_drive",
                 "kp has no effect on a constant_torque top drive")
+    m = write("m2.toml", model_text(extra='[top_drive]\ndamping = "5 N*m*s/rad"'))
+    check_error(capsys, ["modes", str(m)], "m2.toml", "top_drive",
+                "damping has no effect on a constant_speed top drive")
 
 
 def test_malformed_toml(write, capsys):

@@ -196,6 +196,37 @@ def test_constant_torque_drive_comes_to_rest_against_static_friction():
     assert ss["state"] == "stuck" and ss["severity"] is None and ss["period_s"] is None
 
 
+def test_a_constant_torque_drive_with_its_own_damping_settles_where_the_torques_balance():
+    """Issue [H] 3: a constant-torque motor (2.9 N m) with its own loss to ground
+    (top_drive.damping 0.3 N m s/rad), started at 20 rpm, speeds up and settles at the
+    speed w where T = (c_drive + c_disc) w + WOB R mu(w) (closed form: the string turns
+    rigidly, the coupling's damping acts on the twist only; Rayleigh off). Without the
+    loss there is no such speed: the motor torque exceeds the kinetic friction and the
+    string would spin up for ever. Measured: 7.863761 rad/s in both, to 1e-9."""
+    from scipy.optimize import brentq
+
+    c, torque = 0.3, 2.9
+    sc = load_scenario(ROOT / "scenarios/lab_stick_slip.toml",
+                       {"model.top_drive.kind": "constant_torque", "model.top_drive.kp": 0,
+                        "model.top_drive.ki": 0, "model.top_drive.torque": torque,
+                        "model.top_drive.damping": c, "model.damping.rayleigh_ratio": 0.0,
+                        "simulation.duration": 30.0, "simulation.analysis_start": 10.0})
+    s = simulate(sc, progress=False).signals
+    f, m = sc.model.bit.friction, sc.model
+    disc = sum(lp.torsional_damping_to_ground for lp in m.lumped)
+    load = sc.operation.weight_on_bit * 0.5 * m.bit.diameter
+
+    def mu(w):
+        return f.kinetic_friction + (f.static_friction - f.kinetic_friction) \
+            * np.exp(-f.decay * w / f.reference_speed)
+
+    w = brentq(lambda w: torque - (c + disc) * w - load * mu(w), 0.1, 50.0)
+    assert w > 3 * sc.operation.rig_speed  # it did speed up
+    assert s["omega_rig"][-1] == pytest.approx(w, rel=1e-6)
+    assert s["omega_bit"][-1] == pytest.approx(w, rel=1e-6)
+    assert s["torque_bit"][-1] == pytest.approx(load * mu(w), rel=1e-6)
+
+
 @pytest.mark.parametrize("model", ["m0", "m1"])
 @pytest.mark.parametrize("wob_mode", ["constant", "axial"])
 def test_the_hook_carries_the_buoyed_weight_less_the_wob(model, wob_mode):

@@ -170,19 +170,26 @@ class Bit(Strict):
 
 
 class TopDrive(Strict):
-    """Rig drive. ``pi_speed``: T = kp (W_ref - w) + ki * integral(W_ref - w)."""
+    """Rig drive. ``constant_speed``: the rig turns at the operation's speed whatever the
+    string does. ``constant_torque``: J_d w' = torque - damping w - T_string.
+    ``pi_speed``: J_d w' = kp (W_ref - w) + ki * integral(W_ref - w) - damping w - T_string.
+    ``damping`` [N*m*s/rad] is the drive's own viscous loss to ground (bearings, the slope
+    of a motor's torque-speed curve), on the absolute speed; a constant-speed drive has no
+    use for it (its speed is prescribed: a loss there changes only the torque it
+    supplies)."""
 
     kind: Literal["constant_speed", "constant_torque", "pi_speed"] = "constant_speed"
     inertia: NonNegInertia = 0.0
     kp: NonNegTorsionalDamping = 0.0
     ki: NonNegTorsionalStiffness = 0.0
     torque: Torque = 0.0
+    damping: NonNegTorsionalDamping = 0.0
 
     @model_validator(mode="after")
     def _needs(self) -> TopDrive:
-        used = {"constant_speed": (), "constant_torque": ("inertia", "torque"),
-                "pi_speed": ("inertia", "kp", "ki")}[self.kind]
-        for key in ("inertia", "kp", "ki", "torque"):
+        used = {"constant_speed": (), "constant_torque": ("inertia", "torque", "damping"),
+                "pi_speed": ("inertia", "kp", "ki", "damping")}[self.kind]
+        for key in ("inertia", "kp", "ki", "torque", "damping"):
             if key not in used and getattr(self, key) != 0:
                 raise ValueError(f"{key} has no effect on a {self.kind} top drive (it uses "
                                  f"{', '.join(used) or 'no other key'}): remove it or set 0")

@@ -400,6 +400,7 @@ def assemble(
             constrained.add((0, "theta"))
         else:
             point(0, "theta", "M", td.inertia, string if mesh.cut_node > 0 else bha)
+            point(0, "theta", "C", td.damping, string if mesh.cut_node > 0 else bha)
             if td.kind == "pi_speed":
                 point(0, "theta", "C", td.kp, ref)
                 point(0, "theta", "K", td.ki, ref)
