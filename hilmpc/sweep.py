@@ -142,7 +142,12 @@ def row_metrics(metrics: dict) -> dict:
                 **({"global_J2dyn_interface_force":
                     r["global"]["interface_force"]["J2_dynamic"],
                     "global_J2dyn_wob": r["global"]["wob"]["J2_dynamic"]}
-                   if "wob" in r["global"] else {}), **extra}
+                   if "wob" in r["global"] else {}),
+                # the lateral channel: J2 of the displacement at the cut, over the window
+                # and over the whole run
+                **({"global_J2_lateral_cut": r["global"]["lateral_cut"]["J2_vector"],
+                    "whole_run_J2_lateral_cut": r["whole_run"]["lateral_cut"]["J2_vector"]}
+                   if "lateral_cut" in r["global"] else {}), **extra}
     ss = metrics["stick_slip"]
     row = {m: ss.get(m) for m in TABLE_METRICS}
     row["real_time_factor"] = metrics["performance"]["real_time_factor"]
@@ -343,7 +348,9 @@ def _sweep_plots(table, keys, results, out: Path, overlay: str | None,
                  monte_carlo: bool = False) -> None:
     numeric = (("severity", "stick_time_fraction", "period_s", "torque_bit_peak_Nm")
                if "severity" in table[0] else
-               ("global_J2_bit_speed", "tracking_J2_interface_speed", "stable"))
+               ("global_J2_bit_speed", "tracking_J2_interface_speed", "stable")
+               + (("global_J2_lateral_cut", "whole_run_J2_lateral_cut")
+                  if "global_J2_lateral_cut" in table[0] else ()))
     if monte_carlo:
         plots.sweep_scatter(table, keys, list(numeric), out / "sweep_scatter.png")
         if "identified_static_friction" in table[0]:

@@ -382,3 +382,20 @@ def test_rock_sweep_table_and_plot(tmp_path):
     assert row["true_static_friction"] == 0.9 and row["identified_kinetic_friction"] == 0.41
     rock_sweep([row, row], tmp_path / "rock_sweep.png")
     assert (tmp_path / "rock_sweep.png").stat().st_size > 10_000
+
+
+def test_the_sweep_table_has_the_lateral_figures():
+    """A run with the lateral channel gives the sweep table the lateral J2 at the cut over
+    the first cycle and over the whole run (hil_lateral_seed_sweep); a run without it
+    has neither column."""
+    from hilmpc.sweep import row_metrics
+
+    run = {"mode": "predictive", "stable": True, "stopped_at_s": None,
+           "global": {"bit_speed": {"J2": 0.013}, "interface_torque": {"J2": 0.01},
+                      "lateral_cut": {"J2_vector": 0.023, "J2_amplitude": 0.02}},
+           "whole_run": {"lateral_cut": {"J2_vector": 0.16, "J2_amplitude": 0.06}},
+           "tracking": {"interface_speed": {"J2": 0.1, "J1_s": 0.0}}}
+    row = row_metrics({"runs": {"predictive": run}})
+    assert row["global_J2_lateral_cut"] == 0.023 and row["whole_run_J2_lateral_cut"] == 0.16
+    del run["global"]["lateral_cut"], run["whole_run"]
+    assert "global_J2_lateral_cut" not in row_metrics({"runs": {"predictive": run}})

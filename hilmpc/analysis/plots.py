@@ -20,6 +20,7 @@ DISPLAY = {
     "operation.rate_of_penetration": ("rate of penetration [m/h]", in_unit("m/h")),
     "hil.stand.delays.sensor": ("sensor delay [ms]", in_unit("ms")),
     "hil.stand.delays.actuator": ("actuator delay [ms]", in_unit("ms")),
+    "hil.seed": ("seed of the sensor noise and jitter [-]", 1.0),
 }
 
 
@@ -32,6 +33,8 @@ METRIC_DISPLAY = {
     "global_J2_bit_speed": ("bit-speed J2 [%]", 100.0),
     "tracking_J2_interface_speed": ("cut-speed tracking J2 [%]", 100.0),
     "stable": ("stable (1 yes, 0 no)", 1.0),
+    "global_J2_lateral_cut": ("lateral J2 at the cut, first cycle [-]", 1.0),
+    "whole_run_J2_lateral_cut": ("lateral J2 at the cut, whole run [-]", 1.0),
     "period_times_f1": ("stick-slip period x f1 [-] (1: first mode, f1/f2: second)", 1.0),
 }
 
