@@ -848,6 +848,15 @@ class Scenario(Strict):
                                  "DOF to every other, across the cut too, so the string "
                                  "cannot be split at the cut: use Rayleigh damping or "
                                  "viscous drag in a hil scenario")
+            if "lateral" in self.simulation.dofs and self.model.well.inclination > 0:
+                # measured on hil_lateral_phases at 1 deg: the ideal coupling 38 % from the
+                # reference (bit speed), every stand phase diverging at 0.14 s; the static
+                # efforts at the cut (interface_preload) take the specimen as a free rigid
+                # body, while in an inclined hole the wall and the bit carry its weight
+                raise ValueError("model.well.inclination: a hil scenario with the lateral "
+                                 "channel needs a vertical hole (0 deg) for now: in an "
+                                 "inclined one the static efforts at the cut are not yet "
+                                 "those of the string lying on the low side")
             stand = self.hil.stand
             if stand is not None and self.hil.mode != "ideal":
                 if "axial" in self.simulation.dofs and self.operation.wob_mode != "axial":
