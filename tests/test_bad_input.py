@@ -301,16 +301,14 @@ def test_bad_lateral_hil_input(write, capsys, stand_edit, key, problem):
     assert not (Path(s).parent / "out").exists()
 
 
-@pytest.mark.parametrize("scenario", ["hil_lateral_phases", "formation_89"])
-def test_lateral_dofs_in_an_inclined_hole_are_refused(capsys, scenario):
-    """The static start ignores the wall: the reference string at 1 deg sags 4.7 m through
-    a hole of 44 mm clearance (and a HIL split adds its own error: measured at 1 deg on
-    hil_lateral_phases the ideal coupling is 38 % from the reference, every stand phase
-    diverges at 0.14 s). Until the static equilibrium against the wall exists, a run with
-    lateral DOFs in an inclined hole is a one-line error naming the key."""
+def test_lateral_hil_in_an_inclined_hole_is_refused(capsys):
+    """The HIL split's static efforts at the cut take the specimen as a free rigid body
+    (measured at 1 deg on hil_lateral_phases: the ideal coupling 38 % from the reference,
+    every stand phase diverging at 0.14 s). Until the split starts from the string lying
+    on the low side, such a run is a one-line error naming the key."""
     from tests.conftest import ROOT
 
-    check_error(capsys, ["run", str(ROOT / f"scenarios/{scenario}.toml"), "--set",
+    check_error(capsys, ["run", str(ROOT / "scenarios/hil_lateral_phases.toml"), "--set",
                          "model.well.inclination=1 deg"], "reference_string.toml",
                 "well.inclination", "needs a vertical hole")
 

@@ -26,8 +26,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from hilmpc.config.schema import Operation
+from hilmpc.physics.contact import wall_contacts
 from hilmpc.physics.fe import FESystem
 from hilmpc.physics.sections import buoyancy_factor
+from hilmpc.sim.wall_static import wall_equilibrium
 
 
 @dataclass
@@ -115,10 +117,13 @@ def solve_static(K: sp.spmatrix, f: np.ndarray) -> np.ndarray | None:
 
 
 def _static_state(fe: FESystem, f0: np.ndarray) -> np.ndarray:
-    """Static solution K q = f0 (steady off-bottom state); axial only if K is singular."""
+    """Static solution K q = f0 (steady off-bottom state), against the borehole wall where
+    that passes it (:func:`hilmpc.sim.wall_static.wall_equilibrium`); axial only if K is
+    singular."""
     q = solve_static(fe.K, f0)
     if q is not None:
-        return q
+        wc = wall_contacts(fe)
+        return q if wc is None else wall_equilibrium(fe.K, f0, q, fe.labels, wc)
     q = np.zeros(fe.n)
     ax = [i for i, (_, nm) in enumerate(fe.labels) if nm == "u"]
     if ax:

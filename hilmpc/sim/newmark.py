@@ -51,6 +51,7 @@ from hilmpc.physics.contact import (
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.sim.linear_step import DenseTransition, SparseTrapezoid
 from hilmpc.sim.loads import OperatingLoads, gravity_field, reference_speed, solve_static
+from hilmpc.sim.wall_static import passes_wall
 
 FRICTION_ITERATIONS = 12  # contraction d |dT/dw| < 0.5 on the reference: error < 1e-4
 
@@ -471,10 +472,17 @@ def _wall_friction(contact: _Contact, wc: WallContacts, lin, state: ca.SX,
 def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) -> np.ndarray:
     """Initial displacement: the model's own static solution K q = f0 (steady rotation
     off bottom, hanging under gravity and WOB); if K is singular (free rigid-body rotation
-    of a constant-torque drive) the M-projection of the physical state of
-    :func:`hilmpc.sim.loads.operating_loads`."""
+    of a constant-torque drive), or if that solution passes the borehole wall (an
+    inclined hole), the M-projection of the physical state of
+    :func:`hilmpc.sim.loads.operating_loads` (which meets the wall:
+    :func:`hilmpc.sim.wall_static.wall_equilibrium`)."""
     q = solve_static(model.K, f0)
-    return q if q is not None else model.from_physical(q0_phys)
+    if q is None:
+        return model.from_physical(q0_phys)
+    wc = wall_contacts(model.fe)
+    if wc is not None and passes_wall(np.asarray(model.T @ q).ravel(), model.fe.labels, wc):
+        return model.from_physical(q0_phys)
+    return q
 
 
 def sparse_dm(vec: np.ndarray, rel: float = 1e-13) -> ca.DM:
