@@ -301,18 +301,6 @@ def test_bad_lateral_hil_input(write, capsys, stand_edit, key, problem):
     assert not (Path(s).parent / "out").exists()
 
 
-def test_lateral_hil_in_an_inclined_hole_is_refused(capsys):
-    """The HIL split's static efforts at the cut take the specimen as a free rigid body
-    (measured at 1 deg on hil_lateral_phases: the ideal coupling 38 % from the reference,
-    every stand phase diverging at 0.14 s). Until the split starts from the string lying
-    on the low side, such a run is a one-line error naming the key."""
-    from tests.conftest import ROOT
-
-    check_error(capsys, ["run", str(ROOT / "scenarios/hil_lateral_phases.toml"), "--set",
-                         "model.well.inclination=1 deg"], "reference_string.toml",
-                "well.inclination", "needs a vertical hole")
-
-
 def test_bad_initial_state(capsys):
     """Issue [H] 1: an unknown initial state, or one a HIL scenario cannot start from, is
     a one-line error naming the key."""

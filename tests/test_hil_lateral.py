@@ -83,3 +83,33 @@ def test_naive_and_predictive_lateral_couplings_run_stable(lateral):
     assert ctl.faults == faults + 1
     # the last good reading stays (the filter moves it by 1e-6 N*m per period at most)
     np.testing.assert_allclose(ctl.o3.x[ctl.nominal.i_held], [120.0, -80.0], atol=1e-3)
+
+
+def test_in_an_inclined_hole_the_split_starts_from_the_string_on_the_wall():
+    """At 1 deg the string lies on the low side (hilmpc.sim.wall_static). The cut's static
+    efforts come from the whole string's static state, not from the specimen as a free
+    rigid body (which put 807 N across the cut and left the specimen's lateral state at
+    zero: the ideal coupling was 38 % from the reference, every stand phase diverged at
+    0.14 s); for torsion the two agree. The stand starts where the reference does, and
+    the predictive coupling over 20 ms runs stable and follows the lateral displacement
+    at the cut (measured over 6 s: bit 1.28 %, lateral J2 0.059 over the first cycle and
+    the whole run, where the vertical hole's neutral side gives 0.13-0.25)."""
+    from hilmpc.hil.cosim import interface_preload
+
+    sc, _ = load(ROOT / "scenarios/hil_lateral_phases.toml",
+                 {"simulation.duration": 1.5, "simulation.analysis_start": 1.0,
+                  "model.well.inclination": "1 deg"})
+    torsion_only, _ = load(ROOT / "scenarios/hil_phases.toml")
+    assert interface_preload(sc)[0] == pytest.approx(interface_preload(torsion_only)[0],
+                                                     rel=1e-9)
+    ref = run_reference(sc)
+    phases = dict(_phases(sc))
+    res = run_hil(phases["4_predictive"])
+    f = fidelity(res, ref, 1.0)
+    assert res.stable and not res.info["safe_mode"]
+    start = np.hypot(res.signals["interface_lateral_y"][0] - ref.signals["y_cut"][0],
+                     res.signals["interface_lateral_z"][0] - ref.signals["z_cut"][0])
+    assert start < 5e-5  # on the wall with the reference (25.4 mm below the axis)
+    assert ref.signals["z_cut"][0] < -0.025
+    assert f["whole_run"]["lateral_cut"]["J2_vector"] <= 0.10
+    assert f["global"]["bit_speed"]["J2"] <= 0.03

@@ -824,17 +824,6 @@ class Scenario(Strict):
                 "operation.wob_mode: 'axial' needs 'axial' in simulation.dofs")
         if self.hil is not None:
             self._check_true_rock()
-        if self.kind == "hil" and "lateral" in self.simulation.dofs and \
-                self.model.well.inclination > 0:
-            # the HIL split's static efforts at the cut (interface_preload) take the
-            # specimen as a free rigid body, and its own static lateral state falls back to
-            # zero (held only at the bit, its lateral K is singular): measured on
-            # hil_lateral_phases at 1 deg (before the whole string's static state met the
-            # wall), the ideal coupling 38 % from the reference, every stand phase
-            # diverging at 0.14 s
-            raise ValueError("model.well.inclination: a hil scenario with the lateral "
-                             "channel needs a vertical hole for now: the static efforts at "
-                             "the cut are not yet those of the string lying on the low side")
         if self.kind != "simulation" and self.simulation.initial_state != "steady_rotation":
             raise ValueError(f"simulation.initial_state: {self.simulation.initial_state!r} "
                              f"is for kind = \"simulation\" runs (a {self.kind} scenario "

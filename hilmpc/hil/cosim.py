@@ -49,7 +49,7 @@ from hilmpc.physics.fe import assemble, buoyed_weight
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.reduction.craig_bampton import contact_nodes, craig_bampton
 from hilmpc.sim.loads import buoyancy, operating_loads
-from hilmpc.sim.newmark import ROCK_INPUTS, Port, build_step, substepped
+from hilmpc.sim.newmark import ROCK_INPUTS, Port, build_step, cut_rows, substepped
 from hilmpc.sim.simulate import build_model, simulate
 
 
@@ -72,15 +72,58 @@ def _structure(desc, which: str, cutoff: float, top: str, dofs: tuple[str, ...],
                          contact_spacing=sim.contact_spacing)
 
 
+def whole_string_static(scenario: Scenario):
+    """(fe, q0): the whole string's M0 (its true rock) in the scenario's DOF families and
+    its static state, against the borehole wall with the lateral DOFs
+    (:func:`hilmpc.sim.loads.operating_loads`)."""
+    dofs = interface_dofs(scenario)
+    fe = assemble(true_rock(scenario).model, families(dofs), top="drive", bottom="free",
+                  rock_contact=scenario.operation.wob_mode == "axial",
+                  weight_on_bit=scenario.operation.weight_on_bit)
+    return fe, operating_loads(fe, scenario.operation).q0
+
+
+def specimen_static_start(scenario: Scenario, fe) -> np.ndarray:
+    """The whole string's static state (:func:`whole_string_static`) on the DOFs of a
+    structure below the cut (the specimen on the stand, ``fe``, whose positions start
+    COUPLING_LENGTH above the cut: the actuator and the coupling take the cut's values),
+    interpolated along the string: where its lateral stiffness is singular (held at the
+    bit only) it starts the search of its static state there."""
+    from hilmpc.hil.plant import COUPLING_LENGTH
+
+    fe_w, q_w = whole_string_static(scenario)
+    cut = scenario.model.cut
+    out = np.zeros(fe.n)
+    for name in ("y", "z", "ty", "tz"):
+        rows = [(fe_w.mesh.x[n], q_w[i]) for i, (n, nm) in enumerate(fe_w.labels) if nm == name]
+        if not rows:
+            continue
+        xs, vs = np.array(rows).T
+        for i, (n, nm) in enumerate(fe.labels):
+            if nm == name:
+                out[i] = np.interp(cut + max(fe.mesh.x[n] - COUPLING_LENGTH, 0.0), xs, vs)
+    return out
+
+
 def interface_preload(scenario: Scenario) -> np.ndarray:
     """Static efforts the part above the cut exerts on the specimen, per channel
     (:func:`interface_dofs`): the torque [N*m] that keeps the specimen turning against
     its drag before the bit bites, and the axial force [N], the WOB less the specimen's
     buoyed weight (and the drag of its descent at the ROP). From the specimen's own loads
     with a constant WOB and no bit torque, F = -sum f0 over each DOF family (its
-    equilibrium as a rigid body)."""
-    _, specimen = split_at_cut(scenario.model)
+    equilibrium as a rigid body). With the lateral channel, the force and moment at the
+    cut of the whole string's static state (:func:`whole_string_static`: the pipe's
+    rows at the cut, f_s - r_K q0), all channels from it: where the wall and the bit
+    carry part of the specimen's weight (an inclined hole) its rigid-body balance is not
+    the cut's (for torsion and axial the two agree to 1e-9)."""
     dofs = interface_dofs(scenario)
+    if "y" in dofs:
+        fe_w, q_w = whole_string_static(scenario)
+        model = StructuralModel.full(fe_w)
+        loads = operating_loads(fe_w, scenario.operation)
+        return np.array([(lambda r: r[3] - float(r[2] @ q_w))(cut_rows(model, loads, d))
+                         for d in dofs])
+    _, specimen = split_at_cut(scenario.model)
     fe = assemble(specimen, tuple(dict.fromkeys(("torsion", "axial", *families(dofs)))),
                   top="free", bottom="free")
     f0 = operating_loads(fe, scenario.operation).f0
@@ -180,7 +223,8 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
         weight = buoyancy(fe) * scenario.model.gravity * hil.stand.actuator.mass * calibrated
     offset_np = np.array([weight if d == "u" else 0.0 for d in dofs])
     preload = _preload_at(fe, 0, f_int - offset_np, dofs)
-    loads = operating_loads(fe, scenario.operation, preload)
+    loads = operating_loads(fe, scenario.operation, preload, lateral_start=(
+        specimen_static_start(scenario, fe) if "y" in dofs else None))
     # the stand drills the real rock: the formation is the true emulator's, the
     # controller's copy does not know it (its bit loads are O3's process noise)
     rock_in = nominal and not ideal  # the controller's law: run-time parameters

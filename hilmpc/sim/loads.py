@@ -68,9 +68,12 @@ def gravity_field(fe: FESystem) -> np.ndarray:
     return np.array([per.get(nm, 0.0) for _, nm in fe.all_labels])
 
 
-def operating_loads(fe: FESystem, op: Operation,
-                    preload: np.ndarray | None = None) -> OperatingLoads:
-    """Loads and static initial state of ``fe`` at ``op`` (see the module docstring)."""
+def operating_loads(fe: FESystem, op: Operation, preload: np.ndarray | None = None,
+                    lateral_start: np.ndarray | None = None) -> OperatingLoads:
+    """Loads and static initial state of ``fe`` at ``op`` (see the module docstring).
+    ``lateral_start``: a state whose lateral entries start the search of the static state
+    against the wall where ``fe``'s stiffness is singular (a specimen on the stand, held
+    laterally at the bit only: :func:`hilmpc.hil.cosim.specimen_static_start`)."""
     sel = fe.selection
     r_dot = reference_velocity(fe, op)
     c_abs = fe.full_components["string"].C + fe.full_components["bha"].C
@@ -98,7 +101,7 @@ def operating_loads(fe: FESystem, op: Operation,
         f0[bit] += rock * s0
     elif bit is not None:
         f0[bit] -= op.weight_on_bit
-    q0 = _static_state(fe, f0 + extra)
+    q0 = _static_state(fe, f0 + extra, lateral_start)
     return OperatingLoads(f0=f0, r_dot_full=r_dot, rock_offset=s0, q0=q0,
                           rock_contact=bool(bit is not None and rock > 0),
                           preload=None if preload is None else extra)
@@ -116,14 +119,24 @@ def solve_static(K: sp.spmatrix, f: np.ndarray) -> np.ndarray | None:
     return q
 
 
-def _static_state(fe: FESystem, f0: np.ndarray) -> np.ndarray:
+def _static_state(fe: FESystem, f0: np.ndarray,
+                  lateral_start: np.ndarray | None = None) -> np.ndarray:
     """Static solution K q = f0 (steady off-bottom state), against the borehole wall where
     that passes it (:func:`hilmpc.sim.wall_static.wall_equilibrium`); axial only if K is
-    singular."""
+    singular, and the lateral DOFs against the wall from ``lateral_start`` if given."""
     q = solve_static(fe.K, f0)
+    wc = wall_contacts(fe)
     if q is not None:
-        wc = wall_contacts(fe)
         return q if wc is None else wall_equilibrium(fe.K, f0, q, fe.labels, wc)
+    q = _axial_static(fe, f0)
+    if wc is not None and lateral_start is not None:
+        q = wall_equilibrium(fe.K, f0, q, fe.labels, wc, start=lateral_start)
+    return q
+
+
+def _axial_static(fe: FESystem, f0: np.ndarray) -> np.ndarray:
+    """The axial DOFs' static state alone (the others zero), where the whole K is
+    singular."""
     q = np.zeros(fe.n)
     ax = [i for i, (_, nm) in enumerate(fe.labels) if nm == "u"]
     if ax:

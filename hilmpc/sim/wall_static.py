@@ -59,23 +59,27 @@ def passes_wall(q: np.ndarray, labels: list[tuple[int, str]], wc: WallContacts) 
 
 def wall_equilibrium(K: sp.spmatrix, f: np.ndarray, q_linear: np.ndarray,
                      labels: list[tuple[int, str]], wc: WallContacts,
-                     tolerance: float = 1e-10) -> np.ndarray:
-    """The static state against the wall (module docstring), started from the linear
-    one ``q_linear`` (K q = f); ``labels`` the (node, DOF name) of each entry of q. Returns
-    q_linear itself where no node passes the wall; raises :class:`RunFailure` if Newton's
-    method has not converged in ``MAX_ITERATIONS``."""
+                     tolerance: float = 1e-8,
+                     start: np.ndarray | None = None) -> np.ndarray:
+    """The static state against the wall (module docstring) of the lateral DOFs of
+    ``q_linear`` (K q = f; its other entries kept); ``labels`` the (node, DOF name) of
+    each entry of q. Returns q_linear itself where no node passes the wall, unless a
+    ``start`` (a full state whose lateral entries begin Newton's method: a structure
+    whose K is singular, held laterally by the wall and its loads alone) is given; raises
+    :class:`RunFailure` if Newton's method has not converged in ``MAX_ITERATIONS``."""
     index = {lab: i for i, lab in enumerate(labels)}
     lat = np.array([i for i, (_, nm) in enumerate(labels) if nm in LATERAL], int)
     iy = np.array([index[(int(n), "y")] for n in wc.nodes], int)
     iz = np.array([index[(int(n), "z")] for n in wc.nodes], int)
     q = np.asarray(q_linear, float).copy()
-    if lat.size == 0 or not passes_wall(q, labels, wc):
+    if lat.size == 0 or (start is None and not passes_wall(q, labels, wc)):
         return q
     pos = {g: k for k, g in enumerate(lat)}
     ly, lz = np.array([pos[i] for i in iy]), np.array([pos[i] for i in iz])
     K_ll = sp.csr_matrix(K)[lat][:, lat].tocsc()
     f_l = f[lat] - sp.csr_matrix(K)[lat] @ np.where(np.isin(np.arange(q.size), lat), 0.0, q)
-    x = np.zeros(lat.size)  # from the wall's centre: the linear state is far outside it
+    # from the wall's centre (the linear state is far outside it), or the given start
+    x = np.zeros(lat.size) if start is None else np.asarray(start, float)[lat].copy()
 
     def potential(x):
         e, fy, fz, hess = _contact_terms(wc, x[ly], x[lz])
