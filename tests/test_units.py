@@ -61,6 +61,9 @@ def test_figure_titles_state_the_physics_in_engineering_units():
     formation = load_scenario(ROOT / "scenarios/hil_unknown_formation.toml")
     names = [layer.name for layer in formation.formation.layers]
     assert "rock " + " over ".join(names) in physics_title(formation)
+    inclined = load_scenario(ROOT / "scenarios/stick_slip.toml",
+                             {"model.well.inclination": "10 deg"})
+    assert f"{length:.0f} m string in a 10 deg hole, " in physics_title(inclined)
 
 
 def test_sweep_axes_are_readable_and_constant_panels_dropped(tmp_path):

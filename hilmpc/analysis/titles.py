@@ -28,8 +28,11 @@ def rock_description(scenario: Scenario) -> str:
 
 
 def physics_title(scenario: Scenario) -> str:
-    """'<name>: <L> m string, <rpm> rpm, WOB <kN> kN, <rock>'."""
+    """'<name>: <L> m string[ in a <I> deg hole], <rpm> rpm, WOB <kN> kN, <rock>' (the
+    hole's inclination said where it is not vertical)."""
     op = scenario.operation
-    return (f"{scenario.name}: {scenario.model.total_length:.0f} m string, "
+    inclination = in_unit("deg") * scenario.model.well.inclination
+    hole = f" in a {inclination:g} deg hole" if inclination > 0 else ""
+    return (f"{scenario.name}: {scenario.model.total_length:.0f} m string{hole}, "
             f"{in_unit('rpm') * op.rig_speed:.0f} rpm, WOB {op.weight_on_bit / 1e3:.0f} kN, "
             f"{rock_description(scenario)}")
