@@ -42,7 +42,7 @@ from hilmpc.hil.channels import (
     reference_speeds,
     sensor_noise,
 )
-from hilmpc.hil.plant import hardware_model, split_at_cut
+from hilmpc.hil.plant import COUPLING_LENGTH, hardware_model, split_at_cut
 from hilmpc.hil.rock import believed_rock, prior_friction, true_rock
 from hilmpc.physics.bitrock import BitRockLaw
 from hilmpc.physics.fe import assemble, buoyed_weight
@@ -73,14 +73,14 @@ def _structure(desc, which: str, cutoff: float, top: str, dofs: tuple[str, ...],
 
 
 def whole_string_static(scenario: Scenario):
-    """(fe, q0): the whole string's M0 (its true rock) in the scenario's DOF families and
-    its static state, against the borehole wall with the lateral DOFs
-    (:func:`hilmpc.sim.loads.operating_loads`)."""
+    """(fe, loads): the whole string's M0 (its true rock) in the scenario's DOF families
+    and its loads, whose static state ``loads.q0`` meets the borehole wall with the
+    lateral DOFs (:func:`hilmpc.sim.loads.operating_loads`)."""
     dofs = interface_dofs(scenario)
     fe = assemble(true_rock(scenario).model, families(dofs), top="drive", bottom="free",
                   rock_contact=scenario.operation.wob_mode == "axial",
                   weight_on_bit=scenario.operation.weight_on_bit)
-    return fe, operating_loads(fe, scenario.operation).q0
+    return fe, operating_loads(fe, scenario.operation)
 
 
 def specimen_static_start(scenario: Scenario, fe) -> np.ndarray:
@@ -89,12 +89,10 @@ def specimen_static_start(scenario: Scenario, fe) -> np.ndarray:
     COUPLING_LENGTH above the cut: the actuator and the coupling take the cut's values),
     interpolated along the string: where its lateral stiffness is singular (held at the
     bit only) it starts the search of its static state there."""
-    from hilmpc.hil.plant import COUPLING_LENGTH
-
-    fe_w, q_w = whole_string_static(scenario)
-    cut = scenario.model.cut
+    fe_w, loads = whole_string_static(scenario)
+    q_w, cut = loads.q0, scenario.model.cut
     out = np.zeros(fe.n)
-    for name in ("y", "z", "ty", "tz"):
+    for name in LATERAL_CHANNELS:
         rows = [(fe_w.mesh.x[n], q_w[i]) for i, (n, nm) in enumerate(fe_w.labels) if nm == name]
         if not rows:
             continue
@@ -118,11 +116,9 @@ def interface_preload(scenario: Scenario) -> np.ndarray:
     the cut's (for torsion and axial the two agree to 1e-9)."""
     dofs = interface_dofs(scenario)
     if "y" in dofs:
-        fe_w, q_w = whole_string_static(scenario)
-        model = StructuralModel.full(fe_w)
-        loads = operating_loads(fe_w, scenario.operation)
-        return np.array([(lambda r: r[3] - float(r[2] @ q_w))(cut_rows(model, loads, d))
-                         for d in dofs])
+        fe_w, loads = whole_string_static(scenario)
+        rows = [cut_rows(StructuralModel.full(fe_w), loads, d) for d in dofs]
+        return np.array([f_cut - float(r_k @ loads.q0) for _, _, r_k, f_cut in rows])
     _, specimen = split_at_cut(scenario.model)
     fe = assemble(specimen, tuple(dict.fromkeys(("torsion", "axial", *families(dofs)))),
                   top="free", bottom="free")

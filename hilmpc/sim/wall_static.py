@@ -4,7 +4,7 @@ The linear static state K q = f solves the string as if the hole had no wall: in
 inclined hole its lateral weight then bends it through the wall (the reference string at
 1 deg: 4.7 m through 44 mm of clearance). With the wall's penalty springs of
 :mod:`hilmpc.physics.contact` (per contact node the stiffness k, the clearance c, the gap
-g = r - c, r = |(y, z)|) the static state minimises the convex potential
+g = r - c, r = |(y, z)|) the static state minimises the potential
 
     P(q) = 1/2 q^T K q - f^T q + sum_i 1/2 k_i max(0, g_i)^2,
 
@@ -21,31 +21,36 @@ tilts) take part: the wall acts on them alone, and K does not couple them to the
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from hilmpc.errors import RunFailure
-from hilmpc.physics.contact import WallContacts
+from hilmpc.physics.contact import WallContacts, normal_forces
+from hilmpc.physics.fe import DOF_FAMILIES
 
-LATERAL = ("y", "z", "ty", "tz")
+LATERAL = DOF_FAMILIES["lateral"]
 MAX_ITERATIONS = 100
 
 
 def _contact_terms(wc: WallContacts, y: np.ndarray, z: np.ndarray):
-    """(energy, force on (y, z), the 2x2 Hessians) of the wall's springs per node."""
-    r = np.sqrt(y * y + z * z) + 1e-300
-    gap = np.maximum(r - wc.clearance, 0.0)
+    """(energy, force on (y, z), the 2x2 Hessians) of the wall's springs per node at
+    rest: the normal force N = k max(0, g) of :func:`hilmpc.physics.contact.
+    normal_forces` (the dynamics' own law), its energy N^2 / 2k and its derivative."""
+    zero = ca.DM.zeros(len(y))
+    N, ny, nz = (np.asarray(v, float).ravel()
+                 for v in normal_forces(wc, ca.DM(y), ca.DM(z), zero, zero))
     k = wc.stiffness
-    ny, nz = y / r, z / r
-    energy = 0.5 * float(np.sum(k * gap * gap))
-    fy, fz = k * gap * ny, k * gap * nz
-    a = np.where(gap > 0, gap / r, 0.0)  # the tangential stiffness share
-    kt = k * np.where(gap > 0, 1.0, 0.0)
+    gap = N / k
+    energy = 0.5 * float(np.sum(N * gap))
+    r = np.hypot(y, z) + 1e-300
+    a = gap / r  # the tangential stiffness share (0 out of contact)
+    kt = np.where(N > 0, k, 0.0)
     hyy = kt * (ny * ny + a * (1 - ny * ny))
     hzz = kt * (nz * nz + a * (1 - nz * nz))
     hyz = kt * (ny * nz - a * ny * nz)
-    return energy, fy, fz, (hyy, hzz, hyz)
+    return energy, N * ny, N * nz, (hyy, hzz, hyz)
 
 
 def passes_wall(q: np.ndarray, labels: list[tuple[int, str]], wc: WallContacts) -> bool:
@@ -77,7 +82,7 @@ def wall_equilibrium(K: sp.spmatrix, f: np.ndarray, q_linear: np.ndarray,
     pos = {g: k for k, g in enumerate(lat)}
     ly, lz = np.array([pos[i] for i in iy]), np.array([pos[i] for i in iz])
     K_ll = sp.csr_matrix(K)[lat][:, lat].tocsc()
-    f_l = f[lat] - sp.csr_matrix(K)[lat] @ np.where(np.isin(np.arange(q.size), lat), 0.0, q)
+    f_l = np.asarray(f, float)[lat]  # K does not couple the lateral DOFs to the others
     # from the wall's centre (the linear state is far outside it), or the given start
     x = np.zeros(lat.size) if start is None else np.asarray(start, float)[lat].copy()
 
