@@ -1134,3 +1134,23 @@ def test_two_prefixed_controllers_link_into_one_program(tmp_path, capsys):
                  str(tmp_path / "bad"), "--prefix", "Bad_Prefix"]) == 2
     err = capsys.readouterr().err.strip()
     assert "--prefix" in err and "\n" not in err and not (tmp_path / "bad").exists()
+
+
+def test_the_c_scanner_blanks_what_is_not_code(tmp_path):
+    """The scanner behind the unused-parameter marks: comments (one opened on a
+    preprocessor line runs on to the next), string and character literals and continued
+    macros are blanked to the same length with their line breaks kept; the brackets left
+    pair up, and only the truly unused parameter is marked."""
+    from hilmpc.codegen.project import _code_only, silence_unused_parameters
+
+    text = ('#define A 1 /* two\n   lines ( { */\n#define B(x) \\\n  { (x) \\\n }\n'
+            'static int f(int a, int b) {\n  const char *s = "}{(\\"";\n  char c = \'{\';'
+            '  /* ) */ // }\n  (void)s; (void)c;\n  return a;\n}\n')
+    code = _code_only(text)
+    assert len(code) == len(text) and code.count("\n") == text.count("\n")
+    assert code.count("{") == code.count("}") == 1 and code.count("(") == code.count(")")
+    assert "lines" not in code and "define" not in code and "\\" not in code
+    c = tmp_path / "f.c"
+    c.write_text(text)
+    assert silence_unused_parameters(c) == 1
+    assert "{\n  (void)b;\n" in c.read_text()

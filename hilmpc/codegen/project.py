@@ -145,39 +145,21 @@ def _config_header(ctl, sizes: dict, model_source: bytes) -> tuple[str, int]:
             "\n#endif\n", model_hash)
 
 
+_NOT_CODE = re.compile(r"""
+    ^[ \t]*\#(?:\\\n|/\*.*?(?:\*/|\Z)|[^\n])*  # a preprocessor line (continued with a
+                                  # backslash or by a block comment)
+  | /\*.*?(?:\*/|\Z)              # a block comment (to the end if unclosed)
+  | //[^\n]*                      # a line comment
+  | "(?:\\.|[^"\\])*(?:"|\Z)      # a string literal
+  | '(?:\\.|[^'\\])*(?:'|\Z)      # a character literal
+""", re.MULTILINE | re.DOTALL | re.VERBOSE)
+
+
 def _code_only(text: str) -> str:
     """``text`` with its comments, string and character literals and preprocessor lines
-    blanked (same length: positions stay), for finding braces and names in C."""
-    out = list(text)
-    i, n = 0, len(text)
-    line_start = True
-    while i < n:
-        c = text[i]
-        if line_start and c == "#":  # a preprocessor line (continued with a backslash)
-            j = i
-            while j < n and (text[j] != "\n" or text[j - 1] == "\\"):
-                j += 1
-            out[i:j] = " " * (j - i)
-            i = j
-            continue
-        if text.startswith("/*", i):
-            j = text.find("*/", i + 2)
-            j = n if j < 0 else j + 2
-        elif text.startswith("//", i):
-            j = text.find("\n", i)
-            j = n if j < 0 else j
-        elif c in "\"'":
-            j = i + 1
-            while j < n and text[j] != c:
-                j += 2 if text[j] == "\\" else 1
-            j += 1
-        else:
-            line_start = c == "\n" or (line_start and c in " \t")
-            i += 1
-            continue
-        out[i:j] = [ch if ch == "\n" else " " for ch in text[i:j]]
-        i = j
-    return "".join(out)
+    blanked (same length, line breaks kept: positions stay), for finding braces and
+    names in C."""
+    return _NOT_CODE.sub(lambda m: re.sub(r"[^\n]", " ", m.group()), text)
 
 
 def _unconditional(code: str, text: str) -> str:
@@ -194,16 +176,22 @@ def _unconditional(code: str, text: str) -> str:
     return "\n".join(out)
 
 
-def _matching(code: str, i: int, open_: str, close: str, step: int) -> int:
-    """The index of the bracket matching the one at ``i`` (``step`` +1 forwards, -1
-    backwards)."""
-    depth = 0
-    while 0 <= i < len(code):
-        depth += (code[i] == open_) - (code[i] == close)
-        if depth == 0:
-            return i
-        i += step
-    raise ValueError("unbalanced brackets in the generated C")
+def _pairs(code: str, open_: str, close: str) -> dict[int, int]:
+    """The index of the matching bracket for every bracket of one kind in ``code``
+    (both ways: an opening one maps to its closing one and back)."""
+    pairs: dict[int, int] = {}
+    stack: list[int] = []
+    for m in re.finditer(f"[{re.escape(open_ + close)}]", code):
+        if m.group() == open_:
+            stack.append(m.start())
+        elif not stack:
+            raise ValueError("unbalanced brackets in the generated C")
+        else:
+            j = stack.pop()
+            pairs[j], pairs[m.start()] = m.start(), j
+    if stack:
+        raise ValueError("unbalanced brackets in the generated C")
+    return pairs
 
 
 def silence_unused_parameters(path: Path) -> int:
@@ -218,6 +206,7 @@ def silence_unused_parameters(path: Path) -> int:
     text = path.read_text()
     code = _code_only(text)
     certain = _unconditional(code, text)
+    braces, parentheses = _pairs(code, "{", "}"), _pairs(code, "(", ")")
     marks: list[tuple[int, list[str]]] = []
     i = 0
     while (i := code.find("{", i)) >= 0:
@@ -227,9 +216,9 @@ def silence_unused_parameters(path: Path) -> int:
         if code[max(0, close - 5):close + 1] == "extern":  # extern "C" { ... }: its
             i += 1  # functions are at file scope
             continue
-        end = _matching(code, i, "{", "}", 1)
+        end = braces[i]
         if code[close] == ")":  # a function's body (not an initialiser or a struct)
-            open_ = _matching(code, close, ")", "(", -1)
+            open_ = parentheses[close]
             if re.search(r"[A-Za-z_]\w*\s*$", code[max(0, open_ - 200):open_]):
                 body = certain[i + 1:end]
                 unused = []

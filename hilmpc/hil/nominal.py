@@ -80,11 +80,12 @@ class NominalStand:
         xs = ca.vertcat(xs, x[step.nx:])
         y_end = ca.vertcat(*[Y[i, -1] for i in i_e + i_top + i_act])  # efforts, tops, acts
         self.block = ca.Function("model_block", [x, xa, cmd, w0, rock], [xs, xas, y_end])
-        self._jacobians = ca.Function(
-            "AB", [x, xa, cmd, w0, rock],
-            [ca.jacobian(xs, x), ca.jacobian(xs, xa), ca.jacobian(xas, xa),
-             ca.jacobian(xs, cmd), ca.jacobian(xas, cmd),
-             ca.jacobian(y_end[:nc], ca.vertcat(x, xa, cmd))])
+        # one period and its Jacobian in z = (x, xa, w0, cmd): the linearisation and the
+        # free-response map both come from it
+        z = ca.vertcat(x, xa, w0, cmd)
+        out = ca.vertcat(xs, xas, y_end)
+        self._period = ca.Function("period_jacobian", [x, xa, cmd, w0, rock],
+                                   [xs, xas, y_end, ca.jacobian(out, z)])
         # measurement rows: instantaneous coupling efforts (the string component's cut
         # rows: elastic + damping forces of the massless coupling), then top speeds
         rows, offsets = [], []
@@ -101,24 +102,42 @@ class NominalStand:
         """The block's Jacobians at the initial steady state (the drives at their initial
         efforts, the actuators at the reference speeds) with the bit law's inputs
         ``rock``."""
-        return Linearisation(*(np.asarray(v) for v in self._jacobians(
-            self.x0, self.xa0, self.effort0, self.ref_speed, rock)))
+        J = np.asarray(self._period(self.x0, self.xa0, self.effort0, self.ref_speed,
+                                    rock)[3])
+        nx, na, nc = self.nx, 2 * self.nc, self.nc
+        # rows: x+, xa+, y = (efforts, ...); columns: x, xa, w0, cmd
+        ix, ia, ic = np.arange(nx), nx + np.arange(na), nx + na + nc + np.arange(nc)
+        i_e = nx + na + np.arange(nc)
+        return Linearisation(J[np.ix_(ix, ix)], J[np.ix_(ix, ia)], J[np.ix_(ia, ia)],
+                             J[np.ix_(ix, ic)], J[np.ix_(ia, ic)],
+                             J[np.ix_(i_e, np.concatenate([ix, ia, ic]))])
 
     def free_response_map(self, n: int, rock: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(c, J): the coupling efforts over n periods with the commands held (channel-
         major, as the MPC's free response) linearised at the initial steady state z0 =
         (x0, xa0, the reference speeds, the initial efforts) with the bit law's inputs
-        ``rock``: e ~ c + J z for z = (x, xa, w, T_prev), c = e(z0) - J z0."""
-        x, xa, w, _ = self.symbols(0)
-        t_prev = ca.SX.sym("T_prev", self.nc)
-        r = ca.SX.sym("rock", len(ROCK_INPUTS))
-        _, _, _, Y = self.rollout(x, xa, w, [t_prev] * n, [r] * n)
-        e = ca.vec(ca.horzcat(*[y[:self.nc] for y in Y]).T)
-        z = ca.vertcat(x, xa, w, t_prev)
-        fn = ca.Function("free_map", [z, r], [e, ca.jacobian(e, z)])
+        ``rock``: e ~ c + J z for z = (x, xa, w, T_prev), c = e(z0) - J z0.
+
+        By the chain rule along the rollout from z0 (forward sensitivities, exact to
+        rounding): with z_k = (x_k, xa_k, w_k, T_prev) and M_k = dz_{k+1}/dz_k from the
+        period's Jacobian at z_k (T_prev held: its rows the identity),
+        de_k/dz0 = (de_k/dz_k) M_{k-1} ... M_0."""
+        nx, na, nc = self.nx, 2 * self.nc, self.nc
+        nz = nx + na + 2 * nc
+        x, xa, w, t_prev = self.x0, self.xa0, self.ref_speed, self.effort0
+        P = np.eye(nz)
+        E, J = np.empty((nc, n)), np.empty((nc, n, nz))
+        held = np.hstack([np.zeros((nc, nz - nc)), np.eye(nc)])
+        for k in range(n):
+            xs, xas, y, Jk = (np.asarray(v) for v in self._period(x, xa, t_prev, w, rock))
+            y = y.ravel()
+            E[:, k], J[:, k, :] = y[:nc], Jk[nx + na:nx + na + nc] @ P
+            M = np.vstack([Jk[:nx + na], Jk[nx + na + 2 * nc:], held])  # x+, xa+, w+, T
+            P = M @ P
+            x, xa, w = xs.ravel(), xas.ravel(), y[2 * nc:]
+        J = J.reshape(nc * n, nz)
         z0 = np.concatenate([self.x0, self.xa0, self.ref_speed, self.effort0])
-        e0, J = (np.asarray(v) for v in fn(z0, rock))
-        return e0.ravel() - J @ z0, J
+        return E.ravel() - J @ z0, J
 
     def state_row(self, where: str, what: str, dof: str | None = None) -> np.ndarray:
         """A row of the structure's read-out (:meth:`read_row` of the step) over the whole
