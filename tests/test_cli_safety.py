@@ -178,7 +178,7 @@ SLOW_SWEEP = """
 name = "slow"
 model = "{model}"
 [simulation]
-duration = "150 s"
+duration = "50 s"
 model = "m0"
 dofs = ["torsion", "axial"]
 [outputs]

@@ -6,7 +6,7 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
-from matplotlib.animation import FuncAnimation, PillowWriter
+from PIL import Image
 
 from hilmpc.analysis.figures import subplots
 from hilmpc.units import in_unit
@@ -68,16 +68,24 @@ def twist_animation(field_t: np.ndarray, twist: np.ndarray, node_x: np.ndarray,
         cursor = ax2.axvline(field_t[idx[0]], color="C3", lw=1.2)
     fig.tight_layout()
 
-    def update(k):
-        line.set_xdata(rel[idx[k]])
-        label.set_text(f"{title}\nt = {field_t[idx[k]]:.2f} s, played at {scale:.2g} x "
+    animated = [line, label] + ([cursor] if cursor is not None else [])
+    for artist in animated:
+        artist.set_animated(True)
+    canvas = fig.canvas
+    canvas.draw()  # everything but the animated artists: the background of every frame
+    background = canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for k in idx:
+        line.set_xdata(rel[k])
+        label.set_text(f"{title}\nt = {field_t[k]:.2f} s, played at {scale:.2g} x "
                        f"real time ({FPS} frames/s, 1 frame = {1e3 * frame_dt:.0f} ms)")
-        out = [line, label]
         if cursor is not None:
-            cursor.set_xdata([field_t[idx[k]]] * 2)
-            out.append(cursor)
-        return out
-
-    anim = FuncAnimation(fig, update, frames=len(idx), blit=False)
-    anim.save(path, writer=PillowWriter(fps=FPS))
+            cursor.set_xdata([field_t[k]] * 2)
+        canvas.restore_region(background)
+        for artist in animated:
+            fig.draw_artist(artist)
+        images.append(Image.frombuffer("RGBA", canvas.get_width_height(),
+                                       bytes(canvas.buffer_rgba())).convert("RGB"))
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:],
+                   duration=round(1000 / FPS), loop=0)
     return len(idx)
