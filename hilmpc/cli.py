@@ -119,6 +119,15 @@ def cmd_run(args) -> int:
             print(f"{m['scenario']} [reference]: with its static friction changed by "
                   f"±{100 * sens['static_friction_relative']:g} % the reference moves by "
                   f"J2 bit speed {sens['J2_bit_speed']:.4f}{warn}")
+    elif "hook_load_kN" in m:
+        hook, torque = m["hook_load_kN"], m["surface_torque_kNm"]
+        print(f"{m['scenario']}: bit at {m['bit_depth_m']:.0f} m MD, hook load tripping out "
+              f"{hook['trip_out']:.1f} kN, in {hook['trip_in']:.1f} kN, rotating off bottom "
+              f"{hook['rotate_off_bottom']:.1f} kN; surface torque on bottom "
+              f"{torque['rotate_on_bottom']:.2f} kN*m")
+        print(f"results in {out}/ (metrics.json, profiles.png, broomstick.png, "
+              "broomstick.csv)")
+        return 0
     else:
         print(f"{m['scenario']}: frequencies of {len(m['lengths'])} lengths")
     print(f"results in {out}/ (metrics.json, plots *.png, time series)")
@@ -198,8 +207,9 @@ def cmd_drag(args) -> int:
     from hilmpc.analysis.plots import torque_drag_figures
     from hilmpc.config.loader import load_model
     from hilmpc.units import in_unit
+    from hilmpc.well.study import DragCase, broomstick_depths, profiles, surface_loads
     from hilmpc.well.survey import read_survey
-    from hilmpc.well.torque_drag import OPERATIONS, StringLoads, broomstick, torque_drag
+    from hilmpc.well.torque_drag import StringLoads, broomstick
 
     for key in ("mu_cased", "mu_open", "shoe", "wob", "tob"):
         value = getattr(args, key)
@@ -211,25 +221,22 @@ def cmd_drag(args) -> int:
     model = load_model(args.model)
     string = StringLoads.from_model(model)
     depth = float(well.md[-1])
-    kw = {"mu_cased": args.mu_cased, "mu_open": args.mu_open, "shoe": args.shoe,
-          "wob": args.wob / kn, "torque_on_bit": args.tob / knm}
-    profiles = {op: torque_drag(well, string, depth, op, **kw) for op in OPERATIONS}
+    result = profiles(well, string, DragCase(depth, args.mu_cased, args.mu_open, args.shoe,
+                                             args.wob / kn, args.tob / knm))
     summary = {"survey": str(args.survey), "model": model.name, "bit_depth_m": depth,
                **{k: v for k, v in vars(args).items() if k in ("mu_cased", "mu_open", "shoe")},
-               "wob_kN": args.wob, "torque_on_bit_kNm": args.tob,
-               "hook_load_kN": {op: p.hook_load * kn for op, p in profiles.items()},
-               "surface_torque_kNm": {op: p.surface_torque * knm for op, p in profiles.items()}}
+               "wob_kN": args.wob, "torque_on_bit_kNm": args.tob, **surface_loads(result)}
 
     def write(tmp: Path) -> None:
-        broom = broomstick(well, string, np.linspace(depth / 10, depth, 10))
-        torque_drag_figures(profiles, broom, tmp, f"{model.name} in "
+        broom = broomstick(well, string, broomstick_depths(depth, 10))
+        torque_drag_figures(result, broom, tmp, f"{model.name} in "
                             f"{Path(args.survey).name}, mu {args.mu_cased:g} cased / "
                             f"{args.mu_open:g} open, shoe {args.shoe:g} m")
 
     _report(args, summary, "drag.json", write, "\n".join(
         [f"{model.name} in {args.survey}, bit at {depth:.0f} m MD:"] +
         [f"  {op.replace('_', ' '):18s} hook load {p.hook_load * kn:9.1f} kN, "
-         f"surface torque {p.surface_torque * knm:7.2f} kN*m" for op, p in profiles.items()]))
+         f"surface torque {p.surface_torque * knm:7.2f} kN*m" for op, p in result.items()]))
     return 0
 
 

@@ -52,6 +52,10 @@ def run(path: str | Path, out: str | Path | None = None, overrides: dict | None 
     with atomic_directory(out_dir) as tmp:
         if scenario.kind == "frequency_vs_length":
             metrics = frequency_study(scenario, spath, tmp)
+        elif scenario.kind == "torque_drag":
+            from hilmpc.well.study import scenario_study
+
+            metrics = scenario_study(scenario, tmp)
         elif scenario.kind == "hil":
             from hilmpc.hil.runner import hil_run
 

@@ -171,6 +171,9 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
         overrides["simulation.model"] = model
     doc, origins = load_scenario_document(path, overrides)
     base = validate_scenario(doc, str(path), origins)
+    if base.kind not in ("simulation", "hil"):
+        raise InputError(str(path), "kind", f"a {base.kind} scenario cannot be swept (a "
+                         "sweep runs simulation or hil scenarios)")
     sweep_params = [parse_param(p) for p in params] if params else (
         base.sweep.parameters if base.sweep else [])
     if not sweep_params:

@@ -243,3 +243,83 @@ def test_drag_bad_input(tmp_path, capsys):
                 "--mu-open", "must be a finite number >= 0")
     check_error(capsys, ["drag", str(tmp_path / "none.csv"), str(model)], "none.csv", None,
                 "survey file not found")
+
+
+@pytest.mark.parametrize("name", ["j_well_torque_drag", "s_well_torque_drag",
+                                  "horizontal_torque_drag"])
+def test_torque_drag_scenarios(tmp_path, capsys, name):
+    """The shipped ``kind = "torque_drag"`` scenarios from the CLI, by name: figures,
+    broomstick table and metrics. Closed forms: without friction (the broomstick's
+    mu = 0 rows) and rotating (all friction circumferential) the hook load is the buoyed
+    weight of each section times its true vertical height (less the WOB on bottom); the
+    torque on bit is the bit law's at the rig speed, WOB R mu(W), worked out here from
+    the model file's numbers."""
+    import csv
+
+    from hilmpc.config.loader import load_scenario
+    from hilmpc.well.torque_drag import StringLoads
+
+    out = tmp_path / name
+    assert main(["run", name, "--out", str(out), "--quiet"]) == 0
+    assert "hook load tripping out" in capsys.readouterr().out
+    for f in ("profiles.png", "broomstick.png", "broomstick.csv", "metrics.json"):
+        assert (out / f).is_file(), f
+    m = json.loads((out / "metrics.json").read_text())
+    sc = load_scenario(ROOT / f"scenarios/{name}.toml")
+    well, string = read_survey(sc.torque_drag.survey), StringLoads.from_model(sc.model)
+
+    def tvd_weight(depth: float) -> float:
+        ends = np.clip(np.concatenate([[depth], depth - np.cumsum(string.lengths[:-1]),
+                                       [0.0]]), 0.0, depth)
+        tvd = well.at(ends)[0][:, 2]
+        return float(np.sum(string.weight * (tvd[:-1] - tvd[1:])))
+
+    rows = list(csv.DictReader((out / "broomstick.csv").open()))
+    assert len(rows) == 12
+    for row in rows:
+        d = float(row["bit_depth_m"])
+        for op in ("trip_out", "trip_in", "rotate_off_bottom"):
+            assert float(row[f"{op}_mu_0_kN"]) == pytest.approx(1e-3 * tvd_weight(d),
+                                                                 rel=1e-9)
+        # friction adds to the hook load tripping out, takes from it tripping in
+        assert float(row["trip_out_mu_0.4_kN"]) >= float(row["trip_out_mu_0_kN"]) >= \
+            float(row["trip_in_mu_0.4_kN"])
+    depth = float(well.md[-1])
+    hook = m["hook_load_kN"]
+    wob_kn = sc.operation.weight_on_bit * 1e-3
+    assert m["bit_depth_m"] == depth
+    assert hook["rotate_off_bottom"] == pytest.approx(1e-3 * tvd_weight(depth), rel=1e-9)
+    assert hook["rotate_on_bottom"] == pytest.approx(hook["rotate_off_bottom"] - wob_kn,
+                                                     rel=1e-9)
+    assert hook["trip_out"] > hook["rotate_off_bottom"] > hook["trip_in"] > hook["slide"]
+    # reference_string: bit 215.9 mm; law 0.8 / 0.5, decay 0.9, reference speed 3 rad/s
+    mu = 0.5 + 0.3 * math.exp(-0.9 * (60 * 2 * math.pi / 60) / 3.0)
+    assert m["torque_on_bit_kNm"] == pytest.approx(wob_kn * 0.10795 * mu, rel=1e-12)
+    assert m["surface_torque_kNm"]["rotate_on_bottom"] > m["torque_on_bit_kNm"]
+
+
+def test_torque_drag_scenario_bad_input(tmp_path, capsys):
+    """A missing survey, a [torque_drag] table in another kind of scenario, a bit below
+    the survey: one line each, exit 2."""
+    text = (ROOT / "scenarios/j_well_torque_drag.toml").read_text().replace(
+        "../models/", f"{ROOT / 'models'}/")
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("j_well.csv", "none.csv"))
+    check_error(capsys, ["run", str(bad), "--out", str(tmp_path / "o")], "bad.toml",
+                "torque_drag.survey", "survey file not found: ")
+    bad.write_text(text.replace('kind = "torque_drag"', 'kind = "simulation"'))
+    check_error(capsys, ["run", str(bad), "--out", str(tmp_path / "o")], "bad.toml",
+                "torque_drag", 'goes with kind = "torque_drag"')
+    bad.write_text(text.replace('shoe = "1000 m"', 'shoe = "1000 m"\nbit_depth = "3000 m"'))
+    check_error(capsys, ["run", str(bad), "--out", str(tmp_path / "o")], "",
+                "torque_drag.bit_depth", "beyond the survey's last station")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_torque_drag_scenario_is_not_swept(tmp_path, capsys):
+    """A sweep runs simulation and hil scenarios; it once ran a torque_drag scenario's
+    points as stick-slip simulations."""
+    check_error(capsys, ["sweep", "j_well_torque_drag", "--param",
+                         "torque_drag.friction_open=0.2,0.3", "--out", str(tmp_path / "s")],
+                "j_well_torque_drag.toml", "kind", "torque_drag scenario cannot be swept")
+    assert not (tmp_path / "s").exists()

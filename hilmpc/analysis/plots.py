@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -518,6 +519,7 @@ def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str)
     ``broomstick.png``: hook load [kN] against bit depth [m] per operation and friction
     factor ((operation, mu) -> (bit depths, hook loads [N]))."""
     kn = in_unit("kN")
+    wide, narrow = textwrap.fill(title, 110), textwrap.fill(title, 75)
     fig, (a1, a2) = subplots(1, 2, figsize=(11, 6), sharey=True)
     for name, p in profiles.items():
         a1.plot(p.force * kn, p.md, label=name.replace("_", " "))
@@ -528,7 +530,7 @@ def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str)
     for a in (a1, a2):
         a.grid(alpha=0.3)
     a1.legend(fontsize=8)
-    fig.suptitle(title)
+    fig.suptitle(wide, fontsize=10)
     fig.tight_layout()
     fig.savefig(out / "profiles.png", dpi=100)
     fig, ax = subplots(figsize=(7, 8))
@@ -541,7 +543,9 @@ def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str)
                 else None)
     ax.invert_yaxis()
     ax.set(xlabel="hook load [kN]", ylabel="bit depth (MD) [m]",
-           title=f"broomstick: tripping out (-), in (--), rotating off bottom (:)\n{title}")
+           title=f"broomstick (one friction factor for the whole hole): tripping out "
+                 f"(-), in (--), rotating off bottom (:)\n{narrow}")
+    ax.title.set_fontsize(9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()

@@ -287,6 +287,13 @@ def resolve_model_reference(doc: dict, scenario_path: Path) -> tuple[dict, dict[
             raise InputError(str(scenario_path), "simulation.initial_state",
                              f"state file not found: {state}")
         doc["simulation"]["initial_state"] = str(path)
+    survey = (doc.get("torque_drag") or {}).get("survey")
+    if isinstance(survey, str):  # a survey file, relative to the scenario
+        path = (scenario_path.parent / survey).resolve()
+        if not path.is_file():
+            raise InputError(str(scenario_path), "torque_drag.survey",
+                             f"survey file not found: {survey}")
+        doc["torque_drag"]["survey"] = str(path)
     return doc, origins
 
 

@@ -658,6 +658,29 @@ class FrequencyStudy(Strict):
     count: int = Field(default=3, ge=1, le=20)
 
 
+class TorqueDragStudy(Strict):
+    """Soft-string torque and drag of the model's string in a surveyed well
+    (``kind = "torque_drag"``; :mod:`hilmpc.well.torque_drag`).
+
+    ``survey``: the survey file (CSV or TOML, :mod:`hilmpc.well.survey`), relative to the
+    scenario file; ``bit_depth``: the bit's measured depth (default: the survey's last
+    station); friction factors of the cased hole above ``shoe`` [m MD] and of the open
+    hole below; ``torque_on_bit`` on bottom (default: the bit law's at the rig speed,
+    WOB R mu(rig speed)); the broomstick plot's friction factors (one for the whole hole)
+    and its number of bit depths; the integration step."""
+
+    survey: str
+    bit_depth: PositiveLength | None = None
+    friction_cased: NonNegDimensionless = 0.2
+    friction_open: NonNegDimensionless = 0.3
+    shoe: NonNegLength = 0.0
+    torque_on_bit: quantity("torque", ge=0) | None = None
+    broomstick_frictions: list[NonNegDimensionless] = Field(
+        default_factory=lambda: [0.0, 0.1, 0.2, 0.3, 0.4], min_length=1, max_length=10)
+    broomstick_depths: int = Field(default=10, ge=2, le=200)
+    step: PositiveLength = 10.0
+
+
 class Mismatch(Strict):
     """True hardware parameters relative to the controller's nominal ones (0.1 = +10 %)."""
 
@@ -805,7 +828,7 @@ class Scenario(Strict):
     hilmpc_version: str | None = None
     name: str
     description: str = ""
-    kind: Literal["simulation", "frequency_vs_length", "hil"] = "simulation"
+    kind: Literal["simulation", "frequency_vs_length", "hil", "torque_drag"] = "simulation"
     model: ModelDescription
     operation: Operation = Field(default_factory=Operation)
     simulation: Simulation = Field(default_factory=Simulation)
@@ -814,9 +837,13 @@ class Scenario(Strict):
     study: FrequencyStudy | None = None
     hil: Hil | None = None
     formation: Formation | None = None
+    torque_drag: TorqueDragStudy | None = None
 
     @model_validator(mode="after")
     def _check(self) -> Scenario:
+        if (self.kind == "torque_drag") != (self.torque_drag is not None):
+            raise ValueError("torque_drag: a [torque_drag] table goes with kind = "
+                             "\"torque_drag\" (and that kind needs one)")
         if self.formation is not None:
             self.formation.check_layers(self.model.bit.diameter)
         if self.operation.wob_mode == "axial" and "axial" not in self.simulation.dofs:

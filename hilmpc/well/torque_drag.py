@@ -28,6 +28,7 @@ arc (capstan, F = F_bit exp(+- mu dtheta)).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -104,41 +105,52 @@ def torque_drag(well: WellPath, string: StringLoads, bit_depth: float, operation
     on_bottom = operation in ON_BOTTOM
     F = -wob if on_bottom else bit_force
     T = torque_on_bit if (on_bottom and rho) else 0.0
-    e_z = np.array([0.0, 0.0, 1.0])
-
-    def rates(s: float, F: float) -> tuple[float, float, float]:
-        _, t = well.at(s)
-        t, dt = t[0], well.curvature_vector_at(s)[0]
-        w, r = string.at(np.array(bit_depth - s))
-        n = float(np.linalg.norm(w * (e_z - t[2] * t) + F * dt))
-        mu = mu_cased if s < shoe else mu_open
-        return -(w * t[2] + sigma * mu * n), -rho * mu * n * r, n
-
     # integration nodes: the bit, every survey station and section end above it, steps
     breaks = {0.0, bit_depth, *well.md[(well.md > 0) & (well.md < bit_depth)],
               *(bit_depth - np.cumsum(string.lengths)[:-1])}
     if 0.0 < shoe < bit_depth:
         breaks.add(shoe)
     knots = sorted(b for b in breaks if 0.0 <= b <= bit_depth)[::-1]
-    md, force, torque, normal = [bit_depth], [F], [T], [rates(bit_depth, F)[2]]
     eps = 1e-9  # evaluate each interval's geometry and weight inside it
+    steps = []  # (s0, h) from the bit up
     for a, b in zip(knots[:-1], knots[1:], strict=True):
         n_steps = max(1, int(np.ceil((a - b) / step)))
         h = (a - b) / n_steps
-        for k in range(n_steps):
-            s0 = a - k * h
-            s_hi, s_lo = s0 - eps, s0 - h + eps  # inside [b, a]
-            s_mid = s0 - 0.5 * h
-            k1 = rates(s_hi, F)
-            k2 = rates(s_mid, F - 0.5 * h * k1[0])
-            k3 = rates(s_mid, F - 0.5 * h * k2[0])
-            k4 = rates(s_lo, F - h * k3[0])
-            F -= h * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]) / 6
-            T -= h * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]) / 6
-            md.append(s0 - h)
-            force.append(F)
-            torque.append(T)
-            normal.append(rates(max(s0 - h, 0.0) + (eps if s0 - h > 0 else 0.0), F)[2])
+        steps += [(a - k * h, h) for k in range(n_steps)]
+    s0 = np.array([x for x, _ in steps])
+    hs = np.array([h for _, h in steps])
+    ends = s0 - hs
+    # the geometry does not depend on F: evaluated at once at every node of the scheme
+    # (each step's top and bottom just inside it, its middle) and at each step's end;
+    # N = |a + F t'| with a = w (e_z - t_z t)
+    nodes = np.concatenate([[bit_depth], s0 - eps, s0 - 0.5 * hs, s0 - hs + eps,
+                            np.where(ends > 0, ends + eps, 0.0)])
+    _, t = well.at(nodes)
+    dt = well.curvature_vector_at(nodes)
+    w, r = string.at(bit_depth - nodes)
+    a_vec = w[:, None] * (np.array([0.0, 0.0, 1.0]) - t[:, 2:3] * t)
+    mu = np.where(nodes < shoe, mu_cased, mu_open)
+    geo = list(zip((-w * t[:, 2]).tolist(), (sigma * mu).tolist(), (rho * mu * r).tolist(),
+                   a_vec.tolist(), dt.tolist(), strict=True))
+
+    def rates(i: int, F: float) -> tuple[float, float, float]:
+        axial, smu, rmu_r, (a1, a2, a3), (d1, d2, d3) = geo[i]
+        n = math.hypot(a1 + F * d1, a2 + F * d2, a3 + F * d3)
+        return axial - smu * n, -rmu_r * n, n
+
+    m = len(steps)
+    md, force, torque, normal = [bit_depth], [F], [T], [rates(0, F)[2]]
+    for k, (s_top, h) in enumerate(steps):
+        k1 = rates(1 + k, F)
+        k2 = rates(1 + m + k, F - 0.5 * h * k1[0])
+        k3 = rates(1 + m + k, F - 0.5 * h * k2[0])
+        k4 = rates(1 + 2 * m + k, F - h * k3[0])
+        F -= h * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]) / 6
+        T -= h * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]) / 6
+        md.append(s_top - h)
+        force.append(F)
+        torque.append(T)
+        normal.append(rates(1 + 3 * m + k, F)[2])
     return TorqueDragProfile(np.array(md), np.array(force), np.array(torque),
                              np.array(normal))
 
