@@ -125,6 +125,15 @@ def cmd_run(args) -> int:
               f"{hook['trip_out']:.1f} kN, in {hook['trip_in']:.1f} kN, rotating off bottom "
               f"{hook['rotate_off_bottom']:.1f} kN; surface torque on bottom "
               f"{torque['rotate_on_bottom']:.2f} kN*m")
+        for op, st in m.get("stiff_string", {}).items():
+            if "not_found" in st:
+                print(f"  stiff string, {op.replace('_', ' ')}: not found ({st['not_found']})")
+            else:
+                print(f"  stiff string, {op.replace('_', ' ')}: hook load "
+                      f"{st['hook_load_kN']:.1f} kN ({100 * st['hook_load_relative_to_soft']:+.2f} "
+                      f"% of the soft string's), surface torque {st['surface_torque_kNm']:.2f} "
+                      "kN*m" + ("" if st["surface_torque_relative_to_soft"] is None else
+                                f" ({100 * st['surface_torque_relative_to_soft']:+.2f} %)"))
         print(f"results in {out}/ (metrics.json, profiles.png, broomstick.png, "
               "broomstick.csv)")
         return 0

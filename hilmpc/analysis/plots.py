@@ -513,17 +513,24 @@ def well_path_figure(well, path: Path, title: str, step: float = 5.0) -> None:
     fig.savefig(path, dpi=100)
 
 
-def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str) -> None:
+def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str,
+                        stiff: dict | None = None) -> None:
     """``profiles.png``: effective axial force [kN] and torque [kN*m] along the string per
-    operation (name -> :class:`hilmpc.well.torque_drag.TorqueDragProfile`);
+    operation (name -> :class:`hilmpc.well.torque_drag.TorqueDragProfile`), with the stiff
+    string's (name -> :class:`hilmpc.well.stiff_string.StiffStringState`) dashed;
     ``broomstick.png``: hook load [kN] against bit depth [m] per operation and friction
     factor ((operation, mu) -> (bit depths, hook loads [N]))."""
     kn = in_unit("kN")
     wide, narrow = textwrap.fill(title, 110), textwrap.fill(title, 75)
     fig, (a1, a2) = subplots(1, 2, figsize=(11, 6), sharey=True)
-    for name, p in profiles.items():
-        a1.plot(p.force * kn, p.md, label=name.replace("_", " "))
-        a2.plot(p.torque * in_unit("kN*m"), p.md, label=name.replace("_", " "))
+    for i, (name, p) in enumerate(profiles.items()):
+        a1.plot(p.force * kn, p.md, color=f"C{i}", label=name.replace("_", " "))
+        a2.plot(p.torque * in_unit("kN*m"), p.md, color=f"C{i}", label=name.replace("_", " "))
+        st = (stiff or {}).get(name)
+        if st is not None:
+            a1.plot(st.force * kn, st.md, "--", color=f"C{i}", lw=1.0,
+                    label="stiff string (dashed)" if i == 0 else None)
+            a2.plot(st.torque * in_unit("kN*m"), st.md, "--", color=f"C{i}", lw=1.0)
     a1.invert_yaxis()
     a1.set(xlabel="effective axial force [kN] (tension +)", ylabel="measured depth [m]")
     a2.set(xlabel="torque [kN*m]")

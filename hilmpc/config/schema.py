@@ -667,7 +667,8 @@ class TorqueDragStudy(Strict):
     station); friction factors of the cased hole above ``shoe`` [m MD] and of the open
     hole below; ``torque_on_bit`` on bottom (default: the bit law's at the rig speed,
     WOB R mu(rig speed)); the broomstick plot's friction factors (one for the whole hole)
-    and its number of bit depths; the integration step."""
+    and its number of bit depths; the integration step; the stiff string's state beside
+    the soft string's (``stiff_string``, its ``element_length``)."""
 
     survey: str
     bit_depth: PositiveLength | None = None
@@ -679,6 +680,10 @@ class TorqueDragStudy(Strict):
         default_factory=lambda: [0.0, 0.1, 0.2, 0.3, 0.4], min_length=1, max_length=10)
     broomstick_depths: int = Field(default=10, ge=2, le=200)
     step: PositiveLength = 10.0
+    # the stiff string's static state too (hilmpc.well.stiff_string), beside the soft
+    # string's, with this element length (default the model's mesh)
+    stiff_string: StrictBool = True
+    element_length: PositiveLength | None = None
 
 
 class Mismatch(Strict):

@@ -97,10 +97,12 @@ def scenario_study(scenario: Scenario, out: Path) -> dict:
     depths = broomstick_depths(depth, td.broomstick_depths)
     broom = broomstick(well, string, depths, frictions=tuple(td.broomstick_frictions))
     kn = in_unit("kN")
+    stiff = stiff_states(well, scenario, case) if td.stiff_string else {}
     torque_drag_figures(result, broom, out, f"{scenario.name}: {scenario.model.name} in "
                         f"{Path(td.survey).name}, bit at {depth:.0f} m MD, mu "
                         f"{td.friction_cased:g} cased / {td.friction_open:g} open, shoe "
-                        f"{td.shoe:g} m, WOB {op.weight_on_bit * kn:.0f} kN")
+                        f"{td.shoe:g} m, WOB {op.weight_on_bit * kn:.0f} kN",
+                        stiff={o: v for o, v in stiff.items() if not isinstance(v, str)})
     write_table(out / "broomstick.csv", [
         {"bit_depth_m": float(d), **{f"{o}_mu_{mu:g}_kN": float(h[i] * kn)
                                      for (o, mu), (_, h) in broom.items()}}
@@ -114,4 +116,49 @@ def scenario_study(scenario: Scenario, out: Path) -> dict:
             "shoe_m": td.shoe, "wob_kN": op.weight_on_bit * kn,
             "torque_on_bit_kNm": tob * in_unit("kN*m"),
             "torque_on_bit_from": "given" if given else "the bit law at the rig speed",
-            **surface_loads(result)}
+            **surface_loads(result),
+            **({"stiff_string": stiff_summary(stiff, result)} if td.stiff_string else {})}
+
+
+def stiff_states(well: WellPath, scenario: Scenario, case: DragCase) -> dict:
+    """The stiff string's static state (:func:`hilmpc.well.stiff_string.stiff_string`)
+    per operation, or the reason it was not found (a string; e.g. a pipe compressed near
+    its buckling load, where the straight-frame beam cannot follow)."""
+    from hilmpc.errors import RunFailure
+    from hilmpc.well.stiff_string import stiff_string
+
+    out: dict = {}
+    for op in OPERATIONS:
+        try:
+            out[op] = stiff_string(well, scenario.model, case.bit_depth, op,
+                                   mu_cased=case.mu_cased, mu_open=case.mu_open,
+                                   shoe=case.shoe, wob=case.wob,
+                                   torque_on_bit=case.torque_on_bit,
+                                   element_length=scenario.torque_drag.element_length)
+        except RunFailure as exc:
+            soft = torque_drag(well, StringLoads.from_model(scenario.model), case.bit_depth,
+                               op, mu_cased=case.mu_cased, mu_open=case.mu_open,
+                               shoe=case.shoe, wob=case.wob,
+                               torque_on_bit=case.torque_on_bit)
+            out[op] = (f"{exc}; the soft string is compressed by up to "
+                       f"{-min(soft.force.min(), 0.0) * in_unit('kN'):.0f} kN there")
+    return out
+
+
+def stiff_summary(stiff: dict, soft: dict[str, TorqueDragProfile]) -> dict:
+    """Per operation: the stiff string's hook load [kN] and surface torque [kN*m], and
+    each relative to the soft string's; or ``not_found`` with the reason."""
+    kn, knm = in_unit("kN"), in_unit("kN*m")
+    out = {}
+    for op, st in stiff.items():
+        if isinstance(st, str):
+            out[op] = {"not_found": st}
+            continue
+        p = soft[op]
+        out[op] = {"hook_load_kN": st.hook_load * kn,
+                   "surface_torque_kNm": st.surface_torque * knm,
+                   "hook_load_relative_to_soft": st.hook_load / p.hook_load - 1.0,
+                   "surface_torque_relative_to_soft":
+                   st.surface_torque / p.surface_torque - 1.0 if p.surface_torque else None,
+                   "iterations": st.iterations}
+    return out
