@@ -70,3 +70,21 @@ def test_the_stiff_string_on_the_j_well_agrees_with_the_soft_string():
     coarse = stiff_string(well, model, 2500.0, "trip_out", element_length=10.0, **kw)
     fine = stiff_string(well, model, 2500.0, "trip_out", **kw)
     assert coarse.hook_load == pytest.approx(fine.hook_load, rel=0.005)
+
+
+def test_a_state_not_found_is_reported(monkeypatch):
+    """Where Newton's method does not reach the static state (here: allowed one step),
+    the torque_drag scenario reports the reason per operation instead of a figure."""
+    import hilmpc.well.stiff_string as ss
+    from hilmpc.config.loader import load_scenario
+    from hilmpc.well.study import DragCase, stiff_states, stiff_summary
+
+    monkeypatch.setattr(ss, "NEWTON_STEPS", 1)
+    sc = load_scenario(ROOT / "scenarios/j_well_torque_drag.toml")
+    well = read_survey(sc.torque_drag.survey)
+    case = DragCase(2500.0, 0.2, 0.3, 1000.0, 1e5, 5e3)
+    out = stiff_summary(stiff_states(well, sc, case), {op: torque_drag(
+        well, StringLoads.from_model(sc.model), 2500.0, op) for op in OPERATIONS})
+    for op in OPERATIONS:
+        assert "did not converge in 1 Newton steps" in out[op]["not_found"], op
+        assert "compressed by up to" in out[op]["not_found"]

@@ -257,7 +257,7 @@ def test_torque_drag_scenarios(tmp_path, capsys, name):
     import csv
 
     from hilmpc.config.loader import load_scenario
-    from hilmpc.well.torque_drag import StringLoads
+    from hilmpc.well.torque_drag import OPERATIONS, StringLoads
 
     out = tmp_path / name
     assert main(["run", name, "--out", str(out), "--quiet"]) == 0
@@ -296,17 +296,16 @@ def test_torque_drag_scenarios(tmp_path, capsys, name):
     mu = 0.5 + 0.3 * math.exp(-0.9 * (60 * 2 * math.pi / 60) / 3.0)
     assert m["torque_on_bit_kNm"] == pytest.approx(wob_kn * 0.10795 * mu, rel=1e-12)
     assert m["surface_torque_kNm"]["rotate_on_bottom"] > m["torque_on_bit_kNm"]
-    # the stiff string beside it (tests/test_stiff_string.py): where it is found, within
-    # 1 % in hook load and 3 % in torque of the soft string on these wells; rotating, the
-    # same hook load (to the midpoint rule of the weight along the arcs, 6e-7 measured)
+    # the stiff string beside it (tests/test_stiff_string.py): within 2 % in hook load
+    # (measured at most 1.4 %: sliding in the horizontal well, its pipe compressed by
+    # 166 kN) and 3 % in torque of the soft string on these wells; rotating, the same
+    # hook load (to the midpoint rule of the weight along the arcs, 6e-7 measured)
     stiff = m["stiff_string"]
-    for op in ("trip_out", "rotate_off_bottom", "rotate_on_bottom"):
-        assert abs(stiff[op]["hook_load_relative_to_soft"]) < 0.01, op
+    for op in OPERATIONS:
+        assert abs(stiff[op]["hook_load_relative_to_soft"]) < 0.02, op
     for op in ("rotate_off_bottom", "rotate_on_bottom"):
         assert abs(stiff[op]["hook_load_relative_to_soft"]) < 1e-5
         assert abs(stiff[op]["surface_torque_relative_to_soft"]) < 0.03
-    for op in ("trip_in", "slide"):  # in the horizontal well the pipe nears buckling
-        assert ("not_found" in stiff[op]) == (name == "horizontal_torque_drag"), op
 
 
 def test_torque_drag_scenario_bad_input(tmp_path, capsys):

@@ -65,13 +65,14 @@ def passes_wall(q: np.ndarray, labels: list[tuple[int, str]], wc: WallContacts) 
 def wall_equilibrium(K: sp.spmatrix, f: np.ndarray, q_linear: np.ndarray,
                      labels: list[tuple[int, str]], wc: WallContacts,
                      tolerance: float = 1e-8,
-                     start: np.ndarray | None = None) -> np.ndarray:
+                     start: np.ndarray | None = None,
+                     max_iterations: int = MAX_ITERATIONS) -> np.ndarray:
     """The static state against the wall (module docstring) of the lateral DOFs of
     ``q_linear`` (K q = f; its other entries kept); ``labels`` the (node, DOF name) of
     each entry of q. Returns q_linear itself where no node passes the wall, unless a
     ``start`` (a full state whose lateral entries begin Newton's method: a structure
     whose K is singular, held laterally by the wall and its loads alone) is given; raises
-    :class:`RunFailure` if Newton's method has not converged in ``MAX_ITERATIONS``."""
+    :class:`RunFailure` if Newton's method has not converged in ``max_iterations``."""
     index = {lab: i for i, lab in enumerate(labels)}
     lat = np.array([i for i, (_, nm) in enumerate(labels) if nm in LATERAL], int)
     iy = np.array([index[(int(n), "y")] for n in wc.nodes], int)
@@ -97,7 +98,7 @@ def wall_equilibrium(K: sp.spmatrix, f: np.ndarray, q_linear: np.ndarray,
     eye = sp.identity(lat.size, format="csc")
     mu = 0.0  # Levenberg's shift: K is indefinite where the WOB compresses the BHA
     p_old, grad, hess = potential(x)
-    for _ in range(MAX_ITERATIONS):
+    for _ in range(max_iterations):
         if np.abs(grad).max() <= tolerance * scale:
             break
         hyy, hzz, hyz = hess
@@ -123,7 +124,7 @@ def wall_equilibrium(K: sp.spmatrix, f: np.ndarray, q_linear: np.ndarray,
         mu *= 0.1
     else:
         raise RunFailure("the static state against the borehole wall did not converge in "
-                         f"{MAX_ITERATIONS} Newton steps (residual "
+                         f"{max_iterations} Newton steps (residual "
                          f"{np.abs(grad).max() / scale:.1e} of the load)")
     q[lat] = x
     return q

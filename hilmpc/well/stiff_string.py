@@ -43,6 +43,8 @@ from hilmpc.sim.wall_static import wall_equilibrium
 from hilmpc.well.path import WellPath
 from hilmpc.well.torque_drag import ON_BOTTOM, OPERATIONS, StringLoads, torque_drag
 
+NEWTON_STEPS = 2000  # the most Newton steps of one lateral static state
+
 
 @dataclass(frozen=True)
 class StiffStringState:
@@ -150,9 +152,11 @@ def stiff_string(well: WellPath, model: ModelDescription, bit_depth: float, oper
         F_el = np.array([0.5 * (F_node[e.node] + F_node[e.node + 1]) for e in els])
         K, f = _lateral_system(fe, ext, F_el, ei_el, kappa, F_node, bend_n, grav_n,
                                trib, trib_w)
-        # (to 1e-6 of the load: at 2.5 m elements rounding holds the residual near 1e-7)
+        # (to 1e-6 of the load: at 2.5 m elements rounding holds the residual near 1e-7;
+        # a long string compressed near its buckling load takes Newton several hundred
+        # shifted steps: the horizontal well's sliding case)
         q = wall_equilibrium(K, f, np.zeros(fe.n), fe.labels, wc, tolerance=1e-6,
-                             start=start)
+                             start=start, max_iterations=NEWTON_STEPS)
         start = q
         y, z = _node_values(fe, q, "y"), _node_values(fe, q, "z")
         N = np.zeros(n_nodes)
