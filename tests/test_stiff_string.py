@@ -30,6 +30,8 @@ def test_a_straight_string_forced_into_an_arc():
     np.testing.assert_allclose(st.offset[:, 0], chord, rtol=0, atol=1e-9 * chord.max())
     assert np.abs(st.offset[:, 1]).max() < 1e-12
     assert st.normal.max() == 0.0 and abs(st.hook_load) < 1e-9
+    # straight: no bending moment (EI kappa = 0.73 kN m would be the arc's)
+    assert np.abs(st.bending_moment).max() < 1e-6
 
 
 def test_a_straight_inclined_hole_against_the_soft_string():
@@ -67,6 +69,15 @@ def test_the_stiff_string_on_the_j_well_agrees_with_the_soft_string():
         assert stiff.hook_load == pytest.approx(soft.hook_load, rel=0.01), op
         assert stiff.surface_torque == pytest.approx(soft.surface_torque, rel=0.03, abs=1.0)
         assert stiff.iterations < 20
+    # along the build (600-1050 m MD) the string follows the hole: M = EI kappa (5" pipe,
+    # 3 deg/30 m: 2.18 kN m); along the 45 deg hold it is straight
+    st = stiff_string(well, model, 2500.0, "rotate_off_bottom", **kw)
+    moment = np.hypot(*st.bending_moment.T)
+    ei = math.pi / 64 * (0.127**4 - 0.1086**4) * 210e9
+    build = (st.element_md > 700) & (st.element_md < 1000)
+    hold = (st.element_md > 1100) & (st.element_md < 2400)
+    np.testing.assert_allclose(moment[build], ei * math.radians(3) / 30, rtol=1e-4)
+    assert moment[hold].max() < 1e-3 * ei * math.radians(3) / 30
     coarse = stiff_string(well, model, 2500.0, "trip_out", element_length=10.0, **kw)
     fine = stiff_string(well, model, 2500.0, "trip_out", **kw)
     assert coarse.hook_load == pytest.approx(fine.hook_load, rel=0.005)

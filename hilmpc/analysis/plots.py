@@ -517,12 +517,14 @@ def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str,
                         stiff: dict | None = None) -> None:
     """``profiles.png``: effective axial force [kN] and torque [kN*m] along the string per
     operation (name -> :class:`hilmpc.well.torque_drag.TorqueDragProfile`), with the stiff
-    string's (name -> :class:`hilmpc.well.stiff_string.StiffStringState`) dashed;
+    string's (name -> :class:`hilmpc.well.stiff_string.StiffStringState`) dashed and its
+    bending moment [kN*m] in a third panel;
     ``broomstick.png``: hook load [kN] against bit depth [m] per operation and friction
     factor ((operation, mu) -> (bit depths, hook loads [N]))."""
     kn = in_unit("kN")
     wide, narrow = textwrap.fill(title, 110), textwrap.fill(title, 75)
-    fig, (a1, a2) = subplots(1, 2, figsize=(11, 6), sharey=True)
+    fig, axes = subplots(1, 3 if stiff else 2, figsize=(15 if stiff else 11, 6), sharey=True)
+    a1, a2 = axes[0], axes[1]
     for i, (name, p) in enumerate(profiles.items()):
         a1.plot(p.force * kn, p.md, color=f"C{i}", label=name.replace("_", " "))
         a2.plot(p.torque * in_unit("kN*m"), p.md, color=f"C{i}", label=name.replace("_", " "))
@@ -531,10 +533,14 @@ def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str,
             a1.plot(st.force * kn, st.md, "--", color=f"C{i}", lw=1.0,
                     label="stiff string (dashed)" if i == 0 else None)
             a2.plot(st.torque * in_unit("kN*m"), st.md, "--", color=f"C{i}", lw=1.0)
+            axes[2].plot(np.hypot(*st.bending_moment.T) * in_unit("kN*m"), st.element_md,
+                         "--", color=f"C{i}", lw=1.0)
     a1.invert_yaxis()
     a1.set(xlabel="effective axial force [kN] (tension +)", ylabel="measured depth [m]")
     a2.set(xlabel="torque [kN*m]")
-    for a in (a1, a2):
+    if stiff:
+        axes[2].set(xlabel="bending moment, stiff string [kN*m]")
+    for a in axes:
         a.grid(alpha=0.3)
     a1.legend(fontsize=8)
     fig.suptitle(wide, fontsize=10)

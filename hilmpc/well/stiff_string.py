@@ -51,13 +51,17 @@ class StiffStringState:
     """The static state along the string, nodes from the rig (first) to the bit (last):
     measured depth [m], effective axial force [N, tension positive] and torque [N*m]
     just above each node, the wall's normal force at each node [N], the lateral
-    displacement from the hole's axis (e1, e2) [m]; the fixed-point iterations taken."""
+    displacement from the hole's axis (e1, e2) [m]; per element its middle's measured
+    depth [m] and bending moment (e1, e2) [N*m], EI (kappa + v'') there (v'' of the cubic
+    element at its middle, (tilt_2 - tilt_1) / h); the fixed-point iterations taken."""
 
     md: np.ndarray
     force: np.ndarray
     torque: np.ndarray
     normal: np.ndarray
     offset: np.ndarray
+    element_md: np.ndarray
+    bending_moment: np.ndarray
     iterations: int
 
     @property
@@ -180,7 +184,11 @@ def stiff_string(well: WellPath, model: ModelDescription, bit_depth: float, oper
         F_node = F_new
         if change <= tolerance * max(np.max(np.abs(F_node)), 1.0):
             offset = np.column_stack([y, z])
-            return StiffStringState(x.copy(), F_node, T, N, offset, it)
+            tilt = np.column_stack([_node_values(fe, q, "ty"), _node_values(fe, q, "tz")])
+            a = np.array([e.node for e in els])
+            h = np.array([e.length for e in els])[:, None]
+            moment = ei_el[:, None] * (kappa + (tilt[a + 1] - tilt[a]) / h)
+            return StiffStringState(x.copy(), F_node, T, N, offset, mid, moment, it)
     raise RunFailure(f"the stiff string's static state in the well did not converge in "
                      f"{max_iterations} iterations (axial force change {change:.3g} N)")
 

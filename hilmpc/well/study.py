@@ -155,10 +155,13 @@ def stiff_summary(stiff: dict, soft: dict[str, TorqueDragProfile]) -> dict:
             out[op] = {"not_found": st}
             continue
         p = soft[op]
+        moment = np.hypot(*st.bending_moment.T)
         out[op] = {"hook_load_kN": st.hook_load * kn,
                    "surface_torque_kNm": st.surface_torque * knm,
                    "hook_load_relative_to_soft": st.hook_load / p.hook_load - 1.0,
                    "surface_torque_relative_to_soft":
                    st.surface_torque / p.surface_torque - 1.0 if p.surface_torque else None,
+                   "max_bending_moment_kNm": float(moment.max()) * knm,
+                   "max_bending_moment_at_m": float(st.element_md[int(np.argmax(moment))]),
                    "iterations": st.iterations}
     return out
