@@ -94,8 +94,9 @@ def test_a_state_not_found_is_reported(monkeypatch):
     sc = load_scenario(ROOT / "scenarios/j_well_torque_drag.toml")
     well = read_survey(sc.torque_drag.survey)
     case = DragCase(2500.0, 0.2, 0.3, 1000.0, 1e5, 5e3)
-    out = stiff_summary(stiff_states(well, sc, case), {op: torque_drag(
-        well, StringLoads.from_model(sc.model), 2500.0, op) for op in OPERATIONS})
+    soft = {op: torque_drag(well, StringLoads.from_model(sc.model), 2500.0, op)
+            for op in OPERATIONS}
+    out = stiff_summary(stiff_states(well, sc, case, soft), soft)
     for op in OPERATIONS:
         assert "did not converge in 1 Newton steps" in out[op]["not_found"], op
         assert "compressed by up to" in out[op]["not_found"]

@@ -320,6 +320,7 @@ def assemble(
     bottom: str = "free",
     rock_contact: bool = False,
     weight_on_bit: float = 0.0,
+    axial_force: np.ndarray | None = None,
 ) -> FESystem:
     """Assemble M0 for a DOF set.
 
@@ -331,7 +332,8 @@ def assemble(
     spring and damper (WOB from axial dynamics). Lateral DOFs: the supports of
     ``model.well`` at the rig (unless ``top == "free"``) and at the bit (unless
     ``bottom == "clamped"``); ``weight_on_bit`` [N] sets their geometric stiffness
-    (:func:`static_axial_force`).
+    (:func:`static_axial_force`), unless ``axial_force`` gives the force [N, tension
+    positive] at the middle of every element (a string in a curved hole).
     """
     dofs = tuple(dofs)
     for d in dofs:
@@ -351,8 +353,9 @@ def assemble(
         return string if node < mesh.cut_node else bha
 
     lumped_mass = model.mesh.mass == "lumped"
-    axial_force = static_axial_force(model, mesh, weight_on_bit) if "lateral" in dofs \
-        else np.zeros(len(mesh.elements))
+    if axial_force is None:
+        axial_force = static_axial_force(model, mesh, weight_on_bit) if "lateral" in dofs \
+            else np.zeros(len(mesh.elements))
     for el, n_ax in zip(mesh.elements, axial_force, strict=True):
         sec = model.sections[el.section]
         target = string if el.node < mesh.cut_node else bha

@@ -54,6 +54,14 @@ def buoyancy_factor(model: ModelDescription) -> float:
     return 1.0 - model.mud_density / rho
 
 
+def buoyed_weight_per_length(section, model: ModelDescription) -> float:
+    """b g m [N/m] of a pipe section (its tool joints smeared, :func:`pipe_properties`);
+    0 for a massless spring section."""
+    if not isinstance(section, PipeSection):
+        return 0.0
+    return buoyancy_factor(model) * model.gravity * pipe_properties(section, model).mass_per_length
+
+
 def pipe_properties(section: PipeSection, model: ModelDescription) -> SectionProperties:
     """Section properties with tool-joint mass smeared over the joint spacing.
 

@@ -33,12 +33,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
-from hilmpc.config.schema import ModelDescription
+from hilmpc.config.schema import ModelDescription, PipeSection
 from hilmpc.errors import InputError, RunFailure
 from hilmpc.physics.contact import wall_contacts
-from hilmpc.physics.fe import ELEMENTS, assemble
+from hilmpc.physics.fe import assemble
+from hilmpc.physics.sections import buoyed_weight_per_length, pipe_properties
 from hilmpc.sim.wall_static import wall_equilibrium
 from hilmpc.well.path import WellPath
 from hilmpc.well.torque_drag import ON_BOTTOM, OPERATIONS, StringLoads, torque_drag
@@ -135,7 +135,7 @@ def stiff_string(well: WellPath, model: ModelDescription, bit_depth: float, oper
     bend_n = np.einsum("kij,kj->ki", frame_n, curv_all[at_node])  # t' . e_i at nodes
     grav_n = frame_n[:, :, 2]  # e_z . e_i
     # per element: buoyed weight per length and bending stiffness; tributary lengths
-    w_el = np.array([buoyed_weight_per_length(ext, e.section) for e in els])
+    w_el = np.array([buoyed_weight_per_length(ext.sections[e.section], ext) for e in els])
     ei_el = np.array([_bending_stiffness(ext, e.section) for e in els])
     trib, trib_w = np.zeros(n_nodes), np.zeros(n_nodes)  # length and weight [m, N]
     for k, e in enumerate(els):
@@ -150,12 +150,12 @@ def stiff_string(well: WellPath, model: ModelDescription, bit_depth: float, oper
                        mu_cased=mu_cased, mu_open=mu_open, shoe=shoe, wob=wob,
                        torque_on_bit=torque_on_bit)
     F_node = np.interp(x, soft.md[::-1], soft.force[::-1])
-    q = np.zeros(fe.n)
     start = np.zeros(fe.n)
     for it in range(1, max_iterations + 1):
         F_el = np.array([0.5 * (F_node[e.node] + F_node[e.node + 1]) for e in els])
-        K, f = _lateral_system(fe, ext, F_el, ei_el, kappa, F_node, bend_n, grav_n,
-                               trib, trib_w)
+        K = assemble(ext, ("lateral",), element_length, top="drive", bottom="free",
+                     axial_force=F_el).K
+        f = _lateral_loads(fe, ei_el, kappa, F_node, bend_n, grav_n, trib, trib_w)
         # (to 1e-6 of the load: at 2.5 m elements rounding holds the residual near 1e-7;
         # a long string compressed near its buckling load takes Newton several hundred
         # shifted steps: the horizontal well's sliding case)
@@ -193,21 +193,8 @@ def stiff_string(well: WellPath, model: ModelDescription, bit_depth: float, oper
                      f"{max_iterations} iterations (axial force change {change:.3g} N)")
 
 
-def buoyed_weight_per_length(model: ModelDescription, section: int) -> float:
-    """The buoyed weight per length [N/m] of section ``section``."""
-    from hilmpc.config.schema import PipeSection
-    from hilmpc.physics.sections import buoyancy_factor, pipe_properties
-
-    sec = model.sections[section]
-    if not isinstance(sec, PipeSection):
-        return 0.0
-    return buoyancy_factor(model) * model.gravity * pipe_properties(sec, model).mass_per_length
-
-
 def _bending_stiffness(model: ModelDescription, section: int) -> float:
-    from hilmpc.config.schema import PipeSection
-    from hilmpc.physics.sections import pipe_properties
-
+    """EI [N*m^2] of a pipe section; 0 for a spring section (no curvature moment)."""
     sec = model.sections[section]
     return pipe_properties(sec, model).bending_stiffness if isinstance(sec, PipeSection) \
         else 0.0
@@ -222,25 +209,10 @@ def _node_values(fe, q: np.ndarray, name: str) -> np.ndarray:
     return out
 
 
-def _lateral_system(fe, model, F_el, ei_el, kappa, F_node, bend_n, grav_n, trib, trib_w):
-    """(K, f) of the lateral DOFs: the elements with their geometric stiffness at F_el,
-    the loads of the module docstring."""
-    rows, cols, vals = [], [], []
+def _lateral_loads(fe, ei_el, kappa, F_node, bend_n, grav_n, trib, trib_w) -> np.ndarray:
+    """The lateral DOFs' loads of the module docstring."""
     f = np.zeros(fe.n)
-    names = ("y", "ty", "z", "tz")
-    lumped = model.mesh.mass == "lumped"
     for k, e in enumerate(fe.mesh.elements):
-        sec = model.sections[e.section]
-        Ke, _, _ = ELEMENTS["lateral"](sec, model, e.length, lumped, float(F_el[k]))
-        idx = [fe.index(node, nm) for node in (e.node, e.node + 1) for nm in names]
-        for a, ia in enumerate(idx):
-            if ia is None:
-                continue
-            for b, ib in enumerate(idx):
-                if ib is not None and Ke[a, b] != 0.0:
-                    rows.append(ia)
-                    cols.append(ib)
-                    vals.append(Ke[a, b])
         # the hole's curvature forcing the straight string: EI kappa at the ends
         for plane, tilt in ((0, "ty"), (1, "tz")):
             m = ei_el[k] * kappa[k, plane]
@@ -256,5 +228,4 @@ def _lateral_system(fe, model, F_el, ei_el, kappa, F_node, bend_n, grav_n, trib,
             # the tributary weight and the axial force's pull to the centre of the bend
             f[i] += trib_w[node] * grav_n[node, plane] \
                 + trib[node] * F_node[node] * bend_n[node, plane]
-    K = sp.csr_matrix((vals, (rows, cols)), shape=(fe.n, fe.n))
-    return K, f
+    return f

@@ -97,7 +97,7 @@ def scenario_study(scenario: Scenario, out: Path) -> dict:
     depths = broomstick_depths(depth, td.broomstick_depths)
     broom = broomstick(well, string, depths, frictions=tuple(td.broomstick_frictions))
     kn = in_unit("kN")
-    stiff = stiff_states(well, scenario, case) if td.stiff_string else {}
+    stiff = stiff_states(well, scenario, case, result) if td.stiff_string else {}
     torque_drag_figures(result, broom, out, f"{scenario.name}: {scenario.model.name} in "
                         f"{Path(td.survey).name}, bit at {depth:.0f} m MD, mu "
                         f"{td.friction_cased:g} cased / {td.friction_open:g} open, shoe "
@@ -120,10 +120,11 @@ def scenario_study(scenario: Scenario, out: Path) -> dict:
             **({"stiff_string": stiff_summary(stiff, result)} if td.stiff_string else {})}
 
 
-def stiff_states(well: WellPath, scenario: Scenario, case: DragCase) -> dict:
+def stiff_states(well: WellPath, scenario: Scenario, case: DragCase,
+                 soft: dict[str, TorqueDragProfile]) -> dict:
     """The stiff string's static state (:func:`hilmpc.well.stiff_string.stiff_string`)
-    per operation, or the reason it was not found (a string; e.g. a pipe compressed near
-    its buckling load, where the straight-frame beam cannot follow)."""
+    per operation, or the reason it was not found (a string, with the compression the
+    soft string's profile ``soft[op]`` shows there)."""
     from hilmpc.errors import RunFailure
     from hilmpc.well.stiff_string import stiff_string
 
@@ -136,12 +137,8 @@ def stiff_states(well: WellPath, scenario: Scenario, case: DragCase) -> dict:
                                    torque_on_bit=case.torque_on_bit,
                                    element_length=scenario.torque_drag.element_length)
         except RunFailure as exc:
-            soft = torque_drag(well, StringLoads.from_model(scenario.model), case.bit_depth,
-                               op, mu_cased=case.mu_cased, mu_open=case.mu_open,
-                               shoe=case.shoe, wob=case.wob,
-                               torque_on_bit=case.torque_on_bit)
             out[op] = (f"{exc}; the soft string is compressed by up to "
-                       f"{-min(soft.force.min(), 0.0) * in_unit('kN'):.0f} kN there")
+                       f"{-min(soft[op].force.min(), 0.0) * in_unit('kN'):.0f} kN there")
     return out
 
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hilmpc.config.schema import ModelDescription, PipeSection
-from hilmpc.physics.sections import buoyancy_factor, pipe_properties
+from hilmpc.physics.sections import buoyed_weight_per_length
 from hilmpc.well.path import WellPath
 
 OPERATIONS = {"trip_out": (1.0, 0.0), "trip_in": (-1.0, 0.0), "slide": (-1.0, 0.0),
@@ -55,11 +55,9 @@ class StringLoads:
     def from_model(cls, model: ModelDescription) -> StringLoads:
         """The pipe sections of a model description (from the bit up; its springs and
         lumped masses are left out: a soft string carries weight and friction only)."""
-        b = buoyancy_factor(model)
         pipes = [s for s in model.sections if isinstance(s, PipeSection)][::-1]
         return cls(np.array([s.length for s in pipes]),
-                   np.array([b * model.gravity * pipe_properties(s, model).mass_per_length
-                             for s in pipes]),
+                   np.array([buoyed_weight_per_length(s, model) for s in pipes]),
                    np.array([0.5 * s.outer_diameter for s in pipes]))
 
     def at(self, height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
