@@ -17,6 +17,11 @@ class InputError(Exception):
         parts = [p for p in (file, key) if p]
         super().__init__(": ".join([*parts, problem]))
 
+    def __reduce__(self):
+        # rebuilt from its three parts: an error raised in a sweep's worker process
+        # reaches the parent as itself (not as a pool broken by its unpickling)
+        return (type(self), (self.file, self.key, self.problem))
+
 
 class NumericalFailure(RuntimeError):  # noqa: N818 (a failure, not a bug)
     """A simulation or solver produced a non-finite or diverging result."""

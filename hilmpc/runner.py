@@ -88,6 +88,10 @@ def simulation_run(scenario: Scenario, out: Path, progress: bool = True,
     }
     metrics["stick_slip"].update(torsional_mode_metrics(scenario.model,
                                                         metrics["stick_slip"].get("period_s")))
+    if "torque_rig" in s:  # the surface torque, over the analysis window
+        rig = s["torque_rig"][result.t >= start]
+        metrics["stick_slip"].update(torque_rig_mean_Nm=float(np.mean(rig)),
+                                     torque_rig_peak_Nm=float(np.max(np.abs(rig))))
     drilling = drilling_metrics(result.t, s, scenario.formation, scenario.model.bit.diameter)
     if drilling:
         metrics["drilling"] = drilling
@@ -112,6 +116,7 @@ def write_timeseries(result: SimulationResult, out: Path) -> None:
     units = {"omega_rig": "rad_s", "omega_cut": "rad_s", "omega_bit": "rad_s",
              "torque_bit": "Nm", "torque_cut": "Nm", "wob": "N", "stick": "1",
              "u_bit": "m", "v_bit": "m_s", "force_cut": "N", "v_cut": "m_s", "hook_load": "N",
+             "torque_rig": "Nm",
              "depth": "m", "moment_bit_y": "Nm", "moment_bit_z": "Nm", "y_cut": "m",
              "z_cut": "m", "contact_force_max": "N", "contact_nodes": "1"}
     for k, v in result.signals.items():

@@ -34,6 +34,7 @@ from hilmpc.config.loader import (
     apply_overrides,
     load_scenario_document,
     parse_set_value,
+    resolve_model_reference,
     resolved_document,
     split_key_path,
     validate_scenario,
@@ -52,7 +53,7 @@ from hilmpc.results import (
 
 TABLE_METRICS = ("severity", "stick_time_fraction", "period_s", "torque_bit_mean_Nm",
                  "torque_bit_peak_Nm", "omega_bit_max_rad_s", "limit_cycle",
-                 "f1_torsion_hz", "f2_torsion_hz", "period_times_f1")
+                 "f1_torsion_hz", "f2_torsion_hz", "period_times_f1", "torque_rig_mean_Nm")
 
 
 def parse_param(text: str) -> SweepParameter:
@@ -198,7 +199,10 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
         grid = list(itertools.product(*[p.points() for p in sweep_params]))
     point_docs, si_values = [], []
     for values in grid:
-        d = apply_overrides(doc, dict(zip(keys, values, strict=True)), str(path))
+        # a point's file values (a survey, a state file) are relative to the scenario,
+        # as in the file itself
+        d, _ = resolve_model_reference(
+            apply_overrides(doc, dict(zip(keys, values, strict=True)), str(path)), Path(path))
         d.pop("sweep", None)
         # every point is validated before any runs; the table shows the SI values
         resolved = validate_scenario(d, str(path), origins).model_dump(mode="json")
@@ -350,6 +354,8 @@ def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool
 def _sweep_plots(table, keys, results, out: Path, overlay: str | None,
                  monte_carlo: bool = False) -> None:
     numeric = (("severity", "stick_time_fraction", "period_s", "torque_bit_peak_Nm")
+               + (("torque_rig_mean_Nm",) if table[0].get("torque_rig_mean_Nm") is not None
+                  else ())
                if "severity" in table[0] else
                ("global_J2_bit_speed", "tracking_J2_interface_speed", "stable")
                + (("global_J2_lateral_cut", "whole_run_J2_lateral_cut")
@@ -361,8 +367,7 @@ def _sweep_plots(table, keys, results, out: Path, overlay: str | None,
     elif len(keys) == 1:
         plots.sweep_lines(table, keys[0], list(numeric), out / "sweep_metrics.png")
         if overlay:
-            label, factor = plots.display(keys[0])
-            series = [(f"{label.split(' [')[0]} {factor * row[keys[0]]:g}", r["t"],
+            series = [(plots.value_label(keys[0], row[keys[0]]), r["t"],
                        r["omega_bit"], r.get("torque_bit"))
                       for row, r in zip(table, results, strict=True)]
             plots.sweep_overlay(series, out / "sweep_omega_bit.png")

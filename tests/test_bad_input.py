@@ -312,3 +312,21 @@ def test_bad_initial_state(capsys):
     check_error(capsys, ["run", str(ROOT / "scenarios/hil_phases.toml"), "--set",
                          "simulation.initial_state=from_rest"], "hil_phases.toml",
                 "simulation.initial_state", "is for kind = \"simulation\" runs")
+
+
+def test_an_input_error_in_a_sweep_worker_reaches_the_parent(tmp_path):
+    """A point whose input is refused in a worker process (a ProcessPoolExecutor's)
+    reports its own error: InputError survives pickling (file, key, problem); before,
+    its unpickling failed and the pool broke ("a sweep worker process died")."""
+    import pickle
+
+    from hilmpc.errors import InputError
+    from hilmpc.sweep import _execute
+
+    err = pickle.loads(pickle.dumps(InputError("f.toml", "a.b", "is wrong")))
+    assert (err.file, err.key, err.problem, str(err)) == ("f.toml", "a.b", "is wrong",
+                                                         "f.toml: a.b: is wrong")
+    point = ({"name": "x"}, "point.toml", {}, str(tmp_path / "p"))
+    with pytest.raises(InputError, match="point.toml"):
+        _execute([point, point], jobs=2, scheduler=None, progress=False)
+    assert not (tmp_path / "p").exists()

@@ -50,7 +50,7 @@ def test_run_writes_a_complete_directory(tmp_path, capsys):
         0.516 * f[0], rel=5e-3)  # the 60 s run's cycle: 0.34, near f1 / f2 (the 2nd mode)
     assert m["reduction"]["frequencies"]["torsion"]["max_abs_relative_error"] < 0.01
     csv = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
-    assert csv.shape == (6000, 13)  # t, nine signals, axial cut force and speed, hook
+    assert csv.shape == (6000, 14)  # t, nine signals, axial cut force and speed, hook, rig
     mat = scipy.io.loadmat(out / "timeseries.mat")
     np.testing.assert_allclose(mat["omega_bit_rad_s"].ravel(), csv[:, 3])
     assert mat["twist_rad"].shape[1] == mat["node_x_m"].size

@@ -22,6 +22,7 @@ DISPLAY = {
     "hil.stand.delays.sensor": ("sensor delay [ms]", in_unit("ms")),
     "hil.stand.delays.actuator": ("actuator delay [ms]", in_unit("ms")),
     "hil.seed": ("seed of the sensor noise and jitter [-]", 1.0),
+    "model.well.survey": ("well (survey file)", 1.0),
 }
 
 
@@ -31,6 +32,8 @@ METRIC_DISPLAY = {
     "stick_time_fraction": ("stick time fraction [%]", 100.0),
     "period_s": ("stick-slip period [s]", 1.0),
     "torque_bit_peak_Nm": ("peak torque on bit [kN m]", in_unit("kN")),
+    "torque_bit_mean_Nm": ("mean torque on bit [kN m]", in_unit("kN")),
+    "torque_rig_mean_Nm": ("mean surface torque [kN m]", in_unit("kN")),
     "global_J2_bit_speed": ("bit-speed J2 [%]", 100.0),
     "tracking_J2_interface_speed": ("cut-speed tracking J2 [%]", 100.0),
     "stable": ("stable (1 yes, 0 no)", 1.0),
@@ -56,6 +59,15 @@ def display(key: str) -> tuple[str, float]:
     return (last, 1.0)
 
 
+def value_label(key: str, value) -> str:
+    """A sweep point's value as a legend or axis reads it: a number in the key's
+    engineering unit, a file by its name without the directory and suffix."""
+    if isinstance(value, str):
+        return Path(value).stem if value.endswith((".csv", ".toml", ".npz")) else value
+    label, factor = display(key)
+    return f"{label.split(' [')[0]} {factor * value:g}"
+
+
 def _varying(table: list[dict], metrics: list[str], tolerance: float = 1e-3) -> list[str]:
     """The metrics that vary over the table by more than ``tolerance`` of their largest
     magnitude (a panel of a constant says nothing, least of all on an axis that
@@ -69,7 +81,8 @@ def _varying(table: list[dict], metrics: list[str], tolerance: float = 1e-3) -> 
 
 def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
                           window: tuple[float, float] | None = None) -> None:
-    """Angular speed at rig, cut (top of BHA) and bit; torque at bit and at the cut; with
+    """Angular speed at rig, cut (top of BHA) and bit; torque at bit and at the cut (and
+    the surface torque where a constant-speed drive holds the rig); with
     the axial DOFs the weight on bit and the compression through the cut [kN], and the
     hook load [kN] where the hook holds the string."""
     axial = "force_cut" in signals
@@ -90,6 +103,9 @@ def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
     ax.grid(alpha=0.3)
     ax.set_title(title)
     ax = axes[1]
+    if "torque_rig" in signals:
+        ax.plot(t[sel], signals["torque_rig"][sel] / 1e3, label="surface (rig)", lw=1.0,
+                color="tab:purple")
     ax.plot(t[sel], signals["torque_bit"][sel] / 1e3, label="bit", lw=1.0)
     ax.plot(t[sel], signals["torque_cut"][sel] / 1e3, label="cut", lw=1.0)
     ax.set_ylabel("torque [kN m]")
@@ -152,7 +168,8 @@ def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> 
     """Metrics against one parameter (constant metrics left out), in engineering units."""
     label, factor = display(key)
     metrics = _varying(table, metrics)
-    xs = [row[key] * factor for row in table]
+    xs = [value_label(key, row[key]) if isinstance(row[key], str) else row[key] * factor
+          for row in table]
     fig, axes = subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True)
     axes = np.atleast_1d(axes)
     for ax, m in zip(axes, metrics, strict=True):

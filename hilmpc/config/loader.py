@@ -201,6 +201,7 @@ def load_model(path: str | Path, overrides: dict[str, Any] | None = None) -> Mod
     doc = read_toml(path)
     if overrides:
         doc = apply_overrides(doc, overrides, str(path))
+    _resolve_survey(doc, Path(path), str(path), "well.survey")
     try:
         return ModelDescription.model_validate(doc)
     except ValidationError as exc:
@@ -255,6 +256,19 @@ def _merge(base, changes):
     return changes
 
 
+def _resolve_survey(model_doc: dict, relative_to: Path, file: str, key: str) -> None:
+    """Make a model document's ``well.survey`` an absolute path (relative to the
+    directory of ``relative_to``); refuse a survey file that is not there."""
+    well = model_doc.get("well")
+    survey = well.get("survey") if isinstance(well, dict) else None
+    if not isinstance(survey, str):
+        return
+    path = (relative_to.parent / survey).resolve()
+    if not path.is_file():
+        raise InputError(file, key, f"survey file not found: {survey}")
+    well["survey"] = str(path)
+
+
 def load_stand(path: str | Path) -> TestStand:
     """Load and validate a test-stand description file."""
     doc = read_toml(path)
@@ -274,6 +288,10 @@ def resolve_model_reference(doc: dict, scenario_path: Path) -> tuple[dict, dict[
     doc, model_file = _include(doc, ["model"], scenario_path, required=True)
     if model_file:
         origins["model"] = model_file
+    if isinstance(doc.get("model"), dict):  # relative to the model file, or the scenario
+        _resolve_survey(doc["model"], Path(model_file or scenario_path),
+                        model_file or str(scenario_path),
+                        "well.survey" if model_file else "model.well.survey")
     doc, stand_file = _include(doc, ["hil", "stand"], scenario_path, required=False)
     if stand_file:
         origins["hil.stand"] = stand_file

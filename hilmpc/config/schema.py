@@ -255,15 +255,29 @@ class Well(Strict):
     sticking; :mod:`hilmpc.physics.contact`). Lateral supports:
     ``lateral_top``/``lateral_bottom`` (``fixed``: displacement and slope held,
     ``pinned``: displacement held, ``free``).
+
+    ``survey``: a survey file (CSV or TOML, :mod:`hilmpc.well.survey`; relative to the
+    file that names it) for a curved hole in place of the straight one: the string
+    follows its minimum-curvature path from the rig (measured depth 0) down, with
+    gravity, the hole's curvature and the wall in the frame of
+    :mod:`hilmpc.well.geometry` (the dynamics about the stiff string's static state,
+    :mod:`hilmpc.sim.loads`). Give either an ``inclination`` or a ``survey``.
     """
 
     inclination: quantity("angle", ge=0.0, le=math.pi / 2) = 0.0
+    survey: str | None = None
     hole_diameter: PositiveLength | None = None  # default: the bit diameter
     wall_stiffness: quantity("stiffness_per_length", gt=0) = 4e6
     wall_damping: quantity("damping_per_length", ge=0) = 2e3
     wall_friction: NonNegDimensionless = 0.3
     lateral_top: Literal["fixed", "pinned", "free"] = "fixed"
     lateral_bottom: Literal["fixed", "pinned", "free"] = "pinned"
+
+    @model_validator(mode="after")
+    def _one_hole(self) -> Well:
+        if self.survey is not None and self.inclination != 0.0:
+            raise ValueError("give either an inclination or a survey, not both")
+        return self
 
 
 class ModelDescription(Strict):
@@ -328,6 +342,13 @@ class ModelDescription(Strict):
             if st.at > total + 1e-9:
                 raise ValueError(
                     f"stabilisers[{i}].at: {st.at:g} m is beyond the bit ({total:g} m)")
+        if self.well.survey is not None:
+            from hilmpc.well.survey import cached_survey  # numpy-level, read once
+
+            last = float(cached_survey(self.well.survey).md[-1])
+            if total > last + 1e-6:
+                raise ValueError(f"well.survey: the string reaches {total:g} m, below the "
+                                 f"last station of {self.well.survey} at {last:g} m MD")
         hole = self.hole_diameter
         for i, s in enumerate(self.sections):
             if isinstance(s, PipeSection) and s.outer_diameter >= hole:

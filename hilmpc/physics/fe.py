@@ -52,6 +52,8 @@ import scipy.sparse as sp
 from hilmpc.config.schema import ModelDescription, PipeSection, SpringSection
 from hilmpc.errors import InputError
 from hilmpc.physics.sections import buoyancy_factor, pipe_properties
+from hilmpc.well.geometry import HoleGeometry, straight_hole, surveyed_hole
+from hilmpc.well.survey import cached_survey
 
 # Per-node DOF names of each family, in the order they appear in the global vector.
 DOF_FAMILIES: dict[str, tuple[str, ...]] = {"torsion": ("theta",), "axial": ("u",),
@@ -150,6 +152,8 @@ class FESystem:
     full_components: dict[str, Parts] = field(default_factory=dict)
     all_labels: list[tuple[int, str]] = field(default_factory=list)
     selection: sp.csr_matrix | None = None  # free DOFs = selection @ all DOFs
+    geometry: HoleGeometry | None = None  # the hole's axis at the mesh
+    axial_force: np.ndarray | None = None  # N per element behind K's geometric part [N]
 
     @property
     def n(self) -> int:
@@ -282,28 +286,45 @@ def _masses(model: ModelDescription, mesh: Mesh) -> tuple[np.ndarray, np.ndarray
     return point, m_el
 
 
-def _buoyed_gravity(model: ModelDescription) -> float:
-    """b g cos(i): the buoyed gravity along the hole [m/s^2]."""
-    return buoyancy_factor(model) * model.gravity * math.cos(model.well.inclination)
+def hole_geometry(model: ModelDescription, mesh: Mesh) -> HoleGeometry:
+    """The hole's axis at ``mesh``: the straight hole of ``well.inclination``, or the
+    path of ``well.survey`` (:mod:`hilmpc.well.geometry`), which must reach the bit."""
+    if model.well.survey is None:
+        return straight_hole(model.well.inclination, len(mesh.x), len(mesh.elements))
+    path = cached_survey(model.well.survey)
+    if mesh.x[-1] > path.md[-1] + 1e-6:
+        raise InputError(model.well.survey, "well.survey",
+                         f"the string reaches {mesh.x[-1]:g} m, below the survey's last "
+                         f"station at {path.md[-1]:g} m MD")
+    mid = np.array([mesh.x[el.node] + 0.5 * el.length for el in mesh.elements])
+    return surveyed_hole(path, mesh.x, mid)
 
 
 def buoyed_weight(model: ModelDescription) -> float:
     """The buoyed weight of the whole structure along the hole [N]:
-    b g cos(i) (pipe masses + lumped and stabiliser masses + bit)."""
-    point, m_el = _masses(model, build_mesh(model))
-    return float(_buoyed_gravity(model) * (point.sum() + m_el.sum()))
-
-
-def static_axial_force(model: ModelDescription, mesh: Mesh,
-                       weight_on_bit: float) -> np.ndarray:
-    """N at the middle of every element [N], tension positive: the buoyed weight of all
-    that hangs below, along the hole (times the cosine of the inclination), less the WOB."""
+    b g sum(m t_z) over pipe masses, lumped and stabiliser masses and the bit (t_z the
+    cosine of the hole's inclination where each mass is)."""
+    mesh = build_mesh(model)
     point, m_el = _masses(model, mesh)
+    geo = hole_geometry(model, mesh)
+    return float(buoyancy_factor(model) * model.gravity
+                 * (point @ geo.node_tz + m_el @ geo.mid_tz))
+
+
+def static_axial_force(model: ModelDescription, mesh: Mesh, weight_on_bit: float,
+                       geometry: HoleGeometry | None = None) -> np.ndarray:
+    """N at the middle of every element [N], tension positive: the buoyed weight of all
+    that hangs below, along the hole (each mass times the cosine t_z of the hole's
+    inclination where it is), less the WOB; the axial force of a string rotating in the
+    hole, where the wall's friction acts on the spin, not along the string."""
+    geo = geometry or hole_geometry(model, mesh)
+    point, m_el = _masses(model, mesh)
+    point, w_el = point * geo.node_tz, m_el * geo.mid_tz
     point_below = np.cumsum(point[::-1])[::-1]  # at node i and below
-    el_below = np.concatenate([np.cumsum(m_el[::-1])[::-1][1:], [0.0]])  # below element k
+    el_below = np.concatenate([np.cumsum(w_el[::-1])[::-1][1:], [0.0]])  # below element k
     nodes = np.array([el.node for el in mesh.elements])
-    return _buoyed_gravity(model) * (point_below[nodes + 1] + el_below + 0.5 * m_el) \
-        - weight_on_bit
+    return buoyancy_factor(model) * model.gravity \
+        * (point_below[nodes + 1] + el_below + 0.5 * w_el) - weight_on_bit
 
 
 def rayleigh_coefficients(ratio: float, f1: float, f2: float) -> tuple[float, float]:
@@ -353,9 +374,10 @@ def assemble(
         return string if node < mesh.cut_node else bha
 
     lumped_mass = model.mesh.mass == "lumped"
+    geometry = hole_geometry(model, mesh)
     if axial_force is None:
-        axial_force = static_axial_force(model, mesh, weight_on_bit) if "lateral" in dofs \
-            else np.zeros(len(mesh.elements))
+        axial_force = static_axial_force(model, mesh, weight_on_bit, geometry) \
+            if "lateral" in dofs else np.zeros(len(mesh.elements))
     for el, n_ax in zip(mesh.elements, axial_force, strict=True):
         sec = model.sections[el.section]
         target = string if el.node < mesh.cut_node else bha
@@ -471,7 +493,8 @@ def assemble(
     return FESystem(mesh=mesh, dofs=dofs, labels=labels, M=M.tocsr(), C=C.tocsr(),
                     K=K.tocsr(), components=comps_free, model=model,
                     constrained=sorted(constrained), full_components=components,
-                    all_labels=all_labels, selection=sel)
+                    all_labels=all_labels, selection=sel, geometry=geometry,
+                    axial_force=np.asarray(axial_force, float))
 
 
 def modal_damping(M: sp.spmatrix, K: sp.spmatrix, ratio: float) -> np.ndarray:

@@ -4,11 +4,17 @@ In coordinates relative to the reference motion r(t) (rig speed W on every angle
 of penetration on every axial position), the load vector is
 
     f0 = -C_abs r'  +  M a_g  -  WOB e_bit,u (constant WOB)  +  k_r s0 e_bit,u (rock)
-         + T_motor e_rig,theta (constant-torque drive),
+         + T_motor e_rig,theta (constant-torque drive)  +  f_hole,
 
 where C_abs are the dampers acting on absolute velocity (Rayleigh, mud drag, bearings),
-a_g the buoyed gravity field (:func:`gravity_field`; b = 1 - rho_mud / rho_steel), and
-s0 the rock-surface offset that makes the static contact force equal the target WOB.
+a_g the buoyed gravity field (:func:`gravity_field`; b = 1 - rho_mud / rho_steel), s0
+the rock-surface offset that makes the static contact force equal the target WOB, and
+f_hole the loads of a curved hole on the lateral DOFs (:func:`hole_curvature_loads`:
+its curvature forcing the string in, the static axial force pulling it to the centre of
+the bend). In a curved hole the lateral dynamics are thus those about the hole's axis
+with the static axial force of the rotating string (the geometric stiffness and the
+pull of :func:`hilmpc.physics.fe.static_axial_force`): the axial force's dynamic part
+does not move the string across the hole, nor the string's lateral motion its length.
 
 ``preload`` is the constant part of a port's input (a HIL interface force): it enters
 the static initial state, K q0 = f0 + preload, but not f0, because the port supplies it
@@ -25,11 +31,12 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from hilmpc.config.schema import Operation
+from hilmpc.config.schema import Operation, PipeSection
 from hilmpc.physics.contact import wall_contacts
 from hilmpc.physics.fe import FESystem
-from hilmpc.physics.sections import buoyancy_factor
+from hilmpc.physics.sections import buoyancy_factor, pipe_properties
 from hilmpc.sim.wall_static import wall_equilibrium
+from hilmpc.well.geometry import HoleGeometry
 
 
 @dataclass
@@ -59,13 +66,60 @@ def buoyancy(fe: FESystem) -> float:
 
 
 def gravity_field(fe: FESystem) -> np.ndarray:
-    """The buoyed gravity acceleration on every mesh DOF [m/s^2]: b g cos(i) along the
-    hole (u), -b g sin(i) across it (z, towards the low side), 0 elsewhere; the gravity
-    load is M a (consistent nodal forces and moments)."""
+    """The buoyed gravity acceleration on every mesh DOF [m/s^2]: b g t_z along the
+    hole (u), b g (e_down . e1, e_down . e2) across it (y, z; in a straight hole of
+    inclination i: 0 and -b g sin(i), towards the low side), 0 elsewhere, with the hole's
+    axis at each node (:mod:`hilmpc.well.geometry`); the gravity load is M a
+    (consistent nodal forces and moments)."""
     g = buoyancy(fe) * fe.model.gravity
-    inc = fe.model.well.inclination
-    per = {"u": g * np.cos(inc), "z": -g * np.sin(inc)}
-    return np.array([per.get(nm, 0.0) for _, nm in fe.all_labels])
+    geo = fe.geometry
+    per = {"u": geo.node_tz, "y": geo.node_gravity[:, 0], "z": geo.node_gravity[:, 1]}
+    return np.array([g * per[nm][node] if nm in per else 0.0 for node, nm in fe.all_labels])
+
+
+def hole_curvature_loads(fe: FESystem, node_force: np.ndarray,
+                         geometry: HoleGeometry | None = None) -> np.ndarray:
+    """The lateral loads of a curved hole on ``fe``'s free DOFs (zero in a straight one):
+    the hole's curvature forcing the straight string into it, by the bending energy
+    1/2 EI int (kappa + v'')^2 ds per element (kappa at its middle) the nodal moments
+    EI kappa (+ at the upper node, - at the lower) on the tilts; and the axial force
+    ``node_force`` [N, tension positive, per mesh node] pulling the string to the centre
+    of the bend, F kappa (at the node) times the node's tributary length, on y and z
+    (:mod:`hilmpc.well.geometry` for the frame; ``geometry``: another hole than
+    ``fe``'s own)."""
+    f = np.zeros(fe.n)
+    geo = geometry or fe.geometry
+    if geo is None or not geo.curved or "lateral" not in fe.dofs:
+        return f
+    model, mesh = fe.model, fe.mesh
+    trib = np.zeros(len(mesh.x))
+    for k, el in enumerate(mesh.elements):
+        trib[[el.node, el.node + 1]] += 0.5 * el.length
+        sec = model.sections[el.section]
+        if not isinstance(sec, PipeSection):
+            continue  # a spring section: no curvature moment
+        ei = pipe_properties(sec, model).bending_stiffness
+        for plane, tilt in ((0, "ty"), (1, "tz")):
+            for node, sign in ((el.node, 1.0), (el.node + 1, -1.0)):
+                i = fe.index(node, tilt)
+                if i is not None:
+                    f[i] += sign * ei * geo.mid_curvature[k, plane]
+    for node in range(len(mesh.x)):
+        for plane, name in ((0, "y"), (1, "z")):
+            i = fe.index(node, name)
+            if i is not None:
+                f[i] += trib[node] * node_force[node] * geo.node_curvature[node, plane]
+    return f
+
+
+def node_axial_force(fe: FESystem) -> np.ndarray:
+    """The axial force behind ``fe``'s geometric stiffness at its nodes [N]: each
+    element's middle value, averaged over a node's two elements (its one at the ends)."""
+    el = fe.axial_force
+    if el is None or not len(el):
+        return np.zeros(len(fe.mesh.x))
+    padded = np.concatenate([[el[0]], el, [el[-1]]])
+    return 0.5 * (padded[:-1] + padded[1:])
 
 
 def operating_loads(fe: FESystem, op: Operation, preload: np.ndarray | None = None,
@@ -80,7 +134,7 @@ def operating_loads(fe: FESystem, op: Operation, preload: np.ndarray | None = No
     f0 = -(sel @ (c_abs @ r_dot))
     bit = fe.index(fe.mesh.bit_node, "u")
     m_full = fe.full_components["string"].M + fe.full_components["bha"].M
-    f0 = f0 + sel @ (m_full @ gravity_field(fe))
+    f0 = f0 + sel @ (m_full @ gravity_field(fe)) + hole_curvature_loads(fe, node_axial_force(fe))
     top = fe.index(0, "theta")
     if fe.model.top_drive.kind == "constant_torque" and top is not None:
         f0[top] += fe.model.top_drive.torque

@@ -59,8 +59,11 @@ SIGNALS = ("omega_rig", "omega_cut", "omega_bit", "torque_bit", "torque_cut", "w
            "stick", "u_bit", "v_bit")
 AXIAL_SIGNALS = ("force_cut", "v_cut")  # added when the structure has axial DOFs
 # added when the hook holds the axial DOF at the rig: the hook load [N], the force with
-# which the hook carries the string (:func:`hook_rows`)
+# which the hook carries the string (:func:`support_rows`)
 HOOK_SIGNALS = ("hook_load",)
+# added when a constant-speed drive holds the rig's angle: the surface torque [N*m] with
+# which it turns the string (:func:`support_rows`)
+DRIVE_SIGNALS = ("torque_rig",)
 # added on a formation: bit depth [m] and the bending moment of the face pressure [N*m]
 FORMATION_SIGNALS = ("depth", "moment_bit_y", "moment_bit_z")
 # added with lateral DOFs: displacement at the cut [m], largest wall contact force [N], the
@@ -336,10 +339,14 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         y += [_interface_effort(model, loads, lin, xi, state, "u"),
               reference_speed(op, "u") + read(model.row("cut", "u"), "v", state)]
         names += list(AXIAL_SIGNALS)
-    hook = hook_rows(model, loads)
+    hook = support_rows(model, loads, "u")
     if hook is not None:
         y.append(_momentum_balance(lin, hook, xi, state))
         names += list(HOOK_SIGNALS)
+    drive = support_rows(model, loads, "theta")
+    if drive is not None:
+        y.append(-_momentum_balance(lin, drive, xi, state))
+        names += list(DRIVE_SIGNALS)
     if wc is not None:
         y += [read(model.row("cut", "y"), "q", state), read(model.row("cut", "z"), "q", state),
               ca.mmax(contact.normal), ca.sum1(ca.if_else(contact.normal > 0, 1.0, 0.0)),
@@ -497,7 +504,7 @@ def sparse_dm(vec: np.ndarray, rel: float = 1e-13) -> ca.DM:
 
 def _q_reader(lin, n: int) -> np.ndarray:
     """Matrix that reads the generalised displacements q from the linear state."""
-    return np.array([lin.rows(np.eye(n)[i], "q") for i in range(n)])
+    return np.array([lin.rows(e, "q") for e in np.eye(n)])
 
 
 def cut_rows(model: StructuralModel, loads: OperatingLoads, name: str):
@@ -517,18 +524,19 @@ def cut_rows(model: StructuralModel, loads: OperatingLoads, name: str):
     return (*rows, float((fe.selection @ f_s)[cut]))
 
 
-def hook_rows(model: StructuralModel, loads: OperatingLoads):
-    """The rows (rM, rC, rK) of the hook's axial DOF (the rig's, held on the reference
-    motion) on the generalised coordinates, and its constant load f_hook = (M a_g -
-    C_abs r')_hook (the buoyed weight and drag of the top half element); None when the
-    axial DOF at the rig is not held (no axial DOFs, or a free top). The hook carries
-    the string with H = f_hook - (M (v+ - v)/h + C (v + v+)/2 + K (q + q+)/2)_hook
-    (:func:`_momentum_balance`), +u pointing down the hole: in static equilibrium in a
-    straight hole, the buoyed weight along the hole less the WOB."""
+def support_rows(model: StructuralModel, loads: OperatingLoads, name: str = "u"):
+    """The rows (rM, rC, rK) of a DOF held at the rig, ``name`` = ``"u"`` (the hook, held
+    on the reference motion) or ``"theta"`` (a constant-speed drive), on the generalised
+    coordinates, and its constant load f_rig = (M a_g - C_abs r')_rig (the buoyed weight
+    and drag of the top half element); None when that DOF is not held (absent, or a free
+    top). The support carries the string with f_rig - (M (v+ - v)/h + C (v + v+)/2 +
+    K (q + q+)/2)_rig (:func:`_momentum_balance`): the hook load H, +u pointing down the
+    hole (in static equilibrium in a straight hole, the buoyed weight along the hole less
+    the WOB), and minus the torque the drive turns the string with (the surface torque)."""
     fe = model.fe
-    if (0, "u") not in fe.constrained or (0, "u") not in fe.all_labels:
+    if (0, name) not in fe.constrained or (0, name) not in fe.all_labels:
         return None
-    i = fe.all_labels.index((0, "u"))
+    i = fe.all_labels.index((0, name))
     full = fe.full_components
     to_full = fe.selection.T @ model.T  # all mesh DOFs from the generalised coordinates
     rows = []
@@ -536,9 +544,9 @@ def hook_rows(model: StructuralModel, loads: OperatingLoads):
         row = sum(getattr(full[k], A)[i, :] for k in ("string", "bha", "reference")) @ to_full
         rows.append(np.asarray(row.todense() if sp.issparse(row) else row).ravel())
     absolute = [full[k] for k in ("string", "bha")]  # dampers on absolute velocity
-    f_hook = sum(float((p.M @ gravity_field(fe))[i] - (p.C @ loads.r_dot_full)[i])
-                 for p in absolute)
-    return (*rows, f_hook)
+    f_rig = sum(float((p.M @ gravity_field(fe))[i] - (p.C @ loads.r_dot_full)[i])
+                for p in absolute)
+    return (*rows, f_rig)
 
 
 def _momentum_balance(lin, rows, old, new) -> ca.SX:

@@ -4,20 +4,20 @@ The FE string of :mod:`hilmpc.physics.fe` (Euler-Bernoulli beams in two planes, 
 geometric stiffness from the axial force) is laid along the well path
 (:class:`hilmpc.well.path.WellPath`), its top section lengthened so that the bit sits at
 ``bit_depth``. Its lateral DOFs (y, z and the tilts at every node, the tilt being dv/ds)
-are displacements from the hole's axis in a frame carried along the path by parallel
-transport (no twist about the tangent t): e1 starts north (or east where the path starts
-horizontal towards north), e2 = t x e1. In that frame the string's curvature is the
-hole's, kappa = (t' . e1, t' . e2), plus v'', and its bending energy
+are displacements from the hole's axis in the frame of :mod:`hilmpc.well.geometry`
+(carried along the path by parallel transport). In that frame the string's curvature is
+the hole's, kappa = (t' . e1, t' . e2), plus v'', and its bending energy
 1/2 EI int (kappa + v'')^2 ds gives, element by element (kappa at its middle), the nodal
 moments EI kappa (+1 at its upper node, -1 at its lower one) of the hole's curvature
 forcing a straight string into it; the element's own bending and geometric stiffness
 act on v. The distributed lateral load is the soft string's (Johancsik et al.; DESIGN.md
 §1): the buoyed weight's component across the hole, w e_z . e_i, and the axial force
 pulling the string to the centre of the bend, F t' . e_i, lumped at the nodes by their
-tributary lengths. The wall is the dynamics' penalty spring at every node
-(:func:`hilmpc.physics.contact.wall_contacts`); the static state against it is
-:func:`hilmpc.sim.wall_static.wall_equilibrium`. The frame is exact for a planar well and
-neglects the coupling of the two planes through the path's torsion in a 3-D one.
+tributary lengths (the curvature's loads are the dynamics':
+:func:`hilmpc.sim.loads.hole_curvature_loads`). The wall is the dynamics' penalty spring
+at every node (:func:`hilmpc.physics.contact.wall_contacts`); the static state against it
+is :func:`hilmpc.sim.wall_static.wall_equilibrium`. The frame is exact for a planar well
+and neglects the coupling of the two planes through the path's torsion in a 3-D one.
 
 The axial force and torque follow from the normal forces N_i at the nodes, from the bit
 up as in the soft string: across each element F grows by w h t_z, across a node in
@@ -39,7 +39,9 @@ from hilmpc.errors import InputError, RunFailure
 from hilmpc.physics.contact import wall_contacts
 from hilmpc.physics.fe import assemble
 from hilmpc.physics.sections import buoyed_weight_per_length, pipe_properties
+from hilmpc.sim.loads import hole_curvature_loads
 from hilmpc.sim.wall_static import wall_equilibrium
+from hilmpc.well.geometry import HoleGeometry, surveyed_hole
 from hilmpc.well.path import WellPath
 from hilmpc.well.torque_drag import ON_BOTTOM, OPERATIONS, StringLoads, torque_drag
 
@@ -71,19 +73,6 @@ class StiffStringState:
     @property
     def surface_torque(self) -> float:
         return float(self.torque[0])
-
-
-def _transported_frames(tangents: np.ndarray) -> np.ndarray:
-    """(e1, e2) per row of unit ``tangents`` along the path, e1 carried by parallel
-    transport (module docstring)."""
-    t0 = tangents[0]
-    e1 = np.array([1.0, 0.0, 0.0]) if abs(t0[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    out = np.zeros((len(tangents), 2, 3))
-    for k, t in enumerate(tangents):
-        e1 = e1 - (e1 @ t) * t
-        e1 /= np.linalg.norm(e1)
-        out[k] = e1, np.cross(t, e1)
-    return out
 
 
 def extended_model(model: ModelDescription, bit_depth: float) -> ModelDescription:
@@ -122,25 +111,14 @@ def stiff_string(well: WellPath, model: ModelDescription, bit_depth: float, oper
     n_nodes = len(x)
     els = mesh.elements
     mid = np.array([mesh.x[e.node] + 0.5 * e.length for e in els])
-    # the path's geometry at the nodes and the elements' middles, in path order
-    s_all = np.sort(np.concatenate([x, mid]))
-    _, t_all = well.at(s_all)
-    frames_all = _transported_frames(t_all)
-    curv_all = well.curvature_vector_at(s_all)
-    at_node = np.searchsorted(s_all, x)
-    at_mid = np.searchsorted(s_all, mid)
-    frame_n, frame_m = frames_all[at_node], frames_all[at_mid]
-    kappa = np.einsum("kij,kj->ki", frame_m, curv_all[at_mid])  # (e1, e2) per element
-    tz_mid = t_all[at_mid, 2]
-    bend_n = np.einsum("kij,kj->ki", frame_n, curv_all[at_node])  # t' . e_i at nodes
-    grav_n = frame_n[:, :, 2]  # e_z . e_i
+    geo = surveyed_hole(well, x, mid)  # the path at the nodes and the elements' middles
+    kappa, tz_mid = geo.mid_curvature, geo.mid_tz
     # per element: buoyed weight per length and bending stiffness; tributary lengths
     w_el = np.array([buoyed_weight_per_length(ext.sections[e.section], ext) for e in els])
     ei_el = np.array([_bending_stiffness(ext, e.section) for e in els])
-    trib, trib_w = np.zeros(n_nodes), np.zeros(n_nodes)  # length and weight [m, N]
+    trib_w = np.zeros(n_nodes)  # tributary weight [N]
     for k, e in enumerate(els):
         for node in (e.node, e.node + 1):
-            trib[node] += 0.5 * e.length
             trib_w[node] += 0.5 * e.length * w_el[k]
     mu_node = np.where(x < shoe, mu_cased, mu_open)
     radius = np.zeros(n_nodes)
@@ -155,7 +133,7 @@ def stiff_string(well: WellPath, model: ModelDescription, bit_depth: float, oper
         F_el = np.array([0.5 * (F_node[e.node] + F_node[e.node + 1]) for e in els])
         K = assemble(ext, ("lateral",), element_length, top="drive", bottom="free",
                      axial_force=F_el).K
-        f = _lateral_loads(fe, ei_el, kappa, F_node, bend_n, grav_n, trib, trib_w)
+        f = hole_curvature_loads(fe, F_node, geo) + _weight_loads(fe, geo, trib_w)
         # (to 1e-6 of the load: at 2.5 m elements rounding holds the residual near 1e-7;
         # a long string compressed near its buckling load takes Newton several hundred
         # shifted steps: the horizontal well's sliding case)
@@ -209,23 +187,12 @@ def _node_values(fe, q: np.ndarray, name: str) -> np.ndarray:
     return out
 
 
-def _lateral_loads(fe, ei_el, kappa, F_node, bend_n, grav_n, trib, trib_w) -> np.ndarray:
-    """The lateral DOFs' loads of the module docstring."""
+def _weight_loads(fe, geo: HoleGeometry, trib_w: np.ndarray) -> np.ndarray:
+    """The tributary buoyed weight across the hole, w (e_down . e_i), on y and z."""
     f = np.zeros(fe.n)
-    for k, e in enumerate(fe.mesh.elements):
-        # the hole's curvature forcing the straight string: EI kappa at the ends
-        for plane, tilt in ((0, "ty"), (1, "tz")):
-            m = ei_el[k] * kappa[k, plane]
-            for node, sign in ((e.node, 1.0), (e.node + 1, -1.0)):
-                i = fe.index(node, tilt)
-                if i is not None:
-                    f[i] += sign * m
     for node in range(len(fe.mesh.x)):
         for plane, name in ((0, "y"), (1, "z")):
             i = fe.index(node, name)
-            if i is None:
-                continue
-            # the tributary weight and the axial force's pull to the centre of the bend
-            f[i] += trib_w[node] * grav_n[node, plane] \
-                + trib[node] * F_node[node] * bend_n[node, plane]
+            if i is not None:
+                f[i] += trib_w[node] * geo.node_gravity[node, plane]
     return f

@@ -19,6 +19,7 @@ beyond ``max_dls`` (default 30 deg/30 m: beyond what a drill string can pass).
 from __future__ import annotations
 
 import csv
+import functools
 import math
 import re
 from pathlib import Path
@@ -46,6 +47,13 @@ def read_survey(path: str | Path, max_dls: float = MAX_DLS) -> WellPath:
     else:
         md, inc, azi = _read_csv(path)
     return checked_survey(str(path), md, inc, azi, max_dls)
+
+
+@functools.lru_cache(maxsize=32)
+def cached_survey(path: str) -> WellPath:
+    """:func:`read_survey` of ``path``, read once per process (a model's survey is
+    wanted by every assembly of it)."""
+    return read_survey(path)
 
 
 def checked_survey(file: str | None, md, inclination, azimuth,

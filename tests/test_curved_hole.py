@@ -1,0 +1,156 @@
+"""The dynamic string in a surveyed hole (issue [G] 4): the model's ``well.survey``, its
+static state against the stiff string's and the soft string's, straight surveys against
+the straight holes, the surface torque, bad well input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hilmpc.config.loader import load_model, load_scenario
+from hilmpc.config.schema import Operation
+from hilmpc.errors import InputError
+from hilmpc.physics.contact import wall_contacts
+from hilmpc.physics.fe import assemble, rayleigh_coefficients
+from hilmpc.physics.sections import pipe_properties
+from hilmpc.sim.loads import operating_loads
+from hilmpc.sim.simulate import simulate
+from hilmpc.well.stiff_string import stiff_string
+from hilmpc.well.survey import read_survey
+from hilmpc.well.torque_drag import StringLoads, torque_drag
+from tests.conftest import ROOT
+from tests.test_bad_input import check_error
+
+J_WELL = ROOT / "models/j_well_string.toml"
+DOFS = ("torsion", "axial", "lateral")
+
+
+def _normal_forces(fe, q):
+    """The wall's normal force at every contact candidate of ``fe`` in the state q [N]."""
+    wc = wall_contacts(fe)
+    y = q[[fe.index(int(n), "y") for n in wc.nodes]]
+    z = q[[fe.index(int(n), "z") for n in wc.nodes]]
+    return wc, wc.stiffness * np.maximum(np.hypot(y, z) - wc.clearance, 0.0)
+
+
+def _survey(tmp_path, name, inclination_deg, azimuth_deg=0.0, depth=1100.0):
+    path = tmp_path / name
+    path.write_text("md [m],inclination [deg],azimuth [deg]\n"
+                    f"0,{inclination_deg},{azimuth_deg}\n{depth},{inclination_deg},"
+                    f"{azimuth_deg}\n")
+    return str(path)
+
+
+def test_straight_surveys_are_the_straight_holes(tmp_path):
+    """A vertical survey is the vertical hole, a straight 30 deg survey the hole of
+    inclination 30 deg: the same stiffness, and the same static state against the wall
+    (the string on the low side, -z in the straight hole's frame, -y in the transported
+    one: the same normal forces)."""
+    base = load_model(ROOT / "models/reference_string.toml")
+    op = Operation(rig_speed=2 * math.pi, weight_on_bit=4e4)
+
+    def state(model):
+        fe = assemble(model, DOFS, element_length=10.0, weight_on_bit=op.weight_on_bit)
+        return fe, operating_loads(fe, op)
+
+    vertical = base.model_copy(deep=True)
+    vertical.well.survey = _survey(tmp_path, "v.csv", 0.0)
+    fe_v, loads_v = state(vertical)
+    fe_0, loads_0 = state(base)
+    assert abs(fe_v.K - fe_0.K).max() == 0.0
+    np.testing.assert_array_equal(loads_v.f0, loads_0.f0)
+    np.testing.assert_array_equal(loads_v.q0, loads_0.q0)
+
+    inclined = base.model_copy(deep=True)
+    inclined.well.inclination = math.radians(30.0)
+    surveyed = base.model_copy(deep=True)
+    surveyed.well.survey = _survey(tmp_path, "i.csv", 30.0)
+    fe_i, loads_i = state(inclined)
+    fe_s, loads_s = state(surveyed)
+    assert abs(fe_s.K - fe_i.K).max() <= 1e-12 * abs(fe_i.K).max()
+    _, n_i = _normal_forces(fe_i, loads_i.q0)
+    _, n_s = _normal_forces(fe_s, loads_s.q0)
+    assert n_i.sum() > 0.5 * 0.5 * 9.81 * 2e4  # most of the string lies on the wall
+    np.testing.assert_allclose(n_s, n_i, rtol=1e-9, atol=1e-6 * n_i.max())
+    z_i = np.array([loads_i.q0[fe_i.index(n, "z")] for n in range(1, 50)])
+    y_s = np.array([loads_s.q0[fe_s.index(n, "y")] for n in range(1, 50)])
+    np.testing.assert_allclose(y_s, z_i, rtol=1e-9, atol=1e-12)
+
+
+def test_the_dynamic_string_rests_where_the_stiff_string_does():
+    """The 2500 m string in the J-well (3 deg/30 m to 45 deg), rotating on bottom: the
+    dynamics' static state (consistent gravity, the bit's and the collars' mass in it)
+    presses the wall as the stiff string's static state does (lumped pipe weight, its own
+    axial-force recursion): the normal forces' sum and the wall's torque sum mu N r
+    within 0.5 % (measured 0.17 % / 0.20 %), and the torque within 3 % of the soft
+    string's (Johancsik; the stiff string's floor)."""
+    model = load_model(J_WELL)
+    wob = 1e5
+    fe = assemble(model, DOFS, weight_on_bit=wob)
+    loads = operating_loads(fe, Operation(rig_speed=2 * math.pi, weight_on_bit=wob))
+    wc, normal = _normal_forces(fe, loads.q0)
+    mu = model.well.wall_friction
+    torque = float(mu * normal @ wc.radius)
+    well = read_survey(ROOT / "models/wells/j_well.csv")
+    kw = {"mu_cased": mu, "mu_open": mu, "wob": wob, "torque_on_bit": 0.0}
+    stiff = stiff_string(well, model, 2500.0, "rotate_on_bottom", **kw)
+    soft = torque_drag(well, StringLoads.from_model(model), 2500.0, "rotate_on_bottom", **kw)
+    assert normal.sum() == pytest.approx(stiff.normal.sum(), rel=0.005)
+    assert torque == pytest.approx(stiff.surface_torque, rel=0.005)
+    assert torque == pytest.approx(soft.surface_torque, rel=0.03)
+    assert np.count_nonzero(normal) > 0.5 * len(normal)  # it lies along the hold
+    # the axial force behind the lateral stiffness: the rotating string's, whose top
+    # carries each mass's buoyed weight along the hole, less the WOB (stiff: its hook)
+    assert fe.axial_force[0] == pytest.approx(stiff.hook_load, rel=2e-3)
+
+
+def test_the_surface_torque_turns_the_string_against_its_drag():
+    """Nearly off bottom (1 N on the bit: 0.05 N m of torque) in steady rotation from the
+    static state, the constant-speed drive turns the string against the bit and the
+    dampers that act on its absolute speed alone: the mass-proportional Rayleigh part,
+    a W sum(J) = 84 N m (the stiffness part annihilates the rigid rotation); to 0.1 N m
+    (the bit's torque is not in the static state)."""
+    sc = load_scenario(ROOT / "scenarios/stick_slip.toml", {
+        "operation.weight_on_bit": 1.0, "simulation.duration": 0.2,
+        "simulation.analysis_start": 0.1, "simulation.dofs": ["torsion"]})
+    res = simulate(sc, progress=False)
+    model = sc.model
+    inertia = model.bit.inertia + sum(
+        pipe_properties(s, model).rotary_inertia_per_length * s.length
+        for s in model.sections)
+    a, _ = rayleigh_coefficients(model.damping.rayleigh_ratio,
+                                 *model.damping.rayleigh_frequencies)
+    drag = a * sc.operation.rig_speed * inertia
+    assert drag == pytest.approx(84.0, rel=0.02)
+    np.testing.assert_allclose(res.signals["torque_rig"], drag + res.signals["torque_bit"],
+                               rtol=0.0, atol=0.1)
+
+
+def test_bad_well_input(tmp_path, capsys):
+    """A survey not found, a survey that ends above the bit, a survey beside an
+    inclination: one line each, exit 2."""
+    scenario = tmp_path / "s.toml"
+    text = (ROOT / "scenarios/j_well_stick_slip.toml").read_text().replace(
+        "../models/", f"{ROOT / 'models'}/")
+    scenario.write_text(text)
+    out = ["--out", str(tmp_path / "o")]
+    check_error(capsys, ["run", str(scenario), "--set", "model.well.survey=none.csv", *out],
+                "s.toml", "model.well.survey", "survey file not found: none.csv")
+    short = _survey(tmp_path, "short.csv", 0.0, depth=2000.0)
+    check_error(capsys, ["run", str(scenario), "--set", f"model.well.survey={short}", *out],
+                "j_well_string.toml", "well.survey",
+                f"the string reaches 2500 m, below the last station of {short} at 2000 m MD")
+    # a sweep's points are checked before any runs; an error in a worker process reaches
+    # the parent as itself (it used to break the pool: "a worker process died")
+    check_error(capsys, ["sweep", str(scenario), "--param",
+                         f"model.well.survey={short},{short}", "--jobs", "2", *out],
+                "j_well_string.toml", "well.survey", "below the last station of")
+    check_error(capsys, ["run", str(scenario), "--set", "model.well.inclination=1 deg", *out],
+                "j_well_string.toml", "well", "either an inclination or a survey")
+    model = tmp_path / "m.toml"
+    model.write_text(J_WELL.read_text().replace("wells/j_well.csv", "wells/nowhere.csv"))
+    with pytest.raises(InputError, match="survey file not found: wells/nowhere.csv"):
+        load_model(model)
+    assert not (tmp_path / "o").exists()
