@@ -16,7 +16,7 @@ from hilmpc.physics.contact import wall_contacts
 from hilmpc.physics.fe import assemble, rayleigh_coefficients
 from hilmpc.physics.sections import pipe_properties
 from hilmpc.sim.loads import operating_loads
-from hilmpc.sim.simulate import simulate
+from hilmpc.sim.simulate import build_model, simulate
 from hilmpc.well.stiff_string import stiff_string
 from hilmpc.well.survey import read_survey
 from hilmpc.well.torque_drag import StringLoads, torque_drag
@@ -154,3 +154,42 @@ def test_bad_well_input(tmp_path, capsys):
     with pytest.raises(InputError, match="survey file not found: wells/nowhere.csv"):
         load_model(model)
     assert not (tmp_path / "o").exists()
+
+
+def test_without_lateral_dofs_the_string_slides_on_its_static_wall():
+    """Torsion and axial DOFs alone in a curved hole: the wall's normal forces are the
+    string's lateral static state's (equal to the all-DOF model's), lumped onto M1's
+    contact nodes with their largest torque and axial friction kept; in steady rotation
+    (1000 m down the J-well's build, 20 s, Rayleigh ratio 0.2 so that the start-up has
+    died away) the drive turns the string against the wall's sum mu N r and the drag:
+    M0 to 1e-4 (measured 2e-5), M1 (every 100 m) to 0.5 % (measured 0.13 %)."""
+    sc = load_scenario(ROOT / "scenarios/j_well_stick_slip.toml", {
+        "operation.weight_on_bit": 1.0, "simulation.duration": 20.0,
+        "simulation.analysis_start": 10.0, "simulation.dofs": ["torsion", "axial"],
+        "model.sections[0].length": 965.0, "model.cut_position": 965.0,
+        "model.damping.rayleigh_ratio": 0.2})
+    model = sc.model
+    ta = build_model(sc, "m0")
+    wall = operating_loads(ta.fe, sc.operation).wall
+    full = assemble(model, DOFS, weight_on_bit=1.0)
+    wc, normal = _normal_forces(full, operating_loads(full, sc.operation).q0)
+    touching = normal > 0
+    np.testing.assert_array_equal(wall.nodes, wc.nodes[touching])
+    np.testing.assert_allclose(wall.normal, normal[touching], rtol=1e-9)
+    assert wall.normal.sum() > 5e4  # the build's inside carries the tension's pull
+    m1 = build_model(sc, "m1")
+    lumped = wall.lumped(m1.contact_nodes, ta.fe.mesh.x)
+    assert len(lumped.nodes) < len(wall.nodes) / 3
+    assert lumped.normal.sum() == pytest.approx(wall.normal.sum(), rel=1e-12)
+    assert lumped.normal @ lumped.radius == pytest.approx(wall.normal @ wall.radius,
+                                                          rel=1e-12)
+    inertia = model.bit.inertia + sum(
+        pipe_properties(s, model).rotary_inertia_per_length * s.length
+        for s in model.sections)
+    a, _ = rayleigh_coefficients(model.damping.rayleigh_ratio,
+                                 *model.damping.rayleigh_frequencies)
+    expected = wall.friction * wall.normal @ wall.radius + a * sc.operation.rig_speed * inertia
+    for structure, tol in ((ta, 1e-4), (m1, 5e-3)):
+        res = simulate(sc, structure, progress=False)
+        assert res.signals["torque_rig"][-1] == pytest.approx(expected, rel=tol)
+        assert res.signals["omega_bit"][-1] == pytest.approx(sc.operation.rig_speed, rel=1e-4)

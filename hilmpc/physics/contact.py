@@ -75,6 +75,33 @@ def wall_contacts(fe: FESystem, nodes=None) -> WallContacts | None:
                         damping=well.wall_damping * trib, friction=well.wall_friction)
 
 
+@dataclass(frozen=True)
+class PrescribedWall:
+    """The wall's contacts of a string without lateral DOFs in a curved hole: at each of
+    ``nodes`` (mesh indices) a constant normal force [N] (the static state's, the string
+    lying against the wall: :func:`hilmpc.sim.loads.static_wall`) at the contact radius
+    [m], and Coulomb friction ``friction`` against the spin and the axial motion there
+    (:func:`friction_forces`, the lateral slip left out)."""
+
+    nodes: np.ndarray
+    radius: np.ndarray
+    normal: np.ndarray
+    friction: float
+
+    def lumped(self, nodes, x: np.ndarray) -> PrescribedWall:
+        """The same wall met at fewer ``nodes`` only (M1's): each mesh node's normal force
+        goes to the nearest of them (mesh positions ``x`` [m]), their radius the
+        normal-weighted mean of the radii they collect, so that the friction's largest
+        torque sum mu N r and axial force sum mu N stay the whole wall's."""
+        nodes = np.asarray(sorted(int(n) for n in nodes))
+        nearest = np.argmin(np.abs(x[self.nodes][:, None] - x[nodes][None, :]), axis=1)
+        normal = np.bincount(nearest, self.normal, len(nodes))
+        moment = np.bincount(nearest, self.normal * self.radius, len(nodes))
+        keep = normal > 0
+        return PrescribedWall(nodes=nodes[keep], radius=moment[keep] / normal[keep],
+                              normal=normal[keep], friction=self.friction)
+
+
 def _radius(y, z):
     return ca.sqrt(y * y + z * z + 1e-24)
 

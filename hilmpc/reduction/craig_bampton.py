@@ -51,9 +51,12 @@ def boundary_dofs(fe: FESystem, physical_below_cut: bool = False,
 
 def contact_nodes(fe: FESystem, spacing: float) -> np.ndarray:
     """M1's wall-contact nodes: the stabilisers, the cut, and mesh nodes about every
-    ``spacing`` metres (ends included), among the nodes with free lateral DOFs."""
+    ``spacing`` metres (ends included), among the nodes with free lateral DOFs (without
+    lateral DOFs, in a curved hole, free torsional ones: where the wall's friction on its
+    static normal forces acts, :class:`hilmpc.physics.contact.PrescribedWall`)."""
     mesh = fe.mesh
-    free = [i for i in range(len(mesh.x)) if fe.index(i, "y") is not None]
+    name = "y" if "lateral" in fe.dofs else "theta"
+    free = [i for i in range(len(mesh.x)) if fe.index(i, name) is not None]
     chosen = {mesh.node_at(st.at) for st in fe.model.stabilisers} | {mesh.cut_node}
     for target in np.arange(0.0, mesh.x[-1] + spacing, spacing):
         chosen.add(min(free, key=lambda i: abs(mesh.x[i] - target)))
@@ -131,11 +134,14 @@ def craig_bampton(fe: FESystem, cutoff_hz: float,
     With lateral DOFs, M1 meets the wall at :func:`contact_nodes` only (every
     ``contact_spacing`` metres and the stabilisers), whose lateral DOFs stay physical:
     reading them and applying their contact forces then costs one entry each, where a
-    modal coordinate would cost a row over all modes at every step.
+    modal coordinate would cost a row over all modes at every step. Without lateral DOFs
+    in a curved hole the wall's friction on its static normal forces is lumped onto
+    those nodes (their torsional and axial DOFs stay modal).
     """
     n = fe.n
-    wall = contact_nodes(fe, contact_spacing) if contact_spacing and "lateral" in fe.dofs \
-        else np.zeros(0, dtype=int)
+    curved = fe.geometry is not None and fe.geometry.curved
+    wall = contact_nodes(fe, contact_spacing) \
+        if contact_spacing and ("lateral" in fe.dofs or curved) else np.zeros(0, dtype=int)
     B = boundary_dofs(fe, physical_below_cut, wall)
     I = [i for i in range(n) if i not in set(B)]
     K, M = fe.K.tocsr(), fe.M.tocsr()

@@ -32,8 +32,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from hilmpc.config.schema import Operation, PipeSection
-from hilmpc.physics.contact import wall_contacts
-from hilmpc.physics.fe import FESystem
+from hilmpc.physics.contact import PrescribedWall, wall_contacts
+from hilmpc.physics.fe import FESystem, assemble
 from hilmpc.physics.sections import buoyancy_factor, pipe_properties
 from hilmpc.sim.wall_static import wall_equilibrium
 from hilmpc.well.geometry import HoleGeometry
@@ -47,6 +47,7 @@ class OperatingLoads:
     q0: np.ndarray  # physical initial displacement (static, pre-contact twist)
     rock_contact: bool = False  # unilateral contact spring at the bit
     preload: np.ndarray | None = None  # static port input, physical free DOFs
+    wall: PrescribedWall | None = None  # a curved hole's wall without lateral DOFs
 
 
 def reference_speed(op: Operation, name: str) -> float:
@@ -158,7 +159,35 @@ def operating_loads(fe: FESystem, op: Operation, preload: np.ndarray | None = No
     q0 = _static_state(fe, f0 + extra, lateral_start)
     return OperatingLoads(f0=f0, r_dot_full=r_dot, rock_offset=s0, q0=q0,
                           rock_contact=bool(bit is not None and rock > 0),
-                          preload=None if preload is None else extra)
+                          preload=None if preload is None else extra,
+                          wall=static_wall(fe, op))
+
+
+def static_wall(fe: FESystem, op: Operation) -> PrescribedWall | None:
+    """The wall of a string without lateral DOFs in a curved hole (None with lateral
+    DOFs, or in a straight hole, where the string hangs free of the wall): the normal
+    forces of the same string's lateral static state in the hole at ``op`` (its own
+    mesh, :func:`operating_loads` of the lateral DOFs alone: the rotating string's
+    static axial force, gravity, the hole's curvature, the wall's springs) at every node
+    that touches. The torsional and axial dynamics then slide or stick on those forces:
+    the lateral motion is left out, which holds while the string stays where it lies
+    (the wall's contact frequency, 66 Hz for 5" pipe at the defaults, far above the
+    stick-slip's)."""
+    if "lateral" in fe.dofs or fe.geometry is None or not fe.geometry.curved:
+        return None
+    mesh = fe.mesh
+    lateral = assemble(fe.model, ("lateral",), max(el.length for el in mesh.elements),
+                       top="drive", bottom="free", weight_on_bit=op.weight_on_bit)
+    if not np.array_equal(lateral.mesh.x, mesh.x):
+        raise ValueError("the lateral static state's mesh is not the string's")
+    q = operating_loads(lateral, op).q0
+    wc = wall_contacts(lateral)
+    y = q[[lateral.index(int(n), "y") for n in wc.nodes]]
+    z = q[[lateral.index(int(n), "z") for n in wc.nodes]]
+    normal = wc.stiffness * np.maximum(np.hypot(y, z) - wc.clearance, 0.0)
+    touch = normal > 0
+    return PrescribedWall(nodes=wc.nodes[touch], radius=wc.radius[touch],
+                          normal=normal[touch], friction=wc.friction)
 
 
 def solve_static(K: sp.spmatrix, f: np.ndarray) -> np.ndarray | None:

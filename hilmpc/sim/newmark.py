@@ -41,6 +41,7 @@ from hilmpc.config.schema import Formation, Operation
 from hilmpc.errors import InputError
 from hilmpc.physics.bitrock import BitRockLaw
 from hilmpc.physics.contact import (
+    PrescribedWall,
     WallContacts,
     contact_loads,
     friction_forces,
@@ -226,6 +227,10 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     state = lin.free(xi, None if contact is None else contact.forces)
     if contact is not None:
         state = state + _wall_friction(contact, wc, lin, state, op)
+    elif loads.wall is not None:  # a curved hole's wall without lateral DOFs
+        wall = loads.wall if model.contact_nodes is None else \
+            loads.wall.lumped(model.contact_nodes, fe.mesh.x)
+        state = state + _prescribed_wall_friction(model, lin, wall, state, op)
 
     def read(row: np.ndarray | None, what: str, s):
         if row is None:
@@ -474,6 +479,32 @@ def _wall_friction(contact: _Contact, wc: WallContacts, lin, state: ca.SX,
     f_y, f_z, torque, f_u = contact_loads(wc, 0.0, ny, nz, f_s, f_a)
     F = np.hstack([rd[name][0].T for name in ("y", "z", "theta", "u")])
     return lin.impulse((F, ca.vertcat(f_y, f_z, torque, f_u)))
+
+
+def _prescribed_wall_friction(model: StructuralModel, lin, wall: PrescribedWall,
+                              state: ca.SX, op: Operation) -> ca.SX:
+    """State increment of the friction on a prescribed wall (constant normal forces, no
+    lateral DOFs: :class:`hilmpc.physics.contact.PrescribedWall`), implicit in the
+    end-of-step slip of the free step as on the dynamic wall: the contact point slips
+    circumferentially at r_p omega and axially at the axial speed (zero without axial
+    DOFs, where the friction acts on the spin alone)."""
+    F, speeds, sens = [], [], []
+    for name in ("theta", "u"):
+        rows = model.node_rows(wall.nodes, name)
+        if not np.any(rows):
+            speeds.append(ca.DM.zeros(len(wall.nodes)))
+            sens.append(np.ones(len(wall.nodes)))
+            continue
+        v = np.array([lin.rows(r, "v") for r in rows])
+        speeds.append(reference_speed(op, name) + ca.mtimes(ca.DM(sp.csr_matrix(v)), state))
+        sens.append(np.maximum(lin.self_sensitivity(rows), 1e-30))
+        F.append((name, rows))
+    v_s = ca.DM(wall.radius) * speeds[0]
+    f_s, f_a = friction_forces(wall, ca.DM(wall.normal), v_s, speeds[1],
+                               wall.radius**2 * sens[0], sens[1])
+    loads = {"theta": ca.DM(wall.radius) * f_s, "u": f_a}
+    return lin.impulse((np.hstack([rows.T for _, rows in F]),
+                        ca.vertcat(*[loads[name] for name, _ in F])))
 
 
 def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) -> np.ndarray:
