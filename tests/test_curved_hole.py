@@ -193,3 +193,28 @@ def test_without_lateral_dofs_the_string_slides_on_its_static_wall():
         res = simulate(sc, structure, progress=False)
         assert res.signals["torque_rig"][-1] == pytest.approx(expected, rel=tol)
         assert res.signals["omega_bit"][-1] == pytest.approx(sc.operation.rig_speed, rel=1e-4)
+
+
+def test_the_hil_on_the_j_well_string():
+    """Issue [G] 5: the virtual string in the J-well (torsion, sliding and sticking on its
+    static wall), the BHA on the straight stand, through the first breakaway (0-6.5 s):
+    the ideal coupling within 1 % of the reference (measured 0.4 % over 12 s), the
+    predictive one across 20 ms within the floor of 3 % (0.7 %), stable. Two mistakes
+    this catches (measured before their fixes, ideal 6.2 % / 7.8 %): the wall's friction
+    computed before a port's input, and the wall lumped onto the port's own node."""
+    from hilmpc.hil.cosim import run_hil, run_reference
+    from hilmpc.hil.fidelity import fidelity
+
+    short = {"simulation.duration": 6.5, "simulation.analysis_start": 3.0}
+    sc = load_scenario(ROOT / "scenarios/hil_j_well_phases.toml", short)
+    reference = run_reference(sc)
+    assert reference.signals["omega_bit"].max() > 2 * sc.operation.rig_speed  # it slipped
+    for mode, extra, floor in (
+            ("ideal", {}, 0.01),
+            ("predictive", {"hil.stand.delays.sensor": 0.01,
+                            "hil.stand.delays.actuator": 0.009}, 0.03)):
+        run = run_hil(load_scenario(ROOT / "scenarios/hil_j_well_phases.toml",
+                                    {**short, "hil.mode": mode, **extra}))
+        f = fidelity(run, reference, 3.0)
+        assert f["stable"], mode
+        assert f["global"]["bit_speed"]["J2"] <= floor, (mode, f["global"]["bit_speed"])

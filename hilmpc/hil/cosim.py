@@ -149,6 +149,10 @@ def software_string(scenario: Scenario):
     fe = model.fe
     preload = _preload_at(fe, fe.mesh.cut_node, -interface_preload(scenario), dofs)
     loads = operating_loads(fe, scenario.operation, preload)
+    if loads.wall is not None:  # a curved hole: the whole string's wall above the cut,
+        # as the reference has it (the BHA, not the string's free end, continues it)
+        loads = replace(loads, wall=whole_string_static(scenario)[1].wall.above(
+            fe.mesh.cut_node))
     kind = "torque" if (hil.causality == "speed" or hil.mode == "ideal") else "speed"
     m = hil.string_substeps
     step = build_step(model, loads, scenario.operation, 1.0 / hil.controller_rate / m,
@@ -564,7 +568,8 @@ def run_reference(scenario: Scenario, substeps: int | None = None):
     ref = true_rock(scenario).model_copy(deep=True)
     ref.simulation.time_step = 1.0 / hil.controller_rate / m
     ref.kind = "simulation"
-    res = simulate(ref, build_model(ref, physical_bha=True), progress=False)
+    # in a curved hole the wall holds the virtual string only: the BHA is on the stand
+    res = simulate(ref, build_model(ref, physical_bha=True), progress=False, bha_wall=False)
     if m > 1:  # sampled at T_c: the samples at k T_c, k = 1, 2, ...
         res.t = res.t[m - 1::m]
         res.signals = {k: v[m - 1::m] for k, v in res.signals.items()}

@@ -10,6 +10,8 @@ bit-rock law are exactly those of the full string (nothing is modelled twice).
 
 from __future__ import annotations
 
+import numpy as np
+
 from hilmpc.config.schema import (
     Lumped,
     ModelDescription,
@@ -18,6 +20,7 @@ from hilmpc.config.schema import (
     TestStand,
     TopDrive,
 )
+from hilmpc.well.survey import cached_survey
 
 COUPLING_LENGTH = 0.1  # [m] nominal length of the stand's coupling (massless spring)
 
@@ -57,9 +60,25 @@ def split_at_cut(model: ModelDescription) -> tuple[ModelDescription, ModelDescri
                    if lp.at >= cut - 1e-9],
         "stabilisers": [st.model_copy(update={"at": st.at - cut}) for st in model.stabilisers
                         if st.at >= cut - 1e-9],
-        "top_drive": TopDrive(kind="constant_speed"), "cut_position": None})
+        "top_drive": TopDrive(kind="constant_speed"), "cut_position": None,
+        # on the stand the BHA is straight: in a surveyed hole at the inclination of the
+        # hole around it, gravity along it as in the well (its wall is the stand's)
+        "well": _straight_well(model)})
     return (ModelDescription.model_validate(string.model_dump()),
             ModelDescription.model_validate(specimen.model_dump()))
+
+
+def _straight_well(model: ModelDescription):
+    """The well of the specimen below the cut: the model's own in a straight hole; in a
+    surveyed one a straight hole of the mean inclination between the cut and the bit
+    (at most horizontal)."""
+    well = model.well
+    if well.survey is None:
+        return well
+    depths = np.linspace(model.cut, model.total_length, 9)
+    inclination, _ = cached_survey(well.survey).inclination_azimuth_at(depths)
+    return well.model_copy(update={"survey": None,
+                                   "inclination": float(min(inclination.mean(), np.pi / 2))})
 
 
 def hardware_model(specimen: ModelDescription, stand: TestStand,

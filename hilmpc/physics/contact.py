@@ -88,12 +88,24 @@ class PrescribedWall:
     normal: np.ndarray
     friction: float
 
+    def above(self, node: int) -> PrescribedWall | None:
+        """The wall of the mesh nodes above ``node`` only (None if none is left)."""
+        keep = self.nodes < node
+        if not keep.any():
+            return None
+        return PrescribedWall(nodes=self.nodes[keep], radius=self.radius[keep],
+                              normal=self.normal[keep], friction=self.friction)
+
     def lumped(self, nodes, x: np.ndarray) -> PrescribedWall:
         """The same wall met at fewer ``nodes`` only (M1's): each mesh node's normal force
-        goes to the nearest of them (mesh positions ``x`` [m]), their radius the
-        normal-weighted mean of the radii they collect, so that the friction's largest
-        torque sum mu N r and axial force sum mu N stay the whole wall's."""
+        goes to the nearest of them within the wall's extent (mesh positions ``x`` [m]:
+        the wall of the string above a HIL's cut stays off the cut, where the port
+        drives it), their radius the normal-weighted mean of the radii they collect, so
+        that the friction's largest torque sum mu N r and axial force sum mu N stay the
+        whole wall's."""
         nodes = np.asarray(sorted(int(n) for n in nodes))
+        inside = nodes[(nodes >= self.nodes.min()) & (nodes <= self.nodes.max())]
+        nodes = inside if inside.size else nodes
         nearest = np.argmin(np.abs(x[self.nodes][:, None] - x[nodes][None, :]), axis=1)
         normal = np.bincount(nearest, self.normal, len(nodes))
         moment = np.bincount(nearest, self.normal * self.radius, len(nodes))

@@ -375,9 +375,8 @@ def assemble(
 
     lumped_mass = model.mesh.mass == "lumped"
     geometry = hole_geometry(model, mesh)
-    if axial_force is None:
-        axial_force = static_axial_force(model, mesh, weight_on_bit, geometry) \
-            if "lateral" in dofs else np.zeros(len(mesh.elements))
+    if axial_force is None:  # recorded with any DOFs: a curved hole's wall needs it
+        axial_force = static_axial_force(model, mesh, weight_on_bit, geometry)
     for el, n_ax in zip(mesh.elements, axial_force, strict=True):
         sec = model.sections[el.section]
         target = string if el.node < mesh.cut_node else bha

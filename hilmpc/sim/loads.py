@@ -124,11 +124,13 @@ def node_axial_force(fe: FESystem) -> np.ndarray:
 
 
 def operating_loads(fe: FESystem, op: Operation, preload: np.ndarray | None = None,
-                    lateral_start: np.ndarray | None = None) -> OperatingLoads:
+                    lateral_start: np.ndarray | None = None,
+                    wall_tolerance: float = 1e-8) -> OperatingLoads:
     """Loads and static initial state of ``fe`` at ``op`` (see the module docstring).
     ``lateral_start``: a state whose lateral entries start the search of the static state
     against the wall where ``fe``'s stiffness is singular (a specimen on the stand, held
-    laterally at the bit only: :func:`hilmpc.hil.cosim.specimen_static_start`)."""
+    laterally at the bit only: :func:`hilmpc.hil.cosim.specimen_static_start`);
+    ``wall_tolerance``: that search's, relative to the largest load."""
     sel = fe.selection
     r_dot = reference_velocity(fe, op)
     c_abs = fe.full_components["string"].C + fe.full_components["bha"].C
@@ -156,7 +158,7 @@ def operating_loads(fe: FESystem, op: Operation, preload: np.ndarray | None = No
         f0[bit] += rock * s0
     elif bit is not None:
         f0[bit] -= op.weight_on_bit
-    q0 = _static_state(fe, f0 + extra, lateral_start)
+    q0 = _static_state(fe, f0 + extra, lateral_start, wall_tolerance)
     return OperatingLoads(f0=f0, r_dot_full=r_dot, rock_offset=s0, q0=q0,
                           rock_contact=bool(bit is not None and rock > 0),
                           preload=None if preload is None else extra,
@@ -167,25 +169,29 @@ def static_wall(fe: FESystem, op: Operation) -> PrescribedWall | None:
     """The wall of a string without lateral DOFs in a curved hole (None with lateral
     DOFs, or in a straight hole, where the string hangs free of the wall): the normal
     forces of the same string's lateral static state in the hole at ``op`` (its own
-    mesh, :func:`operating_loads` of the lateral DOFs alone: the rotating string's
-    static axial force, gravity, the hole's curvature, the wall's springs) at every node
-    that touches. The torsional and axial dynamics then slide or stick on those forces:
-    the lateral motion is left out, which holds while the string stays where it lies
-    (the wall's contact frequency, 66 Hz for 5" pipe at the defaults, far above the
-    stick-slip's)."""
+    mesh, :func:`operating_loads` of the lateral DOFs alone: the axial force behind
+    ``fe``, the rotating string's static one at its WOB, gravity, the hole's curvature,
+    the wall's springs) at every node that touches. The torsional and axial dynamics then
+    slide or stick on those forces: the lateral motion is left out, which holds while the
+    string stays where it lies (the wall's contact frequency, 66 Hz for 5" pipe at the
+    defaults, far above the stick-slip's)."""
     if "lateral" in fe.dofs or fe.geometry is None or not fe.geometry.curved:
         return None
     mesh = fe.mesh
     lateral = assemble(fe.model, ("lateral",), max(el.length for el in mesh.elements),
-                       top="drive", bottom="free", weight_on_bit=op.weight_on_bit)
+                       top="drive", bottom="free", axial_force=fe.axial_force)
     if not np.array_equal(lateral.mesh.x, mesh.x):
         raise ValueError("the lateral static state's mesh is not the string's")
-    q = operating_loads(lateral, op).q0
+    # (to 1e-6 of the load, as the stiff string: a long string's state stalls near 1e-8
+    # in rounding, the virtual string's above the cut among them)
+    q = operating_loads(lateral, op, wall_tolerance=1e-6).q0
     wc = wall_contacts(lateral)
     y = q[[lateral.index(int(n), "y") for n in wc.nodes]]
     z = q[[lateral.index(int(n), "z") for n in wc.nodes]]
     normal = wc.stiffness * np.maximum(np.hypot(y, z) - wc.clearance, 0.0)
     touch = normal > 0
+    if not touch.any():
+        return None
     return PrescribedWall(nodes=wc.nodes[touch], radius=wc.radius[touch],
                           normal=normal[touch], friction=wc.friction)
 
@@ -202,18 +208,18 @@ def solve_static(K: sp.spmatrix, f: np.ndarray) -> np.ndarray | None:
     return q
 
 
-def _static_state(fe: FESystem, f0: np.ndarray,
-                  lateral_start: np.ndarray | None = None) -> np.ndarray:
+def _static_state(fe: FESystem, f0: np.ndarray, lateral_start: np.ndarray | None = None,
+                  tolerance: float = 1e-8) -> np.ndarray:
     """Static solution K q = f0 (steady off-bottom state), against the borehole wall where
     that passes it (:func:`hilmpc.sim.wall_static.wall_equilibrium`); axial only if K is
     singular, and the lateral DOFs against the wall from ``lateral_start`` if given."""
     q = solve_static(fe.K, f0)
     wc = wall_contacts(fe)
     if q is not None:
-        return q if wc is None else wall_equilibrium(fe.K, f0, q, fe.labels, wc)
+        return q if wc is None else wall_equilibrium(fe.K, f0, q, fe.labels, wc, tolerance)
     q = _axial_static(fe, f0)
     if wc is not None and lateral_start is not None:
-        q = wall_equilibrium(fe.K, f0, q, fe.labels, wc, start=lateral_start)
+        q = wall_equilibrium(fe.K, f0, q, fe.labels, wc, tolerance, start=lateral_start)
     return q
 
 

@@ -225,12 +225,6 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     W = op.rig_speed
     contact = _wall_normal(model, lin, wc, xi, dt) if wc is not None else None
     state = lin.free(xi, None if contact is None else contact.forces)
-    if contact is not None:
-        state = state + _wall_friction(contact, wc, lin, state, op)
-    elif loads.wall is not None:  # a curved hole's wall without lateral DOFs
-        wall = loads.wall if model.contact_nodes is None else \
-            loads.wall.lumped(model.contact_nodes, fe.mesh.x)
-        state = state + _prescribed_wall_friction(model, lin, wall, state, op)
 
     def read(row: np.ndarray | None, what: str, s):
         if row is None:
@@ -249,11 +243,28 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         else np.zeros((lin.nxi, 0))
     Sc_inv = np.linalg.inv(Rc @ Dc) if speed_ports else np.zeros((0, 0))
     lam = ca.SX.zeros(len(speed_ports))
-    if speed_ports:
-        target = ca.vertcat(*[u[i] - reference_speed(op, ports[i].name)
-                              for i in speed_ports])
-        lam = ca.mtimes(ca.DM(Sc_inv), target - ca.mtimes(ca.DM(Rc), state))
-        state = state + ca.mtimes(ca.DM(Dc), lam)
+    target = ca.vertcat(*[u[i] - reference_speed(op, ports[i].name) for i in speed_ports])
+
+    def constrain(s_, lam_):
+        """The state projected onto the speed constraints, and their torques summed."""
+        if not speed_ports:
+            return s_, lam_
+        dlam = ca.mtimes(ca.DM(Sc_inv), target - ca.mtimes(ca.DM(Rc), s_))
+        return s_ + ca.mtimes(ca.DM(Dc), dlam), lam_ + dlam
+
+    state, lam = constrain(state, lam)
+    # --- the wall's friction, implicit in the slip of the free step with the ports'
+    # inputs in it (the torque applied at a port, the speed held there), the constraints
+    # then kept again: a port next to a node that sticks on the wall (the virtual
+    # string's cut in a curved hole) no longer drives it past its stick
+    if contact is not None:
+        state = state + _wall_friction(contact, wc, lin, state, op)
+        state, lam = constrain(state, lam)
+    elif loads.wall is not None:  # a curved hole's wall without lateral DOFs
+        wall = loads.wall if model.contact_nodes is None else \
+            loads.wall.lumped(model.contact_nodes, fe.mesh.x)
+        state = state + _prescribed_wall_friction(model, lin, wall, state, op)
+        state, lam = constrain(state, lam)
 
     def effective(k: int) -> tuple[np.ndarray, np.ndarray]:
         """Delta of force k with the speed constraints kept, and the constraint-torque

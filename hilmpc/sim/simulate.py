@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
@@ -75,11 +75,15 @@ def chunked(step: StepFunction, steps: int, every: int, jit: bool = False) -> ca
 
 
 def simulate(scenario: Scenario, model: StructuralModel | None = None,
-             progress: bool = True) -> SimulationResult:
-    """Simulate the scenario; raises NumericalFailure on a non-finite state."""
+             progress: bool = True, bha_wall: bool = True) -> SimulationResult:
+    """Simulate the scenario; raises NumericalFailure on a non-finite state.
+    ``bha_wall=False``: a curved hole's static wall (:func:`hilmpc.sim.loads.static_wall`)
+    acts on the string above the cut only (a HIL's reference: the BHA is on the stand)."""
     sim, out = scenario.simulation, scenario.outputs
     model = model or build_model(scenario)
     loads = operating_loads(model.fe, scenario.operation)
+    if not bha_wall and loads.wall is not None:
+        loads = replace(loads, wall=loads.wall.above(model.fe.mesh.cut_node))
     step = build_step(model, loads, scenario.operation, sim.time_step,
                       formation=scenario.formation)
     n_steps = int(round(sim.duration / sim.time_step))
