@@ -35,7 +35,7 @@ from hilmpc.config.schema import Operation, PipeSection
 from hilmpc.physics.contact import PrescribedWall, wall_contacts
 from hilmpc.physics.fe import FESystem, assemble
 from hilmpc.physics.sections import buoyancy_factor, pipe_properties
-from hilmpc.sim.wall_static import wall_equilibrium
+from hilmpc.sim.wall_static import MAX_ITERATIONS, wall_equilibrium
 from hilmpc.well.geometry import HoleGeometry
 
 
@@ -125,12 +125,14 @@ def node_axial_force(fe: FESystem) -> np.ndarray:
 
 def operating_loads(fe: FESystem, op: Operation, preload: np.ndarray | None = None,
                     lateral_start: np.ndarray | None = None,
-                    wall_tolerance: float = 1e-8) -> OperatingLoads:
+                    wall_tolerance: float = 1e-8,
+                    wall_iterations: int = MAX_ITERATIONS) -> OperatingLoads:
     """Loads and static initial state of ``fe`` at ``op`` (see the module docstring).
     ``lateral_start``: a state whose lateral entries start the search of the static state
     against the wall where ``fe``'s stiffness is singular (a specimen on the stand, held
     laterally at the bit only: :func:`hilmpc.hil.cosim.specimen_static_start`);
-    ``wall_tolerance``: that search's, relative to the largest load."""
+    ``wall_tolerance``, ``wall_iterations``: that search's tolerance (relative to the
+    largest load) and its most Newton steps."""
     sel = fe.selection
     r_dot = reference_velocity(fe, op)
     c_abs = fe.full_components["string"].C + fe.full_components["bha"].C
@@ -158,7 +160,7 @@ def operating_loads(fe: FESystem, op: Operation, preload: np.ndarray | None = No
         f0[bit] += rock * s0
     elif bit is not None:
         f0[bit] -= op.weight_on_bit
-    q0 = _static_state(fe, f0 + extra, lateral_start, wall_tolerance)
+    q0 = _static_state(fe, f0 + extra, lateral_start, wall_tolerance, wall_iterations)
     return OperatingLoads(f0=f0, r_dot_full=r_dot, rock_offset=s0, q0=q0,
                           rock_contact=bool(bit is not None and rock > 0),
                           preload=None if preload is None else extra,
@@ -182,9 +184,10 @@ def static_wall(fe: FESystem, op: Operation) -> PrescribedWall | None:
                        top="drive", bottom="free", axial_force=fe.axial_force)
     if not np.array_equal(lateral.mesh.x, mesh.x):
         raise ValueError("the lateral static state's mesh is not the string's")
-    # (to 1e-6 of the load, as the stiff string: a long string's state stalls near 1e-8
-    # in rounding, the virtual string's above the cut among them)
-    q = operating_loads(lateral, op, wall_tolerance=1e-6).q0
+    # (to 1e-6 of the load in at most 2000 Newton steps, as the stiff string: a long
+    # string's state stalls near 1e-8 in rounding, the virtual string's above the cut
+    # among them; 20 m elements need more than 100 steps)
+    q = operating_loads(lateral, op, wall_tolerance=1e-6, wall_iterations=2000).q0
     wc = wall_contacts(lateral)
     y = q[[lateral.index(int(n), "y") for n in wc.nodes]]
     z = q[[lateral.index(int(n), "z") for n in wc.nodes]]
@@ -209,17 +212,19 @@ def solve_static(K: sp.spmatrix, f: np.ndarray) -> np.ndarray | None:
 
 
 def _static_state(fe: FESystem, f0: np.ndarray, lateral_start: np.ndarray | None = None,
-                  tolerance: float = 1e-8) -> np.ndarray:
+                  tolerance: float = 1e-8, iterations: int = MAX_ITERATIONS) -> np.ndarray:
     """Static solution K q = f0 (steady off-bottom state), against the borehole wall where
     that passes it (:func:`hilmpc.sim.wall_static.wall_equilibrium`); axial only if K is
     singular, and the lateral DOFs against the wall from ``lateral_start`` if given."""
     q = solve_static(fe.K, f0)
     wc = wall_contacts(fe)
     if q is not None:
-        return q if wc is None else wall_equilibrium(fe.K, f0, q, fe.labels, wc, tolerance)
+        return q if wc is None else wall_equilibrium(fe.K, f0, q, fe.labels, wc, tolerance,
+                                                     max_iterations=iterations)
     q = _axial_static(fe, f0)
     if wc is not None and lateral_start is not None:
-        q = wall_equilibrium(fe.K, f0, q, fe.labels, wc, tolerance, start=lateral_start)
+        q = wall_equilibrium(fe.K, f0, q, fe.labels, wc, tolerance, start=lateral_start,
+                             max_iterations=iterations)
     return q
 
 
