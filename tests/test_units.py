@@ -64,6 +64,8 @@ def test_figure_titles_state_the_physics_in_engineering_units():
     inclined = load_scenario(ROOT / "scenarios/stick_slip.toml",
                              {"model.well.inclination": "10 deg"})
     assert f"{length:.0f} m string in a 10 deg hole, " in physics_title(inclined)
+    curved = load_scenario(ROOT / "scenarios/j_well_stick_slip.toml")
+    assert physics_title(curved).startswith("j_well_stick_slip: 2500 m string in j_well, ")
 
 
 def test_sweep_axes_are_readable_and_constant_panels_dropped(tmp_path):

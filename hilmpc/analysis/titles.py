@@ -4,6 +4,8 @@ scenario's name."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from hilmpc.config.schema import FallingFriction, Scenario
 from hilmpc.units import in_unit
 
@@ -28,11 +30,15 @@ def rock_description(scenario: Scenario) -> str:
 
 
 def physics_title(scenario: Scenario) -> str:
-    """'<name>: <L> m string[ in a <I> deg hole], <rpm> rpm, WOB <kN> kN, <rock>' (the
-    hole's inclination said where it is not vertical)."""
+    """'<name>: <L> m string[ in a <I> deg hole | in <survey>], <rpm> rpm, WOB <kN> kN,
+    <rock>' (the hole's inclination said where it is not vertical, a surveyed hole by its
+    survey file's name)."""
     op = scenario.operation
-    inclination = in_unit("deg") * scenario.model.well.inclination
+    well = scenario.model.well
+    inclination = in_unit("deg") * well.inclination
     hole = f" in a {inclination:g} deg hole" if inclination > 0 else ""
+    if well.survey is not None:
+        hole = f" in {Path(well.survey).stem}"
     return (f"{scenario.name}: {scenario.model.total_length:.0f} m string{hole}, "
             f"{in_unit('rpm') * op.rig_speed:.0f} rpm, WOB {op.weight_on_bit / 1e3:.0f} kN, "
             f"{rock_description(scenario)}")
