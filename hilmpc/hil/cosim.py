@@ -148,11 +148,11 @@ def software_string(scenario: Scenario):
                        sim=sim)
     fe = model.fe
     preload = _preload_at(fe, fe.mesh.cut_node, -interface_preload(scenario), dofs)
-    loads = operating_loads(fe, scenario.operation, preload)
-    if loads.wall is not None:  # a curved hole: the whole string's wall above the cut,
-        # as the reference has it (the BHA, not the string's free end, continues it)
-        loads = replace(loads, wall=whole_string_static(scenario)[1].wall.above(
-            fe.mesh.cut_node))
+    # in a curved hole the whole string's wall above the cut, as the reference has it
+    # (the BHA, not the string's free end, continues it)
+    whole_wall = whole_string_static(scenario)[1].wall if fe.geometry.curved else None
+    loads = operating_loads(fe, scenario.operation, preload, wall=None if whole_wall is None
+                            else whole_wall.above(fe.mesh.cut_node))
     kind = "torque" if (hil.causality == "speed" or hil.mode == "ideal") else "speed"
     m = hil.string_substeps
     step = build_step(model, loads, scenario.operation, 1.0 / hil.controller_rate / m,

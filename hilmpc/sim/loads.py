@@ -35,7 +35,7 @@ from hilmpc.config.schema import Operation, PipeSection
 from hilmpc.physics.contact import PrescribedWall, wall_contacts
 from hilmpc.physics.fe import FESystem, assemble
 from hilmpc.physics.sections import buoyancy_factor, pipe_properties
-from hilmpc.sim.wall_static import MAX_ITERATIONS, wall_equilibrium
+from hilmpc.sim.wall_static import MAX_ITERATIONS, resting_normal_forces, wall_equilibrium
 from hilmpc.well.geometry import HoleGeometry
 
 
@@ -126,13 +126,16 @@ def node_axial_force(fe: FESystem) -> np.ndarray:
 def operating_loads(fe: FESystem, op: Operation, preload: np.ndarray | None = None,
                     lateral_start: np.ndarray | None = None,
                     wall_tolerance: float = 1e-8,
-                    wall_iterations: int = MAX_ITERATIONS) -> OperatingLoads:
+                    wall_iterations: int = MAX_ITERATIONS,
+                    wall: PrescribedWall | None | str = "own") -> OperatingLoads:
     """Loads and static initial state of ``fe`` at ``op`` (see the module docstring).
     ``lateral_start``: a state whose lateral entries start the search of the static state
     against the wall where ``fe``'s stiffness is singular (a specimen on the stand, held
     laterally at the bit only: :func:`hilmpc.hil.cosim.specimen_static_start`);
     ``wall_tolerance``, ``wall_iterations``: that search's tolerance (relative to the
-    largest load) and its most Newton steps."""
+    largest load) and its most Newton steps; ``wall``: the static wall of a string
+    without lateral DOFs in a curved hole, ``"own"`` (:func:`static_wall` of ``fe``) or
+    one given (the HIL's virtual string: the whole string's above the cut)."""
     sel = fe.selection
     r_dot = reference_velocity(fe, op)
     c_abs = fe.full_components["string"].C + fe.full_components["bha"].C
@@ -164,7 +167,7 @@ def operating_loads(fe: FESystem, op: Operation, preload: np.ndarray | None = No
     return OperatingLoads(f0=f0, r_dot_full=r_dot, rock_offset=s0, q0=q0,
                           rock_contact=bool(bit is not None and rock > 0),
                           preload=None if preload is None else extra,
-                          wall=static_wall(fe, op))
+                          wall=static_wall(fe, op) if wall == "own" else wall)
 
 
 def static_wall(fe: FESystem, op: Operation) -> PrescribedWall | None:
@@ -189,9 +192,7 @@ def static_wall(fe: FESystem, op: Operation) -> PrescribedWall | None:
     # among them; 20 m elements need more than 100 steps)
     q = operating_loads(lateral, op, wall_tolerance=1e-6, wall_iterations=2000).q0
     wc = wall_contacts(lateral)
-    y = q[[lateral.index(int(n), "y") for n in wc.nodes]]
-    z = q[[lateral.index(int(n), "z") for n in wc.nodes]]
-    normal = wc.stiffness * np.maximum(np.hypot(y, z) - wc.clearance, 0.0)
+    normal = resting_normal_forces(lateral, q, wc)
     touch = normal > 0
     if not touch.any():
         return None

@@ -53,6 +53,16 @@ def _contact_terms(wc: WallContacts, y: np.ndarray, z: np.ndarray):
     return energy, N * ny, N * nz, (hyy, hzz, hyz)
 
 
+def resting_normal_forces(fe, q: np.ndarray, wc: WallContacts) -> np.ndarray:
+    """The wall's normal force [N] at each of ``wc.nodes`` in the state ``q`` of ``fe``
+    at rest: the dynamics' law (:func:`hilmpc.physics.contact.normal_forces`,
+    k max(0, r - c)) without velocity."""
+    y = q[[fe.index(int(n), "y") for n in wc.nodes]]
+    z = q[[fe.index(int(n), "z") for n in wc.nodes]]
+    zero = ca.DM.zeros(len(y))
+    return np.asarray(normal_forces(wc, ca.DM(y), ca.DM(z), zero, zero)[0], float).ravel()
+
+
 def passes_wall(q: np.ndarray, labels: list[tuple[int, str]], wc: WallContacts) -> bool:
     """Whether a state ``q`` (entries named by ``labels``) puts a contact node beyond the
     wall's clearance."""

@@ -40,7 +40,7 @@ from hilmpc.physics.contact import wall_contacts
 from hilmpc.physics.fe import assemble
 from hilmpc.physics.sections import buoyed_weight_per_length, pipe_properties
 from hilmpc.sim.loads import hole_curvature_loads
-from hilmpc.sim.wall_static import wall_equilibrium
+from hilmpc.sim.wall_static import resting_normal_forces, wall_equilibrium
 from hilmpc.well.geometry import HoleGeometry, surveyed_hole
 from hilmpc.well.path import WellPath
 from hilmpc.well.torque_drag import ON_BOTTOM, OPERATIONS, StringLoads, torque_drag
@@ -142,8 +142,7 @@ def stiff_string(well: WellPath, model: ModelDescription, bit_depth: float, oper
         start = q
         y, z = _node_values(fe, q, "y"), _node_values(fe, q, "z")
         N = np.zeros(n_nodes)
-        gap = np.hypot(y[wc.nodes], z[wc.nodes]) - wc.clearance
-        N[wc.nodes] = wc.stiffness * np.maximum(gap, 0.0)
+        N[wc.nodes] = resting_normal_forces(fe, q, wc)
         # axial force and torque from the bit up
         F_new, T = np.zeros(n_nodes), np.zeros(n_nodes)
         F = -wob if on_bottom else 0.0
