@@ -2,13 +2,15 @@
 elements on the 1000 m string) and of M1 with lateral modes on ``formation_45``, and what
 limits them.
 
-    python benchmarks/bench_lateral.py [--duration 30] [--out results/bench_lateral.json]
+    python benchmarks/bench_lateral.py [--duration 30] [--wall-passes N]
+                                       [--out results/bench_lateral.json]
 
 Each model runs the scenario's first ``--duration`` seconds (the transition starts at
 20 s); M1 runs on CasADi's virtual machine and compiled (``simulation.jit``). Reported:
 wall time of the whole run (model build and compilation included) and of the stepping
-alone, as real-time factors (simulated / wall). Compare ratios within one run: the
-machine is shared and noisy.
+alone, as real-time factors (simulated / wall). ``--wall-passes``: the wall friction's
+coupled passes (``simulation.wall_friction_passes``, default the scenario's). Compare
+ratios within one run: the machine is shared and noisy.
 """
 
 from __future__ import annotations
@@ -29,10 +31,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios/formation_45.toml"
 
 
-def run(model: str, jit: bool, duration: float) -> dict:
-    sc = load_scenario(SCENARIO, {"simulation.model": model, "simulation.jit": jit,
-                                  "simulation.duration": duration,
-                                  "simulation.analysis_start": duration / 2})
+def run(model: str, jit: bool, duration: float, passes: int | None = None) -> dict:
+    over = {"simulation.model": model, "simulation.jit": jit,
+            "simulation.duration": duration, "simulation.analysis_start": duration / 2}
+    if passes is not None:
+        over["simulation.wall_friction_passes"] = passes
+    sc = load_scenario(SCENARIO, over)
     t0 = time.perf_counter()
     structure = build_model(sc)
     t1 = time.perf_counter()
@@ -40,7 +44,8 @@ def run(model: str, jit: bool, duration: float) -> dict:
     t2 = time.perf_counter()
     # the stepping alone: a fresh chunk function, compiled first, then 10 s of steps
     step = build_step(structure, operating_loads(structure.fe, sc.operation), sc.operation,
-                      sc.simulation.time_step, formation=sc.formation)
+                      sc.simulation.time_step, formation=sc.formation,
+                      wall_passes=sc.simulation.wall_friction_passes)
     fn = chunked(step, 1000, 20, jit=jit)
     x = step.x0.copy()
     t3 = time.perf_counter()
@@ -50,6 +55,7 @@ def run(model: str, jit: bool, duration: float) -> dict:
     t4 = time.perf_counter()
     amp = np.hypot(result.signals["y_cut"], result.signals["z_cut"])
     return {"model": model, "jit": jit, "order": int(structure.n),
+            "wall_friction_passes": sc.simulation.wall_friction_passes,
             "instructions_per_step": int(step.fn.n_instructions()),
             "build_s": t1 - t0, "run_wall_s": t2 - t1,
             "real_time_factor_run": duration / (t2 - t0),
@@ -61,12 +67,14 @@ def run(model: str, jit: bool, duration: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--wall-passes", type=int, default=None)
     ap.add_argument("--out", default="results/bench_lateral.json")
     args = ap.parse_args()
-    rows = [run("m0", False, args.duration), run("m1", False, args.duration),
-            run("m1", True, args.duration)]
+    rows = [run(m, jit, args.duration, args.wall_passes)
+            for m, jit in (("m0", False), ("m1", False), ("m1", True))]
     for r in rows:
-        print(f"{r['model'].upper()} jit={r['jit']!s:5} order {r['order']:5d}  "
+        print(f"{r['model'].upper()} jit={r['jit']!s:5} passes {r['wall_friction_passes']} "
+              f"order {r['order']:5d}  "
               f"{r['instructions_per_step']:6d} instr/step  run {r['run_wall_s']:6.1f} s  "
               f"x{r['real_time_factor_run']:5.1f} real time (build, compile included), "
               f"stepping x{r['real_time_factor_stepping']:6.1f}  "

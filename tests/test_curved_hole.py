@@ -16,6 +16,7 @@ from hilmpc.physics.contact import wall_contacts
 from hilmpc.physics.fe import assemble, rayleigh_coefficients
 from hilmpc.physics.sections import pipe_properties
 from hilmpc.sim.loads import operating_loads
+from hilmpc.sim.newmark import Port, build_step
 from hilmpc.sim.simulate import build_model, simulate
 from hilmpc.well.stiff_string import stiff_string
 from hilmpc.well.survey import read_survey
@@ -193,6 +194,95 @@ def test_without_lateral_dofs_the_string_slides_on_its_static_wall():
         res = simulate(sc, structure, progress=False)
         assert res.signals["torque_rig"][-1] == pytest.approx(expected, rel=tol)
         assert res.signals["omega_bit"][-1] == pytest.approx(sc.operation.rig_speed, rel=1e-4)
+
+
+def _rolling_chain_angle(fe, nodes, normal, radius, clearance, friction: float,
+                         torque: float) -> float:
+    """Independent quasi-static answer: the bottom angle [rad] of a torsional chain (the
+    elements' GJ / L, the top held) whose wall nodes are elastic-plastic springs to the
+    ground (stiffness N r^2 / c, yielding at ``friction`` N r), under a torque raised
+    monotonically at the bottom: the minimum of the chain's energy (each spring's
+    potential quadratic to its yield, then linear) less the torque's work, by L-BFGS."""
+    from scipy.optimize import minimize
+    model, n = fe.model, len(fe.mesh.x)
+    k, limit = np.zeros(n), np.zeros(n)
+    k[nodes] = normal * radius**2 / clearance
+    limit[nodes] = friction * normal * radius
+    yield_angle = np.divide(limit, k, out=np.full(n, np.inf), where=k > 0)
+    gj = np.array([pipe_properties(model.sections[e.section], model).torsional_stiffness
+                   / e.length for e in fe.mesh.elements])
+
+    def energy(free):
+        th = np.concatenate([[0.0], free])
+        d, a = np.diff(th), np.abs(th)
+        elastic = a <= yield_angle
+        e = 0.5 * gj @ (d * d) - torque * th[-1] + np.sum(np.where(
+            elastic, 0.5 * k * a * a, limit * (a - 0.5 * np.where(elastic, 0.0, yield_angle))))
+        grad = np.where(elastic, k * th, limit * np.sign(th))
+        grad[1:] += gj * d
+        grad[:-1] -= gj * d
+        grad[-1] -= torque
+        return e, grad[1:]
+
+    res = minimize(energy, np.zeros(n - 1), jac=True, method="L-BFGS-B",
+                   options={"maxiter": 20000, "gtol": 1e-11})
+    assert res.success
+    return float(res.x[-1])
+
+
+@pytest.mark.parametrize("dofs", [("torsion", "axial"), DOFS])
+def test_a_pipe_on_the_wall_rolls_then_slides_under_a_ramped_torque(tmp_path, dofs):
+    """A 300 m string lying on the low side of a straight 45 deg hole, top held, the
+    bottom's torque raised over 12 s to 0.8 of what the wall can hold and held 4 s.
+    Turning, a pipe rolls on the wall before it slides (its centre climbs around the
+    hole, the lateral load pulls it back: k = N r^2 / c per node, 84 N m/rad for 5" pipe
+    here, up to the friction angle), so that the torque reaches past the sliding part,
+    237 m down the string's own stiffness. The bottom's angle comes to rest within 3 %
+    of the elastic-plastic chain's quasi-static minimum, more than twice the angle a
+    rigid stick would give. Torsion + axial on the static wall (the rolling a state per
+    node, sliding at mu N r): measured 0.1216 against 0.1207 rad (0.75 %; the model
+    before the rolling: 0.056). All DOFs (the rolling in the lateral DOFs; the pipe at
+    the friction angle presses N cos(phi), so it slides at mu N / sqrt(1 + mu^2)):
+    0.1173 against 0.1155 rad with the wall's coupled passes (1.6 %); without them
+    (``simulation.wall_friction_passes = 0``) the string creeps on: 0.176 rad over the
+    last 2 s, +0.013 rad in them."""
+    sc = load_scenario(ROOT / "scenarios/j_well_stick_slip.toml", {
+        "simulation.dofs": list(dofs),
+        "model.well.survey": _survey(tmp_path, "s45.csv", 45.0, depth=400.0),
+        "model.sections[0].length": 265.0, "model.cut_position": 265.0,
+        "operation.rig_speed": 0.0, "operation.weight_on_bit": 1.0,
+        "operation.rate_of_penetration": 0.0})
+    h = 1e-3
+    model = build_model(sc)
+    loads = operating_loads(model.fe, sc.operation)
+    mu = sc.model.well.wall_friction
+    if "lateral" in dofs:
+        wc, normal = _normal_forces(model.fe, loads.q0)
+        nodes, radius, clearance = wc.nodes, wc.radius, wc.clearance
+        sliding = mu / math.sqrt(1.0 + mu * mu)
+    else:
+        wall = loads.wall
+        nodes, normal, radius, clearance = wall.nodes, wall.normal, wall.radius, wall.clearance
+        sliding = mu
+    step = build_step(model, loads, sc.operation, h, ports=(Port("bit", "torque"),),
+                      bit_friction=False, wall_passes=sc.simulation.wall_friction_passes)
+    torque = 0.8 * sliding * normal @ radius
+    ramp, hold = int(12.0 / h), int(4.0 / h)
+    u = torque * np.minimum(1.0, np.arange(1, ramp + hold + 1) / ramp)
+    X, _ = step.fn.mapaccum("ramp", ramp + hold)(step.x0, u[None, :])
+    lin, bit = step.linear, model.row("bit", "theta")
+    angle = lin.rows(bit, "q") @ (np.asarray(X)[:lin.nxi] - step.x0[:lin.nxi, None])
+    last = angle[-int(2.0 / h):]  # the rolling mode rings on about the rest (2 % damping)
+    expected = _rolling_chain_angle(model.fe, nodes, normal, radius, clearance, sliding,
+                                    torque)
+    print(f"{'+'.join(dofs)}: bit angle {last.mean():.4f} rad (ringing "
+          f"+-{np.ptp(last) / 2:.4f}, drift {last[-1] - last[0]:+.4f}), quasi-static "
+          f"{expected:.4f}")
+    assert last.mean() == pytest.approx(expected, rel=0.03)
+    assert np.ptp(last) < 0.1 * expected
+    rigid = _rolling_chain_angle(model.fe, nodes, normal, radius, clearance * 1e-9, sliding,
+                                 torque)
+    assert expected > 2.0 * rigid
 
 
 def test_the_hil_on_the_j_well_string():

@@ -582,6 +582,11 @@ class Simulation(Strict):
     # scenario file)
     initial_state: str = "steady_rotation"
     jit: StrictBool = False  # compile the step function to C first (pays off on long runs)
+    # passes of the wall's friction with the other contacts' forces in each node's slip
+    # (hilmpc.sim.newmark.WALL_FRICTION_PASSES): 0 stops each node's slip alone, which
+    # lets a string lying on the wall along many nodes creep; taken where the contacts
+    # are coupled, with lateral DOFs
+    wall_friction_passes: int = Field(default=3, ge=0, le=20)
 
     @field_validator("initial_state")
     @classmethod

@@ -156,7 +156,8 @@ def software_string(scenario: Scenario):
     kind = "torque" if (hil.causality == "speed" or hil.mode == "ideal") else "speed"
     m = hil.string_substeps
     step = build_step(model, loads, scenario.operation, 1.0 / hil.controller_rate / m,
-                      ports=tuple(Port("cut", kind, d) for d in dofs), bit_friction=False)
+                      ports=tuple(Port("cut", kind, d) for d in dofs), bit_friction=False,
+                      wall_passes=scenario.simulation.wall_friction_passes)
     return substepped(step, m, scenario.operation), model
 
 
@@ -230,7 +231,8 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     rock_in = nominal and not ideal  # the controller's law: run-time parameters
     step = build_step(model, loads, scenario.operation, h,
                       ports=tuple(Port("rig", "torque", d) for d in dofs),
-                      formation=None if nominal else scenario.formation, rock_input=rock_in)
+                      formation=None if nominal else scenario.formation, rock_input=rock_in,
+                      wall_passes=scenario.simulation.wall_friction_passes)
     x = ca.SX.sym("x", step.nx)
     xa = ca.SX.sym("xa", 2 * nc)
     held = held_loads(scenario) if nominal else ()  # the measured bit loads it holds

@@ -80,13 +80,31 @@ class PrescribedWall:
     """The wall's contacts of a string without lateral DOFs in a curved hole: at each of
     ``nodes`` (mesh indices) a constant normal force [N] (the static state's, the string
     lying against the wall: :func:`hilmpc.sim.loads.static_wall`) at the contact radius
-    [m], and Coulomb friction ``friction`` against the spin and the axial motion there
-    (:func:`friction_forces`, the lateral slip left out)."""
+    [m] with the radial clearance [m] around it, and Coulomb friction ``friction``
+    against the spin and the axial motion there. Around the spin the pipe first rolls
+    on the wall (its centre moving around the hole, pulled back by the lateral load N),
+    then slides: a spring ``rolling_stiffness`` up to ``roll_limit``
+    (:func:`hilmpc.sim.newmark._rolling_wall_friction`), the lateral motion otherwise
+    left out."""
 
     nodes: np.ndarray
     radius: np.ndarray
     normal: np.ndarray
     friction: float
+    clearance: np.ndarray  # radial clearance c [m] (the pipe rolls around it)
+
+    @property
+    def rolling_stiffness(self) -> np.ndarray:
+        """k = N r^2 / c [N*m/rad] per node: the spin's restoring torque per radian of a
+        pipe that rolls on the wall without slipping (its centre moves r / c radians
+        around the hole per radian of spin, the lateral load N pulls it back with
+        N sin(phi)); up to the friction angle, where it slides."""
+        return self.normal * self.radius**2 / self.clearance
+
+    @property
+    def roll_limit(self) -> np.ndarray:
+        """The spin [rad] a pipe rolls before it slides: mu N r / k = mu c / r."""
+        return self.friction * self.clearance / self.radius
 
     def above(self, node: int) -> PrescribedWall | None:
         """The wall of the mesh nodes above ``node`` only (None if none is left)."""
@@ -94,7 +112,8 @@ class PrescribedWall:
         if not keep.any():
             return None
         return PrescribedWall(nodes=self.nodes[keep], radius=self.radius[keep],
-                              normal=self.normal[keep], friction=self.friction)
+                              normal=self.normal[keep], friction=self.friction,
+                              clearance=self.clearance[keep])
 
     def lumped(self, nodes, x: np.ndarray) -> PrescribedWall:
         """The same wall met at fewer ``nodes`` only (M1's): each mesh node's normal force
@@ -109,9 +128,12 @@ class PrescribedWall:
         nearest = np.argmin(np.abs(x[self.nodes][:, None] - x[nodes][None, :]), axis=1)
         normal = np.bincount(nearest, self.normal, len(nodes))
         moment = np.bincount(nearest, self.normal * self.radius, len(nodes))
+        stiff = np.bincount(nearest, self.rolling_stiffness, len(nodes))
         keep = normal > 0
-        return PrescribedWall(nodes=nodes[keep], radius=moment[keep] / normal[keep],
-                              normal=normal[keep], friction=self.friction)
+        radius = moment[keep] / normal[keep]
+        return PrescribedWall(nodes=nodes[keep], radius=radius, normal=normal[keep],
+                              friction=self.friction,
+                              clearance=normal[keep] * radius**2 / stiff[keep])
 
 
 def _radius(y, z):

@@ -9,8 +9,10 @@ removed (every angle at the reference angle, r(0) = 0) and every free angle's ab
 speed zero, v = -W in those coordinates (a constant-speed drive's rig angle is
 constrained: the rig starts at W, the string below it at rest; a PI drive starts at rest
 with its integrator empty, since its integral is the rig's angle from the reference);
-the axial and lateral state stays the static one (hanging, the WOB on). The same
-scenario can settle on different stick-slip cycles from the two starts (issue [H] 1).
+the axial and lateral state stays the static one (hanging, the WOB on); on a curved
+hole's static wall the pipe lies unrolled (turning, it has rolled up to the friction
+angle). The same scenario can settle on different stick-slip cycles from the two starts
+(issue [H] 1).
 A state file (``.npz``, written by ``hilmpc run`` as ``final_state.npz``) starts a run
 where another ended: its state vector, taken only by a step of the same structure (the
 :func:`state_signature` it carries: the model file's content, the DOFs, M0 or M1 and the
@@ -86,4 +88,6 @@ def initial_state(step: StepFunction, op: Operation, kind: str,
     v_phys = -reference_speed(op, "theta") * angle.astype(float)
     x = step.x0.copy()
     x[:nxi] = lin.initial(model.from_physical(q_phys), model.from_physical(v_phys))
+    if step.n_roll:  # at rest the pipe lies where the wall pushes it, not rolled
+        x[len(x) - step.n_roll:] = 0.0
     return x

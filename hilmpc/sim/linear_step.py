@@ -81,6 +81,12 @@ class _Common:
         per unit force held at it over the step."""
         return np.array([self.h * float(r @ self._solve(r)) for r in rows])
 
+    def delassus(self, rows: np.ndarray) -> np.ndarray:
+        """h R S^-1 R^T (k x k) for the rows R (k x n): the end-of-step speed change of
+        each DOF per unit force held at each (its diagonal is :meth:`self_sensitivity`)."""
+        rows = np.atleast_2d(np.asarray(rows, dtype=float))
+        return self.h * rows @ np.asarray(self._solve(rows.T)).reshape(self.n, -1)
+
 
 class SparseTrapezoid(_Common):
     """State xi = (q, v)."""

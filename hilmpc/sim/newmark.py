@@ -121,6 +121,9 @@ class StepFunction:
     # the linear part's force rows at the bit (bit_theta, bit_u, bit_ty, bit_tz) and the
     # cut (cut_y, cut_z): the index k of linear.delta(k)
     force_index: dict = field(default_factory=dict)
+    # the last n_roll states: the spin each wall node has taken up by rolling (a curved
+    # hole's static wall, :func:`_rolling_wall_friction`) [rad]
+    n_roll: int = 0
 
     def read_row(self, model: StructuralModel, point: str, what: str,
                  name: str = "theta") -> np.ndarray:
@@ -159,10 +162,26 @@ def substepped(step: StepFunction, substeps: int, op: Operation) -> StepFunction
     return replace(step, fn=fn)
 
 
+# The wall's friction at every contact node at once, each node stopping its own slip with
+# its own sensitivity, leaves part of the slip through the neighbours' forces (up to 0.2
+# of it per pass for 5 m elements at 1 ms, 0.9 in the axial direction): a string lying on
+# the wall along many nodes then creeps under a torque the wall holds (a 300 m pipe in a
+# 45 deg hole at 0.8 of the wall's torque: its bottom 0.229 rad after 10 s and creeping,
+# against 0.116 at rest). Passes that recompute each node's stop with the others' forces
+# in the slip (projected Jacobi) bring it to rest at 0.126 (creeping), 0.118, 0.116 rad
+# after 1, 2 and 4 passes (the chain that rolls and slides: 0.1155 rad,
+# tests/test_curved_hole.py). A contact set whose coupling bound stays below
+# WALL_COUPLING takes none (M1's contact nodes 100 m apart are coupled 0.11-0.16 through
+# its modes, a specimen's BHA on 0.5 m elements 0.5).
+WALL_FRICTION_PASSES = 3
+WALL_COUPLING = 0.01
+
+
 def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
                dt: float, linear: str = "auto", ports: tuple[Port, ...] = (),
                bit_friction: bool = True, formation: Formation | None = None,
-               rock_input: bool = False) -> StepFunction:
+               rock_input: bool = False,
+               wall_passes: int = WALL_FRICTION_PASSES) -> StepFunction:
     """The trapezoid + set-valued friction step of ``model`` at the operating point ``op``.
 
     ``linear``: ``sparse`` (sparse trapezoid on (q, v), for M0), ``dense`` (diagonalised
@@ -175,6 +194,8 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     (mu_s, mu_c, decay, T_meas, use_meas) (:data:`ROCK_INPUTS`; the law's shape and its
     reference speed stay the bit's): with use_meas = 1 the bit carries the torque T_meas
     [N*m, the rock's reaction, as the signal ``torque_bit``] in place of the law.
+    ``wall_passes``: the wall friction's coupled passes (``simulation.wall_friction_passes``,
+    :data:`WALL_FRICTION_PASSES`).
     """
     fe = model.fe
     bit = fe.model.bit
@@ -219,11 +240,17 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         model.M, model.C, model.K, f0, dt, forces)
 
     n_depth = 1 if formation is not None else 0
-    x_all = ca.SX.sym("x", lin.nxi + n_depth)
+    wall = None
+    if wc is None and loads.wall is not None:  # a curved hole's wall without lateral DOFs
+        wall = loads.wall if model.contact_nodes is None else \
+            loads.wall.lumped(model.contact_nodes, fe.mesh.x)
+    n_roll = 0 if wall is None else len(wall.nodes)
+    x_all = ca.SX.sym("x", lin.nxi + n_depth + n_roll)
     xi = x_all[:lin.nxi]
+    roll = x_all[lin.nxi + n_depth:]
     u = ca.SX.sym("u", len(ports))
     W = op.rig_speed
-    contact = _wall_normal(model, lin, wc, xi, dt) if wc is not None else None
+    contact = _wall_normal(model, lin, wc, xi, dt, wall_passes) if wc is not None else None
     state = lin.free(xi, None if contact is None else contact.forces)
 
     def read(row: np.ndarray | None, what: str, s):
@@ -260,11 +287,9 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     if contact is not None:
         state = state + _wall_friction(contact, wc, lin, state, op)
         state, lam = constrain(state, lam)
-    elif loads.wall is not None:  # a curved hole's wall without lateral DOFs
-        wall = loads.wall if model.contact_nodes is None else \
-            loads.wall.lumped(model.contact_nodes, fe.mesh.x)
-        state = state + _prescribed_wall_friction(model, lin, wall, state, op)
-        state, lam = constrain(state, lam)
+    elif wall is not None:
+        increment, rolled = _rolling_wall_friction(model, lin, wall, state, roll, op, dt)
+        state, lam = constrain(state + increment, lam)
 
     def effective(k: int) -> tuple[np.ndarray, np.ndarray]:
         """Delta of force k with the speed constraints kept, and the constraint-torque
@@ -386,18 +411,22 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         else:
             y.append(lam[speed_ports.index(i)])
         names.append(p.output_name)
+    roll_next = rolled(state) if n_roll else None
     if formation is not None:  # the reference depth advances at the ROP
         state = ca.vertcat(state, x_all[lin.nxi] + dt * op.rate_of_penetration)
         x0 = np.append(x0, formation.start_depth)
+    if n_roll:  # turning, every pipe has rolled up to where it slides
+        state = ca.vertcat(state, roll_next)
+        x0 = np.append(x0, np.sign(op.rig_speed) * wall.roll_limit)
     inputs, in_names = ([x_all, u], ["x", "u"]) if ports else ([x_all], ["x"])
     if rock is not None:
         inputs, in_names = inputs + [rock], in_names + ["rock"]
     fn = ca.Function("drillstring_step", inputs, [state, ca.vertcat(*y)], in_names,
                      ["x_next", "y"])
-    q_rows = np.pad(_q_reader(lin, model.n), ((0, 0), (0, n_depth)))
+    q_rows = np.pad(_q_reader(lin, model.n), ((0, 0), (0, n_depth + n_roll)))
     return StepFunction(fn=fn, n=model.n, x0=x0, q_rows=q_rows,
                         signals=tuple(names), ports=tuple(ports), linear=lin, loads=loads,
-                        force_index=force_index, model=model)
+                        force_index=force_index, model=model, n_roll=n_roll)
 
 
 # the run-time rock input of a step built with ``rock_input`` (see :func:`build_step`)
@@ -424,10 +453,11 @@ class _Contact:
     direction: tuple  # (n_y, n_z) per node
     readers: dict  # name -> (rows on the generalised coordinates, reader of v on the state)
     sensitivity: tuple  # (d_s, d_a): slip speed change per newton at each node
+    passes: int  # coupled passes of the friction (:func:`_wall_friction`)
 
 
 def _wall_normal(model: StructuralModel, lin, wc: WallContacts, xi: ca.SX,
-                 dt: float) -> _Contact:
+                 dt: float, passes: int) -> _Contact:
     """Normal wall forces of every candidate node, evaluated explicitly at the mid-step
     position predicted from the start of the step, q + h/2 q' (see
     :mod:`hilmpc.physics.contact`), as generalised forces for the step."""
@@ -448,14 +478,24 @@ def _wall_normal(model: StructuralModel, lin, wc: WallContacts, xi: ca.SX,
     zero = ca.SX.zeros(len(wc.nodes))
     f_y, f_z, _, _ = contact_loads(wc, normal, ny, nz, zero, zero)
     F = np.hstack([readers["y"][0].T, readers["z"][0].T])
-    s_lat = lin.self_sensitivity(readers["y"][0])  # the planes are alike and uncoupled
-    s_rot = lin.self_sensitivity(readers["theta"][0])
-    d_s = s_lat + wc.radius**2 * s_rot
-    d_a = lin.self_sensitivity(readers["u"][0])
+    D_lat = lin.delassus(readers["y"][0])  # the planes are alike and uncoupled
+    D_rot = lin.delassus(readers["theta"][0])
+    D_ax = lin.delassus(readers["u"][0])
+    s_lat = np.diag(D_lat)
+    d_s = s_lat + wc.radius**2 * np.diag(D_rot)
+    d_a = np.diag(D_ax)
     _check_explicit_contact(wc, s_lat, dt)
+    d_s, d_a = np.maximum(d_s, 1e-30), np.maximum(d_a, 1e-30)
+    # the neighbours' coupling of the friction (a bound of the slip that a node's own
+    # stop leaves through the others', per unit of its own: |t_i . t_j| <= 1)
+    tangential = np.abs(D_lat) + np.outer(wc.radius, wc.radius) * np.abs(D_rot)
+    coupling = max(float(np.max((tangential.sum(axis=1) - np.diag(tangential)) / d_s)),
+                   float(np.max((np.abs(D_ax).sum(axis=1) - np.abs(np.diag(D_ax))) / d_a)))
     return _Contact(forces=(F, ca.vertcat(f_y, f_z)), normal=normal, direction=(ny, nz),
-                    readers=readers, sensitivity=(np.maximum(d_s, 1e-30),
-                                                  np.maximum(d_a, 1e-30)))
+                    readers=readers, sensitivity=(d_s, d_a),
+                    passes=passes if coupling > WALL_COUPLING else 0)
+
+
 
 
 CONTACT_STABILITY = 1.0  # the explicit limit of (h w)^2 / 4 + h c / (2 m)
@@ -479,43 +519,72 @@ def _check_explicit_contact(wc: WallContacts, s_lat: np.ndarray, dt: float) -> N
 def _wall_friction(contact: _Contact, wc: WallContacts, lin, state: ca.SX,
                    op: Operation) -> ca.SX:
     """State increment of the wall friction, implicit in the end-of-step slip of the
-    free step (:func:`hilmpc.physics.contact.friction_forces`)."""
+    free step (:func:`hilmpc.physics.contact.friction_forces`), then ``contact.passes``
+    times again with the slip the other nodes' forces leave: each node's stop computed
+    from v - d f (its slip without its own force), projected onto its cone."""
     rd = contact.readers
     ny, nz = contact.direction
-    vy, vz = ca.mtimes(rd["y"][2], state), ca.mtimes(rd["z"][2], state)
-    omega = reference_speed(op, "theta") + ca.mtimes(rd["theta"][2], state)
-    v_ax = reference_speed(op, "u") + ca.mtimes(rd["u"][2], state)
-    v_s, v_a = slip_velocity(wc, ny, nz, vy, vz, omega, v_ax)
-    f_s, f_a = friction_forces(wc, contact.normal, v_s, v_a, *contact.sensitivity)
-    f_y, f_z, torque, f_u = contact_loads(wc, 0.0, ny, nz, f_s, f_a)
     F = np.hstack([rd[name][0].T for name in ("y", "z", "theta", "u")])
-    return lin.impulse((F, ca.vertcat(f_y, f_z, torque, f_u)))
+
+    def slips(s):
+        vy, vz = ca.mtimes(rd["y"][2], s), ca.mtimes(rd["z"][2], s)
+        omega = reference_speed(op, "theta") + ca.mtimes(rd["theta"][2], s)
+        v_ax = reference_speed(op, "u") + ca.mtimes(rd["u"][2], s)
+        return slip_velocity(wc, ny, nz, vy, vz, omega, v_ax)
+
+    def impulse(f_s, f_a):
+        f_y, f_z, torque, f_u = contact_loads(wc, 0.0, ny, nz, f_s, f_a)
+        return lin.impulse((F, ca.vertcat(f_y, f_z, torque, f_u)))
+
+    d_s, d_a = contact.sensitivity
+    v_s, v_a = slips(state)
+    f_s, f_a = friction_forces(wc, contact.normal, v_s, v_a, d_s, d_a)
+    for _ in range(contact.passes):  # with the others' forces: see WALL_FRICTION_PASSES
+        v_s, v_a = slips(state + impulse(f_s, f_a))
+        f_s, f_a = friction_forces(wc, contact.normal, v_s - ca.DM(d_s) * f_s,
+                                   v_a - ca.DM(d_a) * f_a, d_s, d_a)
+    return impulse(f_s, f_a)
 
 
-def _prescribed_wall_friction(model: StructuralModel, lin, wall: PrescribedWall,
-                              state: ca.SX, op: Operation) -> ca.SX:
-    """State increment of the friction on a prescribed wall (constant normal forces, no
-    lateral DOFs: :class:`hilmpc.physics.contact.PrescribedWall`), implicit in the
-    end-of-step slip of the free step as on the dynamic wall: the contact point slips
-    circumferentially at r_p omega and axially at the axial speed (zero without axial
-    DOFs, where the friction acts on the spin alone)."""
-    F, speeds, sens = [], [], []
-    for name in ("theta", "u"):
-        rows = model.node_rows(wall.nodes, name)
-        if not np.any(rows):
-            speeds.append(ca.DM.zeros(len(wall.nodes)))
-            sens.append(np.ones(len(wall.nodes)))
-            continue
-        v = np.array([lin.rows(r, "v") for r in rows])
-        speeds.append(reference_speed(op, name) + ca.mtimes(ca.DM(sp.csr_matrix(v)), state))
-        sens.append(np.maximum(lin.self_sensitivity(rows), 1e-30))
-        F.append((name, rows))
-    v_s = ca.DM(wall.radius) * speeds[0]
-    f_s, f_a = friction_forces(wall, ca.DM(wall.normal), v_s, speeds[1],
-                               wall.radius**2 * sens[0], sens[1])
-    loads = {"theta": ca.DM(wall.radius) * f_s, "u": f_a}
-    return lin.impulse((np.hstack([rows.T for _, rows in F]),
-                        ca.vertcat(*[loads[name] for name, _ in F])))
+def _rolling_wall_friction(model: StructuralModel, lin, wall: PrescribedWall,
+                           state: ca.SX, roll: ca.SX, op: Operation, dt: float):
+    """(state increment, roll update) of the friction on a prescribed wall (constant
+    normal forces N, no lateral DOFs: :class:`hilmpc.physics.contact.PrescribedWall`).
+
+    Around the spin the pipe rolls on the wall before it slides: the state ``roll`` psi
+    [rad] per node is the spin taken up by rolling, the wall's torque on the spin -k psi
+    (``rolling_stiffness`` k = N r^2 / c), psi following the spin while |psi| is below
+    ``roll_limit`` (mu c / r, the friction angle) and held there while the pipe slides,
+    so that a sliding pipe carries mu N r (a Jenkins element: spring k in series with
+    the Coulomb slider). k is soft against the string's own stiffness (84 N*m/rad for
+    5" pipe on a 5 m node against its 4.7e5 N*m/rad of inertia per step squared), so the
+    torque is taken from the start of the step, and psi advances by h omega+ (the spin
+    at the end of the step: summed over steps it is the trapezoid's rotation but for
+    h/2 of the first and last speed, a bounded offset, not a drift). Along the string
+    the contact slides or sticks (implicit Coulomb in one dimension, as
+    :func:`hilmpc.physics.contact.friction_forces`) within what the rolling torque leaves
+    of the friction cone, sqrt((mu N)^2 - (k psi / r)^2). The roll update maps a final
+    state to the next psi."""
+    rows_t = model.node_rows(wall.nodes, "theta")
+    torque = -ca.DM(wall.rolling_stiffness) * roll
+    F, loads = [rows_t], [torque]
+    rows_u = model.node_rows(wall.nodes, "u")
+    if np.any(rows_u):
+        v_u = np.array([lin.rows(r, "v") for r in rows_u])
+        speed = reference_speed(op, "u") + ca.mtimes(ca.DM(sp.csr_matrix(v_u)), state)
+        cone = ca.DM(wall.friction * wall.normal)
+        left = ca.sqrt(ca.fmax(cone * cone - (torque / ca.DM(wall.radius)) ** 2, 0.0))
+        hold = -speed / ca.DM(np.maximum(lin.self_sensitivity(rows_u), 1e-30))
+        F.append(rows_u)
+        loads.append(ca.fmin(ca.fmax(hold, -left), left))
+    v_t = ca.DM(sp.csr_matrix(np.array([lin.rows(r, "v") for r in rows_t])))
+    limit = ca.DM(wall.roll_limit)
+
+    def update(s):
+        spin = dt * (reference_speed(op, "theta") + ca.mtimes(v_t, s))
+        return ca.fmin(ca.fmax(roll + spin, -limit), limit)
+
+    return lin.impulse((np.hstack([r.T for r in F]), ca.vertcat(*loads))), update
 
 
 def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) -> np.ndarray:

@@ -85,7 +85,7 @@ def simulate(scenario: Scenario, model: StructuralModel | None = None,
     if not bha_wall and loads.wall is not None:
         loads = replace(loads, wall=loads.wall.above(model.fe.mesh.cut_node))
     step = build_step(model, loads, scenario.operation, sim.time_step,
-                      formation=scenario.formation)
+                      formation=scenario.formation, wall_passes=sim.wall_friction_passes)
     n_steps = int(round(sim.duration / sim.time_step))
     every = max(1, int(round(out.field_interval / sim.time_step)))
     chunk = every * max(1, 1000 // every)
