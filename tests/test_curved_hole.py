@@ -150,6 +150,12 @@ def test_bad_well_input(tmp_path, capsys):
                 "j_well_string.toml", "well.survey", "below the last station of")
     check_error(capsys, ["run", str(scenario), "--set", "model.well.inclination=1 deg", *out],
                 "j_well_string.toml", "well", "either an inclination or a survey")
+    check_error(capsys, ["run", str(scenario), "--set", "model.well.wall_friction_cased=0.2",
+                         *out], "j_well_string.toml", "well", "give the shoe's measured depth")
+    check_error(capsys, ["run", str(scenario), "--set", "model.well.shoe=1000 m", "--set",
+                         "model.well.casing_inner_diameter=120 mm", *out],
+                "j_well_string.toml", "sections[0].outer_diameter",
+                "does not fit in the casing (0.12 m, well.casing_inner_diameter)")
     model = tmp_path / "m.toml"
     model.write_text(J_WELL.read_text().replace("wells/j_well.csv", "wells/nowhere.csv"))
     with pytest.raises(InputError, match="survey file not found: wells/nowhere.csv"):
@@ -194,6 +200,46 @@ def test_without_lateral_dofs_the_string_slides_on_its_static_wall():
         res = simulate(sc, structure, progress=False)
         assert res.signals["torque_rig"][-1] == pytest.approx(expected, rel=tol)
         assert res.signals["omega_bit"][-1] == pytest.approx(sc.operation.rig_speed, rel=1e-4)
+
+
+def test_above_the_shoe_the_string_turns_in_the_casing():
+    """A cased hole above the shoe (700 m MD, in the J-well's build): the casing's wall
+    (9 5/8" casing, 220.5 mm inside, friction 0.2) above it, the open hole's (215.9 mm,
+    0.3) below, node by node, in the lateral static state and the dynamics alike. In
+    steady rotation (as the test above, 1000 m of string, torsion + axial) the drive
+    turns the string against sum mu_i N_i r_i and the drag: M0 to 1e-4, M1 to 0.5 %
+    (its contact nodes take the mu N they collect), 9.5 % below the uniform wall's."""
+    over = {"operation.weight_on_bit": 1.0, "simulation.duration": 20.0,
+            "simulation.analysis_start": 10.0, "simulation.dofs": ["torsion", "axial"],
+            "model.sections[0].length": 965.0, "model.cut_position": 965.0,
+            "model.damping.rayleigh_ratio": 0.2, "model.well.shoe": 700.0,
+            "model.well.casing_inner_diameter": 0.2205, "model.well.wall_friction_cased": 0.2}
+    sc = load_scenario(ROOT / "scenarios/j_well_stick_slip.toml", over)
+    model = sc.model
+    full = assemble(model, DOFS, weight_on_bit=1.0)
+    wc = wall_contacts(full)
+    cased = full.mesh.x[wc.nodes] < 700.0
+    np.testing.assert_allclose(wc.clearance[cased], 0.5 * (0.2205 - 0.127))
+    np.testing.assert_allclose(wc.clearance[~cased & (full.mesh.x[wc.nodes] < 960.0)],
+                               0.5 * (0.2159 - 0.127))
+    np.testing.assert_array_equal(wc.friction, np.where(cased, 0.2, 0.3))
+    ta = build_model(sc, "m0")
+    wall = operating_loads(ta.fe, sc.operation).wall
+    assert 0.2 in wall.friction and 0.3 in wall.friction  # the wall lies on both
+    inertia = model.bit.inertia + sum(
+        pipe_properties(s, model).rotary_inertia_per_length * s.length
+        for s in model.sections)
+    a, _ = rayleigh_coefficients(model.damping.rayleigh_ratio,
+                                 *model.damping.rayleigh_frequencies)
+    held = (wall.friction * wall.normal) @ wall.radius
+    expected = held + a * sc.operation.rig_speed * inertia
+    assert held < 0.93 * 0.3 * wall.normal @ wall.radius
+    m1 = build_model(sc, "m1")
+    lumped = wall.lumped(m1.contact_nodes, ta.fe.mesh.x)
+    assert (lumped.friction * lumped.normal) @ lumped.radius == pytest.approx(held, rel=1e-12)
+    for structure, tol in ((ta, 1e-4), (m1, 5e-3)):
+        res = simulate(sc, structure, progress=False)
+        assert res.signals["torque_rig"][-1] == pytest.approx(expected, rel=tol)
 
 
 def _rolling_chain_angle(fe, nodes, normal, radius, clearance, friction: float,

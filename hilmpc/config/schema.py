@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator, model_validator
 
 from hilmpc.config import budget
@@ -262,6 +263,10 @@ class Well(Strict):
     gravity, the hole's curvature and the wall in the frame of
     :mod:`hilmpc.well.geometry` (the dynamics about the stiff string's static state,
     :mod:`hilmpc.sim.loads`). Give either an ``inclination`` or a ``survey``.
+
+    A cased hole above ``shoe`` (the casing shoe's measured depth [m]): the wall there
+    is the casing's, of ``casing_inner_diameter`` (default the open hole's) with the
+    friction ``wall_friction_cased`` (default ``wall_friction``); below it the open hole.
     """
 
     inclination: quantity("angle", ge=0.0, le=math.pi / 2) = 0.0
@@ -270,6 +275,9 @@ class Well(Strict):
     wall_stiffness: quantity("stiffness_per_length", gt=0) = 4e6
     wall_damping: quantity("damping_per_length", ge=0) = 2e3
     wall_friction: NonNegDimensionless = 0.3
+    shoe: NonNegLength | None = None
+    casing_inner_diameter: PositiveLength | None = None
+    wall_friction_cased: NonNegDimensionless | None = None
     lateral_top: Literal["fixed", "pinned", "free"] = "fixed"
     lateral_bottom: Literal["fixed", "pinned", "free"] = "pinned"
 
@@ -277,7 +285,16 @@ class Well(Strict):
     def _one_hole(self) -> Well:
         if self.survey is not None and self.inclination != 0.0:
             raise ValueError("give either an inclination or a survey, not both")
+        for key in ("casing_inner_diameter", "wall_friction_cased"):
+            if getattr(self, key) is not None and self.shoe is None:
+                raise ValueError(f"{key} describes the casing above the shoe: give the "
+                                 "shoe's measured depth (well.shoe) too")
         return self
+
+    def cased(self, md) -> np.ndarray:
+        """Whether measured depths ``md`` [m] lie in the casing (above the shoe)."""
+        md = np.asarray(md, dtype=float)
+        return md < self.shoe if self.shoe is not None else np.zeros(md.shape, bool)
 
 
 class ModelDescription(Strict):
@@ -312,6 +329,18 @@ class ModelDescription(Strict):
     def hole_diameter(self) -> float:
         """Borehole diameter [m]: ``well.hole_diameter``, else the bit's (gauge hole)."""
         return self.well.hole_diameter or self.bit.diameter
+
+    def hole_diameter_at(self, md) -> np.ndarray:
+        """The wall's diameter [m] at measured depths ``md`` [m]: the casing's above the
+        shoe, the open hole's below (``well``)."""
+        casing = self.well.casing_inner_diameter or self.hole_diameter
+        return np.where(self.well.cased(md), casing, self.hole_diameter)
+
+    def wall_friction_at(self, md) -> np.ndarray:
+        """The wall's friction coefficient at measured depths ``md`` [m]."""
+        cased = self.well.wall_friction_cased
+        return np.where(self.well.cased(md), self.well.wall_friction if cased is None
+                        else cased, self.well.wall_friction)
 
     @property
     def cut(self) -> float:
@@ -350,11 +379,19 @@ class ModelDescription(Strict):
                 raise ValueError(f"well.survey: the string reaches {total:g} m, below the "
                                  f"last station of {self.well.survey} at {last:g} m MD")
         hole = self.hole_diameter
+        top = 0.0
         for i, s in enumerate(self.sections):
             if isinstance(s, PipeSection) and s.outer_diameter >= hole:
                 raise ValueError(
                     f"sections[{i}].outer_diameter: {s.outer_diameter:g} m does not fit "
                     f"in the hole ({hole:g} m, well.hole_diameter or the bit diameter)")
+            casing = float(self.hole_diameter_at(top))
+            if isinstance(s, PipeSection) and s.outer_diameter >= casing:
+                raise ValueError(
+                    f"sections[{i}].outer_diameter: {s.outer_diameter:g} m does not fit "
+                    f"in the casing ({casing:g} m, well.casing_inner_diameter) above the "
+                    f"shoe at {self.well.shoe:g} m")
+            top += s.length
         for i, st in enumerate(self.stabilisers):
             if st.blade_diameter > hole:
                 raise ValueError(

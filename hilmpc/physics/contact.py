@@ -42,7 +42,7 @@ class WallContacts:
     radius: np.ndarray  # contact radius r_p (outer radius, blade radius) [m]
     stiffness: np.ndarray  # k [N/m]
     damping: np.ndarray  # c_w [N*s/m]
-    friction: float  # mu
+    friction: np.ndarray  # mu (the casing's above the shoe, the open hole's below)
 
 
 def wall_contacts(fe: FESystem, nodes=None) -> WallContacts | None:
@@ -53,7 +53,7 @@ def wall_contacts(fe: FESystem, nodes=None) -> WallContacts | None:
     if "lateral" not in fe.dofs:
         return None
     model, mesh = fe.model, fe.mesh
-    well, hole = model.well, model.hole_diameter
+    well = model.well
     n_nodes = len(mesh.x)
     od, length = np.zeros(n_nodes), np.zeros(n_nodes)
     for el in mesh.elements:
@@ -69,10 +69,11 @@ def wall_contacts(fe: FESystem, nodes=None) -> WallContacts | None:
     free = [i for i in range(n_nodes)
             if fe.index(i, "y") is not None and fe.index(i, "z") is not None]
     nodes = np.asarray(sorted(int(i) for i in (free if nodes is None else nodes)))
-    trib = length[nodes]
-    return WallContacts(nodes=nodes, clearance=0.5 * (hole - od[nodes]),
+    trib, md = length[nodes], mesh.x[nodes]
+    return WallContacts(nodes=nodes, clearance=0.5 * (model.hole_diameter_at(md) - od[nodes]),
                         radius=0.5 * od[nodes], stiffness=well.wall_stiffness * trib,
-                        damping=well.wall_damping * trib, friction=well.wall_friction)
+                        damping=well.wall_damping * trib,
+                        friction=model.wall_friction_at(md))
 
 
 @dataclass(frozen=True)
@@ -90,7 +91,7 @@ class PrescribedWall:
     nodes: np.ndarray
     radius: np.ndarray
     normal: np.ndarray
-    friction: float
+    friction: np.ndarray  # mu per node
     clearance: np.ndarray  # radial clearance c [m] (the pipe rolls around it)
 
     @property
@@ -112,27 +113,31 @@ class PrescribedWall:
         if not keep.any():
             return None
         return PrescribedWall(nodes=self.nodes[keep], radius=self.radius[keep],
-                              normal=self.normal[keep], friction=self.friction,
+                              normal=self.normal[keep], friction=self.friction[keep],
                               clearance=self.clearance[keep])
 
     def lumped(self, nodes, x: np.ndarray) -> PrescribedWall:
         """The same wall met at fewer ``nodes`` only (M1's): each mesh node's normal force
         goes to the nearest of them within the wall's extent (mesh positions ``x`` [m]:
         the wall of the string above a HIL's cut stays off the cut, where the port
-        drives it), their radius the normal-weighted mean of the radii they collect, so
-        that the friction's largest torque sum mu N r and axial force sum mu N stay the
-        whole wall's."""
+        drives it), their friction mu the normal-weighted mean of the coefficients they
+        collect and their radius the mu N-weighted mean of the radii, so that the
+        friction's largest torque sum mu N r and axial force sum mu N stay the whole
+        wall's; the rolling stiffness summed."""
         nodes = np.asarray(sorted(int(n) for n in nodes))
         inside = nodes[(nodes >= self.nodes.min()) & (nodes <= self.nodes.max())]
         nodes = inside if inside.size else nodes
         nearest = np.argmin(np.abs(x[self.nodes][:, None] - x[nodes][None, :]), axis=1)
         normal = np.bincount(nearest, self.normal, len(nodes))
-        moment = np.bincount(nearest, self.normal * self.radius, len(nodes))
+        held = np.bincount(nearest, self.friction * self.normal, len(nodes))  # sum mu N
+        moment = np.bincount(nearest, self.friction * self.normal * self.radius, len(nodes))
         stiff = np.bincount(nearest, self.rolling_stiffness, len(nodes))
         keep = normal > 0
-        radius = moment[keep] / normal[keep]
+        plain = np.bincount(nearest, self.normal * self.radius, len(nodes))  # mu = 0
+        radius = np.where(held[keep] > 0, moment[keep] / np.maximum(held[keep], 1e-300),
+                          plain[keep] / normal[keep])
         return PrescribedWall(nodes=nodes[keep], radius=radius, normal=normal[keep],
-                              friction=self.friction,
+                              friction=held[keep] / normal[keep],
                               clearance=normal[keep] * radius**2 / stiff[keep])
 
 
@@ -183,7 +188,7 @@ def friction_forces(wc: WallContacts, normal, v_s, v_a, d_s, d_a):
     once, with each node's own sensitivity (the coupling through the neighbours is
     left out), it cannot drive a slip past zero, which an explicit evaluation does as
     soon as h r_p^2 mu N / (J_node v) > 2."""
-    limit = wc.friction * normal
+    limit = ca.DM(wc.friction) * normal
     d_s, d_a = ca.DM(d_s), ca.DM(d_a)
     hold_s, hold_a = -v_s / d_s, -v_a / d_a
     stick = hold_s * hold_s + hold_a * hold_a <= limit * limit

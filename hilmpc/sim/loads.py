@@ -197,7 +197,7 @@ def static_wall(fe: FESystem, op: Operation) -> PrescribedWall | None:
     if not touch.any():
         return None
     return PrescribedWall(nodes=wc.nodes[touch], radius=wc.radius[touch],
-                          normal=normal[touch], friction=wc.friction,
+                          normal=normal[touch], friction=wc.friction[touch],
                           clearance=wc.clearance[touch])
 
 
