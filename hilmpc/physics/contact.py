@@ -133,9 +133,9 @@ class PrescribedWall:
         moment = np.bincount(nearest, self.friction * self.normal * self.radius, len(nodes))
         stiff = np.bincount(nearest, self.rolling_stiffness, len(nodes))
         keep = normal > 0
-        plain = np.bincount(nearest, self.normal * self.radius, len(nodes))  # mu = 0
-        radius = np.where(held[keep] > 0, moment[keep] / np.maximum(held[keep], 1e-300),
-                          plain[keep] / normal[keep])
+        plain = np.bincount(nearest, self.normal * self.radius, len(nodes))[keep] \
+            / normal[keep]  # where mu = 0: no friction to keep, the normal-weighted mean
+        radius = np.divide(moment[keep], held[keep], out=plain, where=held[keep] > 0)
         return PrescribedWall(nodes=nodes[keep], radius=radius, normal=normal[keep],
                               friction=held[keep] / normal[keep],
                               clearance=normal[keep] * radius**2 / stiff[keep])

@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from hilmpc.config.schema import Formation, Operation
+from hilmpc.config.schema import Formation, Operation, Simulation
 from hilmpc.errors import InputError
 from hilmpc.physics.bitrock import BitRockLaw
 from hilmpc.physics.contact import (
@@ -173,7 +173,7 @@ def substepped(step: StepFunction, substeps: int, op: Operation) -> StepFunction
 # tests/test_curved_hole.py). A contact set whose coupling bound stays below
 # WALL_COUPLING takes none (M1's contact nodes 100 m apart are coupled 0.11-0.16 through
 # its modes, a specimen's BHA on 0.5 m elements 0.5).
-WALL_FRICTION_PASSES = 3
+WALL_FRICTION_PASSES = Simulation.model_fields["wall_friction_passes"].default
 WALL_COUPLING = 0.01
 
 
