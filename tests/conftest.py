@@ -31,6 +31,19 @@ element_length = "{h}"
 """
 
 
+def pytest_collection_modifyitems(config, items):
+    """The tests that share a module-scoped fixture (a generated and built project, a
+    reference run) run on one xdist worker (``--dist loadgroup``), which builds it once
+    instead of once per worker."""
+    for item in items:
+        defs = getattr(item, "_fixtureinfo", None)
+        for name in item.fixturenames:
+            fixture = defs.name2fixturedefs.get(name) if defs else None
+            if fixture and fixture[-1].scope == "module":
+                item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}.{name}"))
+                break
+
+
 def model_text(bit_mass: str = "0 kg", bit_inertia: str = "0 kg*m^2", h: str = "5 m",
                extra_section: str = "", extra: str = "") -> str:
     return PIPE_MODEL.format(bit_mass=bit_mass, bit_inertia=bit_inertia, h=h,

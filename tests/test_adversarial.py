@@ -27,7 +27,7 @@ def recorded(tmp_path_factory):
         "simulation.duration": 1.5, "simulation.analysis_start": 0.75}))
     project = tmp_path_factory.mktemp("adv") / "torsion"
     generate(sc, project)
-    build(project, cflags="-O2 -Werror", target="hilmpc_replay")
+    build(project, cflags="-O1 -Werror", target="hilmpc_replay")
     _, rec = record(sc)
     return sc, project, np.array(rec.inputs)
 

@@ -24,6 +24,12 @@ KALMAN = {"hil.estimator": "kalman", "hil.mpc_solver": "qp-daqp",
           "simulation.duration": 2.0, "simulation.analysis_start": 1.0}
 SANITIZE = "-O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined " \
            "-fno-sanitize-recover=all"
+# the builds whose point is not the optimised code (equivalence, links, the FMU's SIL
+# library): -O1 compiles the generated functions in half the time of -O2 and gives the same
+# IEEE results (C99, no fast-math, no contraction). The shipped -O2 is built warning-free
+# for every channel set (the torsion fixture, test_equivalence_with_the_limits_binding,
+# the rock identification, the FMUs)
+CHECK_CFLAGS = "-O1 -Werror"
 # any sanitizer report aborts the program
 SANITIZER_ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
                  "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
@@ -238,7 +244,7 @@ def _equivalence(tmp_path, name: str, channels: int, **extra) -> float:
     project = tmp_path / name
     summary = generate(sc, project)
     assert summary["channels"] == channels
-    build(project, cflags="-O2 -Werror", target="hilmpc_replay")
+    build(project, cflags=CHECK_CFLAGS, target="hilmpc_replay")
     _, rec = record(sc)
     return _relative_error(_replay(project, rec), np.array(rec.outputs))
 
@@ -327,7 +333,7 @@ def test_codegen_cli_and_bad_input(tmp_path, capsys):
     params = tmp_path / "p" / "src" / "hilmpc_params.c"
     params.write_text(params.read_text() + "\nthis is not C;\n")
     with pytest.raises(RunFailure, match=r"failed: .*error.*build\.log") as failure:
-        build(tmp_path / "p", target="libhilmpc.a")
+        build(tmp_path / "p", cflags="-O0", target="libhilmpc.a")
     assert "\n" not in str(failure.value)
     assert "this is not C" in (tmp_path / "p" / "build.log").read_text()
     capsys.readouterr()
@@ -530,7 +536,7 @@ def test_moving_horizon_estimator_in_c(tmp_path):
     sc = _scenario("hil_phases", **{"hil.estimator": "mhe"})
     project = tmp_path / "mhe"
     generate(sc, project)
-    build(project, cflags="-O2 -Werror", target="hilmpc_replay")
+    build(project, cflags=CHECK_CFLAGS, target="hilmpc_replay")
     _, rec = record(sc)
     c = _replay(project, rec)
     assert _relative_error(c, np.array(rec.outputs)) <= 1e-6 and np.all(c[:, -1] == 0)
@@ -551,7 +557,7 @@ def test_equivalence_with_jitter_and_a_fractional_delay(tmp_path):
                                     "hil.stand.delays.jitter": 0.002})
     project = tmp_path / "jitter"
     generate(sc, project)
-    build(project, target="hilmpc_replay")
+    build(project, cflags=CHECK_CFLAGS, target="hilmpc_replay")
     _, rec = record(sc)
     assert _relative_error(_replay(project, rec), np.array(rec.outputs)) <= 1e-6
 
@@ -678,7 +684,7 @@ def test_the_fmu_in_the_loop_gives_the_sil_run(torsion, tmp_path, name):
     else:
         sc, project = _scenario(name), tmp_path / "axial"
         generate(sc, project)
-        build(project, target="libhilmpc.so")
+        build(project, cflags=CHECK_CFLAGS, target="libhilmpc.so")
     fmu = build_fmu(project, sc, cflags="-O2 -Werror")  # warning-free, -Wall -Wextra
     assert validate_fmu(str(fmu)) == []
     sil = run_hil(sc, controller_factory=c_controller_factory(project))
@@ -801,8 +807,8 @@ def test_lateral_channel_equivalence_and_rig_link(tmp_path):
     project = tmp_path / "lateral"
     summary = generate(sc, project)
     assert summary["channels"] == 5
-    build(project, cflags="-O2 -Werror", target="hilmpc_replay")
-    build(project, cflags="-O2 -Werror", target="hilmpc_rig")
+    build(project, cflags=CHECK_CFLAGS, target="hilmpc_replay")
+    build(project, cflags=CHECK_CFLAGS, target="hilmpc_rig")
     python_run, rec = record(sc)
     inputs = np.array(rec.inputs)
     # the load cell: two bit moments, torque and weight on bit, recorded and replayed
@@ -1110,8 +1116,8 @@ def test_two_prefixed_controllers_link_into_one_program(tmp_path, capsys):
         sc = _scenario(name, **{"simulation.duration": 0.3, "simulation.analysis_start": 0.1})
         projects[prefix] = tmp_path / prefix
         generate(sc, projects[prefix], prefix=prefix)
-        build(projects[prefix], cflags="-O2 -Werror", target=f"lib{prefix}.a")
-        build(projects[prefix], cflags="-O2 -Werror", target=f"{prefix}_replay")
+        build(projects[prefix], cflags=CHECK_CFLAGS, target=f"lib{prefix}.a")
+        build(projects[prefix], cflags=CHECK_CFLAGS, target=f"{prefix}_replay")
         _, rec = record(sc)
         recordings[prefix] = tmp_path / f"{prefix}_in.txt"
         rec.write_inputs(recordings[prefix])

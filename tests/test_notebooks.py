@@ -9,11 +9,26 @@ from nbclient import NotebookClient
 from tests.conftest import ROOT
 
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+# what the test gives a notebook's cell tagged "parameters" (papermill's convention: a cell
+# of the test's values is inserted after it, tagged "injected-parameters"): every cell
+# runs as a user's would, on shorter runs (the tuning notebook's 13 HIL runs 1.5 s long
+# instead of 4 s)
+PARAMETERS = {"hil_tuning.ipynb": "DURATION = 1.5\nANALYSIS_START = 0.75"}
+
+
+def _inject_parameters(nb, source: str) -> None:
+    """Insert ``source`` as a cell after the notebook's "parameters" cell."""
+    tagged = [i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])]
+    assert len(tagged) == 1, "one cell tagged 'parameters'"
+    cell = nbformat.v4.new_code_cell(source, metadata={"tags": ["injected-parameters"]})
+    nb.cells.insert(tagged[0] + 1, cell)
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
 def test_notebook_executes(path: Path):
     nb = nbformat.read(path, as_version=4)
+    if path.name in PARAMETERS:
+        _inject_parameters(nb, PARAMETERS[path.name])
     NotebookClient(nb, timeout=600, kernel_name="python3",
                    resources={"metadata": {"path": str(ROOT)}}).execute()
     # the figures appear in the notebook (inline PNG outputs), one per plotting cell
