@@ -253,3 +253,25 @@ def test_the_hook_carries_the_buoyed_weight_less_the_wob(model, wob_mode):
     if wob_mode == "axial":
         assert np.ptp(s["hook_load"]) > 1e3
         assert abs(residual.mean()) < 150.0
+
+
+def test_a_run_that_blows_up_while_still_finite_is_a_numerical_failure():
+    """A blow-up is reported even before the state overflows (an M1 of the J-well string
+    with lateral DOFs and contact nodes 20 m apart reached 3e12 rad/s at the bit in 10 s
+    and was reported steady): beyond 100 x the rig speed, NumericalFailure naming the
+    first time and signal. A stick-slip cycle (the bit at up to 3 x the rig speed, some
+    backward spin) and a rig at rest are not failures."""
+    from hilmpc.errors import NumericalFailure
+    from hilmpc.sim.simulate import check_diverged
+
+    t = np.arange(1, 10001) * 1e-3
+    W = 2 * math.pi  # 60 rpm
+    cycle = W * (1.0 + 2.0 * np.sin(2 * math.pi * t / 4.8))  # -1 to 3 x the rig speed
+    check_diverged({"omega_rig": np.full_like(t, W), "omega_bit": cycle}, t, W)
+    check_diverged({"omega_bit": 50.0 * np.sin(t)}, t, 0.0)  # below 100 rad/s at rest
+    growing = np.where(t < 4.0, cycle, -W * np.exp(3.0 * (t - 4.0)))  # 100 W at 5.535 s
+    with pytest.raises(NumericalFailure, match=r"t = 5\.536 s: omega_bit = -630 rad/s, beyond "
+                                               r"628 rad/s"):
+        check_diverged({"omega_rig": np.full_like(t, W), "omega_bit": growing}, t, W)
+    with pytest.raises(NumericalFailure, match=r"t = 0\.500 s: omega_cut = nan"):
+        check_diverged({"omega_cut": np.where(t < 0.5, W, np.nan)}, t, W)

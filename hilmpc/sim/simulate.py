@@ -17,6 +17,33 @@ from hilmpc.sim.initial import initial_state, state_signature
 from hilmpc.sim.loads import operating_loads
 from hilmpc.sim.newmark import StepFunction, build_step
 
+# a speed along the string that no drilling run reaches: beyond DIVERGED_SPEED_FACTOR times
+# the rig speed (at least DIVERGED_SPEED_MIN) a run has diverged, even while its state is
+# still finite (a stick-slip bit peaks at 2-3 times the rig speed; an M1 whose contact
+# nodes were too far apart for its wall ran on to 3e12 rad/s at the bit, reported steady)
+DIVERGED_SPEED_FACTOR = 100.0
+DIVERGED_SPEED_MIN = 100.0  # [rad/s]
+SPEED_SIGNALS = ("omega_rig", "omega_cut", "omega_bit")
+
+
+def check_diverged(signals: dict[str, np.ndarray], t: np.ndarray, rig_speed: float) -> None:
+    """NumericalFailure if a run's signals are non-finite or a speed of
+    :data:`SPEED_SIGNALS` [rad/s] exceeds max(DIVERGED_SPEED_FACTOR |rig_speed|,
+    DIVERGED_SPEED_MIN), naming the first time and signal."""
+    limit = max(DIVERGED_SPEED_FACTOR * abs(rig_speed), DIVERGED_SPEED_MIN)
+    first = None
+    for name in SPEED_SIGNALS:
+        w = np.asarray(signals.get(name, ()), float)
+        bad = np.flatnonzero(~(np.abs(w) <= limit))  # NaN counts
+        if bad.size and (first is None or bad[0] < first[0]):
+            first = (bad[0], name, w[bad[0]])
+    if first is not None:
+        i, name, value = first
+        raise NumericalFailure(
+            f"the run diverged at t = {t[i]:.3f} s: {name} = {value:.3g} rad/s, beyond "
+            f"{limit:.3g} rad/s ({DIVERGED_SPEED_FACTOR:g} x the rig speed), a speed no "
+            "drill string reaches (the model or its step does not hold this case)")
+
 
 @dataclass
 class SimulationResult:
@@ -95,14 +122,18 @@ def simulate(scenario: Scenario, model: StructuralModel | None = None,
     x = initial_state(step, scenario.operation, sim.initial_state, signature)
     reader = _theta_rows(model) @ step.q_rows
     ys, snaps = [], [reader @ x]
-    for _ in tqdm(range(n_chunks), desc=scenario.name, unit="s" if chunk == 1000 else "chunk",
+    for c in tqdm(range(n_chunks), desc=scenario.name, unit="s" if chunk == 1000 else "chunk",
                   disable=not progress, leave=False, mininterval=0.5):
         Xs, Y = fn(x)
         Xs = np.asarray(Xs)
         x = Xs[:, -1].copy()
         if not np.all(np.isfinite(x)):
             raise NumericalFailure("simulation state became non-finite")
-        ys.append(np.asarray(Y))
+        Y = np.asarray(Y)
+        check_diverged({name: Y[i] for i, name in enumerate(step.signals)},
+                       sim.time_step * (c * chunk + np.arange(1, Y.shape[1] + 1)),
+                       scenario.operation.rig_speed)
+        ys.append(Y)
         snaps.append((reader @ Xs).T)
     Y = np.concatenate(ys, axis=1)[:, :n_steps]
     t = sim.time_step * np.arange(1, n_steps + 1)
