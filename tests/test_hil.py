@@ -98,8 +98,16 @@ def test_growth_rate_of_a_known_envelope():
     assert stability.growth_rate(t, np.exp(-0.2 * t) * np.sin(30 * t)) < 0
 
 
+@pytest.fixture(scope="module")
+def naive_at_20ms(reference):
+    """The uncompensated stand's bit-speed J2 at 20 ms total loop delay (over 2-4 s)."""
+    naive = run_hil(phases(**{"hil.mode": "naive", "hil.stand.delays.sensor": 0.01,
+                              "hil.stand.delays.actuator": 0.009}))
+    return fidelity(naive, reference, 2.0)["global"]["bit_speed"]["J2"]
+
+
 @pytest.mark.parametrize("mismatch", [0.0, 0.2, -0.2])
-def test_predictive_restores_fidelity_at_20ms(reference, mismatch):
+def test_predictive_restores_fidelity_at_20ms(reference, naive_at_20ms, mismatch):
     """Issue [B]: with the stand elasticity present and 20 ms total loop delay, the
     predictive coupling is stable with J2 <= 5 % (here over 0-4 s; stand stiffness and
     actuator inertia off by +-20 % from what the controller knows)."""
@@ -111,9 +119,7 @@ def test_predictive_restores_fidelity_at_20ms(reference, mismatch):
     assert f["stable"]
     assert f["global"]["bit_speed"]["J2"] <= 0.05
     assert f["global"]["interface_torque"]["J2"] <= 0.05
-    naive = fidelity(run_hil(phases(**{"hil.mode": "naive", "hil.stand.delays.sensor": 0.01,
-                                       "hil.stand.delays.actuator": 0.009})), reference, 2.0)
-    assert f["global"]["bit_speed"]["J2"] < 0.25 * naive["global"]["bit_speed"]["J2"]
+    assert f["global"]["bit_speed"]["J2"] < 0.25 * naive_at_20ms
 
 
 def test_predictive_holds_the_last_command_on_a_non_finite_measurement():
