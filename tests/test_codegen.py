@@ -85,24 +85,36 @@ def test_equivalence_with_the_python_controller(torsion):
     assert np.all(c[:, -1] == 0)  # nominal status on every step
 
 
-def _sanitized_replay(project: Path, tmp_path: Path, rec) -> np.ndarray:
-    """The replay of ``rec`` by a copy of ``project`` built with ASan and UBSan (any
-    report aborts)."""
-    san = tmp_path / "sanitized"
+def _sanitized_copy(project: Path, san: Path) -> Path:
+    """A copy ``san`` of ``project`` with its library built with ASan and UBSan."""
     shutil.copytree(project, san)
     subprocess.run(["make", "-s", "-C", str(san), "clean"], check=True)
+    build(san, cflags=SANITIZE, target="libhilmpc.a")
+    return san
+
+
+@pytest.fixture(scope="module")
+def sanitized(torsion, tmp_path_factory) -> Path:
+    """The torsional project's sanitized library, built once for the tests that link
+    programs against it (the replay and the real-time loop, the FMU driver, the fuzzer)."""
+    return _sanitized_copy(torsion[1], tmp_path_factory.mktemp("san") / "torsion")
+
+
+def _sanitized_replay(san: Path, rec) -> np.ndarray:
+    """The replay of ``rec`` by the program linked against the sanitized library of
+    :func:`_sanitized_copy` (any report aborts)."""
     build(san, cflags=SANITIZE, target="hilmpc_replay",
           extra_env={"LDFLAGS": "-fsanitize=address,undefined"})
     env = {**os.environ, **SANITIZER_ENV}
     return _replay(san, rec, env)
 
 
-def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, tmp_path):
-    _, project, rec = torsion
-    c = _sanitized_replay(project, tmp_path, rec)
+def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, sanitized):
+    _, _, rec = torsion
+    san = sanitized
+    c = _sanitized_replay(san, rec)
     assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
     # the real-time loop (issue [I] 2) under the sanitizers: its setpoints are the replay's
-    san = tmp_path / "sanitized"
     build(san, cflags=SANITIZE, target="hilmpc_rt",
           extra_env={"LDFLAGS": "-fsanitize=address,undefined"})
     env = {**os.environ, **SANITIZER_ENV}
@@ -116,7 +128,7 @@ def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, t
     np.testing.assert_allclose(rt[:first, 0], c[:first, 0], rtol=1e-12, atol=1e-9)
 
 
-def test_the_fmu_wrapper_under_address_and_undefined_behaviour_sanitizers(torsion,
+def test_the_fmu_wrapper_under_address_and_undefined_behaviour_sanitizers(torsion, sanitized,
                                                                           tmp_path):
     """Issue [I] 1: the FMU's C (the FMI functions around hilmpc_step) linked into a
     program with ASan and UBSan, driven as a master would (instantiate, a parameter, 500
@@ -168,12 +180,12 @@ int main(int argc, char **argv) {{
 }}
 """)
     exe = tmp_path / "driver"
-    sources = [*map(str, sorted((project / "src").glob("*.c"))),
-               str(project / "fmu" / "hilmpc_fmu.c")]
+    # the FMU's wrapper and the driver compiled with the sanitizers, linked against the
+    # sanitized library (the controller and DAQP)
     subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", *SANITIZE.split(),
                     f"-I{project / 'include'}", f"-I{project / 'src'}",
-                    f"-I{project / 'fmu'}", str(driver), *sources,
-                    str(project / "external/daqp/libdaqpstat.a"), "-lm", "-o", str(exe)],
+                    f"-I{project / 'fmu'}", str(driver), str(project / "fmu" / "hilmpc_fmu.c"),
+                    str(sanitized / "libhilmpc.a"), "-lm", "-o", str(exe)],
                    check=True, capture_output=True)
     rec.write_inputs(tmp_path / "recorded.txt")
     env = {**os.environ, **SANITIZER_ENV}
@@ -193,7 +205,7 @@ def _config_value(project: Path, name: str) -> int:
     return int(re.search(rf"#define {name} (\d+)", text).group(1))
 
 
-def test_fuzz_rig_datagram_path_under_sanitizers(torsion, tmp_path):
+def test_fuzz_rig_datagram_path_under_sanitizers(torsion, sanitized, tmp_path):
     """Issue [J], keep it found: the rig's datagram path (rig_handle, hilmpc_step behind
     it) under ASan and UBSan, fed the reproducers of every hostile case of the issue
     (tests/fuzz/corpus.py) and seeded mutations of them (tests/fuzz/fuzz_rig.c): no
@@ -203,11 +215,7 @@ def test_fuzz_rig_datagram_path_under_sanitizers(torsion, tmp_path):
     run: about 1 000 inputs, 10^5 datagrams."""
     from tests.fuzz.corpus import write_corpus
 
-    sc, project, _ = torsion
-    san = tmp_path / "fuzz"
-    shutil.copytree(project, san)
-    subprocess.run(["make", "-s", "-C", str(san), "clean"], check=True)
-    build(san, cflags=SANITIZE, target="libhilmpc.a")
+    sc, san = torsion[0], sanitized
     harness = ROOT / "tests" / "fuzz" / "fuzz_rig.c"
     subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", *SANITIZE.split(),
                     "-DHILMPC_RIG_NO_MAIN", "-DHILMPC_FUZZ_MAX_S=0.2", "-Iinclude", "-Isrc",
@@ -847,7 +855,8 @@ def test_rock_identification_in_c_equals_python(tmp_path):
     # clipped closed form) may happen where the rate limit binds at a breakaway (once
     # here, at 1.9 s): identically in both
     assert _relative_error(c, py) <= 1e-6 and np.all((c[:, -1].astype(int) & ~2) == 0)
-    assert _relative_error(_sanitized_replay(project, tmp_path, rec), py) <= 1e-6
+    san = _sanitized_copy(project, tmp_path / "sanitized")
+    assert _relative_error(_sanitized_replay(san, rec), py) <= 1e-6
 
 
 def _hello(sock, port: int, token: int):
