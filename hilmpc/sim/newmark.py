@@ -496,8 +496,6 @@ def _wall_normal(model: StructuralModel, lin, wc: WallContacts, xi: ca.SX,
                     passes=passes if coupling > WALL_COUPLING else 0)
 
 
-
-
 CONTACT_STABILITY = 1.0  # the explicit limit of (h w)^2 / 4 + h c / (2 m)
 
 

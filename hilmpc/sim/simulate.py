@@ -103,7 +103,8 @@ def chunked(step: StepFunction, steps: int, every: int, jit: bool = False) -> ca
 
 def simulate(scenario: Scenario, model: StructuralModel | None = None,
              progress: bool = True, bha_wall: bool = True) -> SimulationResult:
-    """Simulate the scenario; raises NumericalFailure on a non-finite state.
+    """Simulate the scenario; raises NumericalFailure on a non-finite state or a run that
+    diverges while still finite (:func:`check_diverged`, checked after every chunk).
     ``bha_wall=False``: a curved hole's static wall (:func:`hilmpc.sim.loads.static_wall`)
     acts on the string above the cut only (a HIL's reference: the BHA is on the stand)."""
     sim, out = scenario.simulation, scenario.outputs
