@@ -276,7 +276,7 @@ def _rolling_chain_angle(fe, nodes, normal, radius, clearance, friction: float,
     return float(res.x[-1])
 
 
-@pytest.mark.parametrize("dofs", [("torsion", "axial"), DOFS])
+@pytest.mark.parametrize("dofs", [("torsion", "axial"), ("torsion", "axial", "rolling"), DOFS])
 def test_a_pipe_on_the_wall_rolls_then_slides_under_a_ramped_torque(tmp_path, dofs):
     """A 300 m string lying on the low side of a straight 45 deg hole, top held, the
     bottom's torque raised over 12 s to 0.8 of what the wall can hold and held 4 s.
@@ -354,3 +354,67 @@ def test_the_hil_on_the_j_well_string():
         f = fidelity(run, reference, 3.0)
         assert f["stable"], mode
         assert f["global"]["bit_speed"]["J2"] <= floor, (mode, f["global"]["bit_speed"])
+
+
+def test_a_pipe_that_rolls_on_the_wall_carries_its_mass_around_the_hole(tmp_path):
+    """The rolling plane (``simulation.dofs`` with ``"rolling"``) in motion: the 300 m
+    string of the test above in the straight 45 deg hole, top held, a torque stepped on at
+    the bottom, 0.2 of what its weakest wall node holds. Every pipe sticks to the wall and rolls
+    (its centre moves r_p around the hole per radian of spin), so the spin carries the
+    pipe's lateral mass, m r_p^2 on top of its polar inertia J (2.3 J for 5" pipe), and
+    the pendulum spring N / c as N r_p^2 / c. The bottom's ringing against an independent
+    chain: the torsional FE's own M and K plus, at every wall node, m r_p^2 (the section's
+    mass per length times the node's half elements) and N r_p^2 / c (N the static wall's),
+    its lowest frequency from the generalised eigenproblem. Measured 2.139 Hz against
+    2.148 Hz (-0.4 %; the chain without m r_p^2: 3.01 Hz, and the spring model of the
+    static wall, which has no rolling mass, rings at that)."""
+    import scipy.linalg as sla
+
+    sc = load_scenario(ROOT / "scenarios/j_well_stick_slip.toml", {
+        "simulation.dofs": ["torsion", "axial", "rolling"],
+        "model.well.survey": _survey(tmp_path, "s45.csv", 45.0, depth=400.0),
+        "model.sections[0].length": 265.0, "model.cut_position": 265.0,
+        "operation.rig_speed": 0.0, "operation.weight_on_bit": 1.0,
+        "operation.rate_of_penetration": 0.0,
+        # the collars as the pipe: where the radius changes, a rolling pipe's centre
+        # would jump (r_p per radian) and the string's bending makes that contact slip
+        "model.sections[1].outer_diameter": 0.127, "model.sections[1].inner_diameter": 0.1086})
+    h = 1e-3
+    model = build_model(sc)
+    loads = operating_loads(model.fe, sc.operation)
+    wall = loads.wall
+    step = build_step(model, loads, sc.operation, h, ports=(Port("bit", "torque"),),
+                      bit_friction=False, wall_passes=sc.simulation.wall_friction_passes)
+    n = int(4.0 / h)
+    # small enough that no pipe slides, even the bottom one that takes it first
+    torque = 0.2 * sc.model.well.wall_friction * np.min(wall.normal * wall.radius)
+    X, _ = step.fn.mapaccum("step", n)(step.x0, np.full((1, n), torque))
+    lin, bit = step.linear, model.row("bit", "theta")
+    angle = lin.rows(bit, "q") @ (np.asarray(X)[:lin.nxi] - step.x0[:lin.nxi, None])
+    swing = angle - angle[-int(1.0 / h):].mean()
+    ups = np.flatnonzero((swing[:-1] < 0) & (swing[1:] >= 0))  # upward zero crossings
+    assert len(ups) >= 6
+    measured = (len(ups) - 1) / ((ups[-1] - ups[0]) * h)
+
+    fe = model.fe
+    tor = assemble(sc.model, ("torsion",), weight_on_bit=1.0)
+    K, M = tor.K.toarray(), tor.M.toarray()
+    trib = np.zeros(len(fe.mesh.x))
+    mass = np.zeros(len(fe.mesh.x))
+    for el in fe.mesh.elements:
+        m = pipe_properties(sc.model.sections[el.section], sc.model).mass_per_length
+        trib[[el.node, el.node + 1]] += 0.5 * el.length
+        mass[[el.node, el.node + 1]] += 0.5 * el.length * m
+    chain_k, chain_m = np.zeros(tor.n), np.zeros(tor.n)
+    for node, N, r, c in zip(wall.nodes, wall.normal, wall.radius, wall.clearance,
+                             strict=True):
+        i = tor.index(int(node), "theta")
+        chain_k[i] += N * r * r / c
+        chain_m[i] += mass[node] * r * r
+    lowest = [math.sqrt(sla.eigh(K + np.diag(chain_k), M + np.diag(m_add),
+                                 eigvals_only=True)[0]) / (2 * math.pi)
+              for m_add in (chain_m, 0.0 * chain_m)]
+    print(f"rolling pipe: {measured:.3f} Hz, chain {lowest[0]:.3f} Hz "
+          f"(without the rolling mass {lowest[1]:.3f} Hz)")
+    assert measured == pytest.approx(lowest[0], rel=0.02)
+    assert lowest[1] > 1.2 * lowest[0]

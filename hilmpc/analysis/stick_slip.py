@@ -40,7 +40,9 @@ def _cycle_starts(t: np.ndarray, omega: np.ndarray) -> np.ndarray:
 def stick_slip_metrics(t: np.ndarray, omega_bit: np.ndarray, torque_bit: np.ndarray,
                        stick: np.ndarray | None = None, start: float = 0.0,
                        tolerance: float = 0.10) -> dict:
-    """Stick-slip features over t >= start (units: s, rad/s, N*m)."""
+    """Stick-slip features over t >= start (units: s, rad/s, N*m). The severity is
+    (max - min) / (2 mean) of the bit speed, its mean over the window's whole cycles where
+    it has two cycle starts (over the window otherwise)."""
     win = t >= start
     tw, w, tq = t[win], omega_bit[win], torque_bit[win]
     sw = stick[win] if stick is not None else None
@@ -75,6 +77,13 @@ def stick_slip_metrics(t: np.ndarray, omega_bit: np.ndarray, torque_bit: np.ndar
     starts = _cycle_starts(tw, w)
     if len(starts) < 2:
         return out
+    # the mean over the whole cycles: a window that ends inside a cycle biases it by the
+    # part it holds (measured on the J-well runs: up to 8 % of the severity between two
+    # runs of the same cycle in another phase)
+    whole = (tw >= starts[0]) & (tw < starts[-1])
+    mean = float(np.mean(w[whole]))
+    out["omega_bit_mean_rad_s"] = mean
+    out["severity"] = float((w.max() - w.min()) / (2 * mean))
     periods = np.diff(starts)
     peaks = np.array([w[(tw >= a) & (tw < b)].max() for a, b in zip(starts[:-1], starts[1:],
                                                                    strict=True)])

@@ -511,7 +511,7 @@ class TestStand(Strict):
 
 # ------------------------------------------------------------------------ scenario files
 
-Dof = Literal["torsion", "axial", "lateral"]
+Dof = Literal["torsion", "axial", "lateral", "rolling"]
 
 
 class RockLayer(Strict):
@@ -639,6 +639,9 @@ class Simulation(Strict):
             raise ValueError("dofs: each degree of freedom may be listed once")
         if "torsion" not in self.dofs:
             raise ValueError("dofs: torsion is required for a drilling simulation")
+        if "rolling" in self.dofs and "lateral" in self.dofs:
+            raise ValueError("dofs: 'rolling' is the lateral motion of a string without "
+                             "'lateral' on its static wall; with 'lateral' it is in them")
         if self.time_step > self.duration:
             raise ValueError("time_step must be smaller than duration")
         if self.analysis_start is not None and self.analysis_start >= self.duration:
@@ -919,6 +922,10 @@ class Scenario(Strict):
                 "operation.wob_mode: 'axial' needs 'axial' in simulation.dofs")
         if self.hil is not None:
             self._check_true_rock()
+        if self.kind == "hil" and "rolling" in self.simulation.dofs:
+            raise ValueError("simulation.dofs: a HIL run's strings take no rolling plane "
+                             "yet (their curved-hole wall is the rolling spring of "
+                             "dofs = [\"torsion\", \"axial\"])")
         if self.kind != "simulation" and self.simulation.initial_state != "steady_rotation":
             raise ValueError(f"simulation.initial_state: {self.simulation.initial_state!r} "
                              f"is for kind = \"simulation\" runs (a {self.kind} scenario "

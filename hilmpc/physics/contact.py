@@ -116,6 +116,22 @@ class PrescribedWall:
                               normal=self.normal[keep], friction=self.friction[keep],
                               clearance=self.clearance[keep])
 
+    @property
+    def pendulum_stiffness(self) -> np.ndarray:
+        """N / c [N/m] per node: the force that pulls a pipe rolled by s around the hole
+        back, N sin(s / c), to first order (the rolling plane's spring,
+        :func:`hilmpc.sim.loads.with_rolling_plane`)."""
+        return self.normal / self.clearance
+
+    def nearest(self, nodes, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(the ``nodes`` within the wall's extent, sorted (all of them if none is),
+        the index among them of the nearest one to each wall node; mesh positions
+        ``x`` [m])."""
+        nodes = np.asarray(sorted(int(n) for n in nodes))
+        inside = nodes[(nodes >= self.nodes.min()) & (nodes <= self.nodes.max())]
+        nodes = inside if inside.size else nodes
+        return nodes, np.argmin(np.abs(x[self.nodes][:, None] - x[nodes][None, :]), axis=1)
+
     def lumped(self, nodes, x: np.ndarray) -> PrescribedWall:
         """The same wall met at fewer ``nodes`` only (M1's): each mesh node's normal force
         goes to the nearest of them within the wall's extent (mesh positions ``x`` [m]:
@@ -124,10 +140,7 @@ class PrescribedWall:
         collect and their radius the mu N-weighted mean of the radii, so that the
         friction's largest torque sum mu N r and axial force sum mu N stay the whole
         wall's; the rolling stiffness summed."""
-        nodes = np.asarray(sorted(int(n) for n in nodes))
-        inside = nodes[(nodes >= self.nodes.min()) & (nodes <= self.nodes.max())]
-        nodes = inside if inside.size else nodes
-        nearest = np.argmin(np.abs(x[self.nodes][:, None] - x[nodes][None, :]), axis=1)
+        nodes, nearest = self.nearest(nodes, x)
         normal = np.bincount(nearest, self.normal, len(nodes))
         held = np.bincount(nearest, self.friction * self.normal, len(nodes))  # sum mu N
         moment = np.bincount(nearest, self.friction * self.normal * self.radius, len(nodes))
@@ -179,7 +192,7 @@ def slip_velocity(wc: WallContacts, ny, nz, vy, vz, omega, v_axial):
     return -nz * vy + ny * vz + ca.DM(wc.radius) * omega, v_axial
 
 
-def friction_forces(wc: WallContacts, normal, v_s, v_a, d_s, d_a):
+def friction_forces(limit, v_s, v_a, d_s, d_a):
     """Coulomb friction (F_s, F_a) [N] per node, implicit in the slip like the bit's
     (:mod:`hilmpc.sim.newmark`): v_s, v_a are the end-of-step slips without friction and
     d_s, d_a their change per newton of friction at the node itself. The friction that
@@ -187,8 +200,7 @@ def friction_forces(wc: WallContacts, normal, v_s, v_a, d_s, d_a):
     mu N (the contact sticks); else mu N against the free slip. Applied at every node at
     once, with each node's own sensitivity (the coupling through the neighbours is
     left out), it cannot drive a slip past zero, which an explicit evaluation does as
-    soon as h r_p^2 mu N / (J_node v) > 2."""
-    limit = ca.DM(wc.friction) * normal
+    soon as h r_p^2 mu N / (J_node v) > 2. ``limit``: mu N [N] per node."""
     d_s, d_a = ca.DM(d_s), ca.DM(d_a)
     hold_s, hold_a = -v_s / d_s, -v_a / d_a
     stick = hold_s * hold_s + hold_a * hold_a <= limit * limit

@@ -37,6 +37,15 @@ and not Timoshenko: shear and rotary inertia change a beam frequency by about
 (n pi r_g / L)^2 (1 + E / (kappa G)); for the collar (r_g = 55 mm) that is under 0.1 %
 for every mode with a half wavelength above 5 m (below 150 Hz here), which is the range
 a 5 m mesh resolves anyway.
+
+The rolling plane (family ``rolling``: per node s, ts = ds/dx) is one such beam plane
+for a string without lateral DOFs lying on the wall of a curved hole: s [m] is the pipe
+centre's displacement along the wall, around the hole (the direction t x n of the
+contact's tangent, t the hole's axis and n the wall's outward normal). Gravity and the
+hole's curvature load it only through the normal force N of the static wall; a pipe
+rolled by s around the hole of radial clearance c is pulled back by N sin(s / c), the
+pendulum spring N / c per wall node (:func:`hilmpc.sim.loads.with_rolling_plane`). The
+wall's friction then acts between s and the spin (:func:`hilmpc.sim.newmark.build_step`).
 """
 
 from __future__ import annotations
@@ -57,9 +66,12 @@ from hilmpc.well.survey import cached_survey
 
 # Per-node DOF names of each family, in the order they appear in the global vector.
 DOF_FAMILIES: dict[str, tuple[str, ...]] = {"torsion": ("theta",), "axial": ("u",),
-                                            "lateral": ("y", "ty", "z", "tz")}
-# lateral DOFs a support holds (``well.lateral_top`` / ``lateral_bottom``)
+                                            "lateral": ("y", "ty", "z", "tz"),
+                                            "rolling": ("s", "ts")}
+# lateral DOFs a support holds (``well.lateral_top`` / ``lateral_bottom``); the rolling
+# plane's s, ts are held where y, ty are
 LATERAL_SUPPORT = {"fixed": ("y", "ty", "z", "tz"), "pinned": ("y", "z"), "free": ()}
+ROLLING_NAMES = {"y": "s", "ty": "ts"}
 
 
 @dataclass(frozen=True)
@@ -267,8 +279,15 @@ def _lateral_element(sec, model, h, lumped, axial_force=0.0):
     return K, M, C
 
 
+def _rolling_element(sec, model, h, lumped, axial_force=0.0):
+    """One plane of :func:`_lateral_element`: [s1 ts1 s2 ts2]."""
+    K, M, C = _lateral_element(sec, model, h, lumped, axial_force)
+    plane = [0, 1, 4, 5]
+    return K[np.ix_(plane, plane)], M[np.ix_(plane, plane)], C[np.ix_(plane, plane)]
+
+
 ELEMENTS: dict[str, ElementFn] = {"torsion": _torsion_element, "axial": _axial_element,
-                                  "lateral": _lateral_element}
+                                  "lateral": _lateral_element, "rolling": _rolling_element}
 
 
 def _masses(model: ModelDescription, mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -396,7 +415,7 @@ def assemble(
     def mass(node: int, value: float, builder: _Builder, lateral: float | None = None
              ) -> None:
         point(node, "u", "M", value, builder)
-        for name in ("y", "z"):
+        for name in ("y", "z", "s"):
             point(node, name, "M", value if lateral is None else lateral, builder)
 
     for lp in model.lumped:
@@ -405,6 +424,7 @@ def assemble(
         mass(node, lp.mass, comp(node), lp.lateral_mass)
         point(node, "ty", "M", lp.tilt_inertia, comp(node))
         point(node, "tz", "M", lp.tilt_inertia, comp(node))
+        point(node, "ts", "M", lp.tilt_inertia, comp(node))
         point(node, "theta", "C", lp.torsional_damping_to_ground, comp(node))
         point(node, "u", "C", lp.axial_damping_to_ground, comp(node))
         point(node, "theta", "K", lp.torsional_stiffness_to_ground, ref)
@@ -429,7 +449,7 @@ def assemble(
                 point(0, "theta", "C", td.kp, ref)
                 point(0, "theta", "K", td.ki, ref)
         constrained.add((0, "u"))
-        constrained.update((0, n) for n in LATERAL_SUPPORT[model.well.lateral_top]
+        constrained.update((0, n) for n in _supported(model.well.lateral_top)
                            if n in names)
     elif top == "clamped":
         constrained.update((0, n) for n in names)
@@ -441,7 +461,7 @@ def assemble(
     if bottom == "clamped":
         constrained.update((bit, n) for n in names)
     elif bottom == "free":
-        constrained.update((bit, n) for n in LATERAL_SUPPORT[model.well.lateral_bottom]
+        constrained.update((bit, n) for n in _supported(model.well.lateral_bottom)
                            if n in names)
     else:
         raise ValueError(f"unknown bottom boundary {bottom!r}")
@@ -464,7 +484,7 @@ def assemble(
         for A in (p.M, p.C, p.K):
             touched |= np.asarray(abs(A).sum(axis=1)).ravel() > 0
     constrained.update(lab for i, lab in enumerate(all_labels)
-                       if lab[1] in ("ty", "tz") and not touched[i])
+                       if lab[1] in ("ty", "tz", "ts") and not touched[i])
     free = [i for i, lab in enumerate(all_labels) if lab not in constrained]
     sel = sp.csr_matrix((np.ones(len(free)), (np.arange(len(free)), free)),
                         shape=(len(free), n_all))
@@ -494,6 +514,12 @@ def assemble(
                     constrained=sorted(constrained), full_components=components,
                     all_labels=all_labels, selection=sel, geometry=geometry,
                     axial_force=np.asarray(axial_force, float))
+
+
+def _supported(kind: str) -> tuple[str, ...]:
+    """The lateral DOF names a support of ``kind`` holds, the rolling plane's with them."""
+    held = LATERAL_SUPPORT[kind]
+    return held + tuple(ROLLING_NAMES[n] for n in held if n in ROLLING_NAMES)
 
 
 def modal_damping(M: sp.spmatrix, K: sp.spmatrix, ratio: float) -> np.ndarray:

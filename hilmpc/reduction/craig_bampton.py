@@ -30,6 +30,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.interpolate import CubicSpline
 from scipy.sparse.csgraph import connected_components
 
 from hilmpc.physics.fe import DOF_FAMILIES, FESystem
@@ -46,7 +47,36 @@ def boundary_dofs(fe: FESystem, physical_below_cut: bool = False,
         nodes.update(range(fe.mesh.cut_node, fe.mesh.bit_node + 1))
     lateral = set(int(n) for n in lateral_nodes)
     return [i for i, (node, nm) in enumerate(fe.labels)
-            if node in nodes or (node in lateral and nm in DOF_FAMILIES["lateral"])]
+            if nm not in DOF_FAMILIES["rolling"]
+            and (node in nodes or (node in lateral and nm in DOF_FAMILIES["lateral"]))]
+
+
+def rolling_basis(fe: FESystem, nodes) -> np.ndarray:
+    """M1's basis of the rolling plane (family ``rolling``, :mod:`hilmpc.physics.fe`) on
+    ``fe``'s free DOFs (n x k; no columns without the family): s along the string the
+    natural cubic spline through its values at the wall-contact ``nodes`` (the
+    coordinates: s there), held at 0 at an end whose s is held (the rig, a pinned bit),
+    ts its slope. Each span between two contact nodes then rolls with them: where M1
+    lumps the wall's friction onto them, a span's own modes would be left undriven by
+    it, and a compressed span, which the wall's pendulum springs hold in M0, would
+    buckle between them."""
+    rolling = [i for i, (_, nm) in enumerate(fe.labels) if nm in DOF_FAMILIES["rolling"]]
+    if not rolling:
+        return np.zeros((fe.n, 0))
+    x = fe.mesh.x
+    free = sorted({int(n) for n in nodes if fe.index(int(n), "s") is not None})
+    held = [end for end in (0, len(x) - 1) if fe.index(end, "s") is None
+            and end not in free]
+    knots = sorted(free + held)
+    values = np.zeros((len(knots), len(free)))
+    for k, node in enumerate(free):
+        values[knots.index(node), k] = 1.0
+    spline = CubicSpline(x[knots], values, bc_type="natural")
+    T = np.zeros((fe.n, len(free)))
+    for i in rolling:
+        node, name = fe.labels[i]
+        T[i] = spline(x[node]) if name == "s" else spline(x[node], 1)
+    return T
 
 
 def contact_nodes(fe: FESystem, spacing: float) -> np.ndarray:
@@ -143,7 +173,8 @@ def craig_bampton(fe: FESystem, cutoff_hz: float,
     wall = contact_nodes(fe, contact_spacing) \
         if contact_spacing and ("lateral" in fe.dofs or curved) else np.zeros(0, dtype=int)
     B = boundary_dofs(fe, physical_below_cut, wall)
-    I = [i for i in range(n) if i not in set(B)]
+    rolling = [i for i, (_, nm) in enumerate(fe.labels) if nm in DOF_FAMILIES["rolling"]]
+    I = [i for i in range(n) if i not in set(B) | set(rolling)]
     K, M = fe.K.tocsr(), fe.M.tocsr()
     K_II = K[I][:, I].tocsc()
     K_IB = K[I][:, B]
@@ -154,10 +185,12 @@ def craig_bampton(fe: FESystem, cutoff_hz: float,
     evals, Phi, is_lateral = _interior_modes(fe, I, K_II, M_II, cutoff_hz, lateral_cutoff_hz)
     Phi = np.column_stack([Phi, _load_vectors(fe, I, lu, M_II, Phi)])
     nb, nm = len(B), Phi.shape[1]
-    T = np.zeros((n, nb + nm))
+    spline = rolling_basis(fe, wall)
+    T = np.zeros((n, nb + nm + spline.shape[1]))
     T[B, :nb] = np.eye(nb)
     T[np.ix_(I, range(nb))] = Psi
     T[np.ix_(I, range(nb, nb + nm))] = Phi
+    T[:, nb + nm:] = spline
     Ts = sp.csr_matrix(T)
 
     def proj(A: sp.spmatrix) -> sp.csr_matrix:
@@ -175,6 +208,7 @@ def craig_bampton(fe: FESystem, cutoff_hz: float,
         "lateral_cutoff_hz": lateral_cutoff_hz,
         "lateral_modes": int(np.sum(is_lateral)),
         "unstable_modes": int(np.sum(evals < 0)),
+        "rolling_coordinates": int(spline.shape[1]),
     }
     info["contact_nodes"] = int(len(wall))
     return StructuralModel("m1", fe, Ts, proj(fe.M), proj(fe.C), proj(fe.K), info,

@@ -11,8 +11,9 @@ constrained: the rig starts at W, the string below it at rest; a PI drive starts
 with its integrator empty, since its integral is the rig's angle from the reference);
 the axial and lateral state stays the static one (hanging, the WOB on); on a curved
 hole's static wall the pipe lies unrolled (turning, it has rolled up to the friction
-angle). The same scenario can settle on different stick-slip cycles from the two starts
-(issue [H] 1).
+angle), with the rolling plane its centre at the bottom of its pendulum (turning, where
+mu N holds it). The same scenario can settle on different stick-slip cycles from the two
+starts (issue [H] 1).
 A state file (``.npz``, written by ``hilmpc run`` as ``final_state.npz``) starts a run
 where another ended: its state vector, taken only by a step of the same structure (the
 :func:`state_signature` it carries: the model file's content, the DOFs, M0 or M1 and the
@@ -83,8 +84,9 @@ def initial_state(step: StepFunction, op: Operation, kind: str,
     nxi = lin.nxi
     q = step.q_rows[:, :nxi] @ step.x0[:nxi]
     angle = np.array([name == "theta" for _, name in model.fe.labels])
+    rolled = np.array([name in ("s", "ts") for _, name in model.fe.labels])
     q_phys = np.asarray(model.T @ q).ravel()
-    q_phys[angle] = 0.0
+    q_phys[angle | rolled] = 0.0
     v_phys = -reference_speed(op, "theta") * angle.astype(float)
     x = step.x0.copy()
     x[:nxi] = lin.initial(model.from_physical(q_phys), model.from_physical(v_phys))

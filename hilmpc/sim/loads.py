@@ -25,15 +25,16 @@ the static bit position at zero.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from hilmpc.config.schema import Operation, PipeSection
+from hilmpc.errors import InputError
 from hilmpc.physics.contact import PrescribedWall, wall_contacts
-from hilmpc.physics.fe import FESystem, assemble
+from hilmpc.physics.fe import FESystem, Parts, assemble
 from hilmpc.physics.sections import buoyancy_factor, pipe_properties
 from hilmpc.sim.wall_static import MAX_ITERATIONS, resting_normal_forces, wall_equilibrium
 from hilmpc.well.geometry import HoleGeometry
@@ -177,9 +178,17 @@ def static_wall(fe: FESystem, op: Operation) -> PrescribedWall | None:
     mesh, :func:`operating_loads` of the lateral DOFs alone: the axial force behind
     ``fe``, the rotating string's static one at its WOB, gravity, the hole's curvature,
     the wall's springs) at every node that touches. The torsional and axial dynamics then
-    slide or stick on those forces: the lateral motion is left out, which holds while the
-    string stays where it lies (the wall's contact frequency, 66 Hz for 5" pipe at the
-    defaults, far above the stick-slip's)."""
+    slide or stick on those forces: the lateral motion is left out (but for the rolling
+    plane, :func:`with_rolling_plane`), which holds while the string stays where it lies
+    (the wall's contact frequency, 66 Hz for 5" pipe at the defaults, far above the
+    stick-slip's)."""
+    lateral = _lateral_static(fe, op)
+    return None if lateral is None else lateral[2]
+
+
+def _lateral_static(fe: FESystem, op: Operation):
+    """(the lateral FE of ``fe``'s string, its static state q against the wall, the
+    wall :func:`static_wall`) or None (see there)."""
     if "lateral" in fe.dofs or fe.geometry is None or not fe.geometry.curved:
         return None
     mesh = fe.mesh
@@ -196,9 +205,64 @@ def static_wall(fe: FESystem, op: Operation) -> PrescribedWall | None:
     touch = normal > 0
     if not touch.any():
         return None
-    return PrescribedWall(nodes=wc.nodes[touch], radius=wc.radius[touch],
-                          normal=normal[touch], friction=wc.friction[touch],
-                          clearance=wc.clearance[touch])
+    return lateral, q, PrescribedWall(nodes=wc.nodes[touch], radius=wc.radius[touch],
+                                      normal=normal[touch], friction=wc.friction[touch],
+                                      clearance=wc.clearance[touch])
+
+
+def with_rolling_plane(fe: FESystem, op: Operation) -> FESystem:
+    """``fe`` with its rolling plane (family ``rolling``, :mod:`hilmpc.physics.fe`) in
+    the hole's wall at ``op``: the lateral FE of the string (both planes, its supports,
+    masses and damping) projected onto the wall's tangent at every node,
+    (y, z) = e s and (ty, tz) = e ts with e = (-n_z, n_y) and n the direction of the
+    node's lateral static displacement (:func:`static_wall`: on the high side of a build,
+    the low side of a hold; where it turns, the rolls of its two sides are coupled with
+    the turn), and the pendulum spring N / c [N/m] on s at each wall node, a spring to
+    the ground (component ``reference``). ``fe`` itself without the family or a wall."""
+    if "rolling" not in fe.dofs:
+        return fe
+    static = _lateral_static(fe, op)
+    if static is None:
+        return fe
+    if fe.model.damping.modal_ratio > 0:
+        raise InputError(None, "simulation.dofs", "the rolling plane takes Rayleigh "
+                         "damping only (model.damping.modal_ratio = 0)")
+    lateral, q, wall = static
+    index = {lab: i for i, lab in enumerate(fe.all_labels)}
+    # the tangent at every node, from its static displacement (a node at the axis: y)
+    tangent = np.tile([1.0, 0.0], (len(fe.mesh.x), 1))
+    for node in range(len(fe.mesh.x)):
+        iy, iz = lateral.index(node, "y"), lateral.index(node, "z")
+        if iy is not None and iz is not None and np.hypot(q[iy], q[iz]) > 1e-9:
+            r = np.hypot(q[iy], q[iz])
+            tangent[node] = (-q[iz] / r, q[iy] / r)
+    rows, cols, vals = [], [], []
+    for i, (node, name) in enumerate(lateral.all_labels):
+        plane = {"y": 0, "ty": 0, "z": 1, "tz": 1}[name]
+        rows.append(i)
+        cols.append(index[(node, "s" if name in ("y", "z") else "ts")])
+        vals.append(tangent[node, plane])
+    P = sp.csr_matrix((vals, (rows, cols)), shape=(len(lateral.all_labels), len(index)))
+    rolling = np.array([name in ("s", "ts") for _, name in fe.all_labels], float)
+    keep = sp.diags(1.0 - rolling)
+    k = np.zeros(len(fe.all_labels))
+    np.add.at(k, [index[(int(node), "s")] for node in wall.nodes], wall.pendulum_stiffness)
+
+    def projected(key: str, which: str) -> sp.csr_matrix:
+        A = keep @ getattr(fe.full_components[key], which) @ keep \
+            + P.T @ getattr(lateral.full_components[key], which) @ P
+        if key == "reference" and which == "K":
+            A = A + sp.diags(k)
+        return A.tocsr()
+
+    full = {key: Parts(*(projected(key, w) for w in ("M", "C", "K")))
+            for key in fe.full_components}
+    sel = fe.selection
+    free = {key: Parts(*((sel @ getattr(p, w) @ sel.T).tocsr() for w in ("M", "C", "K")))
+            for key, p in full.items()}
+    total = {w: sum(getattr(p, w) for p in free.values()).tocsr() for w in ("M", "C", "K")}
+    return replace(fe, M=total["M"], C=total["C"], K=total["K"], components=free,
+                   full_components=full)
 
 
 def solve_static(K: sp.spmatrix, f: np.ndarray) -> np.ndarray | None:

@@ -241,10 +241,12 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
 
     n_depth = 1 if formation is not None else 0
     wall = None
+    # the pipe rolls in its own plane (its friction grouped onto M1's contact nodes there)
+    plane = wc is None and loads.wall is not None and "rolling" in fe.dofs
     if wc is None and loads.wall is not None:  # a curved hole's wall without lateral DOFs
-        wall = loads.wall if model.contact_nodes is None else \
+        wall = loads.wall if model.contact_nodes is None or plane else \
             loads.wall.lumped(model.contact_nodes, fe.mesh.x)
-    n_roll = 0 if wall is None else len(wall.nodes)
+    n_roll = 0 if wall is None or plane else len(wall.nodes)
     x_all = ca.SX.sym("x", lin.nxi + n_depth + n_roll)
     xi = x_all[:lin.nxi]
     roll = x_all[lin.nxi + n_depth:]
@@ -287,6 +289,9 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     if contact is not None:
         state = state + _wall_friction(contact, wc, lin, state, op)
         state, lam = constrain(state, lam)
+    elif plane:
+        increment = _rolling_plane_friction(model, lin, wall, state, op, wall_passes)
+        state, lam = constrain(state + increment, lam)
     elif wall is not None:
         increment, rolled = _rolling_wall_friction(model, lin, wall, state, roll, op, dt)
         state, lam = constrain(state + increment, lam)
@@ -309,6 +314,8 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
 
     # --- weight on bit: constant, or unilateral rock contact
     f_static = f0 if loads.preload is None else f0 + model.project_force(loads.preload)
+    if plane:  # turning, every pipe has rolled up to where it slides: mu N on s
+        f_static = f_static + model.project_force(_sliding_on_the_wall(fe, wall, W))
     x0 = lin.initial(static_state(model, f_static, loads.q0))
     if loads.rock_contact and k_u is not None:
         k_r, c_r = bit.rock_stiffness, bit.rock_damping
@@ -518,8 +525,7 @@ def _wall_friction(contact: _Contact, wc: WallContacts, lin, state: ca.SX,
                    op: Operation) -> ca.SX:
     """State increment of the wall friction, implicit in the end-of-step slip of the
     free step (:func:`hilmpc.physics.contact.friction_forces`), then ``contact.passes``
-    times again with the slip the other nodes' forces leave: each node's stop computed
-    from v - d f (its slip without its own force), projected onto its cone."""
+    times again with the slip the other nodes' forces leave (:func:`_coupled_friction`)."""
     rd = contact.readers
     ny, nz = contact.direction
     F = np.hstack([rd[name][0].T for name in ("y", "z", "theta", "u")])
@@ -534,14 +540,85 @@ def _wall_friction(contact: _Contact, wc: WallContacts, lin, state: ca.SX,
         f_y, f_z, torque, f_u = contact_loads(wc, 0.0, ny, nz, f_s, f_a)
         return lin.impulse((F, ca.vertcat(f_y, f_z, torque, f_u)))
 
-    d_s, d_a = contact.sensitivity
+    return _coupled_friction(ca.DM(wc.friction) * contact.normal, slips, impulse, state,
+                             contact.sensitivity, contact.passes)
+
+
+def _coupled_friction(limit, slips, impulse, state: ca.SX, sensitivity: tuple,
+                      passes: int) -> ca.SX:
+    """The state increment of Coulomb friction at a set of contacts with the limits
+    ``limit`` [N] (mu N), their slips (circumferential, axial) on a state ``slips(s)``
+    and the increment ``impulse(f_s, f_a)`` of friction forces: each contact's stop
+    (:func:`hilmpc.physics.contact.friction_forces`, with its own sensitivities d_s, d_a),
+    then ``passes`` times again from the slip the other contacts' forces leave, v - d f,
+    projected onto its cone."""
+    d_s, d_a = sensitivity
     v_s, v_a = slips(state)
-    f_s, f_a = friction_forces(wc, contact.normal, v_s, v_a, d_s, d_a)
-    for _ in range(contact.passes):  # with the others' forces: see WALL_FRICTION_PASSES
+    f_s, f_a = friction_forces(limit, v_s, v_a, d_s, d_a)
+    for _ in range(passes):  # with the others' forces: see WALL_FRICTION_PASSES
         v_s, v_a = slips(state + impulse(f_s, f_a))
-        f_s, f_a = friction_forces(wc, contact.normal, v_s - ca.DM(d_s) * f_s,
-                                   v_a - ca.DM(d_a) * f_a, d_s, d_a)
+        f_s, f_a = friction_forces(limit, v_s - ca.DM(d_s) * f_s, v_a - ca.DM(d_a) * f_a,
+                                   d_s, d_a)
     return impulse(f_s, f_a)
+
+
+def _rolling_plane_friction(model: StructuralModel, lin, wall: PrescribedWall,
+                            state: ca.SX, op: Operation, passes: int) -> ca.SX:
+    """State increment of the friction on a prescribed wall where the string has its
+    rolling plane (family ``rolling``: s, the pipe centre's displacement around the hole,
+    :mod:`hilmpc.physics.fe`): at each wall node the contact point's circumferential
+    slip s' + r_p omega and its axial slip, Coulomb on the constant normal force N
+    (:func:`_coupled_friction`), the circumferential force F_s on s and r_p F_s on the
+    spin, the axial one on u. Rolling (s' = -r_p omega, the pipe climbing around the
+    hole against its pendulum spring N / c) is the contact sticking. M1 groups the wall
+    nodes onto the nearest of its contact nodes: a group slips with the N-weighted mean
+    of its nodes' slips and its friction (up to the sum of mu N) is spread over them in
+    proportion to N, so that the same rows read the slip and apply the force."""
+    r = np.asarray(wall.radius, float)
+    rows_g = model.node_rows(wall.nodes, "s") + r[:, None] * model.node_rows(wall.nodes,
+                                                                              "theta")
+    rows_u = model.node_rows(wall.nodes, "u")
+    limit = wall.friction * wall.normal
+    if model.contact_nodes is not None:
+        _, group = wall.nearest(model.contact_nodes, model.fe.mesh.x)
+        member = sp.csr_matrix((np.ones(len(group)), (group, np.arange(len(group)))))
+        member = member[np.flatnonzero(member.getnnz(axis=1))]  # groups with wall nodes
+        share = sp.diags(1.0 / (member @ wall.normal)) @ member @ sp.diags(wall.normal)
+        rows_g, rows_u, r = share @ rows_g, share @ rows_u, share @ r
+        limit = member @ limit
+
+    def reader(rows: np.ndarray) -> ca.DM:
+        mat = np.array([lin.rows(row, "v") for row in rows])
+        mat[np.abs(mat) < 1e-13 * max(np.abs(mat).max(), 1e-300)] = 0.0
+        return ca.DM(sp.csr_matrix(mat))
+
+    v_g, v_u = reader(rows_g), reader(rows_u)
+    D_g, D_u = lin.delassus(rows_g), lin.delassus(rows_u)
+    d_s, d_a = np.maximum(np.diag(D_g), 1e-30), np.maximum(np.diag(D_u), 1e-30)
+    coupling = max(float(np.max((np.abs(D_g).sum(axis=1) - np.abs(np.diag(D_g))) / d_s)),
+                   float(np.max((np.abs(D_u).sum(axis=1) - np.abs(np.diag(D_u))) / d_a)))
+    F = np.hstack([rows_g.T, rows_u.T])
+
+    def slips(s):
+        return (ca.mtimes(v_g, s) + ca.DM(r * reference_speed(op, "theta")),
+                reference_speed(op, "u") + ca.mtimes(v_u, s))
+
+    def impulse(f_s, f_a):
+        return lin.impulse((F, ca.vertcat(f_s, f_a)))
+
+    return _coupled_friction(ca.DM(limit), slips, impulse, state,
+                             (d_s, d_a), passes if coupling > WALL_COUPLING else 0)
+
+
+def _sliding_on_the_wall(fe, wall: PrescribedWall, rig_speed: float) -> np.ndarray:
+    """The friction -mu N sign(W) [N] on the rolling plane's s at every wall node of a
+    string turning at the rig speed W (the physical free DOFs of ``fe``)."""
+    f = np.zeros(fe.n)
+    for node, held in zip(wall.nodes, wall.friction * wall.normal, strict=True):
+        i = fe.index(int(node), "s")
+        if i is not None:
+            f[i] -= np.sign(rig_speed) * held
+    return f
 
 
 def _rolling_wall_friction(model: StructuralModel, lin, wall: PrescribedWall,

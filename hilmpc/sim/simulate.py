@@ -14,7 +14,7 @@ from hilmpc.physics.fe import FESystem, assemble
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.reduction.craig_bampton import craig_bampton
 from hilmpc.sim.initial import initial_state, state_signature
-from hilmpc.sim.loads import operating_loads
+from hilmpc.sim.loads import operating_loads, with_rolling_plane
 from hilmpc.sim.newmark import StepFunction, build_step
 
 # a speed along the string that no drilling run reaches: beyond DIVERGED_SPEED_FACTOR times
@@ -66,6 +66,7 @@ def build_model(scenario: Scenario, which: str | None = None,
                             top="drive", bottom="free",
                             rock_contact=scenario.operation.wob_mode == "axial",
                             weight_on_bit=scenario.operation.weight_on_bit)
+    fe = with_rolling_plane(fe, scenario.operation)
     if (which or sim.model) == "m1":
         return craig_bampton(fe, sim.reduction_cutoff, physical_below_cut=physical_bha,
                              lateral_cutoff_hz=sim.lateral_cutoff,
