@@ -511,6 +511,8 @@ class TestStand(Strict):
 
 # ------------------------------------------------------------------------ scenario files
 
+# "rolling": the lateral motion of a string on its static wall in a curved hole, around
+# the hole only (hilmpc.physics.fe, the rolling plane), without "lateral"
 Dof = Literal["torsion", "axial", "lateral", "rolling"]
 
 
