@@ -372,9 +372,14 @@ def _sweep_plots(table, keys, results, out: Path, overlay: str | None,
                       for row, r in zip(table, results, strict=True)]
             plots.sweep_overlay(series, out / "sweep_omega_bit.png")
     elif len(keys) == 2 and any(isinstance(row[k], str) for row in table for k in keys):
-        cat = next(k for k in keys if isinstance(table[0][k], str))
+        cat = next(k for k in reversed(keys) if isinstance(table[0][k], str))
         num = next(k for k in keys if k != cat)
         plots.sweep_lines_by(table, num, cat, list(numeric), out / "sweep_metrics.png")
+        if overlay and len(table) <= 8:
+            series = [(", ".join(plots.value_label(k, row[k]) for k in keys), r["t"],
+                       r["omega_bit"], r.get("torque_bit"))
+                      for row, r in zip(table, results, strict=True)]
+            plots.sweep_overlay(series, out / "sweep_omega_bit.png")
     elif len(keys) == 3 and "simulation.initial_state" in keys:
         kx, ky = (k for k in keys if k != "simulation.initial_state")
         plots.regime_map(table, kx, ky, "simulation.initial_state", out / "regime_map.png")

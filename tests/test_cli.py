@@ -156,6 +156,21 @@ def test_two_parameter_sweep_map(tmp_path, capsys):
     capsys.readouterr()
 
 
+def test_a_sweep_over_two_named_parameters(tmp_path, capsys):
+    """Two parameters that are names, not numbers (here the start and the model): the
+    metrics against the first, a line per value of the second, and the bit-speed overlay
+    of every point (it raised a TypeError in the plot before)."""
+    out = tmp_path / "named"
+    assert main(["sweep", str(ROOT / "scenarios/stick_slip_length_sweep.toml"), "--out",
+                 str(out), "--quiet", "--set", "simulation.duration=4", "--set",
+                 "simulation.analysis_start=2",
+                 "--param", "simulation.initial_state=steady_rotation,from_rest",
+                 "--param", "simulation.model=m0,m1"]) == 0
+    assert (out / "sweep_metrics.png").is_file() and (out / "sweep_omega_bit.png").is_file()
+    assert len((out / "table.csv").read_text().splitlines()) == 5
+    capsys.readouterr()
+
+
 def test_sweep_without_parameters_is_an_input_error(tmp_path, capsys):
     assert main(["sweep", str(ROOT / "scenarios/stick_slip.toml"), "--out",
                  str(tmp_path / "x")]) == 2

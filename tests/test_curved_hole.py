@@ -173,6 +173,7 @@ def test_without_lateral_dofs_the_string_slides_on_its_static_wall():
     sc = load_scenario(ROOT / "scenarios/j_well_stick_slip.toml", {
         "operation.weight_on_bit": 1.0, "simulation.duration": 20.0,
         "simulation.analysis_start": 10.0, "simulation.dofs": ["torsion", "axial"],
+        "simulation.initial_state": "steady_rotation",
         "model.sections[0].length": 965.0, "model.cut_position": 965.0,
         "model.damping.rayleigh_ratio": 0.2})
     model = sc.model
@@ -211,6 +212,7 @@ def test_above_the_shoe_the_string_turns_in_the_casing():
     (its contact nodes take the mu N they collect), 9.5 % below the uniform wall's."""
     over = {"operation.weight_on_bit": 1.0, "simulation.duration": 20.0,
             "simulation.analysis_start": 10.0, "simulation.dofs": ["torsion", "axial"],
+            "simulation.initial_state": "steady_rotation",
             "model.sections[0].length": 965.0, "model.cut_position": 965.0,
             "model.damping.rayleigh_ratio": 0.2, "model.well.shoe": 700.0,
             "model.well.casing_inner_diameter": 0.2205, "model.well.wall_friction_cased": 0.2}

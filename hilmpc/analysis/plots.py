@@ -192,21 +192,31 @@ def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> 
 
 def sweep_lines_by(table: list[dict], key: str, group: str, metrics: list[str],
                    path: Path) -> None:
-    """Metrics against a numeric parameter, one line per value of a categorical one
-    (constant metrics left out)."""
+    """Metrics against a parameter, one line per value of a categorical one (constant
+    metrics left out); a categorical parameter (files, names) on the axis by its values
+    in their order."""
     label, factor = display(key)
     metrics = _varying(table, metrics)
     fig, axes = subplots(len(metrics), 1, figsize=(7, 2.3 * len(metrics)), sharex=True)
     axes = np.atleast_1d(axes)
+    ticks = list(dict.fromkeys(r[key] for r in table)) \
+        if any(isinstance(r[key], str) for r in table) else None
+
+    def position(value) -> float:
+        return float(ticks.index(value)) if ticks is not None else value * factor
+
     for g in sorted({row[group] for row in table}):
-        rows = sorted((r for r in table if r[group] == g), key=lambda r: r[key])
+        rows = sorted((r for r in table if r[group] == g), key=lambda r: position(r[key]))
         for ax, m in zip(axes, metrics, strict=True):
             name, scale = display(m)
-            ax.plot([r[key] * factor for r in rows],
+            ax.plot([position(r[key]) for r in rows],
                     [float(r[m]) * scale if r.get(m) is not None else np.nan for r in rows],
-                    "o-", label=str(g))
+                    "o-", label=value_label(group, g) if isinstance(g, str) else str(g))
             ax.set_ylabel(name, fontsize=8)
             ax.grid(alpha=0.3)
+    if ticks is not None:
+        axes[-1].set_xticks(range(len(ticks)), [value_label(key, v) for v in ticks])
+        label = display(key)[0]
     axes[0].legend(fontsize=8, title=display(group)[0])
     axes[-1].set_xlabel(label)
     fig.tight_layout()
