@@ -367,9 +367,10 @@ def test_a_pipe_that_rolls_on_the_wall_carries_its_mass_around_the_hole(tmp_path
     the pendulum spring N / c as N r_p^2 / c. The bottom's ringing against an independent
     chain: the torsional FE's own M and K plus, at every wall node, m r_p^2 (the section's
     mass per length times the node's half elements) and N r_p^2 / c (N the static wall's),
-    its lowest frequency from the generalised eigenproblem. Measured 2.139 Hz against
-    2.148 Hz (-0.4 %; the chain without m r_p^2: 3.01 Hz, and the spring model of the
-    static wall, which has no rolling mass, rings at that)."""
+    its lowest frequency from the generalised eigenproblem. Measured: M0 2.323 Hz, M1
+    (24 coordinates: the rolling plane a spline through its contact nodes every 100 m)
+    2.308 Hz, the chain 2.323 Hz; without m r_p^2 3.35 Hz, where the static wall's spring
+    model, which has no rolling mass, rings (3.39 Hz)."""
     import scipy.linalg as sla
 
     sc = load_scenario(ROOT / "scenarios/j_well_stick_slip.toml", {
@@ -382,21 +383,23 @@ def test_a_pipe_that_rolls_on_the_wall_carries_its_mass_around_the_hole(tmp_path
         # would jump (r_p per radian) and the string's bending makes that contact slip
         "model.sections[1].outer_diameter": 0.127, "model.sections[1].inner_diameter": 0.1086})
     h = 1e-3
-    model = build_model(sc)
-    loads = operating_loads(model.fe, sc.operation)
-    wall = loads.wall
-    step = build_step(model, loads, sc.operation, h, ports=(Port("bit", "torque"),),
-                      bit_friction=False, wall_passes=sc.simulation.wall_friction_passes)
-    n = int(4.0 / h)
-    # small enough that no pipe slides, even the bottom one that takes it first
-    torque = 0.2 * sc.model.well.wall_friction * np.min(wall.normal * wall.radius)
-    X, _ = step.fn.mapaccum("step", n)(step.x0, np.full((1, n), torque))
-    lin, bit = step.linear, model.row("bit", "theta")
-    angle = lin.rows(bit, "q") @ (np.asarray(X)[:lin.nxi] - step.x0[:lin.nxi, None])
-    swing = angle - angle[-int(1.0 / h):].mean()
-    ups = np.flatnonzero((swing[:-1] < 0) & (swing[1:] >= 0))  # upward zero crossings
-    assert len(ups) >= 6
-    measured = (len(ups) - 1) / ((ups[-1] - ups[0]) * h)
+    ringing = {}
+    for which in ("m0", "m1"):
+        model = build_model(sc, which)
+        loads = operating_loads(model.fe, sc.operation)
+        wall = loads.wall
+        step = build_step(model, loads, sc.operation, h, ports=(Port("bit", "torque"),),
+                          bit_friction=False, wall_passes=sc.simulation.wall_friction_passes)
+        n = int(4.0 / h)
+        # small enough that no pipe slides, even the bottom one that takes it first
+        torque = 0.2 * sc.model.well.wall_friction * np.min(wall.normal * wall.radius)
+        X, _ = step.fn.mapaccum("step", n)(step.x0, np.full((1, n), torque))
+        lin, bit = step.linear, model.row("bit", "theta")
+        angle = lin.rows(bit, "q") @ (np.asarray(X)[:lin.nxi] - step.x0[:lin.nxi, None])
+        swing = angle - angle[-int(1.0 / h):].mean()
+        ups = np.flatnonzero((swing[:-1] < 0) & (swing[1:] >= 0))  # upward zero crossings
+        assert len(ups) >= 6
+        ringing[which] = (len(ups) - 1) / ((ups[-1] - ups[0]) * h)
 
     fe = model.fe
     tor = assemble(sc.model, ("torsion",), weight_on_bit=1.0)
@@ -416,7 +419,8 @@ def test_a_pipe_that_rolls_on_the_wall_carries_its_mass_around_the_hole(tmp_path
     lowest = [math.sqrt(sla.eigh(K + np.diag(chain_k), M + np.diag(m_add),
                                  eigvals_only=True)[0]) / (2 * math.pi)
               for m_add in (chain_m, 0.0 * chain_m)]
-    print(f"rolling pipe: {measured:.3f} Hz, chain {lowest[0]:.3f} Hz "
-          f"(without the rolling mass {lowest[1]:.3f} Hz)")
-    assert measured == pytest.approx(lowest[0], rel=0.02)
+    print(f"rolling pipe: M0 {ringing['m0']:.3f} Hz, M1 {ringing['m1']:.3f} Hz, chain "
+          f"{lowest[0]:.3f} Hz (without the rolling mass {lowest[1]:.3f} Hz)")
+    for measured in ringing.values():
+        assert measured == pytest.approx(lowest[0], rel=0.02)
     assert lowest[1] > 1.2 * lowest[0]
