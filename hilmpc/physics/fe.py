@@ -68,10 +68,10 @@ from hilmpc.well.survey import cached_survey
 DOF_FAMILIES: dict[str, tuple[str, ...]] = {"torsion": ("theta",), "axial": ("u",),
                                             "lateral": ("y", "ty", "z", "tz"),
                                             "rolling": ("s", "ts")}
-# lateral DOFs a support holds (``well.lateral_top`` / ``lateral_bottom``); the rolling
-# plane's s, ts are held where y, ty are
+# lateral DOFs a support holds (``well.lateral_top`` / ``lateral_bottom``)
 LATERAL_SUPPORT = {"fixed": ("y", "ty", "z", "tz"), "pinned": ("y", "z"), "free": ()}
-ROLLING_NAMES = {"y": "s", "ty": "ts"}
+# the rolling plane's DOF of each lateral one (its projection; held where they are)
+ROLLING_NAMES = {"y": "s", "z": "s", "ty": "ts", "tz": "ts"}
 
 
 @dataclass(frozen=True)
@@ -519,7 +519,7 @@ def assemble(
 def _supported(kind: str) -> tuple[str, ...]:
     """The lateral DOF names a support of ``kind`` holds, the rolling plane's with them."""
     held = LATERAL_SUPPORT[kind]
-    return held + tuple(ROLLING_NAMES[n] for n in held if n in ROLLING_NAMES)
+    return held + tuple(dict.fromkeys(ROLLING_NAMES[n] for n in held))
 
 
 def modal_damping(M: sp.spmatrix, K: sp.spmatrix, ratio: float) -> np.ndarray:

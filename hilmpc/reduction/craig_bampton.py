@@ -185,7 +185,7 @@ def craig_bampton(fe: FESystem, cutoff_hz: float,
     evals, Phi, is_lateral = _interior_modes(fe, I, K_II, M_II, cutoff_hz, lateral_cutoff_hz)
     Phi = np.column_stack([Phi, _load_vectors(fe, I, lu, M_II, Phi)])
     nb, nm = len(B), Phi.shape[1]
-    spline = rolling_basis(fe, wall)
+    spline = rolling_basis(fe, wall)  # the rolling plane's own basis, beside the modes
     T = np.zeros((n, nb + nm + spline.shape[1]))
     T[B, :nb] = np.eye(nb)
     T[np.ix_(I, range(nb))] = Psi

@@ -471,12 +471,7 @@ def _wall_normal(model: StructuralModel, lin, wc: WallContacts, xi: ca.SX,
     readers = {}
     for name in ("y", "z", "theta", "u"):
         rows = model.node_rows(wc.nodes, name)
-        mats = []
-        for what in ("q", "v"):
-            mat = np.array([lin.rows(r, what) for r in rows])
-            mat[np.abs(mat) < 1e-13 * max(np.abs(mat).max(), 1e-300)] = 0.0
-            mats.append(ca.DM(sp.csr_matrix(mat)))
-        readers[name] = (rows, *mats)
+        readers[name] = (rows, *(_reader(lin, rows, what) for what in ("q", "v")))
     vy = ca.mtimes(readers["y"][2], xi)
     vz = ca.mtimes(readers["z"][2], xi)
     y = ca.mtimes(readers["y"][1], xi) + 0.5 * dt * vy
@@ -496,11 +491,26 @@ def _wall_normal(model: StructuralModel, lin, wc: WallContacts, xi: ca.SX,
     # the neighbours' coupling of the friction (a bound of the slip that a node's own
     # stop leaves through the others', per unit of its own: |t_i . t_j| <= 1)
     tangential = np.abs(D_lat) + np.outer(wc.radius, wc.radius) * np.abs(D_rot)
-    coupling = max(float(np.max((tangential.sum(axis=1) - np.diag(tangential)) / d_s)),
-                   float(np.max((np.abs(D_ax).sum(axis=1) - np.abs(np.diag(D_ax))) / d_a)))
+    coupling = max(_coupling(tangential, d_s), _coupling(D_ax, d_a))
     return _Contact(forces=(F, ca.vertcat(f_y, f_z)), normal=normal, direction=(ny, nz),
                     readers=readers, sensitivity=(d_s, d_a),
                     passes=passes if coupling > WALL_COUPLING else 0)
+
+
+def _reader(lin, rows: np.ndarray, what: str) -> ca.DM:
+    """The sparse map from the linear step's state to ``what`` (``"q"`` or ``"v"``) of
+    ``rows`` (on the generalised coordinates), entries below 1e-13 of its largest
+    dropped (modal round-off)."""
+    mat = np.array([lin.rows(r, what) for r in rows])
+    mat[np.abs(mat) < 1e-13 * max(np.abs(mat).max(), 1e-300)] = 0.0
+    return ca.DM(sp.csr_matrix(mat))
+
+
+def _coupling(D: np.ndarray, d: np.ndarray) -> float:
+    """The contacts' coupling bound of a Delassus matrix D (slip per unit force): the
+    largest share sum_j!=i |D_ij| / d_i of a contact's own stop d_i that the others'
+    forces can leave (see :func:`_coupled_friction`)."""
+    return float(np.max((np.abs(D).sum(axis=1) - np.abs(np.diag(D))) / d))
 
 
 CONTACT_STABILITY = 1.0  # the explicit limit of (h w)^2 / 4 + h c / (2 m)
@@ -587,16 +597,10 @@ def _rolling_plane_friction(model: StructuralModel, lin, wall: PrescribedWall,
         rows_g, rows_u, r = share @ rows_g, share @ rows_u, share @ r
         limit = member @ limit
 
-    def reader(rows: np.ndarray) -> ca.DM:
-        mat = np.array([lin.rows(row, "v") for row in rows])
-        mat[np.abs(mat) < 1e-13 * max(np.abs(mat).max(), 1e-300)] = 0.0
-        return ca.DM(sp.csr_matrix(mat))
-
-    v_g, v_u = reader(rows_g), reader(rows_u)
+    v_g, v_u = _reader(lin, rows_g, "v"), _reader(lin, rows_u, "v")
     D_g, D_u = lin.delassus(rows_g), lin.delassus(rows_u)
     d_s, d_a = np.maximum(np.diag(D_g), 1e-30), np.maximum(np.diag(D_u), 1e-30)
-    coupling = max(float(np.max((np.abs(D_g).sum(axis=1) - np.abs(np.diag(D_g))) / d_s)),
-                   float(np.max((np.abs(D_u).sum(axis=1) - np.abs(np.diag(D_u))) / d_a)))
+    coupling = max(_coupling(D_g, d_s), _coupling(D_u, d_a))
     F = np.hstack([rows_g.T, rows_u.T])
 
     def slips(s):
