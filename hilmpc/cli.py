@@ -37,6 +37,7 @@ import numpy as np
 from hilmpc import __version__
 from hilmpc.errors import InputError, NumericalFailure, RunFailure
 from hilmpc.shipped import resolve as resolve_file
+from hilmpc.threads import single_blas_thread
 
 
 def _overrides(items: list[str] | None) -> dict:
@@ -642,6 +643,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    single_blas_thread()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminate)
     try:

@@ -50,6 +50,7 @@ from hilmpc.results import (
     write_table,
     write_toml,
 )
+from hilmpc.threads import single_blas_thread
 
 TABLE_METRICS = ("severity", "stick_time_fraction", "period_s", "torque_bit_mean_Nm",
                  "torque_bit_peak_Nm", "omega_bit_max_rad_s", "limit_cycle",
@@ -73,8 +74,10 @@ def parse_param(text: str) -> SweepParameter:
 def _run_point(doc: dict, file: str, origins: dict, out: str) -> None:
     """Worker: validate and run one point (top-level so that it pickles) into its own
     complete result directory ``out`` (a resumed sweep passes only the points not yet
-    complete: :func:`run_sweep`)."""
+    complete: :func:`run_sweep`); one BLAS thread, on a Dask worker too."""
     from hilmpc.runner import simulation_run
+
+    single_blas_thread()
 
     scenario = validate_scenario(doc, file, origins)
     with atomic_directory(Path(out)) as tmp:
@@ -297,7 +300,9 @@ def _working_directory(out_dir: Path, plan: dict, resume: bool, file: str) -> Pa
 
 def _worker_init(parent: int) -> None:
     """A sweep worker: leaves interrupts to its parent (which ends it) and ends itself
-    when the parent is gone (killed with -9, say), checked twice a second."""
+    when the parent is gone (killed with -9, say), checked twice a second; one BLAS
+    thread (:mod:`hilmpc.threads`)."""
+    single_blas_thread()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 

@@ -9,6 +9,14 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+# the builds whose point is not the optimised code (equivalence, links, the FMU's SIL
+# library): -O0 compiles the generated functions 2-3x faster than -O1 and 3-6x faster than
+# -O2 (measured on hilmpc_model.c, torsion / two / five channels: 1.6 / 4.1 / 8.0 s at -O0,
+# 5.6 / 13.0 / 14.8 s at -O1, 11.7 / 18.6 / 27.9 s at -O2) and gives the same IEEE results
+# (C99, no fast-math, no contraction). The shipped -O2 is built warning-free for every
+# channel set (the torsion fixture, test_equivalence_with_the_limits_binding, the rock
+# identification with the MHE, the FMUs)
+CHECK_CFLAGS = "-O0 -Werror"
 
 PIPE_MODEL = """
 name = "uniform-pipe"
@@ -29,6 +37,15 @@ kinetic_friction = 0.5
 element_length = "{h}"
 {extra}
 """
+
+
+def pytest_configure(config):
+    """Each test process (every xdist worker runs this) with one BLAS thread, as the CLI
+    and the sweep workers run (:mod:`hilmpc.threads`: two workers on two cores with
+    OpenBLAS's default threads took 55 % longer)."""
+    from hilmpc.threads import single_blas_thread
+
+    single_blas_thread()
 
 
 def pytest_collection_modifyitems(config, items):

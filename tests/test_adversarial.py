@@ -15,7 +15,7 @@ from hilmpc.codegen.project import build, build_controller, controller_scenario,
 from hilmpc.codegen.sil import record
 from hilmpc.config.loader import load_scenario
 from hilmpc.rig.hostile import CASES, hostile_inputs
-from tests.conftest import ROOT
+from tests.conftest import CHECK_CFLAGS, ROOT
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +27,7 @@ def recorded(tmp_path_factory):
         "simulation.duration": 1.5, "simulation.analysis_start": 0.75}))
     project = tmp_path_factory.mktemp("adv") / "torsion"
     generate(sc, project)
-    build(project, cflags="-O1 -Werror", target="hilmpc_replay")
+    build(project, cflags=CHECK_CFLAGS, target="hilmpc_replay")
     _, rec = record(sc)
     return sc, project, np.array(rec.inputs)
 

@@ -18,18 +18,12 @@ from hilmpc.codegen.project import build, controller_scenario, generate
 from hilmpc.codegen.sil import c_controller_factory, record
 from hilmpc.config.loader import load_scenario
 from hilmpc.hil.cosim import IDENTIFIED_SIGNALS, run_hil
-from tests.conftest import ROOT
+from tests.conftest import CHECK_CFLAGS, ROOT
 
 KALMAN = {"hil.estimator": "kalman", "hil.mpc_solver": "qp-daqp",
           "simulation.duration": 2.0, "simulation.analysis_start": 1.0}
 SANITIZE = "-O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined " \
            "-fno-sanitize-recover=all"
-# the builds whose point is not the optimised code (equivalence, links, the FMU's SIL
-# library): -O1 compiles the generated functions in half the time of -O2 and gives the same
-# IEEE results (C99, no fast-math, no contraction). The shipped -O2 is built warning-free
-# for every channel set (the torsion fixture, test_equivalence_with_the_limits_binding,
-# the rock identification, the FMUs)
-CHECK_CFLAGS = "-O1 -Werror"
 # any sanitizer report aborts the program
 SANITIZER_ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=1",
                  "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
@@ -604,7 +598,7 @@ def test_parameters_of_another_model_are_refused(torsion, tmp_path):
     mixed = tmp_path / "mixed"
     shutil.copytree(project, mixed)
     shutil.copy(other / "src/hilmpc_params.c", mixed / "src/hilmpc_params.c")
-    subprocess.run(["make", "-s", "-C", str(mixed), "clean"], check=True)
+    # the copied parameters are newer than their object: make compiles them alone
     build(mixed, cflags="-O2 -Werror", target="hilmpc_replay")
     run = subprocess.run([str(mixed / "hilmpc_replay"), "/dev/null", str(tmp_path / "o.txt")],
                          capture_output=True, text=True)

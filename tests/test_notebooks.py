@@ -1,5 +1,6 @@
 """Every notebook in notebooks/ executes top to bottom (so that none rots)."""
 
+import os
 from pathlib import Path
 
 import nbformat
@@ -29,8 +30,10 @@ def test_notebook_executes(path: Path):
     nb = nbformat.read(path, as_version=4)
     if path.name in PARAMETERS:
         _inject_parameters(nb, PARAMETERS[path.name])
+    # the kernel is a process of its own: one BLAS thread, as the test workers run
     NotebookClient(nb, timeout=600, kernel_name="python3",
-                   resources={"metadata": {"path": str(ROOT)}}).execute()
+                   resources={"metadata": {"path": str(ROOT)}}).execute(
+        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
     # the figures appear in the notebook (inline PNG outputs), one per plotting cell
     plotting = [c for c in nb.cells if c.cell_type == "code" and "plt.show()" in c.source]
     assert plotting
