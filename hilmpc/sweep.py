@@ -143,6 +143,10 @@ def row_metrics(metrics: dict) -> dict:
                 **{k: r.get("features", {}).get(k) for k in (
                     "period_s_relative_error", "severity_relative_error",
                     "torque_bit_peak_Nm_relative_error")},
+                # the features judge a limit cycle (DESIGN.md 5): whether the reference's
+                # window holds one, and how many whole cycles it holds
+                **{f"reference_{k}": r.get("features", {}).get("reference", {}).get(k)
+                   for k in ("cycles", "limit_cycle")},
                 **({"global_J2dyn_interface_force":
                     r["global"]["interface_force"]["J2_dynamic"],
                     "global_J2dyn_wob": r["global"]["wob"]["J2_dynamic"]}

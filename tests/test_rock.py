@@ -372,14 +372,20 @@ def test_rock_sweep_table_and_plot(tmp_path):
                 "identification": {"static_friction_relative_error_max_after": 0.011,
                                    "kinetic_friction_relative_error_max_after": 0.025}}
 
+    predictive = run("predictive", 0.01)
+    predictive["features"] = {"severity_relative_error": 0.10, "reference": {
+        "cycles": 1, "limit_cycle": False}}
     row = row_metrics({"runs": {"uncompensated": run("naive", 0.06),
-                                "predictive": run("predictive", 0.01)},
+                                "predictive": predictive},
                        "reference_sensitivity": {"static_friction_relative": 1e-3,
                                                  "J2_bit_speed": 0.002,
                                                  "J2_interface_torque": 0.001}})
     assert row["global_J2_bit_speed"] == 0.01 and row["uncompensated_J2_bit_speed"] == 0.06
     assert row["reference_sensitivity_J2_bit_speed"] == 0.002
     assert row["true_static_friction"] == 0.9 and row["identified_kinetic_friction"] == 0.41
+    # a feature error beside whether the reference's window held a limit cycle to judge
+    assert row["severity_relative_error"] == 0.10 and row["reference_cycles"] == 1 \
+        and row["reference_limit_cycle"] is False
     rock_sweep([row, row], tmp_path / "rock_sweep.png")
     assert (tmp_path / "rock_sweep.png").stat().st_size > 10_000
 
