@@ -377,6 +377,10 @@ def test_constrained_bench_reports_the_qp_and_the_parts(capsys):
     c = r["c"]
     assert r["tight"] == 0.05 and c["qp_fraction"] >= 0.5
     assert 0 < c["cpu_p50_us"] <= c["cpu_p99_us"] <= c["cpu_max_us"]
+    # two passes of the 1000-period recording: each step's least time over them
+    assert c["passes"] == 2 and r["recorded_steps"] == 1000
+    assert 0 < c["cpu_least_p99_us"] <= c["cpu_least_max_us"] <= c["cpu_max_us"]
+    assert c["cpu_least_mean_us"] <= c["cpu_mean_us"]
     assert 0 < c["qp_cpu_p99_us"] <= c["cpu_max_us"]
     for part in ("estimation", "prediction", "o2"):
         assert 0 < c[f"{part}_cpu_p99_us"] <= c[f"{part}_cpu_max_us"] <= c["cpu_max_us"]

@@ -8,7 +8,10 @@ with its default flags and runs the same scenario in the loop (software in the l
 ``hilmpc_bench`` replays that recording from the start (after ``hilmpc_reset``) until at
 least ``steps`` steps have run, timing each ``hilmpc_step`` with the monotonic clock
 (wall) and the thread's CPU clock (what the step costs, without what the shared machine
-gave to other processes). The
+gave to other processes). Each pass over the recording computes the same steps, so each
+step's least thread CPU over the passes is its own cost without the noise the thread CPU
+clock still counts (a neighbour's cache and memory traffic): on five channels, two runs
+minutes apart gave thread CPU p99 150 and 222 us for one recording. The
 recording is the C controller's own loop, so the replay retraces it exactly: a replay of
 the Python controller's recording would not, where the loop amplifies the rounding
 differences (the lateral channel: tenfold every 35 periods, and the controller fed
@@ -150,7 +153,7 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
         "c": {"steps": int(c["steps"]), "mean_us": c["mean_us"], "p50_us": c["p50_us"],
               "p99_us": c["p99_us"], "p999_us": c["p999_us"], "max_us": c["max_us"],
               **{k: c[k] for k in c if "cpu_" in k}, "qp_fraction": c["qp_fraction"],
-              "qp_iterations_max": int(c["qp_iterations_max"]),
+              "qp_iterations_max": int(c["qp_iterations_max"]), "passes": int(c["passes"]),
               "faults": int(c["faults"])},
         "python": {"steps": int(py.size), "mean_us": float(py.mean()),
                    "p99_us": float(np.percentile(py, 99)), "max_us": float(py.max()),
@@ -184,6 +187,10 @@ def format_report(r: dict) -> str:
         f"p99 {c['p99_us']:.1f}, p99.9 {c['p999_us']:.1f}, max {c['max_us']:.1f} us wall; "
         f"thread CPU mean {c['cpu_mean_us']:.1f}, p99 {c['cpu_p99_us']:.1f}, p99.9 "
         f"{c['cpu_p999_us']:.1f}, max {c['cpu_max_us']:.1f} us",
+        f"  C per step, its least thread CPU over {c['passes']} passes of the recording "
+        f"(the step's own cost, the machine's noise removed): mean "
+        f"{c['cpu_least_mean_us']:.1f}, p99 {c['cpu_least_p99_us']:.1f}, max "
+        f"{c['cpu_least_max_us']:.1f} us",
         f"  C step parts, thread CPU p99 / max: estimation {c['estimation_cpu_p99_us']:.1f} / "
         f"{c['estimation_cpu_max_us']:.1f}, prediction {c['prediction_cpu_p99_us']:.1f} / "
         f"{c['prediction_cpu_max_us']:.1f}, O2 {c['o2_cpu_p99_us']:.1f} / "

@@ -8,8 +8,13 @@
  * of those steps. Built with -DHILMPC_PROFILE, also the thread CPU p99 and max of the
  * step's parts over the steps that ran them all: estimation (the door, O3 and the
  * identification), prediction (O1, the virtual string, the free response) and O2 (the
- * MPC, its QP, the last line). */
+ * MPC, its QP, the last line). Every pass over the recording (after its reset) computes
+ * the same steps, so each record's least thread CPU time over the passes is that step's
+ * own cost without the machine's noise (a neighbour's cache and memory traffic, which
+ * the thread CPU clock still counts): passes and the mean, p99 and max of those least
+ * times over the records every full pass ran (cpu_least_*; equal to cpu_* for one pass). */
 #define _POSIX_C_SOURCE 200112L
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>
@@ -58,13 +63,15 @@ int main(int argc, char **argv) {
     double *times = malloc((size_t)want * sizeof(double));
     double *cpu = malloc((size_t)want * sizeof(double));
     double *qp = malloc((size_t)want * sizeof(double));
+    double *least = malloc((size_t)n * sizeof(double)); /* per record, over the passes */
     double *part[3];
     for (int i = 0; i < 3; ++i) part[i] = malloc((size_t)want * sizeof(double));
-    if (!times || !cpu || !qp || !part[0] || !part[1] || !part[2] ||
+    if (!times || !cpu || !qp || !least || !part[0] || !part[1] || !part[2] ||
         hilmpc_init(&ctl, NULL) != 0) {
         fprintf(stderr, "setup failed\n");
         return 2;
     }
+    for (long r = 0; r < n; ++r) least[r] = INFINITY;
     double cmd[HILMPC_NC], sum = 0.0, sum_cpu = 0.0;
     long n_qp = 0, n_parts = 0;
     int64_t iterations_max = 0, faults = 0; /* over every pass (a reset clears them) */
@@ -90,12 +97,18 @@ int main(int argc, char **argv) {
         cpu[s] = (double)(cb.tv_sec - ca.tv_sec) * 1e6 + (double)(cb.tv_nsec - ca.tv_nsec) * 1e-3;
         sum += times[s];
         sum_cpu += cpu[s];
+        if (cpu[s] < least[r]) least[r] = cpu[s];
         if (hilmpc_qp_calls(&ctl) > calls) qp[n_qp++] = cpu[s];
         if (ctl.prof[3] > 0.0) {
             for (int i = 0; i < 3; ++i) part[i][n_parts] = ctl.prof[i + 1] - ctl.prof[i];
             n_parts++;
         }
     }
+    /* the records every full pass ran (all of them when the steps end on a pass) */
+    long passes = want / n, covered = passes > 0 ? n : want;
+    double sum_least = 0.0;
+    for (long r = 0; r < covered; ++r) sum_least += least[r];
+    qsort(least, (size_t)covered, sizeof(double), cmp);
     qsort(times, (size_t)want, sizeof(double), cmp);
     qsort(cpu, (size_t)want, sizeof(double), cmp);
     printf("steps %ld mean_us %.3f p50_us %.3f p99_us %.3f p999_us %.3f max_us %.3f", want,
@@ -104,6 +117,9 @@ int main(int argc, char **argv) {
     printf(" cpu_mean_us %.3f cpu_p50_us %.3f cpu_p99_us %.3f cpu_p999_us %.3f cpu_max_us %.3f",
            sum_cpu / (double)want, cpu[want / 2], cpu[(long)(0.99 * (double)(want - 1))],
            cpu[(long)(0.999 * (double)(want - 1))], cpu[want - 1]);
+    printf(" passes %ld cpu_least_mean_us %.3f cpu_least_p99_us %.3f cpu_least_max_us %.3f",
+           passes, sum_least / (double)covered,
+           least[(long)(0.99 * (double)(covered - 1))], least[covered - 1]);
     qsort(qp, (size_t)n_qp, sizeof(double), cmp);
     printf(" qp_fraction %.6f qp_cpu_p99_us %.3f qp_iterations_max %lld faults %lld",
            (double)n_qp / (double)want, n_qp ? qp[(long)(0.99 * (double)(n_qp - 1))] : 0.0,
@@ -116,6 +132,7 @@ int main(int argc, char **argv) {
     }
     printf("\n");
     for (int i = 0; i < 3; ++i) free(part[i]);
+    free(least);
     free(qp);
     free(cpu);
     free(times);
