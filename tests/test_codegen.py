@@ -361,6 +361,8 @@ def test_bench_command_runs(capsys):
                  "simulation.analysis_start=0.5"]) == 0
     out = capsys.readouterr().out
     assert "p99" in out and "ratio of means" in out
+    # three passes of the 1000-period recording: the least time of each step over them
+    assert "its least thread CPU over 3 passes of the recording" in out
     # --rt: the recording through the real-time loop, one record per period
     assert "real-time loop hilmpc_rt (1000 periods of 1000 us): wake-up latency p50" in out
 

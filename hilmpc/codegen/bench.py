@@ -187,10 +187,13 @@ def format_report(r: dict) -> str:
         f"p99 {c['p99_us']:.1f}, p99.9 {c['p999_us']:.1f}, max {c['max_us']:.1f} us wall; "
         f"thread CPU mean {c['cpu_mean_us']:.1f}, p99 {c['cpu_p99_us']:.1f}, p99.9 "
         f"{c['cpu_p999_us']:.1f}, max {c['cpu_max_us']:.1f} us",
-        f"  C per step, its least thread CPU over {c['passes']} passes of the recording "
-        f"(the step's own cost, the machine's noise removed): mean "
-        f"{c['cpu_least_mean_us']:.1f}, p99 {c['cpu_least_p99_us']:.1f}, max "
-        f"{c['cpu_least_max_us']:.1f} us",
+        (f"  C per step, its least thread CPU over {c['passes']} passes of the recording "
+         f"(the step's own cost, the machine's noise removed): mean "
+         f"{c['cpu_least_mean_us']:.1f}, p99 {c['cpu_least_p99_us']:.1f}, max "
+         f"{c['cpu_least_max_us']:.1f} us" if c["passes"] >= 2 else
+         f"  C per step, its own cost (the least over passes of the recording): needs "
+         f"--steps {2 * r['recorded_steps']} or more (two passes of {r['recorded_steps']} "
+         f"records)"),
         f"  C step parts, thread CPU p99 / max: estimation {c['estimation_cpu_p99_us']:.1f} / "
         f"{c['estimation_cpu_max_us']:.1f}, prediction {c['prediction_cpu_p99_us']:.1f} / "
         f"{c['prediction_cpu_max_us']:.1f}, O2 {c['o2_cpu_p99_us']:.1f} / "
