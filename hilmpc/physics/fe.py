@@ -178,6 +178,13 @@ class FESystem:
     def __post_init__(self) -> None:
         self._lookup = {lab: i for i, lab in enumerate(self.labels)}
 
+    def family_mask(self, family: str, full: bool = False) -> np.ndarray:
+        """True at each DOF of ``family`` (:data:`DOF_FAMILIES`) among the free DOFs
+        (``labels``), or with ``full`` among all of them (``all_labels``)."""
+        names = DOF_FAMILIES[family]
+        return np.array([nm in names for _, nm in (self.all_labels if full else self.labels)],
+                        bool)
+
     def point_node(self, point: str) -> int:
         return {"rig": 0, "cut": self.mesh.cut_node, "bit": self.mesh.bit_node}[point]
 

@@ -60,8 +60,8 @@ def rolling_basis(fe: FESystem, nodes) -> np.ndarray:
     lumps the wall's friction onto them, a span's own modes would be left undriven by
     it, and a compressed span, which the wall's pendulum springs hold in M0, would
     buckle between them."""
-    rolling = [i for i, (_, nm) in enumerate(fe.labels) if nm in DOF_FAMILIES["rolling"]]
-    if not rolling:
+    rolling = np.flatnonzero(fe.family_mask("rolling"))
+    if not rolling.size:
         return np.zeros((fe.n, 0))
     x = fe.mesh.x
     free = sorted({int(n) for n in nodes if fe.index(int(n), "s") is not None})
@@ -173,8 +173,8 @@ def craig_bampton(fe: FESystem, cutoff_hz: float,
     wall = contact_nodes(fe, contact_spacing) \
         if contact_spacing and ("lateral" in fe.dofs or curved) else np.zeros(0, dtype=int)
     B = boundary_dofs(fe, physical_below_cut, wall)
-    rolling = [i for i, (_, nm) in enumerate(fe.labels) if nm in DOF_FAMILIES["rolling"]]
-    I = [i for i in range(n) if i not in set(B) | set(rolling)]
+    excluded = set(B) | set(np.flatnonzero(fe.family_mask("rolling")).tolist())
+    I = [i for i in range(n) if i not in excluded]
     K, M = fe.K.tocsr(), fe.M.tocsr()
     K_II = K[I][:, I].tocsc()
     K_IB = K[I][:, B]

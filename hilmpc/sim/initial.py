@@ -30,7 +30,6 @@ import numpy as np
 
 from hilmpc.config.schema import Operation, Scenario
 from hilmpc.errors import InputError
-from hilmpc.physics.fe import DOF_FAMILIES
 from hilmpc.sim.loads import reference_speed
 from hilmpc.sim.newmark import StepFunction
 
@@ -85,7 +84,7 @@ def initial_state(step: StepFunction, op: Operation, kind: str,
     nxi = lin.nxi
     q = step.q_rows[:, :nxi] @ step.x0[:nxi]
     angle = np.array([name == "theta" for _, name in model.fe.labels])
-    rolled = np.array([name in DOF_FAMILIES["rolling"] for _, name in model.fe.labels])
+    rolled = model.fe.family_mask("rolling")
     q_phys = np.asarray(model.T @ q).ravel()
     q_phys[angle | rolled] = 0.0
     v_phys = -reference_speed(op, "theta") * angle.astype(float)

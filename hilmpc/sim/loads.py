@@ -34,7 +34,7 @@ import scipy.sparse.linalg as spla
 from hilmpc.config.schema import Operation, PipeSection
 from hilmpc.errors import InputError
 from hilmpc.physics.contact import PrescribedWall, wall_contacts
-from hilmpc.physics.fe import DOF_FAMILIES, ROLLING_NAMES, FESystem, Parts, assemble
+from hilmpc.physics.fe import ROLLING_NAMES, FESystem, Parts, assemble
 from hilmpc.physics.sections import buoyancy_factor, pipe_properties
 from hilmpc.sim.wall_static import MAX_ITERATIONS, resting_normal_forces, wall_equilibrium
 from hilmpc.well.geometry import HoleGeometry
@@ -242,7 +242,7 @@ def with_rolling_plane(fe: FESystem, op: Operation) -> FESystem:
         cols.append(index[(node, ROLLING_NAMES[name])])
         vals.append(tangent[node, 0 if name in ("y", "ty") else 1])
     P = sp.csr_matrix((vals, (rows, cols)), shape=(len(lateral.all_labels), len(index)))
-    rolling = np.array([name in DOF_FAMILIES["rolling"] for _, name in fe.all_labels], float)
+    rolling = fe.family_mask("rolling", full=True).astype(float)
     keep = sp.diags(1.0 - rolling)
     k = np.zeros(len(fe.all_labels))
     np.add.at(k, [index[(int(node), "s")] for node in wall.nodes], wall.pendulum_stiffness)
