@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -42,10 +43,14 @@ element_length = "{h}"
 def pytest_configure(config):
     """Each test process (every xdist worker runs this) with one BLAS thread, as the CLI
     and the sweep workers run (:mod:`hilmpc.threads`: two workers on two cores with
-    OpenBLAS's default threads took 55 % longer)."""
+    OpenBLAS's default threads took 55 % longer), and the compiled controllers' cache in
+    the checkout."""
     from hilmpc.threads import single_blas_thread
 
     single_blas_thread()
+    # the compiled controllers' cache (hilmpc.codegen.compiled): the checkout's, shared
+    # by the workers, not the user's
+    os.environ.setdefault("HILMPC_CACHE", str(ROOT / ".pytest_cache" / "hilmpc"))
 
 
 def pytest_collection_modifyitems(config, items):

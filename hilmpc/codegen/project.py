@@ -32,6 +32,7 @@ import numpy as np
 
 from hilmpc.codegen.daqp import copy_daqp
 from hilmpc.codegen.functions import controller_functions, default_parameters, work_sizes
+from hilmpc.codegen.params import params_source
 from hilmpc.codegen.prefix import DEFAULT, apply_prefix, check_prefix, renamed
 from hilmpc.config.schema import Scenario
 from hilmpc.control.rock_identification import MEMORY
@@ -64,47 +65,6 @@ def build_controller(scenario: Scenario):
 
     sw, _ = software_string(scenario)
     return PredictiveController(scenario, sw, emulator)
-
-
-def _c_array(values, name: str, ctype: str = "double") -> str:
-    v = np.asarray(values, float).ravel()
-    body = ",\n    ".join(", ".join(f"{x:.17g}" for x in v[i:i + 6]) for i in range(0, v.size, 6))
-    return f"    .{name} = {{\n    {body}\n    }},\n"
-
-
-def _params_source(params: dict) -> str:
-    out = ['/* Default run-time parameters, written by `hilmpc codegen`. */',
-           '#include "hilmpc.h"', "", "const hilmpc_params hilmpc_default_params = {"]
-    out.append(f"    .model_hash = UINT64_C(0x{params['model_hash']:016x}),")
-    out.append(f"    .Tc = {params['Tc']:.17g},")
-    out.append(f"    .n_a = {int(params['n_a'])},")
-    out.append(f"    .nis_limit = {params['nis_limit']:.17g},")
-    out.append(f"    .nis_gate = {params['nis_gate']:.17g},")
-    out.append(f"    .blind_time = {params['blind_time']:.17g},")
-    out.append(f"    .max_gap = {int(params['max_gap'])},")
-    out.append(f"    .constrained = {int(params['constrained'])},")
-    text = "\n".join(out) + "\n"
-    for key in ("limit", "rate", "effort0", "scale", "rock_range"):
-        text += _c_array(params[key], key)
-    text += _c_array(params["mpc_gain"], "mpc_gain")  # row-major
-    text += _c_array(params["G"], "G")
-    for key in ("x0", "xa0", "w0"):
-        text += _c_array(params[key], key)
-    for key in ("P0", "P_prior_ss", "P_post_ss", "Q", "R", "H"):  # column-major
-        text += _c_array(np.asarray(params[key]).ravel(order="F"), key)
-    for key in ("K_ss", "S_inv_ss"):  # row-major
-        text += _c_array(params[key], key)
-    if "mhe_Kz" in params:
-        for key in ("mhe_Kz", "mhe_EN", "mhe_E1", "mhe_lo", "mhe_hi"):  # row-major
-            text += _c_array(params[key], key)
-        text += _c_array(np.asarray(params["mhe_H"]).ravel(order="F"), "mhe_H")
-    text += _c_array(params["x_sw0"], "x_sw0")
-    text += _c_array(params["law0"], "law0")
-    if "theta0" in params:
-        text += _c_array(params["theta0"], "theta0")
-        text += _c_array(np.asarray(params["P_theta0"]).ravel(order="F"), "P_theta0")
-        text += _c_array(params["mem0"], "mem0")
-    return text + "};\n"
 
 
 def _config_header(ctl, sizes: dict, model_source: bytes) -> tuple[str, int]:
@@ -238,7 +198,7 @@ def silence_unused_parameters(path: Path) -> int:
 
 
 def generate(scenario: Scenario, out: Path, params_only: bool = False,
-             prefix: str = DEFAULT) -> dict:
+             prefix: str = DEFAULT, controller=None) -> dict:
     """Write the C project of ``scenario``'s predictive controller into ``out`` (created
     atomically: a temporary sibling renamed when complete). Returns a summary.
 
@@ -246,7 +206,10 @@ def generate(scenario: Scenario, out: Path, params_only: bool = False,
     resolved scenario and README) change, after checking that the generated functions and
     sizes are those already in ``out`` (same stand, string, horizon and delays).
     ``prefix``: the C names, files, libraries and programs under another prefix
-    (:mod:`hilmpc.codegen.prefix`), so that two controllers link into one program."""
+    (:mod:`hilmpc.codegen.prefix`), so that two controllers link into one program.
+    ``controller``: the Python controller of the scenario's predictive phase, when the
+    caller has built it already (:func:`build_controller`); the summary's ``model_hash``
+    is the one the parameters must carry."""
     from hilmpc import __version__
     from hilmpc.config.loader import resolved_document
     from hilmpc.results import (
@@ -258,7 +221,7 @@ def generate(scenario: Scenario, out: Path, params_only: bool = False,
 
     check_prefix(prefix)
     sc = controller_scenario(scenario)
-    ctl = build_controller(sc)
+    ctl = controller if controller is not None else build_controller(sc)
     functions = controller_functions(ctl)
     sizes = work_sizes(functions)
     out = Path(out)
@@ -281,7 +244,7 @@ def generate(scenario: Scenario, out: Path, params_only: bool = False,
             ctl, sizes, (tmp / "src" / "hilmpc_model.c").read_bytes())
         (tmp / "include" / "hilmpc_config.h").write_text(config)
         (tmp / "src" / "hilmpc_params.c").write_text(
-            _params_source({**default_parameters(ctl, sc), "model_hash": model_hash}))
+            params_source({**default_parameters(ctl, sc), "model_hash": model_hash}))
         shutil.copy(TEMPLATES / "hilmpc.h", tmp / "include" / "hilmpc.h")
         for name in ("hilmpc_controller.c", "hilmpc_qp.c", "hilmpc_qp.h"):
             shutil.copy(TEMPLATES / name, tmp / "src")
@@ -300,7 +263,7 @@ def generate(scenario: Scenario, out: Path, params_only: bool = False,
                    "control_period_s": ctl.Tc, "actuator_delay_periods": ctl.n_a,
                    "python_mpc_solver": sc.hil.mpc_solver, "unused_parameters_marked": marked,
                    "estimator": "moving-horizon" if sc.hil.estimator == "mhe" else "Kalman",
-                   "hilmpc_version": __version__}
+                   "hilmpc_version": __version__, "model_hash": model_hash}
         apply_prefix(tmp, prefix)
         (tmp / "README.md").write_text(_readme(summary) + _prefix_note(prefix))
         write_toml(tmp / "scenario.resolved.toml", resolved_document(sc, __version__))

@@ -1,7 +1,9 @@
 """The compiled controller in Python: ctypes over ``libhilmpc.so`` of a generated project,
 a :class:`hilmpc.hil.interface.StandController` like the Python controller, so that the
-emulator runs it in the loop (software in the loop); and a recorder of a controller's
-inputs and outputs for replay (equivalence, benchmarks), itself a controller."""
+emulator runs it in the loop (software in the loop); its run-time parameters set from
+Python (:mod:`hilmpc.codegen.params`), so that one compiled library serves every tuning of
+its model; and a recorder of a controller's inputs and outputs for replay (equivalence,
+benchmarks), itself a controller."""
 
 from __future__ import annotations
 
@@ -10,15 +12,74 @@ from pathlib import Path
 
 import numpy as np
 
+from hilmpc.codegen.params import TYPE_CODES, flat_parameters
+
 _D = ctypes.POINTER(ctypes.c_double)
+# the numpy type of each HILMPC_PARAM_* code (hilmpc.h)
+_DTYPES = {TYPE_CODES["double"]: np.float64, TYPE_CODES["int"]: np.intc,
+           TYPE_CODES["int64"]: np.int64, TYPE_CODES["uint64"]: np.uint64}
+
+
+class _Field(ctypes.Structure):
+    """An entry of ``hilmpc_param_fields`` (``hilmpc_param_field`` in hilmpc.h)."""
+
+    _fields_ = [("name", ctypes.c_char_p), ("offset", ctypes.c_size_t),
+                ("count", ctypes.c_size_t), ("type", ctypes.c_int)]
+
+
+def parameter_fields(lib: ctypes.CDLL) -> dict[str, tuple[int, int, int]]:
+    """{field: (byte offset, element count, HILMPC_PARAM_* type)} of a compiled
+    controller's ``hilmpc_params``, read from its table (NULL-terminated)."""
+    first = _Field.in_dll(lib, "hilmpc_param_fields")
+    table = ctypes.cast(ctypes.addressof(first), ctypes.POINTER(_Field))
+    out, i = {}, 0
+    while table[i].name is not None:
+        f = table[i]
+        out[f.name.decode()] = (int(f.offset), int(f.count), int(f.type))
+        i += 1
+    return out
+
+
+def parameter_block(lib: ctypes.CDLL, params: dict) -> ctypes.Array:
+    """A ``hilmpc_params`` of ``lib`` holding ``params`` (the keys of
+    :func:`hilmpc.codegen.functions.default_parameters` and ``model_hash``): every field of
+    the library's table must be given, with the element count and type it has there (a
+    parameter set made for another model is refused here, by its shape, or by
+    ``hilmpc_init``, by its ``model_hash``)."""
+    lib.hilmpc_params_size.restype = ctypes.c_size_t
+    block = ctypes.create_string_buffer(int(lib.hilmpc_params_size()))
+    raw = np.frombuffer(block, dtype=np.uint8)
+    fields = parameter_fields(lib)
+    given = flat_parameters(params)
+    missing = sorted(set(fields) - {name for name, _, _ in given})
+    if missing:
+        raise ValueError(f"parameters missing for the compiled controller: {missing}")
+    for name, ctype, values in given:
+        if name not in fields:
+            raise ValueError(f"the compiled controller has no parameter {name!r}")
+        offset, count, code = fields[name]
+        if code != TYPE_CODES[ctype] or count != values.size:
+            raise ValueError(f"parameter {name!r}: {values.size} values of {ctype}, the "
+                             f"compiled controller has {count} of type {code}")
+        dtype = np.dtype(_DTYPES[code])
+        raw[offset:offset + count * dtype.itemsize] = \
+            np.ascontiguousarray(values, dtype=dtype).view(np.uint8)
+    return block
 
 
 class CController:
-    """The generated controller of ``project`` (built: ``libhilmpc.so`` present)."""
+    """The generated controller: ``library`` is its ``libhilmpc.so`` or a built project
+    holding one. Initialised with the library's default parameters, or with ``params``
+    (:func:`parameter_block`; :func:`hilmpc.codegen.compiled.compiled_controller` gives
+    both for a scenario)."""
 
-    def __init__(self, project: Path, nc: int, held: tuple[str, ...] = (),
-                 rock_signals: tuple[str, ...] = ()):
-        self.lib = ctypes.CDLL(str(Path(project) / "libhilmpc.so"))
+    def __init__(self, library: Path, nc: int, held: tuple[str, ...] = (),
+                 rock_signals: tuple[str, ...] = (), params: dict | None = None):
+        library = Path(library)
+        if library.is_dir():
+            library = library / "libhilmpc.so"
+        self.library = library
+        self.lib = ctypes.CDLL(str(library))
         self.lib.hilmpc_controller_size.restype = ctypes.c_size_t
         self.lib.hilmpc_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
                                          _D, _D, _D, _D, _D]
@@ -28,7 +89,12 @@ class CController:
         self.lib.hilmpc_identified.restype = ctypes.c_int64
         self.lib.hilmpc_identified.argtypes = [ctypes.c_void_p, _D]
         self.mem = ctypes.create_string_buffer(int(self.lib.hilmpc_controller_size()))
-        code = self.lib.hilmpc_init(self.mem, None)
+        self._params = None if params is None else parameter_block(self.lib, params)
+        offset = parameter_fields(self.lib)["model_hash"][0]
+        source = self._params if self._params is not None else \
+            (ctypes.c_char * (offset + 8)).in_dll(self.lib, "hilmpc_default_params")
+        self.model_hash = int(np.frombuffer(source, np.uint64, 1, offset)[0])
+        code = self.lib.hilmpc_init(self.mem, self._params)
         if code != 0:
             self.lib.hilmpc_strerror.restype = ctypes.c_char_p
             raise RuntimeError(f"hilmpc_init failed ({code}): "

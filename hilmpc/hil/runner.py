@@ -50,8 +50,9 @@ def _mat_name(text: str) -> str:
 def hil_run(scenario: Scenario, out: Path, controller: str = "python",
             progress: bool = False) -> dict:
     """Every phase against the reference. ``controller = "c"``: each predictive phase runs
-    the C controller generated for it (in ``out/c_controller_<phase>/``, built with the
-    default flags) in place of the Python one; ``"fmu"``: that controller's FMU
+    the C controller generated for it (written to ``out/c_controller_<phase>/``; the
+    library of its model built once with the default flags and kept in the cache,
+    :mod:`hilmpc.codegen.compiled`) in place of the Python one; ``"fmu"``: that controller's FMU
     (:mod:`hilmpc.codegen.fmu`) through FMPy."""
     start = scenario.simulation.analysis_start or 0.5 * scenario.simulation.duration
     ref = run_reference(scenario)
@@ -65,14 +66,15 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python",
     for name, sc in _phases(scenario):
         factory = None
         if controller in ("c", "fmu") and sc.hil.mode == "predictive":
-            from hilmpc.codegen.project import build, generate
-            from hilmpc.codegen.sil import c_controller_factory
+            from hilmpc.codegen.compiled import compiled_controller
+            from hilmpc.codegen.project import build_controller, generate
 
             project = out / f"c_controller_{name}"
-            generate(sc, project)
-            if controller == "c":
-                build(project, target="libhilmpc.so")
-                factory = c_controller_factory(project)
+            design = build_controller(sc)
+            generate(sc, project, controller=design)
+            if controller == "c":  # its model's library from the cache (built once)
+                compiled = compiled_controller(sc, controller=design, project=project)
+                factory = lambda *_, c=compiled: c  # noqa: E731
             else:
                 from hilmpc.codegen.fmu import build_fmu, fmu_controller_factory
 

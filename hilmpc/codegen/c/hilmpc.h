@@ -88,6 +88,23 @@ typedef struct {
 
 extern const hilmpc_params hilmpc_default_params;
 
+/* The parameters' fields, for callers that set them at run time through a foreign-function
+ * interface (Python ctypes, hilmpc.codegen.sil): each field's name, byte offset in
+ * hilmpc_params, element count and type. Generated in hilmpc_params.c from the list that
+ * writes the defaults; the table ends with a NULL name. */
+#define HILMPC_PARAM_DOUBLE 0
+#define HILMPC_PARAM_INT 1
+#define HILMPC_PARAM_INT64 2
+#define HILMPC_PARAM_UINT64 3
+typedef struct {
+    const char *name;
+    size_t offset; /* bytes from the start of hilmpc_params */
+    size_t count;  /* elements */
+    int type;      /* HILMPC_PARAM_* */
+} hilmpc_param_field;
+
+extern const hilmpc_param_field hilmpc_param_fields[];
+
 /* One independent block of the O2 QP (channels the Hessian couples) and the DAQP
  * workspace that solves it: every array DAQP works in lives here, sized at generation
  * (HILMPC_QPN variables at most, 2 HILMPC_QPN constraints: the amplitude limits as
@@ -206,6 +223,7 @@ void hilmpc_set_loads(hilmpc_controller *c, const double *loads);
 
 /* For foreign-function callers (Python ctypes): the struct's size and its counters. */
 size_t hilmpc_controller_size(void);
+size_t hilmpc_params_size(void);
 int64_t hilmpc_faults(const hilmpc_controller *c);
 int64_t hilmpc_qp_calls(const hilmpc_controller *c);
 int64_t hilmpc_qp_iterations_max(const hilmpc_controller *c); /* the longest QP solve */

@@ -69,6 +69,7 @@ static int params_valid(const hilmpc_params *p) {
 }
 
 size_t hilmpc_controller_size(void) { return sizeof(hilmpc_controller); }
+size_t hilmpc_params_size(void) { return sizeof(hilmpc_params); }
 int64_t hilmpc_faults(const hilmpc_controller *c) { return c->faults; }
 int64_t hilmpc_qp_calls(const hilmpc_controller *c) { return c->qp_calls; }
 int64_t hilmpc_qp_iterations_max(const hilmpc_controller *c) { return c->qp_iterations_max; }
