@@ -1,12 +1,9 @@
 """The controller step's time under hostile timing and input (issue [J]), beside the
 nominal step's, in one run: the torsional controller of ``hil_phases`` (its own estimator,
-the MPC QP by DAQP as in the generated C) recorded over 1.5 s, then each variant of
-:func:`hilmpc.rig.hostile.hostile_inputs` replayed
-
-* in C: ``hilmpc_bench`` (the recording replayed from a reset until ``--steps`` steps
-  have run), wall and thread CPU time per step;
-* in Python: the same inputs through a fresh :class:`PredictiveController`, thread CPU
-  time per step (the first 10 steps, which build the look-ahead functions, left out).
+the MPC QP by DAQP) recorded over 1.5 s, then each variant of
+:func:`hilmpc.rig.hostile.hostile_inputs` replayed by ``hilmpc_bench`` (the recording
+replayed from a reset until ``--steps`` steps have run), wall and thread CPU time per
+step. (The step exists once, in C, since issue [F] 4: there is no Python step to time.)
 
 The figure of the issue is the ratio of each case's p99 to the nominal p99, taken in the
 same run (these machines are shared: compare ratios, not absolute numbers).
@@ -19,30 +16,17 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 from hilmpc.codegen.bench import c_step_times
-from hilmpc.codegen.project import build, build_controller, controller_scenario, generate
+from hilmpc.codegen.project import build, controller_scenario, generate
 from hilmpc.codegen.sil import record
 from hilmpc.config.loader import load_scenario
 from hilmpc.rig.hostile import CASES, hostile_inputs
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def python_cpu_us(sc, rows: np.ndarray) -> np.ndarray:
-    """Thread CPU time [us] of each Python controller step over ``rows``."""
-    ctl = build_controller(sc)
-    nc = ctl.nc
-    out = []
-    for row in rows:
-        c0 = time.thread_time()
-        ctl.step(row[0], row[1], row[2:2 + nc], row[2 + nc:2 + 2 * nc], row[2 + 2 * nc:])
-        out.append(time.thread_time() - c0)
-    return np.array(out[10:]) * 1e6
 
 
 def main() -> None:
@@ -51,7 +35,6 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="write the figures here")
     args = ap.parse_args()
     sc = controller_scenario(load_scenario(ROOT / "scenarios/hil_phases.toml", {
-        "hil.mpc_solver": "qp-daqp",  # the generated C's solver, in Python too
         "simulation.duration": 1.5, "simulation.analysis_start": 0.75}))
     _, rec = record(sc)
     rows = np.array(rec.inputs)
@@ -68,31 +51,24 @@ def main() -> None:
             path = Path(tmp) / f"{name}.txt"
             np.savetxt(path, data, fmt="%.17g")
             c = c_step_times(project, path, args.steps)
-            py = python_cpu_us(sc, data)
             report["cases"][name] = {
                 "c_wall_p99_us": c["p99_us"], "c_cpu_p50_us": c["cpu_p50_us"],
                 "c_cpu_p99_us": c["cpu_p99_us"], "c_cpu_max_us": c["cpu_max_us"],
                 "c_qp_fraction": c["qp_fraction"],
                 **{f"c_{k}_cpu_p99_us": c[f"{k}_cpu_p99_us"]
-                   for k in ("estimation", "prediction", "o2")},
-                "python_cpu_p50_us": float(np.median(py)),
-                "python_cpu_p99_us": float(np.percentile(py, 99)),
-                "python_cpu_max_us": float(py.max())}
+                   for k in ("estimation", "prediction", "o2")}}
     nominal = report["cases"]["nominal"]
     print(f"{sc.name}: step time under hostile input ({sc.hil.estimator}, "
-          f"{sc.hil.mpc_solver}; C {args.steps} steps per case, Python one pass)")
+          f"{sc.hil.mpc_solver}; {args.steps} steps per case)")
     print(f"{'case':22s} {'C wall p99':>11s} {'C CPU p99':>10s} {'C CPU max':>10s} "
-          f"{'ratio':>6s} {'QP':>5s} {'est/pred/O2 p99':>17s} | {'Py CPU p99':>10s} "
-          f"{'ratio':>6s}")
+          f"{'ratio':>6s} {'QP':>5s} {'est/pred/O2 p99':>17s}")
     for name, r in report["cases"].items():
         r["c_cpu_p99_ratio"] = r["c_cpu_p99_us"] / nominal["c_cpu_p99_us"]
-        r["python_cpu_p99_ratio"] = r["python_cpu_p99_us"] / nominal["python_cpu_p99_us"]
         parts = "/".join(f"{r.get(f'c_{k}_cpu_p99_us', float('nan')):.0f}"
                          for k in ("estimation", "prediction", "o2"))
         print(f"{name:22s} {r['c_wall_p99_us']:9.1f}us {r['c_cpu_p99_us']:8.1f}us "
               f"{r['c_cpu_max_us']:8.1f}us {r['c_cpu_p99_ratio']:6.2f} "
-              f"{100 * r['c_qp_fraction']:4.0f}% {parts:>17s} | "
-              f"{r['python_cpu_p99_us']:8.0f}us {r['python_cpu_p99_ratio']:6.2f}")
+              f"{100 * r['c_qp_fraction']:4.0f}% {parts:>17s}")
     worst = max(r["c_cpu_p99_ratio"] for r in report["cases"].values())
     print(f"worst C CPU p99 ratio to nominal: {worst:.2f} (issue [J] floor: 2)")
     if args.json:

@@ -400,8 +400,7 @@ def cmd_bench(args) -> int:
     from hilmpc.codegen.bench import bench, format_report
     from hilmpc.runner import load
 
-    overrides = {"hil.mpc_solver": "qp-daqp", **_overrides(args.set)}
-    scenario, _ = load(args.scenario, overrides)
+    scenario, _ = load(args.scenario, _overrides(args.set))
     r = bench(scenario, steps=args.steps, tight=args.tight, rt=args.rt)
     print(json.dumps(r, indent=2) if args.json else format_report(r))
     return 0
@@ -500,9 +499,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "model.sections[0].length=2000")
     r.add_argument("--model", choices=["m0", "m1"], help="drill-string model to simulate")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--controller", choices=["python", "c", "fmu"], default="python",
-                   help="c: the predictive phases run the generated C controller (SIL); "
-                        "fmu: its FMI 2.0 FMU, through FMPy")
+    r.add_argument("--controller", choices=["c", "fmu"], default="c",
+                   help="c (default): the predictive phases run the controller's step, "
+                        "written once in C (compiled once per model, cached); fmu: its "
+                        "FMI 2.0 FMU, through FMPy")
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("sweep", help="run a parameter sweep of a scenario")
@@ -593,7 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "co-simulation FMU (needs FMPy: pip install 'hilmpc[fmu]')")
     cg.set_defaults(func=cmd_codegen)
 
-    b = sub.add_parser("bench", help="time the C and the Python controller step")
+    b = sub.add_parser("bench", help="time the controller step (the generated C)")
     b.add_argument("scenario", nargs="?", type=resolve_file, default="hil_phases",
                    help="scenario file, or the name of a shipped one")
     b.add_argument("--steps", type=_positive_int, default=100_000,

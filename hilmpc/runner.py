@@ -43,10 +43,10 @@ def load(path: str | Path, overrides: dict | None = None,
 
 
 def run(path: str | Path, out: str | Path | None = None, overrides: dict | None = None,
-        model: str | None = None, progress: bool = True, controller: str = "python") -> dict:
+        model: str | None = None, progress: bool = True, controller: str = "c") -> dict:
     """Run a scenario file and write its result directory; returns the metrics.
-    ``controller = "c"``: HIL runs use the generated C controller (software in the loop);
-    ``"fmu"``: its FMU."""
+    ``controller``: HIL runs step the predictive controller's C step in the loop
+    (``"c"``) or its FMU (``"fmu"``)."""
     scenario, spath = load(path, overrides, model)
     out_dir = Path(out) if out else Path("results") / scenario.name
     with atomic_directory(out_dir) as tmp:

@@ -48,9 +48,10 @@ def pytest_configure(config):
     from hilmpc.threads import single_blas_thread
 
     single_blas_thread()
-    # the compiled controllers' cache (hilmpc.codegen.compiled): the checkout's, shared
-    # by the workers, not the user's
+    # the loop's compiled controllers (hilmpc.codegen.compiled): cached in the checkout,
+    # shared by the workers, not the user's; built at -O0 (see CHECK_CFLAGS)
     os.environ.setdefault("HILMPC_CACHE", str(ROOT / ".pytest_cache" / "hilmpc"))
+    os.environ.setdefault("HILMPC_CFLAGS", "-O0")
 
 
 def pytest_collection_modifyitems(config, items):

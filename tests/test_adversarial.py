@@ -1,10 +1,11 @@
 """Issue [J], the door and the last line: hostile timing and input on the rig path, the
-Python and the generated C controller alike. Whatever the clock and the samples do
-(an outage of 1000 periods, jumps of 30 s and 100 s, a 30 % random mix of bad input,
-alternating garbage, negative, decreasing, frozen or future times, NaN and infinite
-clocks), every command is finite, within the drive's amplitude limit and never moves
-faster than its rate limit; a controller that cannot go on enters safe mode (a ramp to
-zero, latched) instead of wedging; and C equals Python on every case."""
+loop's controller (the C step through ctypes) and the generated project's replay alike.
+Whatever the clock and the samples do (an outage of 1000 periods, jumps of 30 s and
+100 s, a 30 % random mix of bad input, alternating garbage, negative, decreasing, frozen
+or future times, NaN and infinite clocks), every command is finite, within the drive's
+amplitude limit and never moves faster than its rate limit; a controller that cannot go
+on enters safe mode (a ramp to zero, latched) instead of wedging; and the project's
+replay program gives the loop's commands on every case."""
 
 import subprocess
 
@@ -20,7 +21,7 @@ from tests.conftest import CHECK_CFLAGS, ROOT
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    """The torsional controller of hil_phases (Kalman, qrqp) over 1.5 s: the project, the
+    """The torsional controller of hil_phases (Kalman, DAQP) over 1.5 s: the project, the
     recorded inputs (t_k, t_sample, effort, speed, torque and WOB on bit)."""
     sc = controller_scenario(load_scenario(ROOT / "scenarios/hil_phases.toml", {
         "hil.estimator": "kalman", "hil.mpc_solver": "qp-daqp",
@@ -32,8 +33,13 @@ def recorded(tmp_path_factory):
     return sc, project, np.array(rec.inputs)
 
 
-def _python(sc, rows: np.ndarray) -> np.ndarray:
-    ctl = build_controller(sc)
+def _loop(sc, rows: np.ndarray) -> np.ndarray:
+    """The loop's controller (the C step through ctypes, its library at the tests'
+    flags) on ``rows``: commands, predicted speeds, desired efforts, safe mode."""
+    from hilmpc.hil.cosim import emulator, software_string
+    from hilmpc.hil.predictive import PredictiveController
+
+    ctl = PredictiveController(sc, software_string(sc)[0], emulator)
     nc = ctl.nc
     out = []
     for row in rows:
@@ -55,13 +61,14 @@ def test_hostile_timing_and_input(recorded, tmp_path, case):
     sc, project, rows = recorded
     ctl = build_controller(sc)
     data = hostile_inputs(rows, ctl.Tc)[case]
-    py = _python(sc, data)
+    py = _loop(sc, data)
     c = _c(project, data, tmp_path)
     assert c.shape[0] == len(data)
     for cmd, safe in ((py[:, 0], py[:, -1] > 0), (c[:, 0], c[:, -1].astype(int) & 8 > 0)):
         _check_safe(ctl, case, cmd, safe)
     # garbage (values a million times too large) is rejected by the innovation gate and
-    # the load cell's range, so C and Python agree on every case
+    # the load cell's range, so the replay (-O0 -Werror build of the project) and the loop
+    # agree on every case
     np.testing.assert_allclose(c[:, 0], py[:, 0], rtol=1e-6, atol=1e-6 * ctl.limit[0])
     assert np.array_equal(c[:, -1].astype(int) & 8 > 0, py[:, -1] > 0)
 

@@ -1,7 +1,9 @@
-"""Issue [C]: the generated C controller. Equivalence with the Python controller on the
-recorded measurements of a scenario (relative error <= 1e-6; torsion and two channels),
-the same under AddressSanitizer and UndefinedBehaviorSanitizer, warning-free builds with
-gcc and clang (-Wall -Wextra -Werror), software in the loop, bad input."""
+"""Issue [C]: the generated C controller. The generated project, built by its own
+Makefile, replays the HIL loop's controller (the same C step, issue [F] 4: compiled once
+per model at the tests' flags and called through ctypes) on the loop's recorded
+measurements (relative error <= 1e-6; one, two and five channels), the same under
+AddressSanitizer and UndefinedBehaviorSanitizer, warning-free builds with gcc and clang
+(-Wall -Wextra -Werror), the project's library in the loop, bad input."""
 
 import os
 import shutil
@@ -42,7 +44,7 @@ def _replay(project: Path, rec, env=None) -> np.ndarray:
 
 
 def _relative_error(c: np.ndarray, py: np.ndarray) -> float:
-    """Largest |C - Python| / max(|Python|, 1) over commands, predicted speeds and desired
+    """Largest |replay - loop| / max(|loop|, 1) over commands, predicted speeds and desired
     efforts (the status column of the C output is dropped)."""
     out = c[:, :py.shape[1]]
     return float(np.max(np.abs(out - py) / np.maximum(np.abs(py), 1.0)))
@@ -70,7 +72,7 @@ def test_the_public_header_stands_alone(torsion, tmp_path):
     assert not any(p.name.startswith("hilmpc_model") for p in (project / "include").iterdir())
 
 
-def test_equivalence_with_the_python_controller(torsion):
+def test_the_project_replays_the_loops_controller(torsion):
     sc, project, rec = torsion
     c = _replay(project, rec)
     py = np.array(rec.outputs)
@@ -241,7 +243,7 @@ def test_warning_free_with_clang(torsion, tmp_path):
 
 
 def _equivalence(tmp_path, name: str, channels: int, **extra) -> float:
-    """Generate, build (-Werror) and replay a scenario's controller against Python."""
+    """Generate, build (-Werror) and replay a scenario's controller against the loop's."""
     sc = _scenario(name, **extra)
     project = tmp_path / name
     summary = generate(sc, project)
@@ -256,12 +258,9 @@ def _equivalence(tmp_path, name: str, channels: int, **extra) -> float:
                                                      ("hil_lateral_phases", 5, 0.2)])
 def test_equivalence_with_the_limits_binding(tmp_path, name, channels, duration):
     """Issue [F]: with the drive limits at 5 % (bench --tight 0.05) the MPC solves its QP
-    (DAQP, warm-started in C, cold in Python; five channels: three blocks) in most
-    steps (measured: 998 of 1000, 998 of 1000, 157 of 200): C equals Python to 1e-6, no
-    QP fails (status 0 on every step). Five channels over 0.2 s only: there the
-    differences grow tenfold every 35 periods through the stiff lateral cut
-    (test_lateral_channel_equivalence_and_rig_link), with the limits binding as without
-    (measured: 5.7e-7 up to period 248)."""
+    (DAQP on its blocks, warm-started; five channels: three blocks) in most steps
+    (measured: 998 of 1000, 998 of 1000, 157 of 200): the project's replay equals the
+    loop to 1e-6, no QP fails (status 0 on every step, in the loop and the replay)."""
     from hilmpc.codegen.bench import tightened
     from hilmpc.hil.predictive import PredictiveController
 
@@ -279,7 +278,7 @@ def test_equivalence_with_the_limits_binding(tmp_path, name, channels, duration)
     result, rec = record(sc, factory)
     c = _replay(project, rec)
     assert result.stable
-    assert ctls[0].o2.qp_calls >= 0.75 * len(rec.outputs) and ctls[0].o2.failures == 0
+    assert ctls[0].qp_calls >= 0.75 * len(rec.outputs) and not any(ctls[0].status)
     assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
     assert np.all(c[:, -1] == 0)
 
@@ -290,8 +289,10 @@ def test_two_channel_equivalence(tmp_path, estimator):
         <= 1e-6
 
 
-def test_software_in_the_loop_gives_the_python_run(torsion):
-    """The compiled controller in the emulator's loop (ctypes): the same run."""
+def test_the_projects_library_in_the_loop_gives_the_loops_run(torsion):
+    """The generated project's own library (-O2) in the emulator's loop: the loop's run
+    (the cached library at the tests' flags), and the identified law as the project's
+    library reports it (hilmpc_identified)."""
     sc, project, rec = torsion
     build(project, cflags="-O2", target="libhilmpc.so")
     c_run = run_hil(sc, controller_factory=c_controller_factory(project))
@@ -300,7 +301,6 @@ def test_software_in_the_loop_gives_the_python_run(torsion):
     for key in ("bit_speed", "interface_torque", "actuator_torque", *IDENTIFIED_SIGNALS):
         a, b = c_run.signals[key], py_run.signals[key]
         assert np.max(np.abs(a - b)) <= 1e-6 * max(np.abs(b).max(), 1.0), key
-    # the identified law as the C controller reports it (hilmpc_identified)
     rock_c, rock_py = c_run.info["rock"], py_run.info["rock"]
     assert rock_c["identification"] and rock_py["identification"]
     assert rock_c["breakaways"] == rock_py["breakaways"] >= 1
@@ -360,7 +360,7 @@ def test_bench_command_runs(capsys):
                  "--rt", "--set", "simulation.duration=1.0", "--set",
                  "simulation.analysis_start=0.5"]) == 0
     out = capsys.readouterr().out
-    assert "p99" in out and "ratio of means" in out
+    assert "p99" in out and "Python" not in out  # the step exists once: no Python step
     # three passes of the 1000-period recording: the least time of each step over them
     assert "its least thread CPU over 3 passes of the recording" in out
     # --rt: the recording through the real-time loop, one record per period
@@ -560,7 +560,7 @@ def test_moving_horizon_estimator_in_c(tmp_path):
 
 def test_equivalence_with_jitter_and_a_fractional_delay(tmp_path):
     """Samples off the grid (10.5 ms sensor delay plus 0-2 ms jitter): the full Riccati
-    recursion and the interpolated measurement, in C as in Python."""
+    recursion and the interpolated measurement, replayed as in the loop."""
     sc = _scenario("hil_phases", **{"hil.stand.delays.sensor": 0.0105,
                                     "hil.stand.delays.jitter": 0.002})
     project = tmp_path / "jitter"
@@ -572,7 +572,7 @@ def test_equivalence_with_jitter_and_a_fractional_delay(tmp_path):
 
 def test_retuning_rewrites_only_the_parameters(torsion, tmp_path, capsys):
     """A new move weight changes the MPC matrices, not the generated functions: the
-    project is retuned in place and still equals the retuned Python controller."""
+    project is retuned in place and replays the loop's retuned controller."""
     sc, project, _ = torsion
     tuned = tmp_path / "tuned"
     shutil.copytree(project, tuned)
@@ -623,20 +623,19 @@ def _parameter_sizes(project: Path, hashed: bool = False) -> list[str]:
             and (hashed or "HILMPC_MODEL_HASH" not in ln)]
 
 
-def test_run_with_the_c_controller_gives_the_python_metrics(tmp_path):
-    """`hilmpc run --controller c`: the phases scenario's metrics as with Python."""
+def test_run_with_the_fmu_gives_the_metrics_of_the_step(tmp_path):
+    """`hilmpc run --controller fmu`: the phases scenario's metrics as with the step
+    through ctypes (the default, `--controller c`)."""
     import json
 
     args = ["--set", "hil.estimator=kalman", "--set", "hil.mpc_solver=qp-daqp",
             "--set", "simulation.duration=1.5", "--set", "simulation.analysis_start=0.75",
             "--quiet"]
     s = str(ROOT / "scenarios/hil_phases.toml")
-    assert main(["run", s, "--controller", "c", "--out", str(tmp_path / "c"), *args]) == 0
-    assert main(["run", s, "--out", str(tmp_path / "py"), *args]) == 0
+    assert main(["run", s, "--out", str(tmp_path / "c"), *args]) == 0
     # issue [I] 1: --controller fmu, the FMU of the same C through FMPy
     assert main(["run", s, "--controller", "fmu", "--out", str(tmp_path / "f"), *args]) == 0
     c = json.loads((tmp_path / "c" / "metrics.json").read_text())
-    py = json.loads((tmp_path / "py" / "metrics.json").read_text())
     fmu = json.loads((tmp_path / "f" / "metrics.json").read_text())
     assert fmu["controller"] == "fmu"
     assert (tmp_path / "f" / "c_controller_4_predictive" / "hilmpc.fmu").is_file()
@@ -645,21 +644,20 @@ def test_run_with_the_c_controller_gives_the_python_metrics(tmp_path):
             if key != "window_s":
                 assert fmu["runs"][name]["global"][key]["J2"] == pytest.approx(
                     value["J2"], rel=1e-9, abs=1e-12), (name, key)
-    assert c["controller"] == "c" and (tmp_path / "c" / "c_controller_4_predictive").is_dir()
+    assert c["controller"] == "c" and not (tmp_path / "c" / "c_controller_4_predictive").exists()
     # issue [H]: a HIL run writes its time series as .mat too, a struct per run
     import scipy.io
 
-    mat = scipy.io.loadmat(tmp_path / "py" / "timeseries.mat")
-    assert {f"phase_{name}" for name in py["runs"]} | {"reference"} <= set(mat)
-    csv = np.loadtxt(tmp_path / "py" / "timeseries_4_predictive.csv", delimiter=",",
+    mat = scipy.io.loadmat(tmp_path / "c" / "timeseries.mat")
+    assert {f"phase_{name}" for name in c["runs"]} | {"reference"} <= set(mat)
+    csv = np.loadtxt(tmp_path / "c" / "timeseries_4_predictive.csv", delimiter=",",
                      skiprows=1)
     np.testing.assert_allclose(mat["phase_4_predictive"]["bit_speed"][0, 0].ravel(),
                                csv[:, 3], rtol=1e-8)
-    for name, run in py["runs"].items():
-        for key, value in run["global"].items():
-            if key != "window_s":
-                assert c["runs"][name]["global"][key]["J2"] == pytest.approx(
-                    value["J2"], rel=1e-6, abs=1e-12), (name, key)
+    # the Python step is gone: asking for it is refused in one line (exit 2)
+    with pytest.raises(SystemExit) as exc:
+        main(["run", s, "--controller", "python", "--out", str(tmp_path / "p"), *args])
+    assert exc.value.code == 2
 
 
 def _largest_difference(a, b) -> float:
@@ -804,12 +802,8 @@ def test_udp_link_paced_to_the_wall_clock(torsion):
 def test_lateral_channel_equivalence_and_rig_link(tmp_path):
     """Five channels (torsion, lateral force and bending moment in two planes) and the
     rock load cell's two bit moments: the generated project builds warning-free and
-    replays the Python controller; the rig program, with the five channel slots and the
-    loads in its datagrams, runs the same loop over UDP. Over 0.2 s: in this loop the
-    rounding differences between C and Python grow about tenfold every 35 periods
-    (measured: 2e-11 at 150, 7e-7 at 285 periods), through the virtual string's stiff
-    lateral cut (1.9e5 N*m*s/rad per period in tilt against 635 in torsion), while the
-    torsional loops stay at 1e-12 over 2000."""
+    replays the loop's controller; the rig program, with the five channel slots and the
+    loads in its datagrams, runs the same loop over UDP (over 0.2 s)."""
     sc = _scenario("hil_lateral_phases", **{"simulation.duration": 0.2,
                                             "simulation.analysis_start": 0.1})
     project = tmp_path / "lateral"
@@ -817,7 +811,7 @@ def test_lateral_channel_equivalence_and_rig_link(tmp_path):
     assert summary["channels"] == 5
     build(project, cflags=CHECK_CFLAGS, target="hilmpc_replay")
     build(project, cflags=CHECK_CFLAGS, target="hilmpc_rig")
-    python_run, rec = record(sc)
+    loop_run, rec = record(sc)
     inputs = np.array(rec.inputs)
     # the load cell: two bit moments, torque and weight on bit, recorded and replayed
     assert inputs.shape[1] == 2 + 2 * 5 + 4
@@ -826,16 +820,16 @@ def test_lateral_channel_equivalence_and_rig_link(tmp_path):
     assert rig["received"] == 200 and rig["malformed"] == 0 and counters.missing_periods == 0
     for key in ("interface_lateral_force_y", "interface_moment_z", "actuator_lateral_force_z",
                 "bit_speed"):
-        assert _relative_error(udp.signals[key][:, None], python_run.signals[key][:, None]) \
+        assert _relative_error(udp.signals[key][:, None], loop_run.signals[key][:, None]) \
             <= 1e-6, key
 
 
-def test_rock_identification_in_c_equals_python(tmp_path):
+def test_rock_identification_replays_under_sanitizers(tmp_path):
     """Issue [E]: on a rock the controller was not told of (the issue's combined case:
     static friction +20 %, kinetic -20 %, decay x2), MHE estimator, over the first
     breakaway (2.5 s): the bit law's parameters are run-time inputs of the generated
-    functions, the identification (hm_rock_update) and the observer's measured bit load
-    run in C as in Python (<= 1e-6), also under ASan/UBSan."""
+    functions; the identification (hm_rock_update) finds the static friction (0.96) and
+    the project's replay gives the loop's commands (<= 1e-6), also under ASan/UBSan."""
     sc = _scenario("hil_phases", **{
         "hil.estimator": "mhe", "simulation.duration": 2.5,
         "hil.rock_mismatch.static_friction": 0.2, "hil.rock_mismatch.kinetic_friction": -0.2,
@@ -846,9 +840,9 @@ def test_rock_identification_in_c_equals_python(tmp_path):
     assert "#define HILMPC_ROCK_ID 1" in header and "#define HILMPC_NR 2" in header
     build(project, cflags="-O2 -Werror", target="hilmpc_replay")
     _, rec = record(sc)
-    ctl = rec.inner
-    assert ctl.o3.mem[2] >= 1  # a breakaway was seen, the law moved off the prior
-    assert ctl.o3.law[0] == pytest.approx(0.96, rel=0.02)
+    law, breakaways = rec.inner.identified_law()
+    assert breakaways >= 1  # a breakaway was seen, the law moved off the prior
+    assert law[0] == pytest.approx(0.96, rel=0.02)
     py = np.array(rec.outputs)
     c = _replay(project, rec)
     # nothing rejected, held or safe; the QP capped at its 50 iterations (status 2, the

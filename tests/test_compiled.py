@@ -1,15 +1,22 @@
-"""Issue [F] 4: the compiled controller's parameters set from Python at run time, its
-library built once per model and kept in a cache (:mod:`hilmpc.codegen.compiled`)."""
+"""Issue [F] 4: the loop's controller is the compiled step, its parameters set from
+Python at run time, its library built once per model and kept in a cache
+(:mod:`hilmpc.codegen.compiled`)."""
 
 import re
 
 import numpy as np
 import pytest
 
-from hilmpc.codegen.compiled import compiled_controller, compiled_controller_factory
+from hilmpc.codegen.compiled import controller_library
 from hilmpc.codegen.params import FIELDS
-from hilmpc.codegen.project import TEMPLATES, build_controller, controller_scenario
-from hilmpc.codegen.sil import record
+from hilmpc.codegen.project import (
+    TEMPLATES,
+    build,
+    build_controller,
+    controller_scenario,
+    generate,
+)
+from hilmpc.codegen.sil import c_controller_factory
 from hilmpc.config.loader import load_scenario
 from hilmpc.hil.cosim import run_hil
 from tests.conftest import CHECK_CFLAGS, ROOT
@@ -37,41 +44,49 @@ def test_the_parameter_list_is_the_struct():
     assert names == [name for name, _, _ in FIELDS]
 
 
+def _entries(cache) -> list:
+    """The cache's entries (not its lock files nor a build under way)."""
+    return [p for p in (cache / "controllers").iterdir() if not p.name.startswith(".")]
+
+
+def _runs(tmp_path, monkeypatch, *scenarios):
+    monkeypatch.setenv("HILMPC_CACHE", str(tmp_path))
+    return [run_hil(sc) for sc in scenarios]
+
+
 def test_a_retuned_scenario_runs_the_cached_library(tmp_path, monkeypatch):
     """A move weight three times the file's: the same model, so the library built for
-    the first scenario runs the second with its own parameters (the run differs from the
-    first and equals the Python controller's of the second)."""
-    monkeypatch.setenv("HILMPC_CACHE", str(tmp_path))
+    the first scenario runs the second with its own parameters, written at run time: the
+    run differs from the first and equals the run of a project generated for the second
+    (its parameters compiled in)."""
     first, retuned = _scenario(), _scenario(**{"hil.mpc_move_weight": 3e-2})
-    factory = compiled_controller_factory(CHECK_CFLAGS)
-    a = run_hil(first, controller_factory=factory)
-    b = run_hil(retuned, controller_factory=factory)
-    assert len(list((tmp_path / "controllers").iterdir())) == 1  # one build, no leftovers
-    py, _ = record(retuned)
-    torque = py.signals["actuator_torque"]
-    scale = np.abs(torque).max()
-    assert np.max(np.abs(b.signals["actuator_torque"] - torque)) <= 1e-6 * scale
-    assert np.max(np.abs(a.signals["actuator_torque"] - torque)) > 1e-3 * scale
+    a, b = _runs(tmp_path / "cache", monkeypatch, first, retuned)
+    assert len(_entries(tmp_path / "cache")) == 1  # one build
+    project = tmp_path / "retuned"
+    generate(retuned, project)
+    build(project, cflags=CHECK_CFLAGS, target="libhilmpc.so")
+    own = run_hil(retuned, controller_factory=c_controller_factory(project))
+    torque = own.signals["actuator_torque"]
+    assert np.array_equal(b.signals["actuator_torque"], torque)
+    assert np.max(np.abs(a.signals["actuator_torque"] - torque)) > 1e-3 * np.abs(torque).max()
     # another model (a longer blind time sizes the command history): another build
-    run_hil(_scenario(**{"hil.blind_time": 0.2}), controller_factory=factory)
-    assert len(list((tmp_path / "controllers").iterdir())) == 2
+    _runs(tmp_path / "cache", monkeypatch, _scenario(**{"hil.blind_time": 0.2}))
+    assert len(_entries(tmp_path / "cache")) == 2
 
 
 def test_parameters_of_another_model_are_refused(tmp_path, monkeypatch):
-    from hilmpc.codegen.functions import default_parameters
     from hilmpc.codegen.sil import CController
 
     monkeypatch.setenv("HILMPC_CACHE", str(tmp_path))
     sc = _scenario()
-    ctl = build_controller(sc)
-    good = compiled_controller(sc, cflags=CHECK_CFLAGS, controller=ctl)
-    params = {**default_parameters(ctl, sc), "model_hash": 12345}
+    library, params = controller_library(sc, build_controller(sc), CHECK_CFLAGS)
+    good = CController(library, 1, params=params)
+    assert good.model_hash == params["model_hash"]
     with pytest.raises(RuntimeError, match="another model"):
-        CController(good.library, 1, params=params)
-    params["model_hash"] = good.model_hash
-    params["limit"] = np.ones(2)  # two channels' limits for a one-channel controller
+        CController(library, 1, params={**params, "model_hash": 12345})
+    wrong = {**params, "limit": np.ones(2)}  # two channels' limits for a one-channel one
     with pytest.raises(ValueError, match="'limit': 2 values"):
-        CController(good.library, 1, params=params)
-    del params["limit"]
+        CController(library, 1, params=wrong)
+    del wrong["limit"]
     with pytest.raises(ValueError, match="missing.*limit"):
-        CController(good.library, 1, params=params)
+        CController(library, 1, params=wrong)

@@ -149,18 +149,24 @@ def test_garbage_samples_are_outliers_and_never_enter_the_estimate():
 
     sc = phases(**{"hil.mode": "predictive"})
     sw, _ = software_string(sc)
-    ctl = PredictiveController(sc, sw, emulator)
+    ctl, twin = (PredictiveController(sc, sw, emulator) for _ in range(2))
     W, n_rock = sc.operation.rig_speed, len(ctl.rock_signals)
     assert n_rock == 2  # torque and weight on bit
+    nx = ctl.design.o3.x.size
     loads = [0.0, sc.operation.weight_on_bit]
     for k in range(5):
-        ctl.step(k * 1e-3, k * 1e-3, [0.0], [W], loads)
-    used = len(ctl.o3.nis)
+        for c in (ctl, twin):
+            c.step(k * 1e-3, k * 1e-3, [0.0], [W], loads)
+    used = ctl.corrections
     cmd, _, _ = ctl.step(5e-3, 5e-3, [1e9], [W], loads)
-    assert ctl.o3.outliers == 1 and ctl.faults == 1 and len(ctl.o3.nis) == used
-    assert np.all(np.isfinite(cmd)) and np.all(np.isfinite(ctl.o3.x))
+    twin.step(5e-3, 5e-3, [math.nan], [math.nan], loads)  # no measurement at all
+    after, j = ctl.estimate(nx)
+    assert ctl.faults == 1 and ctl.corrections == used and ctl.status[-1] & 1  # rejected
+    assert np.all(np.isfinite(cmd)) and j == 5
+    # the outlier left the estimate as no measurement does: the model's alone
+    np.testing.assert_array_equal(after, twin.estimate(nx)[0])
     ctl.step(6e-3, 6e-3, [0.0], [W], [1e12, sc.operation.weight_on_bit])  # torque on bit
-    assert ctl.faults == 2 and ctl.o3.outliers == 1
+    assert ctl.faults == 2 and ctl.corrections == used + 1
     k = 7
     while not ctl.safe_mode and k < 500:
         ctl.step(k * 1e-3, k * 1e-3, [1e9], [W], loads)
@@ -170,9 +176,9 @@ def test_garbage_samples_are_outliers_and_never_enter_the_estimate():
 
 
 def test_every_loop_controller_satisfies_one_interface():
-    """Issue [E] item 5: the Python controller (its parts O3, O1, O2 separate), the
-    recorder around it and the UDP link satisfy :class:`StandController`; the controller
-    module does not import the loop (no import circle)."""
+    """Issue [E] item 5: the loop's controller (its design's parts O3, O1, O2 separate),
+    the recorder around it and the UDP link satisfy :class:`StandController`; the
+    controller module does not import the loop (no import circle)."""
     import subprocess
     import sys
 
@@ -187,7 +193,8 @@ def test_every_loop_controller_satisfies_one_interface():
     sc = phases(**{"hil.mode": "predictive"})
     sw, _ = software_string(sc)
     ctl = PredictiveController(sc, sw, emulator)
-    assert isinstance(ctl.o3, StandObserver) and isinstance(ctl.o1, DelayPredictor)
+    assert isinstance(ctl.design.o3, StandObserver)
+    assert isinstance(ctl.design.o1, DelayPredictor)
     link = UdpLink(sc, ("127.0.0.1", 9))
     try:
         for c in (ctl, Recorder(ctl), link):
@@ -195,7 +202,7 @@ def test_every_loop_controller_satisfies_one_interface():
     finally:
         link.close(bye=False)
     law, breakaways = Recorder(ctl).identified_law()
-    np.testing.assert_array_equal(law, ctl.o3.identifier.theta0)
+    np.testing.assert_array_equal(law, ctl.design.o3.identifier.theta0)
     assert breakaways == 0 and link.identified_law() is None
     code = "import sys, hilmpc.hil.predictive; sys.exit('hilmpc.hil.cosim' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
@@ -297,12 +304,12 @@ def test_the_linearised_free_response_is_the_nonlinear_one_to_first_order():
     nonlinear rollout grows as the square of the state's distance from it (first-order
     exact), on the bit's slipping branch."""
     from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.predictive import PredictiveController
+    from hilmpc.hil.design import ControllerDesign
 
     def controller(n):
         sc = phases(**{"hil.mode": "predictive", "hil.free_response_nonlinear": n})
         sw, _ = software_string(sc)
-        return PredictiveController(sc, sw, emulator)
+        return ControllerDesign(sc, sw, emulator)
 
     full, part, linear = controller(None), controller(3), controller(0)
     nom, N = full.nominal, full.horizon

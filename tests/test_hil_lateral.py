@@ -70,19 +70,21 @@ def test_naive_and_predictive_lateral_couplings_run_stable(lateral):
     # the load cell's readings are the model's bit moments; a non-finite one is rejected
     ctl = box["ctl"]
     assert ctl.held == ("bit_ty", "bit_tz") and ctl.rock_signals == ("torque_bit", "wob")
-    k = len(ctl.history.sent)
-    t = k * ctl.Tc
-    efforts, speeds = ctl.nominal.output(ctl.o3.x)[:5], ctl.nominal.output(ctl.o3.x)[5:]
+    design, Tc = ctl.design, ctl.design.Tc
+    nx, held = design.o3.x.size, design.nominal.i_held
+    t = len(ctl.status) * Tc  # the next period
+    x, _ = ctl.estimate(nx)
+    efforts, speeds = design.nominal.output(x)[:5], design.nominal.output(x)[5:]
     rock = [2000.0, s.operation.weight_on_bit]  # torque and weight on bit
     ctl.step(t, t - 0.01, efforts, speeds, [120.0, -80.0, *rock])
-    assert np.array_equal(ctl.o3.x[ctl.nominal.i_held], [120.0, -80.0])
+    assert np.array_equal(ctl.estimate(nx)[0][held], [120.0, -80.0])
     with pytest.raises(ValueError, match="readings"):  # the load cell's four, not two
-        ctl.step(t + ctl.Tc, t + ctl.Tc - 0.01, efforts, speeds, [120.0, -80.0])
+        ctl.step(t + Tc, t + Tc - 0.01, efforts, speeds, [120.0, -80.0])
     faults = ctl.faults
-    ctl.step(t + ctl.Tc, t + ctl.Tc - 0.01, efforts, speeds, [np.nan, 5.0, *rock])
+    ctl.step(t + Tc, t + Tc - 0.01, efforts, speeds, [np.nan, 5.0, *rock])
     assert ctl.faults == faults + 1
     # the last good reading stays (the filter moves it by 1e-6 N*m per period at most)
-    np.testing.assert_allclose(ctl.o3.x[ctl.nominal.i_held], [120.0, -80.0], atol=1e-3)
+    np.testing.assert_allclose(ctl.estimate(nx)[0][held], [120.0, -80.0], atol=1e-3)
 
 
 def test_in_an_inclined_hole_the_split_starts_from_the_string_on_the_wall():

@@ -58,7 +58,8 @@ def test_true_rock_and_belief_are_separate():
     from hilmpc.hil.cosim import emulator, software_string
 
     ctl = PredictiveController(sc2, software_string(sc2)[0], emulator)
-    np.testing.assert_array_equal(ctl.o3.law, [0.7, 0.45, 1.2])
+    np.testing.assert_array_equal(ctl.design.o3.law, [0.7, 0.45, 1.2])
+    np.testing.assert_array_equal(ctl.identified_law()[0], [0.7, 0.45, 1.2])  # in the C
     assert true_rock(sc2).model.bit.friction == truth
 
 
@@ -87,12 +88,12 @@ def test_rock_load_cell_readings_and_their_bad_input():
     from hilmpc.hil.cosim import emulator, software_string
 
     ctl = PredictiveController(sc, software_string(sc)[0], emulator)
-    y = ctl.nominal.output(ctl.o3.x)
+    y = ctl.design.nominal.output(ctl.design.o3.x)
     ctl.step(0.0, -0.01, y[:1], y[1:], [6680.0, 1e5])
-    law, faults = ctl.o3.law.copy(), ctl.faults
+    law, faults = ctl.identified_law()[0], ctl.faults
     ctl.step(1e-3, -0.009, y[:1], y[1:], [np.nan, 1e5])
     assert ctl.faults == faults + 1
-    np.testing.assert_array_equal(ctl.o3.law, law)
+    np.testing.assert_array_equal(ctl.identified_law()[0], law)
     with pytest.raises(ValueError, match="readings"):
         ctl.step(2e-3, -0.008, y[:1], y[1:], [6680.0])
 

@@ -1,23 +1,18 @@
-"""``hilmpc bench``: the compiled controller's step time on a recorded scenario, beside the
-Python controller's on the same scenario.
+"""``hilmpc bench``: the controller's step time on a recorded scenario.
 
-The scenario's predictive controller (its estimator, DAQP MPC: what the C reproduces)
-runs once in Python in the HIL loop, each step timed. The generated project is built
-with its default flags and runs the same scenario in the loop (software in the loop,
-:class:`hilmpc.codegen.sil.CController`), each step's measurements recorded; then
-``hilmpc_bench`` replays that recording from the start (after ``hilmpc_reset``) until at
-least ``steps`` steps have run, timing each ``hilmpc_step`` with the monotonic clock
-(wall) and the thread's CPU clock (what the step costs, without what the shared machine
-gave to other processes). Each pass over the recording computes the same steps, so each
-step's least thread CPU over the passes is its own cost without the noise the thread CPU
-clock still counts (a neighbour's cache and memory traffic): on five channels, two runs
-minutes apart gave thread CPU p99 150 and 222 us for one recording. The
-recording is the C controller's own loop, so the replay retraces it exactly: a replay of
-the Python controller's recording would not, where the loop amplifies the rounding
-differences (the lateral channel: tenfold every 35 periods, and the controller fed
-measurements that no longer answer its commands soon leaves the loop's normal
-operation). The two timings come from one run on one machine: compare their ratio, not
-absolute numbers across machines.
+The generated project of the scenario's predictive controller is built with ``-O2
+-DHILMPC_PROFILE`` and runs the scenario in the HIL loop (through ctypes,
+:class:`hilmpc.codegen.sil.CController`: the step the loop always runs, written once),
+each step's measurements recorded; then ``hilmpc_bench`` replays that recording from the
+start (after ``hilmpc_reset``) until at least ``steps`` steps have run, timing each
+``hilmpc_step`` with the monotonic clock (wall) and the thread's CPU clock (what the step
+costs, without what the shared machine gave to other processes). Each pass over the
+recording computes the same steps, so each step's least thread CPU over the passes is its
+own cost without the noise the thread CPU clock still counts (a neighbour's cache and
+memory traffic): on five channels, two runs minutes apart gave thread CPU p99 150 and
+222 us for one recording. The recording is the loop's own, so the replay retraces it
+exactly. Compare figures taken in one run on one machine, not absolute numbers across
+machines.
 
 ``tight`` (``hilmpc bench --tight F``): the stand's drive limits, amplitude and rate of
 every channel, scaled by F (the amplitude never below 1.05 times the static interface
@@ -38,7 +33,6 @@ from __future__ import annotations
 
 import subprocess
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -46,20 +40,6 @@ import numpy as np
 from hilmpc.codegen.project import build, controller_scenario, generate
 from hilmpc.codegen.sil import c_controller_factory, record
 from hilmpc.config.schema import Scenario
-
-
-def _timed_factory(times: list[float], cpu: list[float]):
-    from hilmpc.hil.predictive import PredictiveController
-
-    class Timed(PredictiveController):
-        def step(self, *args):
-            t0, c0 = time.perf_counter(), time.thread_time()
-            out = super().step(*args)
-            cpu.append(time.thread_time() - c0)
-            times.append(time.perf_counter() - t0)
-            return out
-
-    return Timed
 
 
 def c_step_times(project: Path, recording: Path, steps: int) -> dict[str, float]:
@@ -122,44 +102,33 @@ def tightened(scenario: Scenario, factor: float) -> Scenario:
 
 def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
           tight: float | None = None, rt: bool = False) -> dict:
-    """Time the C and the Python controller of ``scenario`` (see the module docstring);
-    ``rt``: also run the recording through ``hilmpc_rt`` (:func:`rt_loop`), one period of
-    the controller's clock per record (the scenario's duration in wall time)."""
+    """Time the controller step of ``scenario`` (see the module docstring); ``rt``: also
+    run the recording through ``hilmpc_rt`` (:func:`rt_loop`), one period of the
+    controller's clock per record (the scenario's duration in wall time)."""
     sc = controller_scenario(scenario)
     if tight is not None:
         sc = tightened(sc, tight)
-    py_times: list[float] = []
-    py_cpu: list[float] = []
-    result, _ = record(sc, _timed_factory(py_times, py_cpu))
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(workdir) if workdir else Path(tmp)
         project = root / "c_controller"
         summary = generate(sc, project)
         build(project, cflags="-O2 -DHILMPC_PROFILE", target="libhilmpc.so")
         build(project, cflags="-O2 -DHILMPC_PROFILE", target="hilmpc_bench")
-        c_result, rec = record(sc, c_controller_factory(project))
+        result, rec = record(sc, c_controller_factory(project))
         rec.write_inputs(project / "recorded.txt")
         c = c_step_times(project, project / "recorded.txt", steps)
         if rt:
             build(project, target="hilmpc_rt")
             loop = rt_loop(project, project / "recorded.txt")
-    py = np.array(py_times[10:]) * 1e6  # the first steps build the look-ahead functions
-    py_cpu = np.array(py_cpu[10:]) * 1e6
     period_us = 1e6 / sc.hil.controller_rate
     report = {
         "scenario": sc.name, "problem": summary, "recorded_steps": len(rec.inputs),
-        "tight": tight,
-        "stable": result.stable, "c_loop_stable": c_result.stable,
+        "tight": tight, "stable": result.stable,
         "c": {"steps": int(c["steps"]), "mean_us": c["mean_us"], "p50_us": c["p50_us"],
               "p99_us": c["p99_us"], "p999_us": c["p999_us"], "max_us": c["max_us"],
               **{k: c[k] for k in c if "cpu_" in k}, "qp_fraction": c["qp_fraction"],
               "qp_iterations_max": int(c["qp_iterations_max"]), "passes": int(c["passes"]),
               "faults": int(c["faults"])},
-        "python": {"steps": int(py.size), "mean_us": float(py.mean()),
-                   "p99_us": float(np.percentile(py, 99)), "max_us": float(py.max()),
-                   "cpu_mean_us": float(py_cpu.mean()),
-                   "cpu_p99_us": float(np.percentile(py_cpu, 99))},
-        "ratio_mean_python_to_c": float(py.mean() / c["mean_us"]),
         "control_period_us": period_us,
         # the step's own worst cost (thread CPU) against the period; the wall-clock worst
         # case adds the time the shared machine took the thread away (hilmpc_rt, --rt,
@@ -174,7 +143,7 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
 
 
 def format_report(r: dict) -> str:
-    p, c, py = r["problem"], r["c"], r["python"]
+    p, c = r["problem"], r["c"]
     limits = "" if r["tight"] is None else f"; drive limits x {r['tight']:g}"
     return "\n".join([
         f"{r['scenario']}: controller step (O3 {p['estimator']} + O1 prediction + virtual "
@@ -202,9 +171,6 @@ def format_report(r: dict) -> str:
         f"over the horizon{limits}), their thread CPU p99 {c['qp_cpu_p99_us']:.1f} us; "
         f"DAQP iterations at most {c['qp_iterations_max']} (cap 4 n + 10); faults "
         f"{c['faults']}",
-        f"  Python ({py['steps']} steps): mean {py['mean_us']:.0f} us, p99 "
-        f"{py['p99_us']:.0f} us wall; thread CPU mean {py['cpu_mean_us']:.0f}, p99 "
-        f"{py['cpu_p99_us']:.0f} us; ratio of means {r['ratio_mean_python_to_c']:.1f}x",
         f"  control period {r['control_period_us']:.0f} us: p99.9 is "
         f"{100 * r['p999_fraction_of_period']:.1f} % of it (thread CPU); "
         + (f"the worst step fits (thread CPU max {c['cpu_max_us']:.0f} us)"

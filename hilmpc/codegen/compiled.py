@@ -5,14 +5,17 @@ must see (the generated functions, the sizes, the step, DAQP) and the run-time p
 (``src/hilmpc_params.c``: tuning, limits, the initial state). The cache key is a hash of
 the first part and of the compiler and its flags; the library built for a key serves every
 scenario with that model, its parameters written into the struct from Python
-(:class:`hilmpc.codegen.sil.CController`). Retuning weights, noise, limits or the rock's
-prior therefore runs the C step without compiling it again; a change of stand, string,
-horizon or delays is another model, another key, one build.
+(:class:`hilmpc.codegen.sil.CController`; the loop's controller,
+:class:`hilmpc.hil.predictive.PredictiveController`, is one). Retuning the move weights,
+the observer's noise, the drive limits or the monitor's limits therefore runs the C step
+without compiling it again; a change of stand, string, horizon, delays, blind time or the
+rock's prior (the linearisation's point) is another model, another key, one build.
 
 The cache lives in ``$HILMPC_CACHE`` (default ``$XDG_CACHE_HOME/hilmpc`` or
 ``~/.cache/hilmpc``), one directory per key under ``controllers/``. An entry is built in a
-temporary directory beside it and renamed into place when complete, so that concurrent
-builders (a sweep's workers) never see half of one; an entry is never changed after.
+temporary directory beside it and renamed into place when complete, one process at a
+time (a lock file), so that a sweep's workers never see half of one nor build one twice;
+an entry is never changed after. Deleting the directory is safe between runs.
 """
 
 from __future__ import annotations
@@ -26,8 +29,7 @@ import tempfile
 from pathlib import Path
 
 from hilmpc.codegen.functions import default_parameters
-from hilmpc.codegen.project import build, build_controller, generate
-from hilmpc.codegen.sil import CController
+from hilmpc.codegen.project import build, generate
 from hilmpc.config.schema import Scenario
 
 # the project's files that do not reach the compiled library's code: the parameters (set
@@ -74,42 +76,43 @@ def cached_library(project: Path, cflags: str = "-O2", cc: str = "cc",
                    move: bool = False) -> Path:
     """The cache entry of a generated ``project``'s model: its directory, whose
     ``libhilmpc.so`` is built with ``cflags`` by ``cc``; built from a copy of the project
-    (``move``: from the project itself, moved into the cache) if the cache has none."""
+    (``move``: from the project itself, moved into the cache) if the cache has none. One
+    process builds an entry while the others that need it wait (a lock file beside it)."""
+    import fcntl
+
     root = cache_root() / "controllers"
     root.mkdir(parents=True, exist_ok=True)
-    entry = root / project_key(project, cflags, cc)
+    key = project_key(project, cflags, cc)
+    entry = root / key
     if (entry / "libhilmpc.so").is_file():
         return entry
-    work = Path(tempfile.mkdtemp(prefix=".build-", dir=root))
-    try:
-        staged = work / "project"
-        if move:
-            shutil.move(str(project), staged)
-        else:
-            shutil.copytree(project, staged)
-        build(staged, cflags=cflags, cc=cc, target="libhilmpc.so")
-        for obj in staged.glob("src/*.o"):
-            obj.unlink()
+    with open(root / f".{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if (entry / "libhilmpc.so").is_file():  # built while this process waited
+            return entry
+        work = Path(tempfile.mkdtemp(prefix=".build-", dir=root))
         try:
+            staged = work / "project"
+            if move:
+                shutil.move(str(project), staged)
+            else:
+                shutil.copytree(project, staged)
+            build(staged, cflags=cflags, cc=cc, target="libhilmpc.so")
+            for obj in staged.glob("src/*.o"):
+                obj.unlink()
             staged.rename(entry)
-        except OSError:  # another process put the same entry in place first
-            if not (entry / "libhilmpc.so").is_file():
-                raise
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
     return entry
 
 
-def compiled_controller(scenario: Scenario, cflags: str = "-O2", cc: str = "cc",
-                        controller=None, project: Path | None = None) -> CController:
-    """The C controller of ``scenario`` (a predictive HIL scenario, or phase): its
-    library from the cache (built on the first use of its model), its parameters this
-    scenario's. ``controller``: the scenario's Python controller, if already built (its
-    design: linearisation, gains, covariances); ``project``: the scenario's generated
-    project, if already written (with that controller)."""
-    from hilmpc.hil.channels import held_loads, interface_dofs, rock_readings
-
-    ctl = controller if controller is not None else build_controller(scenario)
+def controller_library(scenario: Scenario, design, cflags: str = "-O2", cc: str = "cc",
+                       project: Path | None = None) -> tuple[Path, dict]:
+    """(the compiled library's cache entry, the run-time parameters) of the predictive
+    controller of ``scenario`` (a predictive HIL scenario, or phase) with its ``design``
+    (:class:`hilmpc.hil.design.ControllerDesign`): the library built on the first use of
+    its model, the parameters this scenario's. ``project``: the scenario's generated
+    project, if already written (with that design)."""
     if project is not None:
         entry = cached_library(project, cflags, cc)
     else:
@@ -118,14 +121,11 @@ def compiled_controller(scenario: Scenario, cflags: str = "-O2", cc: str = "cc",
         work = Path(tempfile.mkdtemp(prefix=".generate-", dir=root))
         try:
             project = work / "project"
-            generate(scenario, project, controller=ctl)
+            generate(scenario, project, controller=design)
             entry = cached_library(project, cflags, cc, move=True)
         finally:
             shutil.rmtree(work, ignore_errors=True)
-    params = {**default_parameters(ctl, scenario),
-              "model_hash": model_hash(entry)}
-    return CController(entry, len(interface_dofs(scenario)), held_loads(scenario),
-                       rock_readings(scenario), params=params)
+    return entry, {**default_parameters(design, scenario), "model_hash": model_hash(entry)}
 
 
 def model_hash(project: Path) -> int:
@@ -133,11 +133,3 @@ def model_hash(project: Path) -> int:
     ``hilmpc_config.h``), which its parameters must carry."""
     text = (Path(project) / "include" / "hilmpc_config.h").read_text()
     return int(re.search(r"HILMPC_MODEL_HASH UINT64_C\(0x([0-9a-f]+)\)", text).group(1), 16)
-
-
-def compiled_controller_factory(cflags: str = "-O2", cc: str = "cc"):
-    """A :func:`hilmpc.hil.cosim.run_hil` controller factory: the compiled controller of
-    each scenario it is given (:func:`compiled_controller`)."""
-    def factory(scenario, software_step, emulator):
-        return compiled_controller(scenario, cflags=cflags, cc=cc)
-    return factory

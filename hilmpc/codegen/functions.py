@@ -1,14 +1,12 @@
 """The numeric parts of the predictive controller as CasADi functions for code generation.
 
-They are built from the Python controller's own objects
-(:class:`hilmpc.hil.predictive.PredictiveController`): the same model block, virtual-string
-step, Kalman matrices and MPC data, so that the generated C is the Python controller's
-arithmetic and nothing is modelled twice. The branching logic of a controller step (stale
+They are built from the controller's design (:class:`hilmpc.hil.design.
+ControllerDesign`): the same model block, virtual-string step, Kalman matrices and MPC
+data, so that nothing is modelled twice. The branching logic of a controller step (stale
 or bad samples, the innovation monitor, the unconstrained MPC shortcut, the fallbacks) is
-the hand-written ``c/hilmpc_controller.c``, a line-by-line mirror of
-``PredictiveController.step`` with ``estimator = "kalman"``. The O2 QP is not a CasADi
-function: ``c/hilmpc_qp.c`` solves its blocks with DAQP, the library the Python
-controller's ``mpc_solver = "qp-daqp"`` calls through CasADi.
+``c/hilmpc_controller.c``, the one implementation of the step, which the loop runs too
+(:class:`hilmpc.hil.predictive.PredictiveController`). The O2 QP is not a CasADi
+function: ``c/hilmpc_qp.c`` solves its blocks with DAQP.
 
 Functions (prefix ``hm_``; nx: observer state with the offset states and the held bit
 loads, nc channels):
@@ -24,7 +22,7 @@ loads, nc channels):
   response and the virtual string's step on the top motion it predicts at the end of
   the landing period.
 * ``hm_mhe_qp(g, lbx, ubx, H) -> z`` (``estimator = "mhe"``): the window QP with the
-  bounds on the bit-torque input active (the Python controller solves it with OSQP).
+  bounds on the bit-torque input active (:func:`hilmpc.control.estimation.box_qp`).
 """
 
 from __future__ import annotations
@@ -32,12 +30,12 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from hilmpc.control.stand_mpc import QRQP_OPTIONS
+from hilmpc.control.estimation import box_qp
 from hilmpc.sim.newmark import ROCK_INPUTS
 
 
 def controller_functions(ctl) -> list[ca.Function]:
-    """The ``hm_*`` functions of a Kalman-estimator PredictiveController ``ctl``."""
+    """The ``hm_*`` functions of the controller design ``ctl``."""
     o3, nominal = ctl.o3, ctl.nominal
     nc, nx = ctl.nc, nominal.nx
     nxa, nsw = nominal.xa0.size, ctl.x_sw.size
@@ -63,7 +61,7 @@ def controller_functions(ctl) -> list[ca.Function]:
 
     ny = C.shape[0]
     S_sym = ca.SX.sym("S", ny, ny)
-    d = ca.DM(o3.R_scale)  # S^-1 = D (D S D)^-1 D, as the Python controller computes it
+    d = ca.DM(o3.R_scale)  # S^-1 = D (D S D)^-1 D, as the design computes it
     D = ca.diag(d)
     inverse = ca.Function("hm_inverse", [S_sym],
                           [ca.mtimes([D, ca.inv(ca.mtimes([D, S_sym, D])), D])])
@@ -94,24 +92,8 @@ def controller_functions(ctl) -> list[ca.Function]:
     if o3.identifier is not None:  # the bit-rock law's identification
         functions.append(_renamed(o3.identifier.update, "hm_rock_update"))
     if o3.mhe is not None:
-        nze = o3.mhe.H.shape[0]
-        He = ca.MX.sym("H", nze, nze)
-        box = ca.conic("hm_mhe_box", "qrqp", {"h": ca.Sparsity.dense(nze, nze),
-                                             "a": ca.Sparsity(0, nze)},
-                       {**QRQP_OPTIONS, "max_iter": mhe_iterations(nze)})
-        g, lbx, ubx = (ca.MX.sym(n, nze) for n in ("g", "lbx", "ubx"))
-        sol = box(h=He, g=g, lbx=lbx, ubx=ubx)
-        functions.append(ca.Function("hm_mhe_qp", [g, lbx, ubx, He], [sol["x"]],
-                                     ["g", "lbx", "ubx", "H"], ["z"]))
+        functions.append(box_qp(o3.mhe.H.shape[0]))
     return functions
-
-
-def mhe_iterations(n: int) -> int:
-    """The iteration cap of the MHE's bounded window QP (n variables, simple bounds): an
-    active-set method from the unconstrained point adds one bound per iteration, so
-    2 n + 10 leaves room to drop some again; beyond it the clipped solution is used (a
-    fault), and the step's time stays bounded."""
-    return 2 * n + 10
 
 
 def _renamed(f: ca.Function, name: str) -> ca.Function:
@@ -130,13 +112,13 @@ def work_sizes(functions: list[ca.Function]) -> dict[str, int]:
 
 def default_parameters(ctl, scenario) -> dict[str, np.ndarray | float | int]:
     """The run-time parameter set of the C controller (tuning and initial state), in SI."""
-    hil, o3 = scenario.hil, ctl.o3
+    o3 = ctl.o3
     return {
         "Tc": ctl.Tc, "n_a": ctl.n_a, "nis_limit": float(o3.nis_limit_total),
         "nis_gate": float(o3.nis_gate_total),
         "rock_range": o3.rock_range if o3.rock_range.size else np.ones(1),
         "blind_time": ctl.blind_time, "max_gap": ctl.max_gap,
-        "constrained": int(hil.mpc_solver != "unconstrained"),
+        "constrained": int(ctl.constrained),
         "limit": ctl.limit, "rate": ctl.rate, "effort0": ctl.effort0,
         "scale": ctl.o2.scale, "mpc_gain": ctl.o2.gain, "G": ctl.o2.G,
         "x0": o3.x, "xa0": o3.xa, "w0": o3.w, "P0": o3.P,
@@ -161,8 +143,6 @@ def mhe_parameters(mhe) -> dict:
     residuals r: the estimator's own gain ``K_r``, from the cost's square-root form), the
     window end and the arrival update d_N = E_N z, d_1 = E_1 z; the bounds on z and H for
     the bounded case (:class:`hilmpc.control.estimation.MovingHorizonEstimator`)."""
-    Kz = mhe.K_r
-    E = [np.hstack([mhe.Phi[j], mhe.Gam[j]]) for j in (mhe.N, 1)]
-    return {"mhe_Kz": Kz, "mhe_EN": E[0], "mhe_E1": E[1],
+    return {"mhe_Kz": mhe.K_r, "mhe_EN": mhe.end_map(), "mhe_E1": mhe.end_map(1),
             "mhe_lo": np.clip(mhe.lo, -BIG, BIG), "mhe_hi": np.clip(mhe.hi, -BIG, BIG),
-            "mhe_H": mhe._hessian(np.ones(mhe.N, bool))}
+            "mhe_H": mhe.H}

@@ -38,8 +38,8 @@ from hilmpc.config.schema import Scenario
 from hilmpc.control.rock_identification import MEMORY
 from hilmpc.control.stand_mpc import daqp_iterations
 from hilmpc.errors import InputError
+from hilmpc.hil.design import HELD_LIMIT, MAX_TICKS
 from hilmpc.hil.observer import NIS_WINDOW
-from hilmpc.hil.predictive import HELD_LIMIT
 
 TEMPLATES = Path(__file__).with_name("c")
 
@@ -59,12 +59,13 @@ def controller_scenario(scenario: Scenario) -> Scenario:
 
 
 def build_controller(scenario: Scenario):
-    """The Python controller whose arithmetic the C reproduces."""
+    """The design of the scenario's predictive controller
+    (:class:`hilmpc.hil.design.ControllerDesign`), from which the project is generated."""
     from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.predictive import PredictiveController
+    from hilmpc.hil.design import ControllerDesign
 
     sw, _ = software_string(scenario)
-    return PredictiveController(scenario, sw, emulator)
+    return ControllerDesign(scenario, sw, emulator)
 
 
 def _config_header(ctl, sizes: dict, model_source: bytes) -> tuple[str, int]:
@@ -91,6 +92,7 @@ def _config_header(ctl, sizes: dict, model_source: bytes) -> tuple[str, int]:
             ("QP_BLOCK_OF", "{" + ", ".join(map(str, block_of)) + "}"),
             ("QP_ITER_CAP", "{" + ", ".join(str(daqp_iterations(n)) for n in sizes_b) + "}"),
             ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW), ("HELD_LIMIT", HELD_LIMIT),
+            ("MAX_TICKS", repr(float(MAX_TICKS))),
             ("MHE", int(o3.mhe is not None)),
             ("MHE_N", o3.mhe.N if o3.mhe is not None else 1),
             ("NZE", o3.mhe.H.shape[0] if o3.mhe is not None else 1),
@@ -207,9 +209,9 @@ def generate(scenario: Scenario, out: Path, params_only: bool = False,
     sizes are those already in ``out`` (same stand, string, horizon and delays).
     ``prefix``: the C names, files, libraries and programs under another prefix
     (:mod:`hilmpc.codegen.prefix`), so that two controllers link into one program.
-    ``controller``: the Python controller of the scenario's predictive phase, when the
-    caller has built it already (:func:`build_controller`); the summary's ``model_hash``
-    is the one the parameters must carry."""
+    ``controller``: the design of the scenario's predictive phase, when the caller has
+    built it already (:func:`build_controller`); the summary's ``model_hash`` is the one
+    the parameters must carry."""
     from hilmpc import __version__
     from hilmpc.config.loader import resolved_document
     from hilmpc.results import (
@@ -261,7 +263,7 @@ def generate(scenario: Scenario, out: Path, params_only: bool = False,
                    "qp_variables": ctl.nc * ctl.horizon,
                    "qp_constraints": 2 * ctl.nc * ctl.horizon,
                    "control_period_s": ctl.Tc, "actuator_delay_periods": ctl.n_a,
-                   "python_mpc_solver": sc.hil.mpc_solver, "unused_parameters_marked": marked,
+                   "mpc_solver": sc.hil.mpc_solver, "unused_parameters_marked": marked,
                    "estimator": "moving-horizon" if sc.hil.estimator == "mhe" else "Kalman",
                    "hilmpc_version": __version__, "model_hash": model_hash}
         apply_prefix(tmp, prefix)

@@ -1,9 +1,9 @@
-"""The compiled controller in Python: ctypes over ``libhilmpc.so`` of a generated project,
-a :class:`hilmpc.hil.interface.StandController` like the Python controller, so that the
-emulator runs it in the loop (software in the loop); its run-time parameters set from
-Python (:mod:`hilmpc.codegen.params`), so that one compiled library serves every tuning of
-its model; and a recorder of a controller's inputs and outputs for replay (equivalence,
-benchmarks), itself a controller."""
+"""The compiled controller in Python: ctypes over ``libhilmpc.so`` of a generated
+project, a :class:`hilmpc.hil.interface.StandController`, so that the emulator runs it in
+the loop (the loop's own controller, :class:`hilmpc.hil.predictive.PredictiveController`,
+is one); its run-time parameters set from Python (:mod:`hilmpc.codegen.params`), so that
+one compiled library serves every tuning of its model; and a recorder of a controller's
+inputs and outputs for replay (equivalence, benchmarks), itself a controller."""
 
 from __future__ import annotations
 
@@ -70,7 +70,7 @@ def parameter_block(lib: ctypes.CDLL, params: dict) -> ctypes.Array:
 class CController:
     """The generated controller: ``library`` is its ``libhilmpc.so`` or a built project
     holding one. Initialised with the library's default parameters, or with ``params``
-    (:func:`parameter_block`; :func:`hilmpc.codegen.compiled.compiled_controller` gives
+    (:func:`parameter_block`; :func:`hilmpc.codegen.compiled.controller_library` gives
     both for a scenario)."""
 
     def __init__(self, library: Path, nc: int, held: tuple[str, ...] = (),
@@ -88,6 +88,10 @@ class CController:
         self.lib.hilmpc_qp_calls.restype = ctypes.c_int64
         self.lib.hilmpc_identified.restype = ctypes.c_int64
         self.lib.hilmpc_identified.argtypes = [ctypes.c_void_p, _D]
+        self.lib.hilmpc_estimate.restype = ctypes.c_int64
+        self.lib.hilmpc_estimate.argtypes = [ctypes.c_void_p, _D]
+        self.lib.hilmpc_corrections.restype = ctypes.c_int64
+        self.lib.hilmpc_mpc.argtypes = [ctypes.c_void_p, _D, _D, _D]
         self.mem = ctypes.create_string_buffer(int(self.lib.hilmpc_controller_size()))
         self._params = None if params is None else parameter_block(self.lib, params)
         offset = parameter_fields(self.lib)["model_hash"][0]
@@ -110,6 +114,12 @@ class CController:
 
     def step(self, t_k: float, t_sample: float, efforts, speeds, loads=None):
         e, s, cmd, sh, des = self._buf
+        if loads is not None:
+            loads = np.atleast_1d(np.asarray(loads, float))
+            if loads.size != len(self.held) + len(self.rock_signals):
+                raise ValueError(f"the rock load cell gives {len(self.held)} held loads "
+                                 f"{self.held} and {len(self.rock_signals)} readings "
+                                 f"{self.rock_signals}, not {loads.size} values")
         if (self.held or self.rock_signals) and loads is not None:
             self._loads[:] = loads
             self.lib.hilmpc_set_loads(self.mem, self._loads.ctypes.data_as(_D))
@@ -126,6 +136,32 @@ class CController:
     @property
     def safe_mode(self) -> bool:
         return bool(self.lib.hilmpc_in_safe_mode(self.mem))
+
+    @property
+    def qp_calls(self) -> int:
+        """The MPC QPs solved so far (steps in which a limit bound)."""
+        return int(self.lib.hilmpc_qp_calls(self.mem))
+
+    @property
+    def corrections(self) -> int:
+        """The samples that corrected the estimate so far."""
+        return int(self.lib.hilmpc_corrections(self.mem))
+
+    def estimate(self, nx: int) -> tuple[np.ndarray, int]:
+        """(the observer's estimate of ``nx`` states, its period j on the sample grid)."""
+        x = np.zeros(nx)
+        j = int(self.lib.hilmpc_estimate(self.mem, x.ctypes.data_as(_D)))
+        return x, j
+
+    def mpc(self, error: np.ndarray, T_prev: np.ndarray) -> tuple[np.ndarray, int]:
+        """O2 alone (``hilmpc_mpc``): (the first commands for the free-response error
+        after the commands ``T_prev``, the status: 0 or HILMPC_QP_FALLBACK)."""
+        e = np.ascontiguousarray(error, float)
+        prev = np.ascontiguousarray(T_prev, float)
+        cmd = np.zeros(self.nc)
+        status = int(self.lib.hilmpc_mpc(self.mem, e.ctypes.data_as(_D),
+                                         prev.ctypes.data_as(_D), cmd.ctypes.data_as(_D)))
+        return cmd, status
 
     def identified_law(self) -> tuple[np.ndarray, int] | None:
         law = np.zeros(3)
@@ -177,7 +213,7 @@ class Recorder:
 
 
 def record(scenario, controller_factory=None):
-    """Run the scenario with the (Python, or the given) controller under a recorder:
+    """Run the scenario with the loop's controller (or the given one's) under a recorder:
     (HilResult, Recorder)."""
     from hilmpc.hil.cosim import run_hil
     from hilmpc.hil.predictive import PredictiveController

@@ -862,11 +862,12 @@ class Hil(Strict):
     # (q_top - q_cut) / lateral_position_time (0: none). Measured on hil_lateral_phases at
     # 20 ms (3 s, Kalman): none 1.39, 20 ms 0.34, 5 ms 0.34 (J2 of the lateral displacement)
     lateral_position_time: NonNegTime = 0.01
-    # "qp-daqp" (the generated C's), "qp-osqp", "qp-qrqp": torque and rate limits as
-    # constraints (hilmpc.control.stand_mpc); "unconstrained": closed form, clipped. On
-    # the controller's constrained QPs (limits at 5 %, benchmarks/bench_qp_daqp.py, C,
-    # CPU p99): DAQP 6.2 us (torsion) / 14.9 us (two channels), qrqp 566 us / 5.25 ms
-    mpc_solver: Literal["unconstrained", "qp-daqp", "qp-osqp", "qp-qrqp"] = "qp-daqp"
+    # "qp-daqp": torque and rate limits as constraints, the QP by DAQP on its independent
+    # blocks (hilmpc.control.stand_mpc); "unconstrained": closed form, clipped. On the
+    # controller's constrained QPs (limits at 5 %, C, CPU p99): DAQP 6.2 us (torsion) /
+    # 14.9 us (two channels), CasADi's qrqp 566 us / 5.25 ms (session 15's comparison;
+    # the step, written once in C, has DAQP alone since issue [F] 4)
+    mpc_solver: Literal["unconstrained", "qp-daqp"] = "qp-daqp"
     observer_bit_torque_noise: quantity("torque", gt=0) = 2000.0  # O3 process noise
     observer_bit_force_noise: quantity("force", gt=0) = 5000.0  # axial channel
     # O3 offset states (unmodelled constant efforts at the actuator: weight compensation

@@ -7,19 +7,21 @@
       min  |d0 - d_prior|^2_{P^-1} + sum_j |w_j|^2_{Q^-1} + sum_{j=1..N} |y_j - C x_j|^2_{R^-1}
       s.t. x_j = xbar_j + d_j,  d_{j+1} = A d_j + B_w w_j,  w_lo <= w_j <= w_hi,
 
-  condensed into one QP in (d0, w) and solved by OSQP (warm-started). ``xbar`` is the
-  nominal (e.g. nonlinear-model) trajectory; the arrival cost P is the filter's prior
-  covariance. For a linear model with the exact arrival cost (the Kalman prior at the
+  condensed into one QP in z = (d0, w). ``xbar`` is the nominal (e.g. nonlinear-model)
+  trajectory; the arrival cost P is the filter's prior covariance. With a sample at every
+  step of the window its unconstrained solution is linear in the output residuals r,
+  z = K_prior d_prior + K_r r (from the cost's square-root form: the Hessian reaches
+  1e18); when that violates a bound, the box QP (:func:`box_qp`). The step (C) computes
+  both from these matrices. For a linear model with the exact arrival cost (the Kalman prior at the
   window start) and inactive bounds the MHE estimate of x_N equals the Kalman filter's;
   the bounds are what the MHE adds (Rao, Rawlings & Mayne 2003).
 """
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
-import osqp
 import scipy.linalg as sla
-import scipy.sparse as sp
 
 DARE_CONTRACTION = 1e-9  # relative; see steady_kalman
 
@@ -71,6 +73,10 @@ def least_squares(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 class MovingHorizonEstimator:
+    """The MHE's window (module docstring) over ``horizon`` steps: the maps ``Phi``,
+    ``Gam`` (d_j = Phi_j d0 + Gam_j w), the Hessian ``H``, the regular window's gains
+    ``K_prior``, ``K_r`` and the bounds ``lo``, ``hi`` on z."""
+
     def __init__(self, A, B_w, C, Q_w, R, P_arrival, horizon: int,
                  w_bounds: tuple[float, float] | None = None):
         A, C = np.asarray(A, float), np.asarray(C, float)
@@ -94,8 +100,7 @@ class MovingHorizonEstimator:
                        for j in range(1, horizon + 1)])  # stacked outputs from z
         Pinv = information(P_arrival)
         Qinv = np.kron(np.eye(horizon), np.linalg.inv(np.atleast_2d(Q_w)))
-        Rinv = np.kron(np.eye(horizon), np.linalg.inv(R))
-        self.M, self.Rinv, self.Pinv = M, Rinv, Pinv
+        self.M, self.Pinv = M, Pinv
         self.H_prior = sla.block_diag(Pinv, Qinv)
         Rj = np.linalg.inv(R)
         self._Rj = Rj
@@ -113,25 +118,9 @@ class MovingHorizonEstimator:
         if w_bounds is not None:
             lo[nx:], hi[nx:] = w_bounds
         self.lo, self.hi = lo, hi
-        self._mask = np.ones(horizon, bool)
         # the regular window (a sample on the grid every period): z = K_prior d_prior +
         # K_r r, the gain the generated C uses too (hilmpc.codegen.functions.mhe_parameters)
         self.K_prior, self.K_r = self._gains([M[j * ny:(j + 1) * ny] for j in range(horizon)])
-        self.qp_calls = 0
-        # the full upper triangle as the QP's pattern, so that masks can change values
-        rows, cols = np.triu_indices(nz)
-        pattern = sp.csc_matrix((np.ones(rows.size), (rows, cols)), shape=(nz, nz))
-        self._P_rows = pattern.indices.copy()
-        self._P_cols = np.repeat(np.arange(nz), np.diff(pattern.indptr))
-        P = sp.csc_matrix((self.H[self._P_rows, self._P_cols], pattern.indices,
-                           pattern.indptr), shape=(nz, nz))
-        self.qp = osqp.OSQP()
-        self.qp.setup(P=P, q=np.zeros(nz),
-                      A=sp.identity(nz, format="csc"), l=np.maximum(lo, -1e30),
-                      u=np.minimum(hi, 1e30), verbose=False, warm_starting=True,
-                      polishing=True, eps_abs=1e-7, eps_rel=1e-7, max_iter=4000)
-        self.failures = 0
-
     def _hessian(self, mask: np.ndarray) -> np.ndarray:
         H = self.H_prior + sum(t for t, m in zip(self._terms, mask, strict=True) if m)
         return 0.5 * (H + H.T)
@@ -149,68 +138,33 @@ class MovingHorizonEstimator:
         K = least_squares(A, rhs)
         return K[:, :nx], K[:, nx:]
 
-    def _row(self, j: int, f: float) -> np.ndarray:
-        """Output map from z of a sample taken a fraction f of a step after step j
-        (outputs interpolated between steps j and j + 1)."""
-        C = self.C
-        a = np.hstack([C @ self.Phi[j], C @ self.Gam[j]])
-        if f == 0.0:
-            return a
-        b = np.hstack([C @ self.Phi[j + 1], C @ self.Gam[j + 1]])
-        return (1.0 - f) * a + f * b
-
-    def solve(self, d_prior: np.ndarray, residuals: np.ndarray,
-              mask: np.ndarray | None = None,
-              fractions: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
-        """Window solution z = (d0, w) for output residuals y_j - yhat_j (j = 1..N).
-
-        ``mask[j]`` False: no measurement at step j (a sample missing from the grid, e.g.
-        under jitter); its residual carries no weight. ``fractions[j]``: the sample was
-        taken that fraction of a step after step j (placed at its sample time; the
-        residual must then be against the interpolated model output).
-        """
-        mask = np.ones(self.N, bool) if mask is None else np.asarray(mask, bool)
-        r = np.asarray(residuals, float).reshape(self.N, self.ny) * mask[:, None]
-        d_prior = np.asarray(d_prior, float)
-        if fractions is not None and np.any(np.asarray(fractions)[mask] > 0):
-            rows = [self._row(j + 1, float(f)) for j, f in enumerate(fractions)]
-            H = self.H_prior + sum(R.T @ self._Rj @ R for R, m in zip(rows, mask, strict=True)
-                                   if m)
-            self.H = 0.5 * (H + H.T)
-            self.qp.update(Px=self.H[self._P_rows, self._P_cols])
-            self._mask = None  # the cached Hessian no longer matches any mask
-            Mr = sum(R.T @ self._Rj @ rr for R, rr, m in zip(rows, r, mask, strict=True) if m)
-            g = np.concatenate([-(self.Pinv @ d_prior), np.zeros(self.nw * self.N)]) - Mr
-            K_prior, K_r = self._gains([R for R, m in zip(rows, mask, strict=True) if m])
-            z = K_prior @ d_prior + K_r @ r[mask].reshape(-1)
-        else:
-            if self._mask is None or not np.array_equal(mask, self._mask):
-                self._mask = mask.copy()
-                self.H = self._hessian(mask)
-                self.qp.update(Px=self.H[self._P_rows, self._P_cols])
-            g = -(self.Pinv @ d_prior)
-            g = np.concatenate([g, np.zeros(self.nw * self.N)]) \
-                - self.M.T @ self.Rinv @ r.reshape(-1)
-            if mask.all():
-                z = self.K_prior @ d_prior + self.K_r @ r.reshape(-1)
-            else:
-                ny = self.ny
-                K_prior, K_r = self._gains([self.M[j * ny:(j + 1) * ny]
-                                            for j in np.flatnonzero(mask)])
-                z = K_prior @ d_prior + K_r @ r[mask].reshape(-1)
-        # convex QP: an unconstrained minimiser inside the bounds is the optimum
-        if np.all(z >= self.lo) and np.all(z <= self.hi):
-            return z, True
-        self.qp_calls += 1
-        self.qp.update(q=g)
-        res = self.qp.solve(raise_error=False)
-        ok = res.info.status_val in (1, 2) and res.x is not None and np.all(np.isfinite(res.x))
-        if not ok:
-            self.failures += 1
-            return np.clip(z, self.lo, self.hi), False  # clipped unconstrained solution
-        return res.x, True
-
-    def end_deviation(self, z: np.ndarray, j: int | None = None) -> np.ndarray:
-        """d_j of a window solution (default: the window end, j = N)."""
+    def end_map(self, j: int | None = None) -> np.ndarray:
+        """E_j with d_j = E_j z = Phi_j d0 + Gam_j w for a window solution z = (d0, w)
+        (default: the window end, j = N)."""
         j = self.N if j is None else j
-        return self.Phi[j] @ z[:self.nx] + self.Gam[j] @ z[self.nx:]
+        return np.hstack([self.Phi[j], self.Gam[j]])
+
+
+def box_qp(n: int) -> ca.Function:
+    """(g, lbx, ubx, H) -> z = argmin 1/2 z^T H z + g^T z subject to lbx <= z <= ubx (H
+    positive definite, n variables): the MHE's window QP when a bound binds, by CasADi's
+    qrqp, a generated function of the step (``hm_mhe_qp``). An active-set method from the
+    unconstrained point adds one bound per iteration, so ``mhe_iterations(n)`` bounds its
+    iterations and the step's time (beyond them the step clips, a fault)."""
+    from hilmpc.control.stand_mpc import QRQP_OPTIONS
+
+    solver = ca.conic("hm_mhe_box", "qrqp", {"h": ca.Sparsity.dense(n, n),
+                                             "a": ca.Sparsity(0, n)},
+                      {**QRQP_OPTIONS, "max_iter": mhe_iterations(n)})
+    H = ca.MX.sym("H", n, n)
+    g, lbx, ubx = (ca.MX.sym(name, n) for name in ("g", "lbx", "ubx"))
+    z = solver(h=H, g=g, lbx=lbx, ubx=ubx)["x"]
+    return ca.Function("hm_mhe_qp", [g, lbx, ubx, H], [z], ["g", "lbx", "ubx", "H"], ["z"])
+
+
+def mhe_iterations(n: int) -> int:
+    """The iteration cap of the MHE's bounded window QP (n variables, simple bounds): an
+    active-set method from the unconstrained point adds one bound per iteration, so
+    2 n + 10 leaves room to drop some again; beyond it the clipped solution is used (a
+    fault), and the step's time stays bounded."""
+    return 2 * n + 10

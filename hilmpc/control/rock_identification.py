@@ -64,8 +64,8 @@ combined rock, two channels, bit-speed / interface-force J2 over the first cycle
 ``hold_sigmas`` 0 2.70 / 5.3 %, 0.1 2.74 / 5.4 %, 0.3 1.67 / 3.8 %, 1 1.23 / 4.3 %;
 the rock sweeps at :attr:`IdentifierSettings.hold_sigmas`).
 
-Everything is one CasADi function (:attr:`RockIdentifier.update`), evaluated by the
-Python controller and generated into the C controller alike.
+Everything is one CasADi function (:attr:`RockIdentifier.update`), generated into the C
+step (``hm_rock_update``).
 """
 
 from __future__ import annotations

@@ -315,8 +315,9 @@ def run_hil(scenario: Scenario, progress: bool | str = False,
     progress bar on stderr, in simulated seconds, labelled with it when it is a string).
 
     ``controller_factory(scenario, software_step, emulator)`` replaces the predictive
-    controller by another :class:`hilmpc.hil.interface.StandController`: the compiled C
-    controller for software in the loop, or a recorder around the Python one."""
+    controller (:class:`hilmpc.hil.predictive.PredictiveController`, the C step) by
+    another :class:`hilmpc.hil.interface.StandController`: a built project's library, its
+    FMU, a recorder around either, the UDP link to a rig controller."""
     hil, sim = scenario.hil, scenario.simulation
     predictive = hil.mode == "predictive"
     if predictive and hil.causality != "torque":

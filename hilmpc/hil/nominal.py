@@ -1,4 +1,4 @@
-"""The controller's nominal copy of the stand, and the commands it has sent.
+"""The controller's nominal copy of the stand.
 
 :class:`NominalStand` is the emulator's fused block of substeps built with the nominal
 stand parameters and the controller's belief of the rock (:func:`hilmpc.hil.cosim.
@@ -13,11 +13,9 @@ One control period, ``block(x, xa, cmd, w0, rock) -> (x+, xa+, y)``, with xa the
 state, cmd the commands held over the period, w0 the actuator speeds at its start and
 rock the bit law's run-time inputs (:data:`hilmpc.sim.newmark.ROCK_INPUTS`); y = (the
 coupling efforts, the specimen-top speeds, the actuator speeds) at its end. O3, O1 and O2
-all run this block: the estimator advances along it, the prediction crosses the loop
-delay with it, the MPC's free response and its linearisation come from it.
-
-:class:`CommandHistory` keeps the commands by tick: the one issued at tick i acts on the
-rig during [(i + n_a) Tc, (i + n_a + 1) Tc) (actuator and compute delay).
+all run this block (the generated ``hm_advance`` in the step): the estimator advances
+along it, the prediction crosses the loop delay with it, the MPC's free response and its
+linearisation come from it.
 """
 
 from __future__ import annotations
@@ -48,8 +46,8 @@ class Linearisation:
 
 class NominalStand:
     """The controller's copy of the hardware (module docstring): the period block, its
-    rollouts over n periods (fused CasADi functions, cached per n), its linearisation and
-    the measured outputs of a state."""
+    rollout over n periods (symbolic), its linearisation and the measured outputs of a
+    state."""
 
     def __init__(self, scenario: Scenario, emulator_builder):
         hil = scenario.hil
@@ -96,7 +94,6 @@ class NominalStand:
         rows += [step.read_row(model, "cut", "v", d) for d in self.dofs]
         self.C = np.hstack([np.vstack(rows), np.zeros((2 * nc, self.nd))])
         self.y_offset = np.concatenate([offsets, self.ref_speed])
-        self._fused_fns: dict[tuple[str, int], ca.Function] = {}
 
     def linearise(self, rock: np.ndarray) -> Linearisation:
         """The block's Jacobians at the initial steady state (the drives at their initial
@@ -158,13 +155,6 @@ class NominalStand:
         y = C x + offset."""
         return self.C @ x + self.y_offset
 
-    def symbols(self, n: int):
-        """Symbols of a rollout over n periods: state, drive state, actuator speeds,
-        commands[nc, n]."""
-        nc = self.nc
-        return (ca.SX.sym("x", self.nx), ca.SX.sym("xa", 2 * nc),
-                ca.SX.sym("w", nc), ca.SX.sym("cmds", nc, n))
-
     def rollout(self, x, xa, w, cmds: list, rocks: list):
         """The block over len(cmds) periods (symbolic), with the bit law's inputs
         ``rocks`` per period: the states, drive states, actuator speeds and outputs after
@@ -178,51 +168,3 @@ class NominalStand:
             WW.append(w)
             Y.append(y)
         return X, XA, WW, Y
-
-    def predictor(self, n: int) -> ca.Function:
-        """(x, xa, w, cmds[nc, n], rocks[5, n]) -> (x, xa, w, y) after n periods, one
-        fused function."""
-        return self._fused("predict", n)
-
-    def trajectory(self, n: int) -> ca.Function:
-        """(x, xa, w, cmds[nc, n], rocks[5, n]) -> (X, XA, W): the states after each of
-        the n periods, one fused function."""
-        return self._fused("trajectory", n)
-
-    def _fused(self, kind: str, n: int) -> ca.Function:
-        """The rollout over n periods as one CasADi function (cached per kind and n):
-        its end (``"predict"``) or every period's state (``"trajectory"``)."""
-        if (kind, n) not in self._fused_fns:
-            x, xa, w, cmds = self.symbols(n)
-            rocks = ca.SX.sym("rocks", len(ROCK_INPUTS), n)
-            X, XA, WW, Y = self.rollout(x, xa, w, [cmds[:, i] for i in range(n)],
-                                        [rocks[:, i] for i in range(n)])
-            outs = [X[-1], XA[-1], WW[-1], Y[-1]] if kind == "predict" else \
-                [ca.horzcat(*X), ca.horzcat(*XA), ca.horzcat(*WW)]
-            self._fused_fns[(kind, n)] = ca.Function(f"{kind}_{n}", [x, xa, w, cmds, rocks],
-                                                     outs)
-        return self._fused_fns[(kind, n)]
-
-
-class CommandHistory:
-    """The commands sent, by tick (module docstring); before the first lands, the drives
-    hold their initial efforts."""
-
-    def __init__(self, n_a: int, effort0: np.ndarray):
-        self.n_a = n_a
-        self.effort0 = effort0
-        self.sent: list[np.ndarray] = []  # issued at tick i, lands at (i + n_a) Tc
-
-    def append(self, cmd: np.ndarray) -> None:
-        self.sent.append(cmd)
-
-    def applied(self, j: int) -> np.ndarray:
-        """Commands acting on the rig during period [j Tc, (j+1) Tc)."""
-        i = j - self.n_a
-        return self.sent[i] if 0 <= i < len(self.sent) else self.effort0
-
-    def applied_range(self, j0: int, n: int) -> np.ndarray:
-        """The commands of the periods j0 .. j0 + n - 1, one column each."""
-        if n <= 0:
-            return np.zeros((self.effort0.size, 0))
-        return np.column_stack([self.applied(j) for j in range(j0, j0 + n)])

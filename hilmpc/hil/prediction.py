@@ -13,10 +13,9 @@ period, gives the efforts T_des the specimen must feel then. On the lateral chan
 string's cut speed is corrected towards the predicted top position,
 v = v_hat + (q_top - q_cut) / tau (``hil.lateral_position_time``): the string's lateral
 cut is so stiff that speed errors integrated into a position mismatch become large
-forces. Each call is one fused CasADi function per prediction length, up to ``longest``
-periods (the loop delay and the jitter); a longer prediction (a gap of samples) first
-steps the block period by period up to that length, so that a gap builds no new
-functions and its cost grows by one block evaluation per period.
+forces. The prediction across the delay steps the block (``hm_advance``) once per
+period; the free response and the string's step are one function (:attr:`DelayPredictor.
+tail`, ``hm_tail`` in the C step).
 """
 
 from __future__ import annotations
@@ -32,16 +31,15 @@ from hilmpc.sim.newmark import ROCK_INPUTS
 
 class DelayPredictor:
     """O1 (module docstring) for the virtual string ``software_step`` (its step function
-    ``fn(x_sw, cut speeds) -> (x_sw+, outputs)``), an MPC horizon of ``horizon`` periods
-    and fused predictions up to ``longest`` periods."""
+    ``fn(x_sw, cut speeds) -> (x_sw+, outputs)``) and an MPC horizon of ``horizon``
+    periods."""
 
     def __init__(self, scenario: Scenario, nominal: NominalStand, software_step,
-                 horizon: int, longest: int, rock_prior: np.ndarray):
+                 horizon: int, rock_prior: np.ndarray):
         self.nominal, self.sw, self.horizon = nominal, software_step, horizon
         n_nl = scenario.hil.free_response_nonlinear
         self.nonlinear_periods = horizon if n_nl is None else min(n_nl, horizon)
         self.rock_prior = np.asarray(rock_prior, float)
-        self.longest = max(int(longest), 1)
         nc, dofs = nominal.nc, nominal.dofs
         # position-correction rows: q_top / tau of the observer's state and q_cut / tau of
         # the virtual string's, on the lateral channels
@@ -59,7 +57,6 @@ class DelayPredictor:
             "string_input", [xp, x_sw, w_hat],
             [w_hat + ca.mtimes(ca.DM(pos_hw), xp) - ca.mtimes(ca.DM(pos_sw), x_sw)])
         self.tail = self._tail_function()
-        self._lookahead_fns: dict[int, ca.Function] = {}
 
     def _tail_function(self) -> ca.Function:
         """(xp, xap, wp, x_sw, T_prev, rock) -> (x_sw+, T_des, free): with the bit law's
@@ -97,41 +94,3 @@ class DelayPredictor:
                            [x_sw1, -ys[ys.size1() - nc:], free],
                            ["xp", "xap", "wp", "x_sw", "T_prev", "rock"],
                            ["x_sw_next", "T_des", "free"])
-
-    def _lookahead(self, n: int) -> ca.Function:
-        """(x, xa, w, cmds[nc, n], x_sw, T_prev, rock) -> (x_pred, w_hat, x_sw+, T_des,
-        free): the prediction over n periods with the bit law ``rock``, the virtual
-        string's step on the predicted cut speeds, and the MPC's free response from the
-        predicted state, fused."""
-        if n not in self._lookahead_fns:
-            nominal = self.nominal
-            nc = nominal.nc
-            x, xa, w, cmds = nominal.symbols(n)
-            x_sw = ca.SX.sym("x_sw", self.sw.nx)
-            t_prev = ca.SX.sym("t_prev", nc)
-            rock = ca.SX.sym("rock", len(ROCK_INPUTS))
-            xp, xap, wp, y = nominal.predictor(n)(x, xa, w, cmds, ca.repmat(rock, 1, n))
-            w_hat = y[nc:2 * nc]
-            x_sw1, t_des, free = self.tail(xp, xap, wp, x_sw, t_prev, rock)
-            self._lookahead_fns[n] = ca.Function(f"lookahead_{n}",
-                                                 [x, xa, w, cmds, x_sw, t_prev, rock],
-                                                 [xp, w_hat, x_sw1, t_des, free])
-        return self._lookahead_fns[n]
-
-    def predict(self, x: np.ndarray, xa: np.ndarray, w: np.ndarray, cmds: np.ndarray,
-                x_sw: np.ndarray, t_prev: np.ndarray, rock: np.ndarray):
-        """(x_pred, w_hat, x_sw+, T_des, free) from the estimate (x, xa, w) with the
-        commands ``cmds[nc, n]`` of the n periods to the landing time; with no delay to
-        cross (n = 0) from the estimate itself (never the raw measurement)."""
-        n = cmds.shape[1]
-        while n > self.longest:  # a gap: one period along the block
-            x, xa, y = (v.full().ravel() for v in self.nominal.block(x, xa, cmds[:, 0], w,
-                                                                      rock))
-            w, cmds, n = y[2 * self.nominal.nc:], cmds[:, 1:], n - 1
-        if n > 0:
-            return tuple(v.full().ravel() for v in self._lookahead(n)(
-                x, xa, w, cmds, x_sw, t_prev, rock))
-        w_hat = self.nominal.output(x)[self.nominal.nc:]
-        x_next, t_des, free = (v.full().ravel() for v in self.tail(x, xa, w, x_sw, t_prev,
-                                                                   rock))
-        return x, w_hat, x_next, t_des, free

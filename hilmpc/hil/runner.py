@@ -47,13 +47,13 @@ def _mat_name(text: str) -> str:
     return re.sub(r"\W", "_", text)[:63]
 
 
-def hil_run(scenario: Scenario, out: Path, controller: str = "python",
+def hil_run(scenario: Scenario, out: Path, controller: str = "c",
             progress: bool = False) -> dict:
-    """Every phase against the reference. ``controller = "c"``: each predictive phase runs
-    the C controller generated for it (written to ``out/c_controller_<phase>/``; the
-    library of its model built once with the default flags and kept in the cache,
-    :mod:`hilmpc.codegen.compiled`) in place of the Python one; ``"fmu"``: that controller's FMU
-    (:mod:`hilmpc.codegen.fmu`) through FMPy."""
+    """Every phase against the reference. The predictive phases run the controller's step
+    (:class:`hilmpc.hil.predictive.PredictiveController`: the C step, compiled once per
+    model); ``controller = "fmu"``: through the FMU of the C controller generated for the
+    phase (:mod:`hilmpc.codegen.fmu`, through FMPy; the project written to
+    ``out/c_controller_<phase>/``)."""
     start = scenario.simulation.analysis_start or 0.5 * scenario.simulation.duration
     ref = run_reference(scenario)
     metrics: dict = {"scenario": scenario.name, "hilmpc_version": __version__, "runs": {},
@@ -65,20 +65,13 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "python",
     mat: dict[str, dict[str, np.ndarray]] = {}  # timeseries.mat: one struct per run
     for name, sc in _phases(scenario):
         factory = None
-        if controller in ("c", "fmu") and sc.hil.mode == "predictive":
-            from hilmpc.codegen.compiled import compiled_controller
-            from hilmpc.codegen.project import build_controller, generate
+        if controller == "fmu" and sc.hil.mode == "predictive":
+            from hilmpc.codegen.fmu import build_fmu, fmu_controller_factory
+            from hilmpc.codegen.project import generate
 
             project = out / f"c_controller_{name}"
-            design = build_controller(sc)
-            generate(sc, project, controller=design)
-            if controller == "c":  # its model's library from the cache (built once)
-                compiled = compiled_controller(sc, controller=design, project=project)
-                factory = lambda *_, c=compiled: c  # noqa: E731
-            else:
-                from hilmpc.codegen.fmu import build_fmu, fmu_controller_factory
-
-                factory = fmu_controller_factory(build_fmu(project, sc))
+            generate(sc, project)
+            factory = fmu_controller_factory(build_fmu(project, sc))
         t0 = time.perf_counter()
         res = run_hil(sc, progress=f"{scenario.name} [{name}]" if progress else False,
                       controller_factory=factory)

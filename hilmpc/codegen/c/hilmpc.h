@@ -234,6 +234,18 @@ int hilmpc_in_safe_mode(const hilmpc_controller *c);
  * breakaways seen so far, or -1 without the identification (HILMPC_ROCK_ID 0: law is
  * left as it is). */
 int64_t hilmpc_identified(const hilmpc_controller *c, double *law);
+/* The observer's estimate (HILMPC_NX values: the stand's state, the effort offsets, the
+ * held bit loads) written to x; returns the period j of the sample grid it stands at. */
+int64_t hilmpc_estimate(const hilmpc_controller *c, double *x);
+/* The samples that corrected the estimate so far (rejected ones and outliers excluded). */
+int64_t hilmpc_corrections(const hilmpc_controller *c);
+/* O2 alone, for tools and tests: the first commands (HILMPC_NC) of the MPC for the
+ * free-response error (HILMPC_NZ values, T_des minus the free response, channel-major,
+ * physical units) after the commands T_prev (NULL: the last ones sent), the QP solved,
+ * warm-started and counted as in a step; nothing else of the controller changes.
+ * Returns 0 or HILMPC_QP_FALLBACK. */
+int hilmpc_mpc(hilmpc_controller *c, const double *error, const double *T_prev,
+               double *command);
 
 #ifdef __cplusplus
 }

@@ -1,6 +1,6 @@
 /* hilmpc rig controller: the logic of one control step around the generated functions
- * (hilmpc_model.c). A mirror of hilmpc.hil.predictive.PredictiveController.step with
- * estimator = "kalman" and mpc_solver = "qp-daqp" or "unconstrained"; see README.md. */
+ * (hilmpc_model.c), the one implementation of the step: the Python HIL loop runs this
+ * file too (hilmpc.hil.predictive.PredictiveController, through ctypes); see README.md. */
 #if defined(HILMPC_PROFILE) && !defined(_POSIX_C_SOURCE)
 #define _POSIX_C_SOURCE 200112L
 #endif
@@ -76,6 +76,12 @@ int64_t hilmpc_qp_iterations_max(const hilmpc_controller *c) { return c->qp_iter
 int64_t hilmpc_time_faults(const hilmpc_controller *c) { return c->time_faults; }
 int64_t hilmpc_clamps(const hilmpc_controller *c) { return c->clamps; }
 int hilmpc_in_safe_mode(const hilmpc_controller *c) { return c->safe_mode; }
+int64_t hilmpc_corrections(const hilmpc_controller *c) { return c->n_nis; }
+
+int64_t hilmpc_estimate(const hilmpc_controller *c, double *x) {
+    memcpy(x, c->x_obs, sizeof c->x_obs);
+    return c->j_obs;
+}
 
 int64_t hilmpc_identified(const hilmpc_controller *c, double *law) {
 #if HILMPC_ROCK_ID
@@ -226,8 +232,9 @@ static double clip(double v, double lim) { return v > lim ? lim : (v < -lim ? -l
 #if HILMPC_MHE
 static double clip_to(double v, double lo, double hi) { return v > hi ? hi : (v < lo ? lo : v); }
 
-/* O3 by moving horizon over the last HILMPC_MHE_N periods (a mirror of
- * PredictiveController._mhe_update for samples on the grid, one per period). */
+/* O3 by moving horizon over the last HILMPC_MHE_N periods, every period one sample on the
+ * grid (hilmpc.control.estimation.MovingHorizonEstimator: z = Kz r, the box QP when a
+ * bound binds; the window start moved on to the smoothed estimate). */
 static int mhe_update(hilmpc_controller *c, int64_t j_s, const double *y, int *status) {
     const hilmpc_params *p = &c->p;
     const int N = HILMPC_MHE_N, NZE = HILMPC_NZE;
@@ -456,6 +463,17 @@ static int solve_mpc(hilmpc_controller *c, double *cmd) {
     return 0;
 }
 
+int hilmpc_mpc(hilmpc_controller *c, const double *error, const double *T_prev,
+               double *command) {
+    double sent[NC];
+    memcpy(sent, c->T_prev, sizeof sent);
+    if (T_prev) memcpy(c->T_prev, T_prev, sizeof sent);
+    memcpy(c->err, error, sizeof c->err);
+    int status = solve_mpc(c, command);
+    memcpy(c->T_prev, sent, sizeof sent);
+    return status;
+}
+
 /* hilmpc_step; missed = 1: hilmpc_miss (no sample, the stand held T_prev: no MPC). */
 static int step(hilmpc_controller *c, double t_k, double t_sample, const double *efforts,
                 const double *speeds, double *command, double *speed_hat,
@@ -466,9 +484,9 @@ static int step(hilmpc_controller *c, double t_k, double t_sample, const double 
     memset(c->prof, 0, sizeof c->prof);
     MARK(c, 0);
     /* the door: the clock must advance; the sample must lie in [t_k - blind_time, t_k]
-     * and not before the previous one (PredictiveController.step) */
+     * and not before the previous one */
     double k_f = isfinite(t_k) ? t_k / p->Tc : NAN;
-    if (!(isfinite(k_f) && fabs(k_f) < 1e12) ||
+    if (!(isfinite(k_f) && fabs(k_f) < HILMPC_MAX_TICKS) ||
         (c->has_k_last && (int64_t)llround(k_f) <= c->k_last)) {
         c->faults++;
         c->time_faults++;

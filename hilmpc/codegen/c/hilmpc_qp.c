@@ -1,6 +1,6 @@
 /* The O2 QP's independent blocks solved by DAQP, the dual active-set solver of Arnström,
- * Bemporad and Axehill (IEEE TAC 67(8), 2022), as the Python controller solves them
- * (hilmpc.control.stand_mpc, mpc_solver = "qp-daqp"): min 0.5 x'Hx + f'x subject to
+ * Bemporad and Axehill (IEEE TAC 67(8), 2022), the blocks of hilmpc.control.stand_mpc
+ * (mpc_solver = "qp-daqp"): min 0.5 x'Hx + f'x subject to
  * bl <= x <= bu (the amplitude limits) and bl <= A x <= bu (the rate rows).
  *
  * DAQP v0.5.0 (the library taken from the installed casadi when the project was
