@@ -72,3 +72,53 @@ def test_the_steps_qp_equals_the_whole_qp_with_the_limits_binding():
         assert np.all(np.abs(u) <= limit * (1 + 1e-9))
         assert np.all(np.abs(u - T_prev) <= rate * (1 + 1e-6))
     assert ctl.qp_calls >= 45  # the limits bound in most instances
+
+
+def test_the_mhe_window_qp_is_optimal_within_the_bounds():
+    """The step's bounded MHE window QP (the C, hilmpc_window_qp: DAQP, the variables
+    scaled to the Hessian's unit diagonal) on the torsional controller's window (29
+    variables, condition 6e18) for 200 seeded unconstrained solutions whose bit-torque
+    inputs lie beyond their bounds: within the bounds and at the box QP's minimum (its
+    optimality conditions checked directly, to 1e-9 of the gradient's scale, measured
+    6e-12; OSQP does not converge to 1e-12 on a problem of this condition, 1e13 scaled).
+    CasADi's qrqp, which solved it before, passes this test on the torsional
+    and two-channel windows, but on a small well-conditioned window (the 4-state seeded
+    system of tests/test_estimation.py, 5 steps, noise bounds 0.01) it reported success
+    with the bounds violated by up to 200 times their size on 9 of 200 instances."""
+    from hilmpc.codegen.project import controller_scenario
+    from hilmpc.config.loader import load_scenario
+    from hilmpc.hil.cosim import emulator, software_string
+    from hilmpc.hil.predictive import PredictiveController
+    from tests.conftest import ROOT
+
+    sc = controller_scenario(load_scenario(ROOT / "scenarios/hil_phases.toml", {
+        "hil.estimator": "mhe", "simulation.duration": 0.2,
+        "simulation.analysis_start": 0.1}))
+    ctl = PredictiveController(sc, software_string(sc)[0], emulator)
+    mhe = ctl.design.o3.mhe
+    H, lo, hi = mhe.H, mhe.lo, mhe.hi
+    bounded = np.isfinite(lo)
+    s = 1.0 / np.sqrt(np.diag(H))
+    Hs = s[:, None] * H * s[None, :]
+    rng = np.random.default_rng(11)
+    solved = 0
+    for _ in range(200):
+        z0 = rng.normal(size=H.shape[0]) * s  # about one unit of the cost per variable
+        z0[bounded] = rng.uniform(-3.0, 3.0, bounded.sum()) * hi[bounded]
+        z, status = ctl.window_qp(z0)
+        assert status == 0
+        assert np.all(z[bounded] >= lo[bounded] * (1 + 1e-9))
+        assert np.all(z[bounded] <= hi[bounded] * (1 + 1e-9))
+        # optimal (the KKT conditions of the box QP in y = z / s, convex: sufficient):
+        # the gradient vanishes on the free variables and points into the box on the
+        # bounds that hold them
+        y, f = z / s, -s * (H @ z0)
+        grad = Hs @ y + f
+        tol = 1e-9 * (np.abs(f).max() + np.abs(Hs) @ np.abs(y)).max()
+        at_lo = bounded & np.isclose(z, lo, rtol=1e-9, atol=0)
+        at_hi = bounded & np.isclose(z, hi, rtol=1e-9, atol=0)
+        free = ~(at_lo | at_hi)
+        assert np.all(np.abs(grad[free]) <= tol)
+        assert np.all(grad[at_lo] >= -tol) and np.all(grad[at_hi] <= tol)
+        solved += np.any(np.abs(z0[bounded]) > hi[bounded])
+    assert solved >= 150  # the bounds bound in most instances

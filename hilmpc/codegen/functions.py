@@ -21,8 +21,8 @@ loads, nc channels):
 * ``hm_tail(xp, xap, wp, x_sw, T_prev) -> (x_sw+, T_des, free)``: the MPC's free
   response and the virtual string's step on the top motion it predicts at the end of
   the landing period.
-* ``hm_mhe_qp(g, lbx, ubx, H) -> z`` (``estimator = "mhe"``): the window QP with the
-  bounds on the bit-torque input active (:func:`hilmpc.control.estimation.box_qp`).
+The MHE's bounded window QP (``estimator = "mhe"``, the bounds on the bit-torque input
+active) is solved by DAQP too, in ``hilmpc_controller.c``.
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from hilmpc.control.estimation import box_qp
 from hilmpc.sim.newmark import ROCK_INPUTS
 
 
@@ -91,8 +90,6 @@ def controller_functions(ctl) -> list[ca.Function]:
     functions = [advance, output, predict, correct, tail]
     if o3.identifier is not None:  # the bit-rock law's identification
         functions.append(_renamed(o3.identifier.update, "hm_rock_update"))
-    if o3.mhe is not None:
-        functions.append(box_qp(o3.mhe.H.shape[0]))
     return functions
 
 
@@ -134,7 +131,7 @@ def rock_parameters(identifier) -> dict:
     return {"theta0": identifier.theta0, "P_theta0": identifier.P0, "mem0": identifier.mem0}
 
 
-BIG = 1e300  # an infinite bound in the C parameters
+BIG = 1e30  # an infinite bound in the C parameters (DAQP's infinity, DAQP_INF)
 
 
 def mhe_parameters(mhe) -> dict:

@@ -35,6 +35,7 @@ from hilmpc.codegen.functions import controller_functions, default_parameters, w
 from hilmpc.codegen.params import params_source
 from hilmpc.codegen.prefix import DEFAULT, apply_prefix, check_prefix, renamed
 from hilmpc.config.schema import Scenario
+from hilmpc.control.estimation import mhe_iterations
 from hilmpc.control.rock_identification import MEMORY
 from hilmpc.control.stand_mpc import daqp_iterations
 from hilmpc.errors import InputError
@@ -79,6 +80,7 @@ def _config_header(ctl, sizes: dict, model_source: bytes) -> tuple[str, int]:
     for b, channels in enumerate(blocks):
         block_of[channels] = b
     sizes_b = [len(ch) * ctl.horizon for ch in blocks]
+    nze = o3.mhe.H.shape[0] if o3.mhe is not None else 1  # the MHE's window QP
     rows = [("NC", ctl.nc), ("NY", 2 * ctl.nc), ("NX", o3.x.size), ("NXA", o3.xa.size),
             ("NSW", ctl.x_sw.size), ("NL", len(ctl.held) + len(ctl.rock_signals)),
             ("NH", len(ctl.held)), ("NR", len(ctl.rock_signals)),
@@ -88,14 +90,16 @@ def _config_header(ctl, sizes: dict, model_source: bytes) -> tuple[str, int]:
             ("MEAS_TORQUE", int(o3.measured_torque)),
             ("TQ_HIST", o3.n_hist), ("HORIZON", ctl.horizon),
             ("NZ", ctl.nc * ctl.horizon),
-            ("QPB", len(blocks)), ("QPN", max(sizes_b)),
+            ("QPB", len(blocks)), ("QPN", max(sizes_b + [nze])),
+            ("QPM", max([2 * n for n in sizes_b] + [nze])),
+            ("MHE_ITER_CAP", mhe_iterations(nze)),
             ("QP_BLOCK_OF", "{" + ", ".join(map(str, block_of)) + "}"),
             ("QP_ITER_CAP", "{" + ", ".join(str(daqp_iterations(n)) for n in sizes_b) + "}"),
             ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW), ("HELD_LIMIT", HELD_LIMIT),
             ("MAX_TICKS", repr(float(MAX_TICKS))),
             ("MHE", int(o3.mhe is not None)),
             ("MHE_N", o3.mhe.N if o3.mhe is not None else 1),
-            ("NZE", o3.mhe.H.shape[0] if o3.mhe is not None else 1),
+            ("NZE", nze),
             ("SZ_ARG", sizes["arg"]),
             ("SZ_RES", sizes["res"]), ("SZ_IW", max(sizes["iw"], 1)),
             ("SZ_W", max(sizes["w"], 1))]

@@ -92,6 +92,7 @@ class CController:
         self.lib.hilmpc_estimate.argtypes = [ctypes.c_void_p, _D]
         self.lib.hilmpc_corrections.restype = ctypes.c_int64
         self.lib.hilmpc_mpc.argtypes = [ctypes.c_void_p, _D, _D, _D]
+        self.lib.hilmpc_window_qp.argtypes = [ctypes.c_void_p, _D, _D]
         self.mem = ctypes.create_string_buffer(int(self.lib.hilmpc_controller_size()))
         self._params = None if params is None else parameter_block(self.lib, params)
         offset = parameter_fields(self.lib)["model_hash"][0]
@@ -162,6 +163,15 @@ class CController:
         status = int(self.lib.hilmpc_mpc(self.mem, e.ctypes.data_as(_D),
                                          prev.ctypes.data_as(_D), cmd.ctypes.data_as(_D)))
         return cmd, status
+
+    def window_qp(self, z0: np.ndarray) -> tuple[np.ndarray, int]:
+        """The MHE's bounded window QP alone (``hilmpc_window_qp``): (z, the status: 0,
+        -1 not solved and z0 clipped, -2 without the MHE)."""
+        z0 = np.ascontiguousarray(z0, float)
+        z = np.zeros_like(z0)
+        status = int(self.lib.hilmpc_window_qp(self.mem, z0.ctypes.data_as(_D),
+                                               z.ctypes.data_as(_D)))
+        return z, status
 
     def identified_law(self) -> tuple[np.ndarray, int] | None:
         law = np.zeros(3)

@@ -11,15 +11,15 @@
   trajectory; the arrival cost P is the filter's prior covariance. With a sample at every
   step of the window its unconstrained solution is linear in the output residuals r,
   z = K_prior d_prior + K_r r (from the cost's square-root form: the Hessian reaches
-  1e18); when that violates a bound, the box QP (:func:`box_qp`). The step (C) computes
-  both from these matrices. For a linear model with the exact arrival cost (the Kalman prior at the
-  window start) and inactive bounds the MHE estimate of x_N equals the Kalman filter's;
+  1e18); when that violates a bound, the QP with the bounds (in the C step: DAQP, at most
+  :func:`mhe_iterations` iterations). The step computes both from these matrices. For a
+  linear model with the exact arrival cost (the Kalman prior at the window start) and
+  inactive bounds the MHE estimate of x_N equals the Kalman filter's;
   the bounds are what the MHE adds (Rao, Rawlings & Mayne 2003).
 """
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
@@ -143,23 +143,6 @@ class MovingHorizonEstimator:
         (default: the window end, j = N)."""
         j = self.N if j is None else j
         return np.hstack([self.Phi[j], self.Gam[j]])
-
-
-def box_qp(n: int) -> ca.Function:
-    """(g, lbx, ubx, H) -> z = argmin 1/2 z^T H z + g^T z subject to lbx <= z <= ubx (H
-    positive definite, n variables): the MHE's window QP when a bound binds, by CasADi's
-    qrqp, a generated function of the step (``hm_mhe_qp``). An active-set method from the
-    unconstrained point adds one bound per iteration, so ``mhe_iterations(n)`` bounds its
-    iterations and the step's time (beyond them the step clips, a fault)."""
-    from hilmpc.control.stand_mpc import QRQP_OPTIONS
-
-    solver = ca.conic("hm_mhe_box", "qrqp", {"h": ca.Sparsity.dense(n, n),
-                                             "a": ca.Sparsity(0, n)},
-                      {**QRQP_OPTIONS, "max_iter": mhe_iterations(n)})
-    H = ca.MX.sym("H", n, n)
-    g, lbx, ubx = (ca.MX.sym(name, n) for name in ("g", "lbx", "ubx"))
-    z = solver(h=H, g=g, lbx=lbx, ubx=ubx)["x"]
-    return ca.Function("hm_mhe_qp", [g, lbx, ubx, H], [z], ["g", "lbx", "ubx", "H"], ["z"])
 
 
 def mhe_iterations(n: int) -> int:

@@ -27,12 +27,6 @@ from __future__ import annotations
 
 import numpy as np
 
-# CasADi's qrqp where the step uses it (the MHE's bounded window QP, a generated
-# function): quiet, a failure returned instead of raised, iterations bounded (each use
-# sets its own cap) so that a step's time is bounded
-QRQP_OPTIONS = {"print_iter": False, "print_header": False, "error_on_fail": False,
-                "max_iter": 50}
-
 
 def daqp_iterations(n: int) -> int:
     """DAQP's iteration cap on a block of n variables (2 n constraints): each iteration

@@ -105,16 +105,18 @@ typedef struct {
 
 extern const hilmpc_param_field hilmpc_param_fields[];
 
-/* One independent block of the O2 QP (channels the Hessian couples) and the DAQP
- * workspace that solves it: every array DAQP works in lives here, sized at generation
- * (HILMPC_QPN variables at most, 2 HILMPC_QPN constraints: the amplitude limits as
- * simple bounds, then the rate rows); the workspace's pointers are set to them before
- * each use, so that the controller struct may be copied or moved. */
-#define HILMPC_QPM (2 * HILMPC_QPN)
+/* A QP solved by DAQP and the workspace that solves it: one independent block of the O2
+ * QP (channels the Hessian couples: n variables, their amplitude limits as simple bounds,
+ * then n rate rows, m = 2 n), or the MHE's bounded window QP (simple bounds alone, m = n,
+ * its variables scaled to the Hessian's unit diagonal). Every array DAQP works in lives
+ * here, sized at generation (HILMPC_QPN variables, HILMPC_QPM constraints at most); the
+ * workspace's pointers are set to them before each use, so that the controller struct
+ * may be copied or moved. */
 typedef struct {
     int n;                                     /* variables of the block */
+    int m;                                     /* constraints: n simple bounds, then rows */
     int iter_cap;                              /* DAQP's iteration cap on it */
-    int z[HILMPC_QPN];                         /* their index in the O2 QP */
+    int z[HILMPC_QPN];                         /* O2: their index in the O2 QP */
     DAQPProblem qp;
     DAQPWorkspace work;
     double H[HILMPC_QPN * HILMPC_QPN], A[HILMPC_QPN * HILMPC_QPN]; /* Hessian, rate rows */
@@ -144,6 +146,11 @@ typedef struct {
     /* O2's QP: its independent blocks, each warm-started from its last working set */
     hilmpc_qp_block qp[HILMPC_QPB];
     DAQPSettings qp_settings;
+#if HILMPC_MHE
+    /* the MHE's bounded window QP (warm-started too), the variables' scaling z = s y */
+    hilmpc_qp_block mhe_qp;
+    double mhe_s[HILMPC_NZE];
+#endif
     /* innovation monitor */
     double nis[HILMPC_NIS_WINDOW];
     int64_t n_nis;
@@ -165,8 +172,7 @@ typedef struct {
     double mhe_x0[HILMPC_NX], mhe_xa0[HILMPC_NXA], mhe_w0[HILMPC_NC];
     double traj_x[HILMPC_MHE_N + 1][HILMPC_NX], traj_xa[HILMPC_MHE_N + 1][HILMPC_NXA];
     double traj_w[HILMPC_MHE_N + 1][HILMPC_NC];
-    double mhe_r[HILMPC_MHE_N * HILMPC_NY], mhe_z[HILMPC_NZE], mhe_g[HILMPC_NZE];
-    double mhe_zq[HILMPC_NZE];
+    double mhe_r[HILMPC_MHE_N * HILMPC_NY], mhe_z[HILMPC_NZE];
     /* counters */
     int64_t faults, mpc_failures, qp_calls, mhe_qp_calls;
     int64_t qp_iterations_max; /* DAQP iterations of the longest block solve so far */
@@ -246,6 +252,11 @@ int64_t hilmpc_corrections(const hilmpc_controller *c);
  * Returns 0 or HILMPC_QP_FALLBACK. */
 int hilmpc_mpc(hilmpc_controller *c, const double *error, const double *T_prev,
                double *command);
+/* The MHE's bounded window QP alone (HILMPC_MHE 1), for tools and tests: z (HILMPC_NZE)
+ * minimising the window's cost about its unconstrained solution z0 within the bounds
+ * mhe_lo, mhe_hi, warm-started as in a step. Returns 0, -1 (not solved within its
+ * iterations: z0 clipped) or -2 (no MHE in this controller). */
+int hilmpc_window_qp(hilmpc_controller *c, const double *z0, double *z);
 
 #ifdef __cplusplus
 }

@@ -107,6 +107,7 @@ static int qp_setup(hilmpc_controller *c) {
         for (int ch = 0; ch < NC; ++ch)
             for (int i = 0; block_of[ch] == b && i < NH; ++i) blk->z[n++] = ch * NH + i;
         blk->n = n;
+        blk->m = 2 * n;
         blk->iter_cap = iter_cap[b];
         for (int r = 0; r < n; ++r)
             for (int k = 0; k < n; ++k) {
@@ -117,6 +118,23 @@ static int qp_setup(hilmpc_controller *c) {
             }
         if (hilmpc_qp_setup(blk, &c->qp_settings) < 0) ok = -1;
     }
+#if HILMPC_MHE
+    /* the window QP in y = z / s, s_i = H_ii^-1/2: its Hessian's diagonal one (the window
+     * Hessian spans the units of angles, speeds and torques, condition 1e18; scaled 1e13) */
+    hilmpc_qp_block *w = &c->mhe_qp;
+    const int NZE = HILMPC_NZE;
+    w->n = w->m = NZE;
+    w->iter_cap = HILMPC_MHE_ITER_CAP;
+    for (int i = 0; i < NZE; ++i) {
+        double h = c->p.mhe_H[i * NZE + i];
+        if (!(h > 0.0)) return -1;
+        c->mhe_s[i] = 1.0 / sqrt(h);
+    }
+    for (int r = 0; r < NZE; ++r)
+        for (int k = 0; k < NZE; ++k)
+            w->H[r * NZE + k] = c->mhe_s[r] * c->p.mhe_H[k * NZE + r] * c->mhe_s[k];
+    if (hilmpc_qp_setup(w, &c->qp_settings) < 0) ok = -1;
+#endif
     return ok;
 }
 
@@ -232,6 +250,30 @@ static double clip(double v, double lim) { return v > lim ? lim : (v < -lim ? -l
 #if HILMPC_MHE
 static double clip_to(double v, double lo, double hi) { return v > hi ? hi : (v < lo ? lo : v); }
 
+/* The MHE's bounded window QP about its unconstrained solution z0 = c->mhe_z: min
+ * 1/2 z'Hz - z0'Hz within the bounds, by DAQP in y = z / s (gradient s (-H z0)), warm from
+ * its last working set; the result in c->mhe_z. Returns 0, or -1 (not solved within its
+ * iterations: z0 clipped to the bounds). */
+static int window_qp(hilmpc_controller *c) {
+    const hilmpc_params *p = &c->p;
+    const int NZE = HILMPC_NZE;
+    hilmpc_qp_block *b = &c->mhe_qp;
+    int iterations = 0;
+    for (int i = 0; i < NZE; ++i) {
+        double g = 0.0;
+        for (int k = 0; k < NZE; ++k) g += p->mhe_H[k * NZE + i] * c->mhe_z[k];
+        b->f[i] = -g * c->mhe_s[i];
+        b->bl[i] = fmax(p->mhe_lo[i] / c->mhe_s[i], -HILMPC_QP_INF);
+        b->bu[i] = fmin(p->mhe_hi[i] / c->mhe_s[i], HILMPC_QP_INF);
+    }
+    if (hilmpc_qp_solve(b, &c->qp_settings, &iterations) == 0) {
+        for (int i = 0; i < NZE; ++i) c->mhe_z[i] = c->mhe_s[i] * b->x[i];
+        return 0;
+    }
+    for (int i = 0; i < NZE; ++i) c->mhe_z[i] = clip_to(c->mhe_z[i], p->mhe_lo[i], p->mhe_hi[i]);
+    return -1;
+}
+
 /* O3 by moving horizon over the last HILMPC_MHE_N periods, every period one sample on the
  * grid (hilmpc.control.estimation.MovingHorizonEstimator: z = Kz r, the box QP when a
  * bound binds; the window start moved on to the smoothed estimate). */
@@ -288,22 +330,9 @@ static int mhe_update(hilmpc_controller *c, int64_t j_s, const double *y, int *s
         c->mhe_z[i] = s;
         if (s < p->mhe_lo[i] || s > p->mhe_hi[i]) inside = 0;
     }
-    if (!inside) { /* the bounded window QP: gradient g = -H z_unconstrained */
+    if (!inside) {
         c->mhe_qp_calls++;
-        for (int i = 0; i < NZE; ++i) {
-            double s = 0.0;
-            for (int k = 0; k < NZE; ++k) s += p->mhe_H[k * NZE + i] * c->mhe_z[k];
-            c->mhe_g[i] = -s;
-        }
-        c->arg[0] = c->mhe_g; c->arg[1] = p->mhe_lo; c->arg[2] = p->mhe_hi;
-        c->arg[3] = p->mhe_H; c->res[0] = c->mhe_zq;
-        if (call(c, hm_mhe_qp) == 0 && all_finite(c->mhe_zq, NZE)) {
-            memcpy(c->mhe_z, c->mhe_zq, sizeof c->mhe_z);
-        } else {
-            c->faults++;
-            for (int i = 0; i < NZE; ++i)
-                c->mhe_z[i] = clip_to(c->mhe_z[i], p->mhe_lo[i], p->mhe_hi[i]);
-        }
+        if (window_qp(c) != 0) c->faults++;
     }
     for (int i = 0; i < NX; ++i) { /* the window end, and the arrival update */
         double sN = 0.0, s1 = 0.0;
@@ -461,6 +490,18 @@ static int solve_mpc(hilmpc_controller *c, double *cmd) {
     for (int ch = 0; ch < NC; ++ch)
         cmd[ch] = clip(c->T_prev[ch] + c->delta[ch * NH] * p->limit[ch], p->limit[ch]);
     return 0;
+}
+
+int hilmpc_window_qp(hilmpc_controller *c, const double *z0, double *z) {
+#if HILMPC_MHE
+    memcpy(c->mhe_z, z0, sizeof c->mhe_z);
+    int status = window_qp(c);
+    memcpy(z, c->mhe_z, sizeof c->mhe_z);
+    return status;
+#else
+    (void)c; (void)z0; (void)z;
+    return -2;
+#endif
 }
 
 int hilmpc_mpc(hilmpc_controller *c, const double *error, const double *T_prev,

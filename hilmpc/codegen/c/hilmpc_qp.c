@@ -24,11 +24,11 @@ void hilmpc_qp_defaults(DAQPSettings *s) { daqp_default_settings(s); }
  * the controller struct). update_Rinv keeps a diagonal Hessian's factor in RinvD. */
 static void bind(hilmpc_qp_block *b, DAQPSettings *s) {
     DAQPWorkspace *w = &b->work;
-    b->qp.n = b->n; b->qp.m = 2 * b->n; b->qp.ms = b->n;
+    b->qp.n = b->n; b->qp.m = b->m; b->qp.ms = b->n;
     b->qp.H = b->H; b->qp.f = b->f; b->qp.A = b->A;
     b->qp.bupper = b->bu; b->qp.blower = b->bl; b->qp.sense = b->sense;
     w->qp = &b->qp;
-    w->n = b->n; w->m = 2 * b->n; w->ms = b->n;
+    w->n = b->n; w->m = b->m; w->ms = b->n;
     w->M = b->M; w->dupper = b->dupper; w->dlower = b->dlower;
     if (w->RinvD != NULL) w->RinvD = b->Rinv;
     else w->Rinv = b->Rinv;
@@ -44,7 +44,7 @@ int hilmpc_qp_setup(hilmpc_qp_block *b, DAQPSettings *s) {
     memset(&b->qp, 0, sizeof b->qp);
     memset(&b->work, 0, sizeof b->work);
     for (int i = 0; i < b->n; ++i) b->f[i] = 0.0;
-    for (int i = 0; i < 2 * b->n; ++i) {
+    for (int i = 0; i < b->m; ++i) {
         b->bl[i] = -1.0; b->bu[i] = 1.0; b->sense[i] = 0;
         b->scaling[i] = 1.0;
     }

@@ -4,16 +4,20 @@
 
 #include "hilmpc.h"
 
+/* DAQP's infinity (DAQP_INF of daqp/constants.h, whose other macros would clash with the
+ * controller's): a bound beyond it binds nothing. */
+#define HILMPC_QP_INF 1e30
+
 /* DAQP's default settings (tolerances; the iteration cap is set per block). */
 void hilmpc_qp_defaults(DAQPSettings *s);
 
-/* The block's QP from its Hessian b->H and rate rows b->A (b->n variables): the LDP
- * transformation (Cholesky of H), an empty working set. Returns 0, or < 0 when H is not
- * positive definite. */
+/* The block's QP from its Hessian b->H and constraint rows b->A (b->n variables, b->m
+ * constraints: the simple bounds, then the rows): the LDP transformation (Cholesky of H),
+ * an empty working set. Returns 0, or < 0 when H is not positive definite. */
 int hilmpc_qp_setup(hilmpc_qp_block *b, DAQPSettings *s);
 
-/* Solve the block's QP for its gradient b->f and bounds b->bl, b->bu (amplitude bounds,
- * then rate rows), warm from the working set of its last solve, at most b->iter_cap
+/* Solve the block's QP for its gradient b->f and bounds b->bl, b->bu (the simple bounds,
+ * then the rows), warm from the working set of its last solve, at most b->iter_cap
  * iterations. Returns 0 with the solution in b->x, or -1
  * (not solved: the working set is emptied, the next solve starts cold). *iterations:
  * DAQP's iterations. */
