@@ -48,7 +48,8 @@ from hilmpc.config.schema import Scenario
 from hilmpc.hil.design import HELD_LIMIT, MAX_TICKS, ControllerDesign
 from hilmpc.hil.observer import NIS_WINDOW
 
-__all__ = ["HELD_LIMIT", "MAX_TICKS", "NIS_WINDOW", "PredictiveController", "loop_cflags"]
+__all__ = ["HELD_LIMIT", "MAX_TICKS", "NIS_WINDOW", "PredictiveController", "loop_cflags",
+           "loop_compiler"]
 
 # the compiler flags of the loop's controller library: -O1 compiles the generated
 # functions in half the time of -O2 (torsion 5.6 against 11.7 s, five channels 14.8
@@ -60,6 +61,11 @@ def loop_cflags() -> str:
     """The compiler flags of the loop's controller library: ``$HILMPC_CFLAGS``, else
     :data:`LOOP_CFLAGS`. (The rig's build is the generated project's own Makefile.)"""
     return os.environ.get("HILMPC_CFLAGS") or LOOP_CFLAGS
+
+
+def loop_compiler() -> str:
+    """The C compiler of the loop's controller library: ``$CC``, else ``cc``."""
+    return os.environ.get("CC") or "cc"
 
 
 class PredictiveController(CController):
@@ -74,6 +80,6 @@ class PredictiveController(CController):
 
         self.design = ControllerDesign(scenario, software_step, emulator_builder)
         library, params = controller_library(scenario, self.design,
-                                             cflags or loop_cflags())
+                                             cflags or loop_cflags(), loop_compiler())
         super().__init__(library, self.design.nc, self.design.held,
                          self.design.rock_signals, params=params)
