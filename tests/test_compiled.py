@@ -90,3 +90,48 @@ def test_parameters_of_another_model_are_refused(tmp_path, monkeypatch):
     del wrong["limit"]
     with pytest.raises(ValueError, match="missing.*limit"):
         CController(library, 1, params=wrong)
+
+
+def _library_in_a_process(args):
+    """A process of its own building (or finding) the scenario's library."""
+    import os
+
+    cache, cflags = args
+    os.environ["HILMPC_CACHE"] = cache
+    sc = _scenario()
+    library, _ = controller_library(sc, build_controller(sc), cflags)
+    return str(library)
+
+
+def test_concurrent_builders_make_one_entry_and_a_broken_one_is_rebuilt(tmp_path):
+    """Two processes that need the same model at once (a sweep's workers): one builds
+    while the other waits on the lock, both get the same complete library and the cache
+    one entry. An entry whose library was deleted is built again in its place."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    cache = tmp_path / "cache"
+    with ProcessPoolExecutor(2) as pool:
+        libraries = list(pool.map(_library_in_a_process, [(str(cache), CHECK_CFLAGS)] * 2))
+    assert libraries[0] == libraries[1]
+    entries = _entries(cache)
+    assert len(entries) == 1 and (entries[0] / "libhilmpc.so").is_file()
+    (entries[0] / "libhilmpc.so").unlink()
+    assert _library_in_a_process((str(cache), CHECK_CFLAGS)) == libraries[0]
+    assert (entries[0] / "libhilmpc.so").is_file() and len(_entries(cache)) == 1
+
+
+def test_an_unwritable_cache_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
+    """HILMPC_CACHE naming a file: the run says so in one line (exit 2), writes no
+    result and leaves the file alone."""
+    from hilmpc.cli import main
+
+    blocker = tmp_path / "not_a_directory"
+    blocker.write_text("a user's file\n")
+    monkeypatch.setenv("HILMPC_CACHE", str(blocker))
+    out = tmp_path / "result"
+    code = main(["run", str(ROOT / "scenarios/hil_phases.toml"), "--out", str(out),
+                 "--quiet", "--set", "simulation.duration=0.2",
+                 "--set", "simulation.analysis_start=0.1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "HILMPC_CACHE" in err[0], err
+    assert not out.exists() and blocker.read_text() == "a user's file\n"

@@ -46,6 +46,24 @@ def cache_root() -> Path:
     return Path(base) / "hilmpc"
 
 
+def controllers_dir() -> Path:
+    """``controllers/`` of the cache, created if missing; a cache that cannot be created
+    or written is a one-line error naming the variable that chose it."""
+    from hilmpc.errors import InputError
+
+    root = cache_root() / "controllers"
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        if not os.access(root, os.W_OK):
+            raise PermissionError("not writable")
+    except OSError as exc:
+        key = "HILMPC_CACHE" if os.environ.get("HILMPC_CACHE") else "the cache directory"
+        raise InputError(str(root), key, f"the compiled controllers' cache cannot be "
+                         f"written ({exc.strerror or exc}); set HILMPC_CACHE to a writable "
+                         "directory") from None
+    return root
+
+
 def compiler_identity(cc: str) -> str:
     """The first line of ``cc --version`` (another compiler is another build)."""
     try:
@@ -80,8 +98,7 @@ def cached_library(project: Path, cflags: str = "-O2", cc: str = "cc",
     process builds an entry while the others that need it wait (a lock file beside it)."""
     import fcntl
 
-    root = cache_root() / "controllers"
-    root.mkdir(parents=True, exist_ok=True)
+    root = controllers_dir()
     key = project_key(project, cflags, cc)
     entry = root / key
     if (entry / "libhilmpc.so").is_file():
@@ -100,6 +117,8 @@ def cached_library(project: Path, cflags: str = "-O2", cc: str = "cc",
             build(staged, cflags=cflags, cc=cc, target="libhilmpc.so")
             for obj in staged.glob("src/*.o"):
                 obj.unlink()
+            if entry.exists():  # an entry without its library (emptied by hand): replaced
+                entry.rename(work / "stale")
             staged.rename(entry)
         finally:
             shutil.rmtree(work, ignore_errors=True)
@@ -116,9 +135,7 @@ def controller_library(scenario: Scenario, design, cflags: str = "-O2", cc: str 
     if project is not None:
         entry = cached_library(project, cflags, cc)
     else:
-        root = cache_root() / "controllers"
-        root.mkdir(parents=True, exist_ok=True)
-        work = Path(tempfile.mkdtemp(prefix=".generate-", dir=root))
+        work = Path(tempfile.mkdtemp(prefix=".generate-", dir=controllers_dir()))
         try:
             project = work / "project"
             generate(scenario, project, controller=design)
