@@ -361,6 +361,9 @@ def test_bench_command_runs(capsys):
                  "simulation.analysis_start=0.5"]) == 0
     out = capsys.readouterr().out
     assert "p99" in out and "Python" not in out  # the step exists once: no Python step
+    # the MHE's window QP (hil_phases' estimator) counted with its iterations and cap
+    assert "MHE window QP (a bound active on the window) solved in" in out
+    assert "(cap 2 n + 10)" in out
     # three passes of the 1000-period recording: the least time of each step over them
     assert "its least thread CPU over 3 passes of the recording" in out
     # --rt: the recording through the real-time loop, one record per period

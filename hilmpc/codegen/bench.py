@@ -128,6 +128,8 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
               "p99_us": c["p99_us"], "p999_us": c["p999_us"], "max_us": c["max_us"],
               **{k: c[k] for k in c if "cpu_" in k}, "qp_fraction": c["qp_fraction"],
               "qp_iterations_max": int(c["qp_iterations_max"]), "passes": int(c["passes"]),
+              "mhe_qp_fraction": c["mhe_qp_fraction"],
+              "mhe_qp_iterations_max": int(c["mhe_qp_iterations_max"]),
               "faults": int(c["faults"])},
         "control_period_us": period_us,
         # the step's own worst cost (thread CPU) against the period; the wall-clock worst
@@ -171,6 +173,10 @@ def format_report(r: dict) -> str:
         f"over the horizon{limits}), their thread CPU p99 {c['qp_cpu_p99_us']:.1f} us; "
         f"DAQP iterations at most {c['qp_iterations_max']} (cap 4 n + 10); faults "
         f"{c['faults']}",
+        *([f"  MHE window QP (a bound active on the window) solved in "
+           f"{100 * c['mhe_qp_fraction']:.2f} % of the steps; DAQP iterations at most "
+           f"{c['mhe_qp_iterations_max']} (cap 2 n + 10)"]
+          if p["estimator"] == "moving-horizon" else []),
         f"  control period {r['control_period_us']:.0f} us: p99.9 is "
         f"{100 * r['p999_fraction_of_period']:.1f} % of it (thread CPU); "
         + (f"the worst step fits (thread CPU max {c['cpu_max_us']:.0f} us)"

@@ -176,6 +176,7 @@ typedef struct {
     /* counters */
     int64_t faults, mpc_failures, qp_calls, mhe_qp_calls;
     int64_t qp_iterations_max; /* DAQP iterations of the longest block solve so far */
+    int64_t mhe_qp_iterations_max; /* DAQP iterations of the longest MHE window QP */
     /* thread CPU marks [us] of the last step (start, O1, O2, end; -DHILMPC_PROFILE) */
     double prof[4];
     /* the door (clock and sample times) and the last line (rate and amplitude limits) */
@@ -233,6 +234,10 @@ size_t hilmpc_params_size(void);
 int64_t hilmpc_faults(const hilmpc_controller *c);
 int64_t hilmpc_qp_calls(const hilmpc_controller *c);
 int64_t hilmpc_qp_iterations_max(const hilmpc_controller *c); /* the longest QP solve */
+/* The MHE's bounded window QPs solved so far (a bound active on the window) and the DAQP
+ * iterations of the longest (0 without the MHE). */
+int64_t hilmpc_mhe_qp_calls(const hilmpc_controller *c);
+int64_t hilmpc_mhe_qp_iterations_max(const hilmpc_controller *c);
 int64_t hilmpc_time_faults(const hilmpc_controller *c); /* rejected clocks / sample times */
 int64_t hilmpc_clamps(const hilmpc_controller *c);      /* commands the rate/amplitude limited */
 int hilmpc_in_safe_mode(const hilmpc_controller *c);

@@ -75,12 +75,16 @@ int main(int argc, char **argv) {
     double cmd[HILMPC_NC], sum = 0.0, sum_cpu = 0.0;
     long n_qp = 0, n_parts = 0;
     int64_t iterations_max = 0, faults = 0; /* over every pass (a reset clears them) */
+    int64_t mhe_calls = 0, mhe_iterations_max = 0;
     for (long s = 0; s <= want; ++s) {
         long r = s % n;
         if (r == 0 || s == want) {
             if (hilmpc_qp_iterations_max(&ctl) > iterations_max)
                 iterations_max = hilmpc_qp_iterations_max(&ctl);
             faults += s > 0 ? hilmpc_faults(&ctl) : 0;
+            mhe_calls += s > 0 ? hilmpc_mhe_qp_calls(&ctl) : 0;
+            if (hilmpc_mhe_qp_iterations_max(&ctl) > mhe_iterations_max)
+                mhe_iterations_max = hilmpc_mhe_qp_iterations_max(&ctl);
             if (s == want) break;
             hilmpc_reset(&ctl);
         }
@@ -124,6 +128,8 @@ int main(int argc, char **argv) {
     printf(" qp_fraction %.6f qp_cpu_p99_us %.3f qp_iterations_max %lld faults %lld",
            (double)n_qp / (double)want, n_qp ? qp[(long)(0.99 * (double)(n_qp - 1))] : 0.0,
            (long long)iterations_max, (long long)faults);
+    printf(" mhe_qp_fraction %.6f mhe_qp_iterations_max %lld", (double)mhe_calls / (double)want,
+           (long long)mhe_iterations_max);
     static const char *names[3] = {"estimation", "prediction", "o2"};
     for (int i = 0; i < 3 && n_parts > 0; ++i) {
         qsort(part[i], (size_t)n_parts, sizeof(double), cmp);

@@ -73,6 +73,10 @@ size_t hilmpc_params_size(void) { return sizeof(hilmpc_params); }
 int64_t hilmpc_faults(const hilmpc_controller *c) { return c->faults; }
 int64_t hilmpc_qp_calls(const hilmpc_controller *c) { return c->qp_calls; }
 int64_t hilmpc_qp_iterations_max(const hilmpc_controller *c) { return c->qp_iterations_max; }
+int64_t hilmpc_mhe_qp_calls(const hilmpc_controller *c) { return c->mhe_qp_calls; }
+int64_t hilmpc_mhe_qp_iterations_max(const hilmpc_controller *c) {
+    return c->mhe_qp_iterations_max;
+}
 int64_t hilmpc_time_faults(const hilmpc_controller *c) { return c->time_faults; }
 int64_t hilmpc_clamps(const hilmpc_controller *c) { return c->clamps; }
 int hilmpc_in_safe_mode(const hilmpc_controller *c) { return c->safe_mode; }
@@ -147,7 +151,7 @@ void hilmpc_reset(hilmpc_controller *c) {
     memcpy(c->x_sw, p->x_sw0, sizeof c->x_sw);
     memcpy(c->T_prev, p->effort0, sizeof c->T_prev);
     qp_setup(c); /* its Hessian checked by hilmpc_init */
-    c->qp_iterations_max = 0;
+    c->qp_iterations_max = c->mhe_qp_iterations_max = 0;
     c->j_obs = c->j_corrected = 0;
     c->steady = c->P_is_post = 1;
     c->n_commands = c->n_nis = 0;
@@ -266,7 +270,9 @@ static int window_qp(hilmpc_controller *c) {
         b->bl[i] = fmax(p->mhe_lo[i] / c->mhe_s[i], -HILMPC_QP_INF);
         b->bu[i] = fmin(p->mhe_hi[i] / c->mhe_s[i], HILMPC_QP_INF);
     }
-    if (hilmpc_qp_solve(b, &c->qp_settings, &iterations) == 0) {
+    int flag = hilmpc_qp_solve(b, &c->qp_settings, &iterations);
+    if (iterations > c->mhe_qp_iterations_max) c->mhe_qp_iterations_max = iterations;
+    if (flag == 0) {
         for (int i = 0; i < NZE; ++i) c->mhe_z[i] = c->mhe_s[i] * b->x[i];
         return 0;
     }
