@@ -182,7 +182,7 @@ static void rock_prediction(const hilmpc_controller *c, double *rock) {
 }
 
 /* The bit law's inputs of the observer's period [j Tc, (j+1) Tc): the torque measured at
- * its end, if recorded, else the law (PredictiveController._rock_input). */
+ * its end, if recorded, else the law. */
 static void rock_input(const hilmpc_controller *c, int64_t j, double *rock) {
     rock_prediction(c, rock);
     int64_t i = (j + 1) % HILMPC_TQ_HIST;
@@ -393,7 +393,7 @@ static int safe_step(hilmpc_controller *c, double *command, double *speed_hat,
 }
 
 /* Hold the last command for this period; held longer than HILMPC_HELD_LIMIT periods in
- * a row: safe mode (PredictiveController._hold). */
+ * a row: safe mode. */
 static int hold(hilmpc_controller *c, double *command, int status) {
     c->held_periods++;
     if (c->held_periods > HILMPC_HELD_LIMIT) enter_safe_mode(c);
@@ -407,7 +407,7 @@ static int hold(hilmpc_controller *c, double *command, int status) {
 }
 
 /* The last line: never faster than the rate limit from the last command sent, never
- * beyond the amplitude limit (PredictiveController._limited); each clamp counted. */
+ * beyond the amplitude limit; each clamp counted. */
 static void limited(hilmpc_controller *c, double *cmd) {
     int clamped = 0;
     for (int i = 0; i < NC; ++i) {
