@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import re
 import shutil
 import subprocess
 import tempfile
@@ -90,12 +89,11 @@ def project_key(project: Path, cflags: str, cc: str) -> str:
     return h.hexdigest()[:24]
 
 
-def cached_library(project: Path, cflags: str = "-O2", cc: str = "cc",
-                   move: bool = False) -> Path:
+def cached_library(project: Path, cflags: str = "-O2", cc: str = "cc") -> Path:
     """The cache entry of a generated ``project``'s model: its directory, whose
-    ``libhilmpc.so`` is built with ``cflags`` by ``cc``; built from a copy of the project
-    (``move``: from the project itself, moved into the cache) if the cache has none. One
-    process builds an entry while the others that need it wait (a lock file beside it)."""
+    ``libhilmpc.so`` is built with ``cflags`` by ``cc``; if the cache has none, the project
+    itself is moved into the cache and built there. One process builds an entry while the
+    others that need it wait (a lock file beside it)."""
     import fcntl
 
     root = controllers_dir()
@@ -110,10 +108,7 @@ def cached_library(project: Path, cflags: str = "-O2", cc: str = "cc",
         work = Path(tempfile.mkdtemp(prefix=".build-", dir=root))
         try:
             staged = work / "project"
-            if move:
-                shutil.move(str(project), staged)
-            else:
-                shutil.copytree(project, staged)
+            shutil.move(str(project), staged)
             build(staged, cflags=cflags, cc=cc, target="libhilmpc.so")
             for obj in staged.glob("src/*.o"):
                 obj.unlink()
@@ -125,28 +120,17 @@ def cached_library(project: Path, cflags: str = "-O2", cc: str = "cc",
     return entry
 
 
-def controller_library(scenario: Scenario, design, cflags: str = "-O2", cc: str = "cc",
-                       project: Path | None = None) -> tuple[Path, dict]:
+def controller_library(scenario: Scenario, design, cflags: str = "-O2",
+                       cc: str = "cc") -> tuple[Path, dict]:
     """(the compiled library's cache entry, the run-time parameters) of the predictive
     controller of ``scenario`` (a predictive HIL scenario, or phase) with its ``design``
     (:class:`hilmpc.hil.design.ControllerDesign`): the library built on the first use of
-    its model, the parameters this scenario's. ``project``: the scenario's generated
-    project, if already written (with that design)."""
-    if project is not None:
-        entry = cached_library(project, cflags, cc)
-    else:
-        work = Path(tempfile.mkdtemp(prefix=".generate-", dir=controllers_dir()))
-        try:
-            project = work / "project"
-            generate(scenario, project, controller=design)
-            entry = cached_library(project, cflags, cc, move=True)
-        finally:
-            shutil.rmtree(work, ignore_errors=True)
-    return entry, {**default_parameters(design, scenario), "model_hash": model_hash(entry)}
-
-
-def model_hash(project: Path) -> int:
-    """The model hash of a generated project (``HILMPC_MODEL_HASH`` of its
-    ``hilmpc_config.h``), which its parameters must carry."""
-    text = (Path(project) / "include" / "hilmpc_config.h").read_text()
-    return int(re.search(r"HILMPC_MODEL_HASH UINT64_C\(0x([0-9a-f]+)\)", text).group(1), 16)
+    its model, the parameters this scenario's, with the model hash its generated project
+    carries."""
+    work = Path(tempfile.mkdtemp(prefix=".generate-", dir=controllers_dir()))
+    try:
+        summary = generate(scenario, work / "project", controller=design)
+        entry = cached_library(work / "project", cflags, cc)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return entry, {**default_parameters(design, scenario), "model_hash": summary["model_hash"]}

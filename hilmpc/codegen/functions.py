@@ -131,7 +131,9 @@ def rock_parameters(identifier) -> dict:
     return {"theta0": identifier.theta0, "P_theta0": identifier.P0, "mem0": identifier.mem0}
 
 
-BIG = 1e30  # an infinite bound in the C parameters (DAQP's infinity, DAQP_INF)
+# an infinite bound in the C parameters: DAQP's infinity (DAQP_INF of its constants.h,
+# whose other macros clash with the controller's; HILMPC_QP_INF in the generated C)
+BIG = 1e30
 
 
 def mhe_parameters(mhe) -> dict:

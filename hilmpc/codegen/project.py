@@ -31,7 +31,12 @@ import casadi as ca
 import numpy as np
 
 from hilmpc.codegen.daqp import copy_daqp
-from hilmpc.codegen.functions import controller_functions, default_parameters, work_sizes
+from hilmpc.codegen.functions import (
+    BIG,
+    controller_functions,
+    default_parameters,
+    work_sizes,
+)
 from hilmpc.codegen.params import params_source
 from hilmpc.codegen.prefix import DEFAULT, apply_prefix, check_prefix, renamed
 from hilmpc.config.schema import Scenario
@@ -96,7 +101,7 @@ def _config_header(ctl, sizes: dict, model_source: bytes) -> tuple[str, int]:
             ("QP_BLOCK_OF", "{" + ", ".join(map(str, block_of)) + "}"),
             ("QP_ITER_CAP", "{" + ", ".join(str(daqp_iterations(n)) for n in sizes_b) + "}"),
             ("HIST", hist), ("NIS_WINDOW", NIS_WINDOW), ("HELD_LIMIT", HELD_LIMIT),
-            ("MAX_TICKS", repr(float(MAX_TICKS))),
+            ("MAX_TICKS", repr(float(MAX_TICKS))), ("QP_INF", repr(BIG)),
             ("MHE", int(o3.mhe is not None)),
             ("MHE_N", o3.mhe.N if o3.mhe is not None else 1),
             ("NZE", nze),

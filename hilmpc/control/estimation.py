@@ -87,31 +87,24 @@ class MovingHorizonEstimator:
         # d_j = Phi_j d0 + Gam_j w  (j = 0..N)
         self.Phi = [np.eye(nx)]
         self.Gam = [np.zeros((nx, nw * horizon))]
-        for j in range(horizon + 1):  # one step past the window: fractional samples
-            if j == horizon:
-                self.Phi.append(A @ self.Phi[-1])
-                self.Gam.append(A @ self.Gam[-1])
-                break
+        for j in range(horizon):
             self.Phi.append(A @ self.Phi[-1])
             g = A @ self.Gam[-1]
             g[:, j * nw:(j + 1) * nw] += B_w
             self.Gam.append(g)
-        M = np.vstack([np.hstack([C @ self.Phi[j], C @ self.Gam[j]])
-                       for j in range(1, horizon + 1)])  # stacked outputs from z
+        rows = [np.hstack([C @ self.Phi[j], C @ self.Gam[j]])
+                for j in range(1, horizon + 1)]  # each step's output map from z
         Pinv = information(P_arrival)
         Qinv = np.kron(np.eye(horizon), np.linalg.inv(np.atleast_2d(Q_w)))
-        self.M, self.Pinv = M, Pinv
         self.H_prior = sla.block_diag(Pinv, Qinv)
         Rj = np.linalg.inv(R)
-        self._Rj = Rj
         # the square-root form of the same cost, |S_prior (z - z_prior)|^2 + sum_j
         # |S_R (r_j - M_j z)|^2, which the unconstrained window solution is computed from
         self._S_prior = sla.block_diag(sqrt_information(P_arrival), *[
             np.linalg.cholesky(np.linalg.inv(np.atleast_2d(Q_w))).T] * horizon)
         self._S_R = np.linalg.cholesky(Rj).T
-        self._terms = [M[j * ny:(j + 1) * ny].T @ Rj @ M[j * ny:(j + 1) * ny]
-                       for j in range(horizon)]
-        self.H = self._hessian(np.ones(horizon, bool))
+        H = self.H_prior + sum(M.T @ Rj @ M for M in rows)
+        self.H = 0.5 * (H + H.T)
         nz = nx + nw * horizon
         lo = np.full(nz, -np.inf)
         hi = np.full(nz, np.inf)
@@ -120,10 +113,7 @@ class MovingHorizonEstimator:
         self.lo, self.hi = lo, hi
         # the regular window (a sample on the grid every period): z = K_prior d_prior +
         # K_r r, the gain the generated C uses too (hilmpc.codegen.functions.mhe_parameters)
-        self.K_prior, self.K_r = self._gains([M[j * ny:(j + 1) * ny] for j in range(horizon)])
-    def _hessian(self, mask: np.ndarray) -> np.ndarray:
-        H = self.H_prior + sum(t for t, m in zip(self._terms, mask, strict=True) if m)
-        return 0.5 * (H + H.T)
+        self.K_prior, self.K_r = self._gains(rows)
 
     def _gains(self, rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """(K_prior, K_r): the unconstrained window solution z = K_prior d_prior + K_r r

@@ -4,9 +4,7 @@
 
 #include "hilmpc.h"
 
-/* DAQP's infinity (DAQP_INF of daqp/constants.h, whose other macros would clash with the
- * controller's): a bound beyond it binds nothing. */
-#define HILMPC_QP_INF 1e30
+/* HILMPC_QP_INF (hilmpc_config.h): DAQP's infinity, a bound beyond it binds nothing. */
 
 /* DAQP's default settings (tolerances; the iteration cap is set per block). */
 void hilmpc_qp_defaults(DAQPSettings *s);
