@@ -6,7 +6,7 @@
     hilmpc reduce SCENARIO.toml [--json]
     hilmpc stability SCENARIO.toml [--simulate] [--json]
     hilmpc codegen SCENARIO.toml --out DIR [--set key=value ...]
-    hilmpc bench [SCENARIO.toml] [--steps N] [--tight F] [--rt] [--json]
+    hilmpc bench [SCENARIO.toml] [--steps N] [--tight F] [--rt] [--cflags FLAGS] [--json]
     hilmpc well SURVEY.csv|toml [--out DIR] [--max-dls DEG] [--step M] [--json]
     hilmpc drag SURVEY MODEL.toml [--mu-cased F] [--mu-open F] [--shoe M] [--wob KN] ...
     hilmpc emulate SCENARIO.toml --udp HOST:PORT [--drop P] [--corrupt P] [--bye]
@@ -401,7 +401,7 @@ def cmd_bench(args) -> int:
     from hilmpc.runner import load
 
     scenario, _ = load(args.scenario, _overrides(args.set))
-    r = bench(scenario, steps=args.steps, tight=args.tight, rt=args.rt)
+    r = bench(scenario, steps=args.steps, tight=args.tight, rt=args.rt, cflags=args.cflags)
     print(json.dumps(r, indent=2) if args.json else format_report(r))
     return 0
 
@@ -603,6 +603,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--rt", action="store_true",
                    help="also run the recording through the real-time loop hilmpc_rt "
                         "(wake-up latency, overruns; the scenario's duration in wall time)")
+    b.add_argument("--cflags", default="-O2", metavar="FLAGS",
+                   help="the compiler flags of the bench's build (default: -O2, the "
+                        "generated Makefile's; the rig's build for its own CPU adds e.g. "
+                        "-march=native; one flag alone as --cflags=-O3)")
     b.add_argument("--set", action="append", metavar="KEY=VALUE")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)

@@ -376,10 +376,11 @@ def test_constrained_bench_reports_the_qp_and_the_parts(capsys):
     import json
 
     assert main(["bench", str(ROOT / "scenarios/hil_phases.toml"), "--steps", "2000",
-                 "--tight", "0.05", "--json", "--set", "simulation.duration=1.0", "--set",
-                 "simulation.analysis_start=0.5"]) == 0
+                 "--tight", "0.05", "--json", "--cflags=-O1", "--set",
+                 "simulation.duration=1.0", "--set", "simulation.analysis_start=0.5"]) == 0
     r = json.loads(capsys.readouterr().out)
     c = r["c"]
+    assert r["cflags"] == "-O1"  # the build's flags, said with the figures
     assert r["tight"] == 0.05 and c["qp_fraction"] >= 0.5
     assert 0 < c["cpu_p50_us"] <= c["cpu_p99_us"] <= c["cpu_max_us"]
     # two passes of the 1000-period recording: each step's least time over them
@@ -389,6 +390,16 @@ def test_constrained_bench_reports_the_qp_and_the_parts(capsys):
     assert 0 < c["qp_cpu_p99_us"] <= c["cpu_max_us"]
     for part in ("estimation", "prediction", "o2"):
         assert 0 < c[f"{part}_cpu_p99_us"] <= c[f"{part}_cpu_max_us"] <= c["cpu_max_us"]
+
+
+def test_bench_with_flags_the_compiler_refuses_fails_in_one_line(capsys):
+    """A --cflags the compiler refuses: one line naming the compiler's first error, exit
+    1 (a failed build, not bad input of ours), no traceback."""
+    assert main(["bench", str(ROOT / "scenarios/hil_phases.toml"), "--steps", "10",
+                 "--cflags=-fno-such-flag-hilmpc"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("hilmpc: failed:")
+    assert "no-such-flag-hilmpc" in err[0]
 
 
 def test_the_real_time_loop_runs_the_step_on_the_clock(torsion, tmp_path):

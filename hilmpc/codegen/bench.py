@@ -1,7 +1,8 @@
 """``hilmpc bench``: the controller's step time on a recorded scenario.
 
-The generated project of the scenario's predictive controller is built with ``-O2
--DHILMPC_PROFILE`` and runs the scenario in the HIL loop (through ctypes,
+The generated project of the scenario's predictive controller is built with ``cflags``
+(default ``-O2``, the generated Makefile's portable default; ``hilmpc bench --cflags``) and
+``-DHILMPC_PROFILE``, and runs the scenario in the HIL loop (through ctypes,
 :class:`hilmpc.codegen.sil.CController`: the step the loop always runs, written once),
 each step's measurements recorded; then ``hilmpc_bench`` replays that recording from the
 start (after ``hilmpc_reset``) until at least ``steps`` steps have run, timing each
@@ -13,6 +14,12 @@ memory traffic): on five channels, two runs minutes apart gave thread CPU p99 15
 222 us for one recording. The recording is the loop's own, so the replay retraces it
 exactly. Compare figures taken in one run on one machine, not absolute numbers across
 machines.
+
+``cflags``: what the rig's build would use, e.g. ``-O2 -march=native`` for the x86 machine
+that runs it (the generated Makefile takes ``CFLAGS`` the same way). In ISO C99 mode the
+compiler contracts no multiply-add, so such a build computes the same commands bit for bit
+(measured: ``hilmpc_replay`` of a five-channel recording, both builds, identical files);
+only its speed differs.
 
 ``tight`` (``hilmpc bench --tight F``): the stand's drive limits, amplitude and rate of
 every channel, scaled by F (the amplitude never below 1.05 times the static interface
@@ -101,10 +108,11 @@ def tightened(scenario: Scenario, factor: float) -> Scenario:
 
 
 def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
-          tight: float | None = None, rt: bool = False) -> dict:
-    """Time the controller step of ``scenario`` (see the module docstring); ``rt``: also
-    run the recording through ``hilmpc_rt`` (:func:`rt_loop`), one period of the
-    controller's clock per record (the scenario's duration in wall time)."""
+          tight: float | None = None, rt: bool = False, cflags: str = "-O2") -> dict:
+    """Time the controller step of ``scenario`` (see the module docstring) built with the
+    compiler flags ``cflags``; ``rt``: also run the recording through ``hilmpc_rt``
+    (:func:`rt_loop`), one period of the controller's clock per record (the scenario's
+    duration in wall time)."""
     sc = controller_scenario(scenario)
     if tight is not None:
         sc = tightened(sc, tight)
@@ -112,17 +120,19 @@ def bench(scenario: Scenario, steps: int = 100_000, workdir: Path | None = None,
         root = Path(workdir) if workdir else Path(tmp)
         project = root / "c_controller"
         summary = generate(sc, project)
-        build(project, cflags="-O2 -DHILMPC_PROFILE", target="libhilmpc.so")
-        build(project, cflags="-O2 -DHILMPC_PROFILE", target="hilmpc_bench")
+        profiled = f"{cflags} -DHILMPC_PROFILE"
+        build(project, cflags=profiled, target="libhilmpc.so")
+        build(project, cflags=profiled, target="hilmpc_bench")
         result, rec = record(sc, c_controller_factory(project))
         rec.write_inputs(project / "recorded.txt")
         c = c_step_times(project, project / "recorded.txt", steps)
         if rt:
-            build(project, target="hilmpc_rt")
+            build(project, cflags=cflags, target="hilmpc_rt")
             loop = rt_loop(project, project / "recorded.txt")
     period_us = 1e6 / sc.hil.controller_rate
     report = {
         "scenario": sc.name, "problem": summary, "recorded_steps": len(rec.inputs),
+        "cflags": cflags,
         "tight": tight, "stable": result.stable,
         "c": {"steps": int(c["steps"]), "mean_us": c["mean_us"], "p50_us": c["p50_us"],
               "p99_us": c["p99_us"], "p999_us": c["p999_us"], "max_us": c["max_us"],
@@ -149,7 +159,7 @@ def format_report(r: dict) -> str:
     limits = "" if r["tight"] is None else f"; drive limits x {r['tight']:g}"
     return "\n".join([
         f"{r['scenario']}: controller step (O3 {p['estimator']} + O1 prediction + virtual "
-        f"string + O2 MPC)",
+        f"string + O2 MPC), built with {r['cflags']}",
         f"  problem: {p['channels']} channel(s), observer {p['observer_states']} states, "
         f"virtual string {p['virtual_string_states']} states, horizon {p['horizon']} "
         f"({p['qp_variables']} QP variables, {p['qp_constraints']} constraints), "
