@@ -67,6 +67,16 @@ def _force(forces: tuple) -> ca.SX:
     return ca.mtimes(ca.DM(sp.csc_matrix(forces[0])), forces[1])
 
 
+def sparse_dm(vec: np.ndarray, rel: float = 1e-13) -> ca.DM:
+    """Column DM with the entries below ``rel`` of the largest dropped: in modal
+    coordinates torsional rows vanish on axial modes up to rounding, and CasADi would
+    otherwise multiply every one of those 1e-17 entries at each step."""
+    v = np.asarray(vec, dtype=float).ravel()
+    keep = np.abs(v) > rel * max(float(np.abs(v).max()), 1e-300)
+    idx = np.flatnonzero(keep)
+    return ca.DM(ca.Sparsity(v.size, 1, [0, idx.size], idx.tolist()), v[idx].tolist())
+
+
 class _Common:
     n: int
     nxi: int
@@ -75,6 +85,17 @@ class _Common:
         """(dq+, dv+) per unit force along force row k."""
         dv = self.h * self._solve(self.force_rows[k])
         return 0.5 * self.h * dv, dv
+
+    def increment(self, row: np.ndarray) -> np.ndarray:
+        """The state increment per unit generalised force ``row`` (on the coordinates)
+        held over the step: dv = h S^-1 row, dq = h/2 dv, in the state's basis (the
+        :meth:`delta` of a force row that is no force row of the step)."""
+        dv = self.h * self._solve(np.asarray(row, dtype=float))
+        return self._state_of(0.5 * self.h * dv, dv)
+
+    def delta(self, k: int) -> np.ndarray:
+        """The state increment per unit force along the step's force row k."""
+        return self._state_of(*self._unit_qv(k))
 
     def self_sensitivity(self, rows: np.ndarray) -> np.ndarray:
         """h r S^-1 r^T for each row r (k x n): the end-of-step speed change of a DOF
@@ -124,8 +145,8 @@ class SparseTrapezoid(_Common):
         dv = self.h * _sx_sparse_solve(self.lu, _force(forces))
         return ca.vertcat(0.5 * self.h * dv, dv)
 
-    def delta(self, k: int) -> np.ndarray:
-        return np.concatenate(self._unit_qv(k))
+    def _state_of(self, dq: np.ndarray, dv: np.ndarray) -> np.ndarray:
+        return np.concatenate([dq, dv])
 
     def rows(self, r: np.ndarray, what: str) -> np.ndarray:
         z = np.zeros(self.nxi)
@@ -178,11 +199,12 @@ class DenseTransition(_Common):
         F = np.asarray(sp.csr_matrix(forces[0]).toarray())
         dv = self.h * sla.lu_solve(self._S_lu, F)
         E = self.Winv @ np.vstack([0.5 * self.h * dv, dv])
-        E[np.abs(E) < 1e-13 * max(np.abs(E).max(), 1e-300)] = 0.0
+        # each force's column without its modal round-off (below 1e-13 of its largest)
+        E[np.abs(E) < 1e-13 * np.maximum(np.abs(E).max(axis=0), 1e-300)] = 0.0
         return ca.mtimes(ca.DM(sp.csc_matrix(E)), forces[1])
 
-    def delta(self, k: int) -> np.ndarray:
-        return self.Winv @ np.concatenate(self._unit_qv(k))
+    def _state_of(self, dq: np.ndarray, dv: np.ndarray) -> np.ndarray:
+        return self.Winv @ np.concatenate([dq, dv])
 
     def rows(self, r: np.ndarray, what: str) -> np.ndarray:
         s = np.zeros(self.nxi)
@@ -228,3 +250,81 @@ def _block_basis(P: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(Vr)) or np.linalg.cond(Vr) > 1e8:
         return np.eye(N)
     return Vr
+
+
+class PendingState:
+    """A step's state left unformed: x = base + sum_j D(r_j) f_j, with D(r) the state
+    increment per unit generalised force r held over the step (:meth:`_Common.
+    increment`), the f_j CasADi expressions.
+
+    The step's boundary logic (wall contact, its friction, the ports and their speed
+    constraints, the bit) applies forces and reads the state between them. Formed after
+    each part, the state costs a column over it per force and part, and a force at one
+    DOF applied by several parts (the normal force and the friction at a contact node, a
+    port at a contact node) costs one column per part. Left pending, a read is
+    s x = s base + sum_j (s D(r_j)) f_j, the numbers s D(r_j) computed once when the step
+    is built, and the state is formed once (:meth:`value`), one column per DOF loaded.
+    The same arithmetic as forming it each time, up to rounding."""
+
+    def __init__(self, lin, base: ca.SX, forces: dict | None = None,
+                 cache: dict | None = None):
+        self.lin, self.base = lin, base
+        self._forces = dict(forces or {})  # key -> (force row, coefficient)
+        self._cache = {} if cache is None else cache  # key -> increment D(r)
+
+    def plus(self, F, f) -> PendingState:
+        """This state with the generalised forces F f added (F: n x k, its columns the
+        force rows; f: k CasADi expressions); a force on a row already loaded adds to its
+        coefficient."""
+        F = F.toarray() if sp.issparse(F) else np.asarray(F, dtype=float)
+        F = F.reshape(F.shape[0], -1)
+        f = ca.vertcat(f)
+        out = PendingState(self.lin, self.base, self._forces, self._cache)
+        for j in range(F.shape[1]):
+            row = F[:, j]
+            if not row.any():
+                continue
+            key = row.tobytes()
+            old = out._forces.get(key)
+            out._forces[key] = (row, f[j] if old is None else old[1] + f[j])
+        return out
+
+    def _increment(self, key: bytes, row: np.ndarray) -> np.ndarray:
+        if key not in self._cache:
+            self._cache[key] = self.lin.increment(row)
+        return self._cache[key]
+
+    def read_rows(self, S: np.ndarray) -> ca.SX:
+        """S x for rows S (k x nxi) on the state; products s D(r) below 1e-13 of the
+        magnitude they sum (modal round-off) dropped."""
+        S = np.atleast_2d(np.asarray(S, dtype=float))
+        out = ca.mtimes(ca.DM(sp.csr_matrix(S)), self.base)
+        if not self._forces:
+            return out
+        keys = list(self._forces)
+        D = np.column_stack([self._increment(k, self._forces[k][0]) for k in keys])
+        G = S @ D
+        G[np.abs(G) <= 1e-13 * (np.abs(S) @ np.abs(D))] = 0.0
+        coefs = ca.vertcat(*[self._forces[k][1] for k in keys])
+        return out + ca.mtimes(ca.DM(sp.csr_matrix(G)), coefs)
+
+    def read(self, s: np.ndarray) -> ca.SX:
+        """s x for one row s on the state."""
+        return self.read_rows(np.asarray(s, dtype=float)[None, :])[0]
+
+    def value(self) -> ca.SX:
+        """The state formed: base plus one impulse of every pending force."""
+        if not self._forces:
+            return self.base
+        rows = np.column_stack([r for r, _ in self._forces.values()])
+        return self.base + self.lin.impulse((rows, ca.vertcat(*[c for _, c in
+                                                                self._forces.values()])))
+
+
+def dot_rows(S: np.ndarray, s) -> ca.SX:
+    """S s for numeric rows S (k x nxi) on a state s, pending (:class:`PendingState`) or
+    formed (a CasADi column)."""
+    if isinstance(s, PendingState):
+        return s.read_rows(S)
+    S = np.atleast_2d(np.asarray(S, dtype=float))
+    return ca.mtimes(ca.DM(sp.csr_matrix(S)), s)

@@ -27,6 +27,16 @@ branch, whatever the steepness of the law: an explicit evaluation at the start-o
 speed is unstable once d |dT/dw| > 2 and makes the bit chatter at breakaway.
 Unilateral rock contact (axial WOB) is handled the same way: a tensile contact force is
 cancelled by a consistent correction (the bit lifts off).
+
+Within a step the boundary forces (wall contact and its friction, ports and their speed
+constraints, the bit) are kept pending on the free step
+(:class:`hilmpc.sim.linear_step.PendingState`): each part reads the state through the
+numbers s D(r) and the state is formed once at the end, one column per loaded DOF.
+Measured on hil_lateral_phases: the virtual string's step 87 949 -> 75 607 operations,
+the controller's five-channel period block 17 227 -> 16 227; on 20 random states of
+each step of the three HIL scenarios the outputs equal the formed-each-time step's to
+1e-14 of each output's scale and the next state to 8e-14 of its norm (the string's speed
+constraints held to 8e-14 m/s).
 """
 
 from __future__ import annotations
@@ -50,7 +60,12 @@ from hilmpc.physics.contact import (
     wall_contacts,
 )
 from hilmpc.physics.structure import StructuralModel
-from hilmpc.sim.linear_step import DenseTransition, SparseTrapezoid
+from hilmpc.sim.linear_step import (
+    DenseTransition,
+    PendingState,
+    SparseTrapezoid,
+    dot_rows,
+)
 from hilmpc.sim.loads import OperatingLoads, gravity_field, reference_speed, solve_static
 from hilmpc.sim.wall_static import passes_wall
 
@@ -253,24 +268,30 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     u = ca.SX.sym("u", len(ports))
     W = op.rig_speed
     contact = _wall_normal(model, lin, wc, xi, dt, wall_passes) if wc is not None else None
-    state = lin.free(xi, None if contact is None else contact.forces)
+    # the state after the free step, its forces pending until the step's end (one column
+    # per loaded DOF, see PendingState)
+    state = PendingState(lin, lin.free(xi))
+    if contact is not None:
+        state = state.plus(*contact.forces)
 
     def read(row: np.ndarray | None, what: str, s):
         if row is None:
             return ca.SX(0)
-        return ca.mtimes(sparse_dm(lin.rows(row, what)).T, s)
+        return dot_rows(_dropped(lin.rows(row, what)), s)[0]
 
     # --- interface ports: applied torques, then exact speed constraints
     speed_ports = [i for i, p in enumerate(ports) if p.kind == "speed"]
     for i, p in enumerate(ports):
         if p.kind == "torque":
-            state = state + sparse_dm(lin.delta(k_ports[i])) * u[i]
+            state = state.plus(port_rows[i][:, None], u[i])
         elif p.kind != "speed":
             raise ValueError(f"unknown port kind {p.kind!r}")
     Rc = np.array([lin.rows(port_rows[i], "v") for i in speed_ports]).reshape(-1, lin.nxi)
     Dc = np.column_stack([lin.delta(k_ports[i]) for i in speed_ports]) if speed_ports \
         else np.zeros((lin.nxi, 0))
     Sc_inv = np.linalg.inv(Rc @ Dc) if speed_ports else np.zeros((0, 0))
+    Fc = np.column_stack([port_rows[i] for i in speed_ports]) if speed_ports \
+        else np.zeros((model.n, 0))
     lam = ca.SX.zeros(len(speed_ports))
     target = ca.vertcat(*[u[i] - reference_speed(op, ports[i].name) for i in speed_ports])
 
@@ -278,8 +299,8 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         """The state projected onto the speed constraints, and their torques summed."""
         if not speed_ports:
             return s_, lam_
-        dlam = ca.mtimes(ca.DM(Sc_inv), target - ca.mtimes(ca.DM(Rc), s_))
-        return s_ + ca.mtimes(ca.DM(Dc), dlam), lam_ + dlam
+        dlam = ca.mtimes(ca.DM(Sc_inv), target - s_.read_rows(Rc))
+        return s_.plus(Fc, dlam), lam_ + dlam
 
     state, lam = constrain(state, lam)
     # --- the wall's friction, implicit in the slip of the free step with the ports'
@@ -287,14 +308,13 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     # then kept again: a port next to a node that sticks on the wall (the virtual
     # string's cut in a curved hole) no longer drives it past its stick
     if contact is not None:
-        state = state + _wall_friction(contact, wc, lin, state, op)
-        state, lam = constrain(state, lam)
+        state, lam = constrain(state.plus(*_wall_friction(contact, wc, state, op)), lam)
     elif plane:
-        increment = _rolling_plane_friction(model, lin, wall, state, op, wall_passes)
-        state, lam = constrain(state + increment, lam)
+        friction = _rolling_plane_friction(model, lin, wall, state, op, wall_passes)
+        state, lam = constrain(state.plus(*friction), lam)
     elif wall is not None:
-        increment, rolled = _rolling_wall_friction(model, lin, wall, state, roll, op, dt)
-        state, lam = constrain(state + increment, lam)
+        friction, rolled = _rolling_wall_friction(model, lin, wall, state, roll, op, dt)
+        state, lam = constrain(state.plus(*friction), lam)
 
     def effective(k: int) -> tuple[np.ndarray, np.ndarray]:
         """Delta of force k with the speed constraints kept, and the constraint-torque
@@ -306,8 +326,13 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         return d + Dc @ g, g
 
     def apply(s, lam_, force, k: int):
-        d, g = effective(k)
-        return s + sparse_dm(d) * force, lam_ + ca.DM(g) * force
+        """Force k on the pending state s, the speed constraints kept (their torques'
+        change g per unit force k, :func:`effective`)."""
+        s = s.plus(lin.force_rows[k][:, None], force)
+        if not speed_ports:
+            return s, lam_
+        g = ca.DM(effective(k)[1]) * force
+        return s.plus(Fc, g), lam_ + g
 
     def sensitivity(row: np.ndarray, what: str, k: int) -> float:
         return float(lin.rows(row, what) @ effective(k)[0])
@@ -418,6 +443,7 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
         else:
             y.append(lam[speed_ports.index(i)])
         names.append(p.output_name)
+    state = state.value()  # every force of the step applied, one column per DOF
     roll_next = rolled(state) if n_roll else None
     if formation is not None:  # the reference depth advances at the ROP
         state = ca.vertcat(state, x_all[lin.nxi] + dt * op.rate_of_penetration)
@@ -472,10 +498,10 @@ def _wall_normal(model: StructuralModel, lin, wc: WallContacts, xi: ca.SX,
     for name in ("y", "z", "theta", "u"):
         rows = model.node_rows(wc.nodes, name)
         readers[name] = (rows, *(_reader(lin, rows, what) for what in ("q", "v")))
-    vy = ca.mtimes(readers["y"][2], xi)
-    vz = ca.mtimes(readers["z"][2], xi)
-    y = ca.mtimes(readers["y"][1], xi) + 0.5 * dt * vy
-    z = ca.mtimes(readers["z"][1], xi) + 0.5 * dt * vz
+    vy = dot_rows(readers["y"][2], xi)
+    vz = dot_rows(readers["z"][2], xi)
+    y = dot_rows(readers["y"][1], xi) + 0.5 * dt * vy
+    z = dot_rows(readers["z"][1], xi) + 0.5 * dt * vz
     normal, ny, nz = normal_forces(wc, y, z, vy, vz, dt)
     zero = ca.SX.zeros(len(wc.nodes))
     f_y, f_z, _, _ = contact_loads(wc, normal, ny, nz, zero, zero)
@@ -497,13 +523,11 @@ def _wall_normal(model: StructuralModel, lin, wc: WallContacts, xi: ca.SX,
                     passes=passes if coupling > WALL_COUPLING else 0)
 
 
-def _reader(lin, rows: np.ndarray, what: str) -> ca.DM:
-    """The sparse map from the linear step's state to ``what`` (``"q"`` or ``"v"``) of
+def _reader(lin, rows: np.ndarray, what: str) -> np.ndarray:
+    """The rows on the linear step's state that read ``what`` (``"q"`` or ``"v"``) of
     ``rows`` (on the generalised coordinates), entries below 1e-13 of its largest
     dropped (modal round-off)."""
-    mat = np.array([lin.rows(r, what) for r in rows])
-    mat[np.abs(mat) < 1e-13 * max(np.abs(mat).max(), 1e-300)] = 0.0
-    return ca.DM(sp.csr_matrix(mat))
+    return _dropped(np.array([lin.rows(r, what) for r in rows]).reshape(-1, lin.nxi))
 
 
 def _coupling(D: np.ndarray, d: np.ndarray) -> float:
@@ -531,50 +555,51 @@ def _check_explicit_contact(wc: WallContacts, s_lat: np.ndarray, dt: float) -> N
                          "lower them or the time step")
 
 
-def _wall_friction(contact: _Contact, wc: WallContacts, lin, state: ca.SX,
-                   op: Operation) -> ca.SX:
-    """State increment of the wall friction, implicit in the end-of-step slip of the
-    free step (:func:`hilmpc.physics.contact.friction_forces`), then ``contact.passes``
-    times again with the slip the other nodes' forces leave (:func:`_coupled_friction`)."""
+def _wall_friction(contact: _Contact, wc: WallContacts, state: PendingState,
+                   op: Operation) -> tuple:
+    """The wall friction's generalised forces (F, f), implicit in the end-of-step slip of
+    the free step (:func:`hilmpc.physics.contact.friction_forces`), then
+    ``contact.passes`` times again with the slip the other nodes' forces leave
+    (:func:`_coupled_friction`)."""
     rd = contact.readers
     ny, nz = contact.direction
     F = np.hstack([rd[name][0].T for name in ("y", "z", "theta", "u")])
 
     def slips(s):
-        vy, vz = ca.mtimes(rd["y"][2], s), ca.mtimes(rd["z"][2], s)
-        omega = reference_speed(op, "theta") + ca.mtimes(rd["theta"][2], s)
-        v_ax = reference_speed(op, "u") + ca.mtimes(rd["u"][2], s)
+        vy, vz = dot_rows(rd["y"][2], s), dot_rows(rd["z"][2], s)
+        omega = reference_speed(op, "theta") + dot_rows(rd["theta"][2], s)
+        v_ax = reference_speed(op, "u") + dot_rows(rd["u"][2], s)
         return slip_velocity(wc, ny, nz, vy, vz, omega, v_ax)
 
-    def impulse(f_s, f_a):
+    def loads(f_s, f_a):
         f_y, f_z, torque, f_u = contact_loads(wc, 0.0, ny, nz, f_s, f_a)
-        return lin.impulse((F, ca.vertcat(f_y, f_z, torque, f_u)))
+        return F, ca.vertcat(f_y, f_z, torque, f_u)
 
-    return _coupled_friction(ca.DM(wc.friction) * contact.normal, slips, impulse, state,
+    return _coupled_friction(ca.DM(wc.friction) * contact.normal, slips, loads, state,
                              contact.sensitivity, contact.passes)
 
 
-def _coupled_friction(limit, slips, impulse, state: ca.SX, sensitivity: tuple,
-                      passes: int) -> ca.SX:
-    """The state increment of Coulomb friction at a set of contacts with the limits
-    ``limit`` [N] (mu N), their slips (circumferential, axial) on a state ``slips(s)``
-    and the increment ``impulse(f_s, f_a)`` of friction forces: each contact's stop
-    (:func:`hilmpc.physics.contact.friction_forces`, with its own sensitivities d_s, d_a),
-    then ``passes`` times again from the slip the other contacts' forces leave, v - d f,
-    projected onto its cone."""
+def _coupled_friction(limit, slips, loads, state: PendingState, sensitivity: tuple,
+                      passes: int) -> tuple:
+    """The generalised forces (F, f) of Coulomb friction at a set of contacts with the
+    limits ``limit`` [N] (mu N), their slips (circumferential, axial) on a state
+    ``slips(s)`` and the generalised forces ``loads(f_s, f_a)`` of friction forces: each
+    contact's stop (:func:`hilmpc.physics.contact.friction_forces`, with its own
+    sensitivities d_s, d_a), then ``passes`` times again from the slip the other
+    contacts' forces leave, v - d f, projected onto its cone."""
     d_s, d_a = sensitivity
     v_s, v_a = slips(state)
     f_s, f_a = friction_forces(limit, v_s, v_a, d_s, d_a)
     for _ in range(passes):  # with the others' forces: see WALL_FRICTION_PASSES
-        v_s, v_a = slips(state + impulse(f_s, f_a))
+        v_s, v_a = slips(state.plus(*loads(f_s, f_a)))
         f_s, f_a = friction_forces(limit, v_s - ca.DM(d_s) * f_s, v_a - ca.DM(d_a) * f_a,
                                    d_s, d_a)
-    return impulse(f_s, f_a)
+    return loads(f_s, f_a)
 
 
 def _rolling_plane_friction(model: StructuralModel, lin, wall: PrescribedWall,
-                            state: ca.SX, op: Operation, passes: int) -> ca.SX:
-    """State increment of the friction on a prescribed wall where the string has its
+                            state: PendingState, op: Operation, passes: int) -> tuple:
+    """The generalised forces (F, f) of the friction on a prescribed wall where the string has its
     rolling plane (family ``rolling``: s, the pipe centre's displacement around the hole,
     :mod:`hilmpc.physics.fe`): at each wall node the contact point's circumferential
     slip s' + r_p omega and its axial slip, Coulomb on the constant normal force N
@@ -604,13 +629,13 @@ def _rolling_plane_friction(model: StructuralModel, lin, wall: PrescribedWall,
     F = np.hstack([rows_g.T, rows_u.T])
 
     def slips(s):
-        return (ca.mtimes(v_g, s) + ca.DM(r * reference_speed(op, "theta")),
-                reference_speed(op, "u") + ca.mtimes(v_u, s))
+        return (dot_rows(v_g, s) + ca.DM(r * reference_speed(op, "theta")),
+                reference_speed(op, "u") + dot_rows(v_u, s))
 
-    def impulse(f_s, f_a):
-        return lin.impulse((F, ca.vertcat(f_s, f_a)))
+    def loads(f_s, f_a):
+        return F, ca.vertcat(f_s, f_a)
 
-    return _coupled_friction(ca.DM(limit), slips, impulse, state,
+    return _coupled_friction(ca.DM(limit), slips, loads, state,
                              (d_s, d_a), passes if coupling > WALL_COUPLING else 0)
 
 
@@ -626,8 +651,8 @@ def _sliding_on_the_wall(fe, wall: PrescribedWall, rig_speed: float) -> np.ndarr
 
 
 def _rolling_wall_friction(model: StructuralModel, lin, wall: PrescribedWall,
-                           state: ca.SX, roll: ca.SX, op: Operation, dt: float):
-    """(state increment, roll update) of the friction on a prescribed wall (constant
+                           state: PendingState, roll: ca.SX, op: Operation, dt: float):
+    """(generalised forces (F, f), roll update) of the friction on a prescribed wall (constant
     normal forces N, no lateral DOFs: :class:`hilmpc.physics.contact.PrescribedWall`).
 
     Around the spin the pipe rolls on the wall before it slides: the state ``roll`` psi
@@ -650,7 +675,7 @@ def _rolling_wall_friction(model: StructuralModel, lin, wall: PrescribedWall,
     rows_u = model.node_rows(wall.nodes, "u")
     if np.any(rows_u):
         v_u = np.array([lin.rows(r, "v") for r in rows_u])
-        speed = reference_speed(op, "u") + ca.mtimes(ca.DM(sp.csr_matrix(v_u)), state)
+        speed = reference_speed(op, "u") + dot_rows(v_u, state)
         cone = ca.DM(wall.friction * wall.normal)
         left = ca.sqrt(ca.fmax(cone * cone - (torque / ca.DM(wall.radius)) ** 2, 0.0))
         hold = -speed / ca.DM(np.maximum(lin.self_sensitivity(rows_u), 1e-30))
@@ -663,7 +688,7 @@ def _rolling_wall_friction(model: StructuralModel, lin, wall: PrescribedWall,
         spin = dt * (reference_speed(op, "theta") + ca.mtimes(v_t, s))
         return ca.fmin(ca.fmax(roll + spin, -limit), limit)
 
-    return lin.impulse((np.hstack([r.T for r in F]), ca.vertcat(*loads))), update
+    return (np.hstack([r.T for r in F]), ca.vertcat(*loads)), update
 
 
 def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) -> np.ndarray:
@@ -682,14 +707,12 @@ def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) ->
     return q
 
 
-def sparse_dm(vec: np.ndarray, rel: float = 1e-13) -> ca.DM:
-    """Column DM with the entries below ``rel`` of the largest dropped: in modal
-    coordinates torsional rows vanish on axial modes up to rounding, and CasADi would
-    otherwise multiply every one of those 1e-17 entries at each step."""
-    v = np.asarray(vec, dtype=float).ravel()
-    keep = np.abs(v) > rel * max(float(np.abs(v).max()), 1e-300)
-    idx = np.flatnonzero(keep)
-    return ca.DM(ca.Sparsity(v.size, 1, [0, idx.size], idx.tolist()), v[idx].tolist())
+def _dropped(rows: np.ndarray, rel: float = 1e-13) -> np.ndarray:
+    """Rows (k x nxi, or one row) on the state with the entries below ``rel`` of the
+    largest dropped (as :func:`hilmpc.sim.linear_step.sparse_dm`): modal round-off."""
+    out = np.atleast_2d(np.array(rows, dtype=float))
+    out[np.abs(out) <= rel * max(float(np.abs(out).max()), 1e-300)] = 0.0
+    return out
 
 
 def _q_reader(lin, n: int) -> np.ndarray:
@@ -747,7 +770,7 @@ def _momentum_balance(lin, rows, old, new) -> ca.SX:
     h = lin.h
     row_new = lin.rows(rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
     row_old = lin.rows(-rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
-    return f - (ca.mtimes(sparse_dm(row_new).T, new) + ca.mtimes(sparse_dm(row_old).T, old))
+    return f - (dot_rows(_dropped(row_new), new)[0] + dot_rows(_dropped(row_old), old)[0])
 
 
 def _interface_effort(model: StructuralModel, loads: OperatingLoads, lin, old, new,
