@@ -112,6 +112,8 @@ class _Common:
 class SparseTrapezoid(_Common):
     """State xi = (q, v)."""
 
+    reads_through = False  # a read is one entry of the formed state (PendingState)
+
     def __init__(self, M, C, K, f0: np.ndarray, h: float, force_rows: list[np.ndarray]):
         self.n, self.h = M.shape[0], h
         M, C, K = (sp.csc_matrix(A) for A in (M, C, K))
@@ -120,6 +122,8 @@ class SparseTrapezoid(_Common):
         self.B = (M - (h / 2) * C - (h * h / 4) * K).tocsc()
         self.lu = spla.splu(S, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                            options={"SymmetricMode": True})
+        # multiply-adds of one substitution (PendingState: forces formed by columns below)
+        self.solve_cost = int(self.lu.L.nnz + self.lu.U.nnz)
         self.hf0 = h * f0
         self.force_rows = force_rows
         self.nxi = 2 * self.n
@@ -162,6 +166,8 @@ class SparseTrapezoid(_Common):
 
 class DenseTransition(_Common):
     """State xi = W^-1 [q; v] with W the real block-modal basis of the transition map."""
+
+    reads_through = True  # a read is a row over the modes: through the pending forces
 
     def __init__(self, M, C, K, f0: np.ndarray, h: float, force_rows: list[np.ndarray],
                  diagonalise: bool = True):
@@ -253,24 +259,38 @@ def _block_basis(P: np.ndarray) -> np.ndarray:
 
 
 class PendingState:
-    """A step's state left unformed: x = base + sum_j D(r_j) f_j, with D(r) the state
-    increment per unit generalised force r held over the step (:meth:`_Common.
-    increment`), the f_j CasADi expressions.
+    """A step's state with its boundary forces pending: x = x_free + sum_j D(r_j) f_j,
+    x_free the free step, D(r) the state increment per unit generalised force r held over
+    the step (:meth:`_Common.increment`), the f_j CasADi expressions.
 
     The step's boundary logic (wall contact, its friction, the ports and their speed
     constraints, the bit) applies forces and reads the state between them. Formed after
     each part, the state costs a column over it per force and part, and a force at one
     DOF applied by several parts (the normal force and the friction at a contact node, a
-    port at a contact node) costs one column per part. Left pending, a read is
-    s x = s base + sum_j (s D(r_j)) f_j, the numbers s D(r_j) computed once when the step
-    is built, and the state is formed once (:meth:`value`), one column per DOF loaded.
-    The same arithmetic as forming it each time, up to rounding."""
+    port at a contact node) costs one column per part. How a pending state is read
+    depends on the representation (``lin.reads_through``):
 
-    def __init__(self, lin, base: ca.SX, forces: dict | None = None,
-                 cache: dict | None = None):
-        self.lin, self.base = lin, base
+    * modal (:class:`DenseTransition`, a read of a DOF a row over the modes): read
+      through the pending forces, s x = s x_free + sum_j (s D(r_j)) f_j, the numbers
+      s D(r_j) computed when the step is built; formed once at the end (:meth:`value`),
+      one column per loaded DOF;
+    * physical (:class:`SparseTrapezoid`, a read one entry, D(r) a dense column): formed
+      when first read, every force pending since in one sparse substitution (the first
+      time with the free step's own).
+
+    The same arithmetic as forming the state after each part, up to rounding."""
+
+    def __init__(self, lin, base: ca.SX | None = None, xi: ca.SX | None = None,
+                 forces: dict | None = None, cache: dict | None = None):
+        self.lin, self.base, self.xi = lin, base, xi  # base formed, or the free step's xi
         self._forces = dict(forces or {})  # key -> (force row, coefficient)
         self._cache = {} if cache is None else cache  # key -> increment D(r)
+        self._formed = None
+
+    @classmethod
+    def after_free_step(cls, lin, xi: ca.SX) -> PendingState:
+        """The free step from the state xi, no force pending yet."""
+        return cls(lin, base=lin.free(xi)) if lin.reads_through else cls(lin, xi=xi)
 
     def plus(self, F, f) -> PendingState:
         """This state with the generalised forces F f added (F: n x k, its columns the
@@ -279,7 +299,10 @@ class PendingState:
         F = F.toarray() if sp.issparse(F) else np.asarray(F, dtype=float)
         F = F.reshape(F.shape[0], -1)
         f = ca.vertcat(f)
-        out = PendingState(self.lin, self.base, self._forces, self._cache)
+        if self._formed is not None and not self.lin.reads_through:  # read: start again
+            out = PendingState(self.lin, base=self._formed, cache=self._cache)
+        else:
+            out = PendingState(self.lin, self.base, self.xi, self._forces, self._cache)
         for j in range(F.shape[1]):
             row = F[:, j]
             if not row.any():
@@ -295,9 +318,11 @@ class PendingState:
         return self._cache[key]
 
     def read_rows(self, S: np.ndarray) -> ca.SX:
-        """S x for rows S (k x nxi) on the state; products s D(r) below 1e-13 of the
-        magnitude they sum (modal round-off) dropped."""
+        """S x for rows S (k x nxi) on the state; read through the pending forces, the
+        products s D(r) below 1e-13 of the magnitude they sum (modal round-off) dropped."""
         S = np.atleast_2d(np.asarray(S, dtype=float))
+        if not self.lin.reads_through:
+            return ca.mtimes(ca.DM(sp.csr_matrix(S)), self.value())
         out = ca.mtimes(ca.DM(sp.csr_matrix(S)), self.base)
         if not self._forces:
             return out
@@ -313,12 +338,31 @@ class PendingState:
         return self.read_rows(np.asarray(s, dtype=float)[None, :])[0]
 
     def value(self) -> ca.SX:
-        """The state formed: base plus one impulse of every pending force."""
-        if not self._forces:
-            return self.base
-        rows = np.column_stack([r for r, _ in self._forces.values()])
-        return self.base + self.lin.impulse((rows, ca.vertcat(*[c for _, c in
-                                                                self._forces.values()])))
+        """The state formed: every pending force in one impulse (or in the free step)."""
+        if self._formed is None:
+            forces = None
+            if self._forces:
+                forces = (np.column_stack([r for r, _ in self._forces.values()]),
+                          ca.vertcat(*[c for _, c in self._forces.values()]))
+            if self.base is None:
+                self._formed = self.lin.free(self.xi, forces)
+            elif forces is None:
+                self._formed = self.base
+            elif self.lin.reads_through or self._columns_cost() >= self.lin.solve_cost:
+                self._formed = self.base + self.lin.impulse(forces)
+            else:  # a few forces: their columns D(r) cost less than a substitution
+                self._formed = self.base + sum(
+                    (sparse_dm(self._increment(k, r)) * c for k, (r, c) in
+                     self._forces.items()), ca.SX.zeros(self.lin.nxi))
+        return self._formed
+
+    def _columns_cost(self) -> int:
+        """Multiply-adds of the pending forces' columns D(r) (round-off dropped)."""
+        total = 0
+        for k, (r, _) in self._forces.items():
+            d = np.abs(self._increment(k, r))
+            total += int(np.count_nonzero(d > 1e-13 * max(float(d.max()), 1e-300)))
+        return total
 
 
 def dot_rows(S: np.ndarray, s) -> ca.SX:

@@ -30,13 +30,15 @@ cancelled by a consistent correction (the bit lifts off).
 
 Within a step the boundary forces (wall contact and its friction, ports and their speed
 constraints, the bit) are kept pending on the free step
-(:class:`hilmpc.sim.linear_step.PendingState`): each part reads the state through the
-numbers s D(r) and the state is formed once at the end, one column per loaded DOF.
-Measured on hil_lateral_phases: the virtual string's step 87 949 -> 75 607 operations,
-the controller's five-channel period block 17 227 -> 16 227; on 20 random states of
-each step of the three HIL scenarios the outputs equal the formed-each-time step's to
-1e-14 of each output's scale and the next state to 8e-14 of its norm (the string's speed
-constraints held to 8e-14 m/s).
+(:class:`hilmpc.sim.linear_step.PendingState`): in modal coordinates each part reads the
+state through the numbers s D(r) and the state is formed once at the end, one column per
+loaded DOF; in physical ones (M0) it is formed when read. Measured (operations per step,
+before -> after): hil_lateral_phases' virtual string 87 949 -> 75 607, the controller's
+five-channel period block 17 227 -> 16 227; formation_45 M1 100 398 -> 89 341, with three
+wall-friction passes 175 101 -> 128 766; M0 90 190, the same. On random states of those
+steps the outputs equal the formed-each-time step's to 7e-14 of each output's scale and
+the next state to 3e-15 of its norm (M0 bit for bit; the string's speed constraints held
+to 8e-14 m/s).
 """
 
 from __future__ import annotations
@@ -270,7 +272,7 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     contact = _wall_normal(model, lin, wc, xi, dt, wall_passes) if wc is not None else None
     # the state after the free step, its forces pending until the step's end (one column
     # per loaded DOF, see PendingState)
-    state = PendingState(lin, lin.free(xi))
+    state = PendingState.after_free_step(lin, xi)
     if contact is not None:
         state = state.plus(*contact.forces)
 
