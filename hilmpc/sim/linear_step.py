@@ -67,24 +67,30 @@ def _force(forces: tuple) -> ca.SX:
     return ca.mtimes(ca.DM(sp.csc_matrix(forces[0])), forces[1])
 
 
-def sparse_dm(vec: np.ndarray, rel: float = 1e-13) -> ca.DM:
-    """Column DM with the entries below ``rel`` of the largest dropped: in modal
-    coordinates torsional rows vanish on axial modes up to rounding, and CasADi would
-    otherwise multiply every one of those 1e-17 entries at each step."""
-    v = np.asarray(vec, dtype=float).ravel()
-    keep = np.abs(v) > rel * max(float(np.abs(v).max()), 1e-300)
-    idx = np.flatnonzero(keep)
+# entries below this share of the largest are round-off: in modal coordinates torsional
+# rows vanish on axial modes up to rounding, and CasADi would otherwise multiply every one
+# of those 1e-17 entries at each step
+ROUNDOFF = 1e-13
+
+
+def dropped(values: np.ndarray, rel: float = ROUNDOFF) -> np.ndarray:
+    """A copy of ``values`` (a vector, or rows k x nxi) with the entries at or below
+    ``rel`` of its largest set to zero (modal round-off)."""
+    out = np.atleast_1d(np.array(values, dtype=float))
+    out[np.abs(out) <= rel * max(float(np.abs(out).max(initial=0.0)), 1e-300)] = 0.0
+    return out
+
+
+def sparse_dm(vec: np.ndarray, rel: float = ROUNDOFF) -> ca.DM:
+    """Column DM of ``vec`` without its round-off (:func:`dropped`)."""
+    v = dropped(np.asarray(vec, dtype=float).ravel(), rel)
+    idx = np.flatnonzero(v)
     return ca.DM(ca.Sparsity(v.size, 1, [0, idx.size], idx.tolist()), v[idx].tolist())
 
 
 class _Common:
     n: int
     nxi: int
-
-    def _unit_qv(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(dq+, dv+) per unit force along force row k."""
-        dv = self.h * self._solve(self.force_rows[k])
-        return 0.5 * self.h * dv, dv
 
     def increment(self, row: np.ndarray) -> np.ndarray:
         """The state increment per unit generalised force ``row`` (on the coordinates)
@@ -95,7 +101,7 @@ class _Common:
 
     def delta(self, k: int) -> np.ndarray:
         """The state increment per unit force along the step's force row k."""
-        return self._state_of(*self._unit_qv(k))
+        return self.increment(self.force_rows[k])
 
     def self_sensitivity(self, rows: np.ndarray) -> np.ndarray:
         """h r S^-1 r^T for each row r (k x n): the end-of-step speed change of a DOF
@@ -187,7 +193,7 @@ class DenseTransition(_Common):
         W = _real_block_basis(P) if diagonalise else np.eye(2 * n)
         self.W, self.Winv = W, np.linalg.inv(W)
         Pt = self.Winv @ P @ W
-        Pt[np.abs(Pt) < 1e-13 * np.abs(Pt).max()] = 0.0
+        Pt[np.abs(Pt) < ROUNDOFF * np.abs(Pt).max()] = 0.0
         self.P_t, self.c_t = Pt, self.Winv @ c
         self.nxi = 2 * n
 
@@ -206,7 +212,7 @@ class DenseTransition(_Common):
         dv = self.h * sla.lu_solve(self._S_lu, F)
         E = self.Winv @ np.vstack([0.5 * self.h * dv, dv])
         # each force's column without its modal round-off (below 1e-13 of its largest)
-        E[np.abs(E) < 1e-13 * np.maximum(np.abs(E).max(axis=0), 1e-300)] = 0.0
+        E[np.abs(E) < ROUNDOFF * np.maximum(np.abs(E).max(axis=0), 1e-300)] = 0.0
         return ca.mtimes(ca.DM(sp.csc_matrix(E)), forces[1])
 
     def _state_of(self, dq: np.ndarray, dv: np.ndarray) -> np.ndarray:
@@ -234,7 +240,7 @@ def _real_block_basis(P: np.ndarray) -> np.ndarray:
     conditioned keeps the identity (no transform).
     """
     N = P.shape[0]
-    pattern = sp.csr_matrix(np.abs(P) > 1e-13 * np.abs(P).max())
+    pattern = sp.csr_matrix(np.abs(P) > ROUNDOFF * np.abs(P).max())
     count, part = connected_components(pattern, directed=False)
     W = np.zeros((N, N))
     for c in range(count):
@@ -329,7 +335,7 @@ class PendingState:
         keys = list(self._forces)
         D = np.column_stack([self._increment(k, self._forces[k][0]) for k in keys])
         G = S @ D
-        G[np.abs(G) <= 1e-13 * (np.abs(S) @ np.abs(D))] = 0.0
+        G[np.abs(G) <= ROUNDOFF * (np.abs(S) @ np.abs(D))] = 0.0
         coefs = ca.vertcat(*[self._forces[k][1] for k in keys])
         return out + ca.mtimes(ca.DM(sp.csr_matrix(G)), coefs)
 
@@ -358,11 +364,8 @@ class PendingState:
 
     def _columns_cost(self) -> int:
         """Multiply-adds of the pending forces' columns D(r) (round-off dropped)."""
-        total = 0
-        for k, (r, _) in self._forces.items():
-            d = np.abs(self._increment(k, r))
-            total += int(np.count_nonzero(d > 1e-13 * max(float(d.max()), 1e-300)))
-        return total
+        return sum(int(np.count_nonzero(dropped(self._increment(k, r))))
+                   for k, (r, _) in self._forces.items())
 
 
 def dot_rows(S: np.ndarray, s) -> ca.SX:

@@ -67,6 +67,7 @@ from hilmpc.sim.linear_step import (
     PendingState,
     SparseTrapezoid,
     dot_rows,
+    dropped,
 )
 from hilmpc.sim.loads import OperatingLoads, gravity_field, reference_speed, solve_static
 from hilmpc.sim.wall_static import passes_wall
@@ -279,7 +280,7 @@ def build_step(model: StructuralModel, loads: OperatingLoads, op: Operation,
     def read(row: np.ndarray | None, what: str, s):
         if row is None:
             return ca.SX(0)
-        return dot_rows(_dropped(lin.rows(row, what)), s)[0]
+        return dot_rows(dropped(lin.rows(row, what)), s)[0]
 
     # --- interface ports: applied torques, then exact speed constraints
     speed_ports = [i for i, p in enumerate(ports) if p.kind == "speed"]
@@ -529,7 +530,7 @@ def _reader(lin, rows: np.ndarray, what: str) -> np.ndarray:
     """The rows on the linear step's state that read ``what`` (``"q"`` or ``"v"``) of
     ``rows`` (on the generalised coordinates), entries below 1e-13 of its largest
     dropped (modal round-off)."""
-    return _dropped(np.array([lin.rows(r, what) for r in rows]).reshape(-1, lin.nxi))
+    return dropped(np.array([lin.rows(r, what) for r in rows]).reshape(-1, lin.nxi))
 
 
 def _coupling(D: np.ndarray, d: np.ndarray) -> float:
@@ -709,14 +710,6 @@ def static_state(model: StructuralModel, f0: np.ndarray, q0_phys: np.ndarray) ->
     return q
 
 
-def _dropped(rows: np.ndarray, rel: float = 1e-13) -> np.ndarray:
-    """Rows (k x nxi, or one row) on the state with the entries below ``rel`` of the
-    largest dropped (as :func:`hilmpc.sim.linear_step.sparse_dm`): modal round-off."""
-    out = np.atleast_2d(np.array(rows, dtype=float))
-    out[np.abs(out) <= rel * max(float(np.abs(out).max()), 1e-300)] = 0.0
-    return out
-
-
 def _q_reader(lin, n: int) -> np.ndarray:
     """Matrix that reads the generalised displacements q from the linear state."""
     return np.array([lin.rows(e, "q") for e in np.eye(n)])
@@ -772,7 +765,7 @@ def _momentum_balance(lin, rows, old, new) -> ca.SX:
     h = lin.h
     row_new = lin.rows(rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
     row_old = lin.rows(-rM / h + rC / 2, "v") + lin.rows(rK / 2, "q")
-    return f - (dot_rows(_dropped(row_new), new)[0] + dot_rows(_dropped(row_old), old)[0])
+    return f - (dot_rows(dropped(row_new), new)[0] + dot_rows(dropped(row_old), old)[0])
 
 
 def _interface_effort(model: StructuralModel, loads: OperatingLoads, lin, old, new,
