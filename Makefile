@@ -17,8 +17,11 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/hilmpc run scenarios/stick_slip.toml --out results/stick_slip
 
-test: $(STAMP)
+lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
+
+test: lint
 	$(BIN)/python -m pytest -n 2 --dist loadgroup -q
 
 bench: $(STAMP)

@@ -1,9 +1,9 @@
-"""The controller step's time under hostile timing and input (issue [J]), beside the
+"""The controller step's time under hostile timing and input, beside the
 nominal step's, in one run: the torsional controller of ``hil_phases`` (its own estimator,
 the MPC QP by DAQP) recorded over 1.5 s, then each variant of
 :func:`hilmpc.rig.hostile.hostile_inputs` replayed by ``hilmpc_bench`` (the recording
 replayed from a reset until ``--steps`` steps have run), wall and thread CPU time per
-step. (The step exists once, in C, since issue [F] 4: there is no Python step to time.)
+step. (The step exists once, in C: there is no Python step to time.)
 
 The figure of the issue is the ratio of each case's p99 to the nominal p99, taken in the
 same run (these machines are shared: compare ratios, not absolute numbers).
@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hilmpc.codegen.bench import c_step_times
-from hilmpc.codegen.project import build, controller_scenario, generate
-from hilmpc.codegen.sil import record
+from hilmpc.bench import c_step_times
 from hilmpc.config.loader import load_scenario
+from hilmpc.controller.project import build, controller_scenario, generate
+from hilmpc.hil.record import record
 from hilmpc.rig.hostile import CASES, hostile_inputs
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +70,7 @@ def main() -> None:
               f"{r['c_cpu_max_us']:8.1f}us {r['c_cpu_p99_ratio']:6.2f} "
               f"{100 * r['c_qp_fraction']:4.0f}% {parts:>17s}")
     worst = max(r["c_cpu_p99_ratio"] for r in report["cases"].values())
-    print(f"worst C CPU p99 ratio to nominal: {worst:.2f} (issue [J] floor: 2)")
+    print(f"worst C CPU p99 ratio to nominal: {worst:.2f}")
     if args.json:
         args.json.write_text(json.dumps(report, indent=2))
 

@@ -1,4 +1,4 @@
-"""Benchmark for issue [D]: speed of M0 (torsion, axial, two lateral planes, 5 m
+"""Benchmark: speed of M0 (torsion, axial, two lateral planes, 5 m
 elements on the 1000 m string) and of M1 with lateral modes on ``formation_45``, and what
 limits them.
 

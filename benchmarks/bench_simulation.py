@@ -1,4 +1,4 @@
-"""Simulation benchmark for issue [A]: speed of M0 and M1 on `stick_slip`, M1 accuracy,
+"""Simulation benchmark: speed of M0 and M1 on `stick_slip`, M1 accuracy,
 and the measurements behind the choice of integrator.
 
     python benchmarks/bench_simulation.py [--repeat 3] [--out results/bench_simulation.json]

@@ -34,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hilmpc import __version__
 from hilmpc.errors import InputError, NumericalFailure, RunFailure
 from hilmpc.shipped import resolve as resolve_file
 from hilmpc.threads import single_blas_thread
+from hilmpc.version import __version__
 
 
 def _overrides(items: list[str] | None) -> dict:
@@ -173,7 +173,7 @@ def cmd_well(args) -> int:
     """A survey's minimum-curvature well path: summary, and with ``--out`` the plots and
     the path every ``--step`` metres (CSV)."""
     from hilmpc.analysis.plots import well_path_figure
-    from hilmpc.well.survey import read_survey
+    from hilmpc.config.survey import read_survey
 
     well = read_survey(args.survey, max_dls=args.max_dls)
     st = well.stations
@@ -216,10 +216,10 @@ def cmd_drag(args) -> int:
     and torque profiles and the broomstick plot."""
     from hilmpc.analysis.plots import torque_drag_figures
     from hilmpc.config.loader import load_model
+    from hilmpc.config.survey import read_survey
+    from hilmpc.drag.study import DragCase, broomstick_depths, profiles, surface_loads
+    from hilmpc.drag.torque_drag import StringLoads, broomstick
     from hilmpc.units import in_unit
-    from hilmpc.well.study import DragCase, broomstick_depths, profiles, surface_loads
-    from hilmpc.well.survey import read_survey
-    from hilmpc.well.torque_drag import StringLoads, broomstick
 
     for key in ("mu_cased", "mu_open", "shoe", "wob", "tob"):
         value = getattr(args, key)
@@ -365,7 +365,7 @@ def cmd_stability(args) -> int:
 
 
 def cmd_codegen(args) -> int:
-    from hilmpc.codegen.project import build, generate
+    from hilmpc.controller.project import build, generate
     from hilmpc.runner import load
 
     scenario, _ = load(args.scenario, _overrides(args.set))
@@ -376,7 +376,7 @@ def cmd_codegen(args) -> int:
         build(Path(args.out))
     fmu = ""
     if args.fmu:
-        from hilmpc.codegen.fmu import build_fmu
+        from hilmpc.controller.fmu import build_fmu
 
         fmu = f"; FMU {build_fmu(Path(args.out), scenario, prefix=args.prefix)}"
     print(f"{s['scenario']}: C controller in {args.out}/ ({s['channels']} channel(s), "
@@ -397,7 +397,7 @@ def cmd_examples(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from hilmpc.codegen.bench import bench, format_report
+    from hilmpc.bench import bench, format_report
     from hilmpc.runner import load
 
     scenario, _ = load(args.scenario, _overrides(args.set))
@@ -409,7 +409,7 @@ def cmd_bench(args) -> int:
 def cmd_emulate(args) -> int:
     import dataclasses
 
-    from hilmpc.codegen.project import controller_scenario
+    from hilmpc.controller.project import controller_scenario
     from hilmpc.hil.cosim import run_hil, run_reference
     from hilmpc.hil.fidelity import fidelity
     from hilmpc.results import atomic_directory, check_output_directory, write_json

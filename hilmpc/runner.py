@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import scipy.io
 
-from hilmpc import __version__
 from hilmpc.analysis import plots
 from hilmpc.analysis.animation import twist_animation
 from hilmpc.analysis.drilling import drilling_metrics
@@ -30,6 +29,7 @@ from hilmpc.physics.structure import StructuralModel
 from hilmpc.results import atomic_directory, write_csv, write_json, write_table, write_toml
 from hilmpc.sim.initial import write_state
 from hilmpc.sim.simulate import SimulationResult, build_model, simulate
+from hilmpc.version import __version__
 
 
 def load(path: str | Path, overrides: dict | None = None,
@@ -53,7 +53,7 @@ def run(path: str | Path, out: str | Path | None = None, overrides: dict | None 
         if scenario.kind == "frequency_vs_length":
             metrics = frequency_study(scenario, spath, tmp)
         elif scenario.kind == "torque_drag":
-            from hilmpc.well.study import scenario_study
+            from hilmpc.drag.study import scenario_study
 
             metrics = scenario_study(scenario, tmp)
         elif scenario.kind == "hil":
@@ -74,7 +74,29 @@ def simulation_run(scenario: Scenario, out: Path, progress: bool = True,
     t_wall = time.perf_counter()
     model = build_model(scenario)
     result = simulate(scenario, model, progress=progress)
-    wall = time.perf_counter() - t_wall
+    metrics = simulation_metrics(scenario, result, time.perf_counter() - t_wall)
+    write_timeseries(result, out)
+    write_state(out / "final_state.npz", result.final_state, result.state_signature,
+                sim.duration)
+    if model.name == "m1":
+        m0 = StructuralModel.full(model.fe)
+        rep = reduction_error(m0, model)
+        omega, y0, y1 = rep.pop("_frd")
+        metrics["reduction"] = rep
+        if plots_enabled if plots_enabled is not None else scenario.outputs.plots:
+            plots.reduction_admittance(omega, y0, y1, out / "reduction_admittance.png",
+                                       f"{scenario.name}: interface admittance, M0 vs M1")
+    if plots_enabled if plots_enabled is not None else scenario.outputs.plots:
+        write_plots(scenario, result, metrics, out)
+    return metrics
+
+
+def simulation_metrics(scenario: Scenario, result: SimulationResult, wall: float) -> dict:
+    """The metrics of a simulation run (``metrics.json``): the stick-slip features over
+    the analysis window (:func:`hilmpc.analysis.stick_slip.stick_slip_metrics`), the
+    string's first torsional modes beside the period, the surface torque, the drilling
+    metrics on a formation, and the run's speed (``wall`` [s] of wall time)."""
+    sim = scenario.simulation
     start = sim.analysis_start if sim.analysis_start is not None else 0.5 * sim.duration
     s = result.signals
     metrics = {
@@ -95,19 +117,6 @@ def simulation_run(scenario: Scenario, out: Path, progress: bool = True,
     drilling = drilling_metrics(result.t, s, scenario.formation, scenario.model.bit.diameter)
     if drilling:
         metrics["drilling"] = drilling
-    write_timeseries(result, out)
-    write_state(out / "final_state.npz", result.final_state, result.state_signature,
-                sim.duration)
-    if model.name == "m1":
-        m0 = StructuralModel.full(model.fe)
-        rep = reduction_error(m0, model)
-        omega, y0, y1 = rep.pop("_frd")
-        metrics["reduction"] = rep
-        if plots_enabled if plots_enabled is not None else scenario.outputs.plots:
-            plots.reduction_admittance(omega, y0, y1, out / "reduction_admittance.png",
-                                       f"{scenario.name}: interface admittance, M0 vs M1")
-    if plots_enabled if plots_enabled is not None else scenario.outputs.plots:
-        write_plots(scenario, result, metrics, out)
     return metrics
 
 
@@ -127,27 +136,43 @@ def write_timeseries(result: SimulationResult, out: Path) -> None:
     scipy.io.savemat(out / "timeseries.mat", mat, do_compression=True)
 
 
-def write_plots(scenario: Scenario, result: SimulationResult, metrics: dict, out: Path) -> None:
+def _in(out: Path | None, name: str) -> Path | None:
+    return None if out is None else out / name
+
+
+def _named(name: str, fig):
+    """The figure labelled with its file's stem (``Result.save`` names its PNG so)."""
+    fig.set_label(name)
+    return fig
+
+
+def write_plots(scenario: Scenario, result: SimulationResult, metrics: dict,
+                out: Path | None) -> list:
+    """The run's figures (stick-slip time series, its last cycles, the drilling and lateral
+    panels on a formation), saved as PNG into ``out`` unless it is None (and the twist
+    animation, ``twist.gif``, when asked for and ``out`` is given); returns the figures."""
     s, t = result.signals, result.t
     title = f"{physics_title(scenario)} ({result.model_info['name'].upper()})"
-    plots.stick_slip_timeseries(t, s, out / "stick_slip.png", title)
+    figures = [_named("stick_slip", plots.stick_slip_timeseries(
+        t, s, _in(out, "stick_slip.png"), title))]
     ss = metrics["stick_slip"]
     period = ss.get("period_s")
     if period:
         t1 = t[-1]
-        plots.stick_slip_timeseries(t, s, out / "stick_slip_zoom.png",
-                                    f"{title}: last cycles",
-                                    window=(max(0.0, t1 - 4 * period), t1))
+        figures.append(_named("stick_slip_zoom", plots.stick_slip_timeseries(
+            t, s, _in(out, "stick_slip_zoom.png"), f"{title}: last cycles",
+            window=(max(0.0, t1 - 4 * period), t1))))
     if "drilling" in metrics:
         spans = metrics["drilling"].get("phases", [])
         if "depth" in s:
-            plots.drilling_timeseries(t, s, spans, out / "drilling.png", title)
+            figures.append(_named("drilling", plots.drilling_timeseries(
+                t, s, spans, _in(out, "drilling.png"), title)))
         if "y_cut" in s:
-            plots.lateral_spectrum(t, s, spans, out / "lateral_spectrum.png",
-                                   f"{title}:\nlateral motion at the cut (2)",
-                                   bha_span_frequencies(scenario.model,
-                                                        scenario.operation.weight_on_bit, 3))
-    if scenario.outputs.animation:
+            figures.append(_named("lateral_spectrum", plots.lateral_spectrum(
+                t, s, spans, _in(out, "lateral_spectrum.png"),
+                f"{title}:\nlateral motion at the cut (2)",
+                bha_span_frequencies(scenario.model, scenario.operation.weight_on_bit, 3))))
+    if scenario.outputs.animation and out is not None:
         if period:
             t1 = result.field_t[-1]
             t0 = t1 - period
@@ -160,14 +185,14 @@ def write_plots(scenario: Scenario, result: SimulationResult, metrics: dict, out
                             speed=(t, s["omega_bit"], s["stick"]) if "stick" in s else None)
         metrics["animation"] = {"file": "twist.gif", "frames": n, "t_start_s": t0,
                                 "t_end_s": t1}
+    return figures
 
 
 def torsional_mode_metrics(model: ModelDescription, period: float | None) -> dict:
     """The string's first two torsional natural frequencies (M0, rig clamped, bit free:
     the stick-slip cycle's candidates) and the stick-slip period in units of the first
     mode's period, period x f1: near 1 the cycle rides the first mode, near f1 / f2 the
-    second (issue [H] 1: which mode a run's stick-slip takes depends on the damping and
-    the start)."""
+    second."""
     f1, f2 = (float(v) for v in torsional_frequencies(model, 2))
     return {"f1_torsion_hz": f1, "f2_torsion_hz": f2,
             "period_times_f1": period * f1 if period else None}

@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 
-from hilmpc import __version__
 from hilmpc.analysis import plots
 from hilmpc.config.budget import check_sweep_points
 from hilmpc.config.loader import (
@@ -51,6 +50,7 @@ from hilmpc.results import (
     write_toml,
 )
 from hilmpc.threads import single_blas_thread
+from hilmpc.version import __version__
 
 TABLE_METRICS = ("severity", "stick_time_fraction", "period_s", "torque_bit_mean_Nm",
                  "torque_bit_peak_Nm", "omega_bit_max_rad_s", "limit_cycle",
@@ -143,7 +143,7 @@ def row_metrics(metrics: dict) -> dict:
                 **{k: r.get("features", {}).get(k) for k in (
                     "period_s_relative_error", "severity_relative_error",
                     "torque_bit_peak_Nm_relative_error")},
-                # the features judge a limit cycle (DESIGN.md 5): whether the reference's
+                # the features judge a limit cycle (docs/hil.md): whether the reference's
                 # window holds one, and how many whole cycles it holds
                 **{f"reference_{k}": r.get("features", {}).get("reference", {}).get(k)
                    for k in ("cycles", "limit_cycle")},

@@ -16,10 +16,10 @@ Rig: w = W. Bit (inertia J): J w' = Z (A - w) - T_bit, the string's torque on th
 few dt; the test checks the result against half the step); stuck when the holding torque
 Z A + J w / dt lies within the static limit WOB R mu_s, else the slip speed is the root
 of J (w+ - w) / dt = Z (A - w+) - sign(w+) WOB R mu(|w+|), found by bisection (the law of
-:mod:`hilmpc.physics.bitrock`, written again here from DESIGN.md §3).
+:mod:`hilmpc.physics.bitrock`, written again here from docs/physics.md).
 
 This shares nothing with the FE model but the description file's numbers: it is the
-reference the M0 / M1 stick-slip is checked against (issue [H] 2).
+reference the M0 / M1 stick-slip is checked against.
 """
 
 from __future__ import annotations

@@ -48,7 +48,7 @@ def pytest_configure(config):
     from hilmpc.threads import single_blas_thread
 
     single_blas_thread()
-    # the loop's compiled controllers (hilmpc.codegen.compiled): cached in the checkout,
+    # the loop's compiled controllers (hilmpc.controller.compiled): cached in the checkout,
     # shared by the workers, not the user's; built at -O0 (see CHECK_CFLAGS)
     os.environ.setdefault("HILMPC_CACHE", str(ROOT / ".pytest_cache" / "hilmpc"))
     os.environ.setdefault("HILMPC_CFLAGS", "-O0")

@@ -1,4 +1,4 @@
-"""Issue [J], the door and the last line: hostile timing and input on the rig path, the
+"""Hostile timing and input on the rig path, the
 loop's controller (the C step through ctypes) and the generated project's replay alike.
 Whatever the clock and the samples do (an outage of 1000 periods, jumps of 30 s and
 100 s, a 30 % random mix of bad input, alternating garbage, negative, decreasing, frozen
@@ -12,9 +12,9 @@ import subprocess
 import numpy as np
 import pytest
 
-from hilmpc.codegen.project import build, build_controller, controller_scenario, generate
-from hilmpc.codegen.sil import record
 from hilmpc.config.loader import load_scenario
+from hilmpc.controller.project import build, build_controller, controller_scenario, generate
+from hilmpc.hil.record import record
 from hilmpc.rig.hostile import CASES, hostile_inputs
 from tests.conftest import CHECK_CFLAGS, ROOT
 
@@ -36,8 +36,8 @@ def recorded(tmp_path_factory):
 def _loop(sc, rows: np.ndarray) -> np.ndarray:
     """The loop's controller (the C step through ctypes, its library at the tests'
     flags) on ``rows``: commands, predicted speeds, desired efforts, safe mode."""
-    from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.predictive import PredictiveController
+    from hilmpc.controller.predictive import PredictiveController
+    from hilmpc.stand.emulator import emulator, software_string
 
     ctl = PredictiveController(sc, software_string(sc)[0], emulator)
     nc = ctl.nc

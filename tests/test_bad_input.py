@@ -72,7 +72,7 @@ def test_bad_model_file(case, write, capsys):
 
 
 def test_a_key_the_top_drive_kind_ignores_is_an_error(write, capsys):
-    """Issue [H]: kp on a constant-torque drive has no effect; it is refused, not ignored."""
+    """Kp on a constant-torque drive has no effect; it is refused, not ignored."""
     m = write("m.toml", model_text(extra='[top_drive]\nkind = "constant_torque"\n'
                                          'inertia = "1 kg*m^2"\ntorque = "100 N*m"\n'
                                          'kp = "5 N*m*s/rad"'))
@@ -175,7 +175,7 @@ analysis_start = "1 s"
      "hil.emulator_substeps", "must be >="),
     ('stand = "badstand.toml"', "badstand.toml", "coupling.torsional_stiffness",
      "required value is missing"),
-    # the rock: its mismatch, the controller's prior and the load cell (issue [E])
+    # the rock: its mismatch, the controller's prior and the load cell
     ('stand = "stand.toml"\n[hil.rock_mismatch]\nstatic_friction = -0.3\n'
      'kinetic_friction = 0.3', "s.toml", "hil.rock_mismatch", "above its static friction"),
     ('stand = "stand.toml"\n[hil.rock_mismatch]\ndecay = -0.95', "s.toml",
@@ -302,7 +302,7 @@ def test_bad_lateral_hil_input(write, capsys, stand_edit, key, problem):
 
 
 def test_bad_initial_state(capsys):
-    """Issue [H] 1: an unknown initial state, or one a HIL scenario cannot start from, is
+    """An unknown initial state, or one a HIL scenario cannot start from, is
     a one-line error naming the key."""
     from tests.conftest import ROOT
 

@@ -29,8 +29,8 @@ def test_run_writes_a_complete_directory(tmp_path, capsys):
                 "torque_bit_peak_Nm", "limit_cycle"):
         assert key in ss
     assert ss["state"] == "stick-slip"
-    # issue [H] 1: the string's first two torsional modes beside the cycle (the two-section
-    # closed form, DESIGN.md §2; the bit's own inertia moves them by < 0.5 %) and the
+    # The string's first two torsional modes beside the cycle (the two-section
+    # closed form, docs/physics.md; the bit's own inertia moves them by < 0.5 %) and the
     # period in units of the first mode's
     from hilmpc.physics.closed_forms import two_section_clamped_free
     from hilmpc.physics.sections import polar_moment, torsional_wave_speed
@@ -143,7 +143,7 @@ def test_two_parameter_sweep_map(tmp_path, capsys):
     assert (out / "map_severity.png").is_file()
     assert (out / "map_period_times_f1.png").is_file()
     assert len((out / "table.csv").read_text().splitlines()) == 5
-    # issue [H] 1: the shipped map from both starts gives the regime map
+    # The shipped map from both starts gives the regime map
     out = tmp_path / "regime"
     assert main(["sweep", str(ROOT / "scenarios/wob_speed_map.toml"), "--out", str(out),
                  "--quiet", "--set", "simulation.duration=4", "--set",
@@ -271,7 +271,7 @@ def test_frequency_study_scenario(tmp_path, capsys):
 
 
 def test_every_option_is_documented_with_its_default(capsys):
-    """Issue [H] 13: `--help` of every command documents each argument and shows the
+    """`--help` of every command documents each argument and shows the
     defaults of the options that have one."""
     import argparse
 
@@ -293,7 +293,7 @@ def test_every_option_is_documented_with_its_default(capsys):
 
 
 def test_shipped_examples_by_name_and_copied(tmp_path):
-    """Issue [H] 12: the scenarios and models ship with the package: a command outside the
+    """The scenarios and models ship with the package: a command outside the
     checkout takes a shipped name (``stick_slip``, ``models/wells/j_well.csv``);
     ``hilmpc examples DIR`` copies them into a set that runs where it lands, and refuses
     a second time without touching a file (one line, exit 2)."""
@@ -342,7 +342,7 @@ def test_the_wheel_carries_the_examples(tmp_path):
 
 
 def test_modes_takes_set_and_lateral(capsys):
-    """Issue [H] 13: ``modes --set`` overrides the model (the clamped-clamped collar made
+    """``modes --set`` overrides the model (the clamped-clamped collar made
     70 m long: c / (2 L) = 22.7 Hz) and ``--dofs lateral`` gives the bending modes, in
     pairs (the y and z planes of a round string), a bad ``--set`` key one line (exit 2)."""
     base = ["modes", str(ROOT / "models/bha_specimen.toml"), "--json", "--bottom", "clamped",

@@ -1,4 +1,4 @@
-"""The CLI battery of issue [J]: every hostile or absurd input is one line with exit code 2
+"""The CLI battery of: every hostile or absurd input is one line with exit code 2
 before any work starts; ``--out`` never deletes nor renames what is not a hilmpc result;
 SIGTERM cleans up like Ctrl-C; sweep workers end with their parent; a killed worker is one
 line; an interrupted sweep resumes from its completed points."""

@@ -1,4 +1,4 @@
-"""M0 natural frequencies against the closed forms of DESIGN.md §3 (first three within 0.5 %
+"""M0 natural frequencies against the closed forms of docs/physics.md (first three within 0.5 %
 at the default 5 m mesh; the consistent-mass bar error is ~(k h)^2 / 24, < 1e-4 here)."""
 
 import math
@@ -65,7 +65,7 @@ def test_two_section_reference_string():
                                   axial_wave_speed(mat))
     np.testing.assert_allclose(modes.of_family("torsion", 3), ft, rtol=5e-3)
     np.testing.assert_allclose(modes.of_family("axial", 3), fa, rtol=5e-3)
-    assert ft[0] == pytest.approx(0.66, abs=0.005)  # DESIGN.md §2
+    assert ft[0] == pytest.approx(0.66, abs=0.005)  # docs/physics.md
 
 
 def test_bha_specimen_first_frequency():

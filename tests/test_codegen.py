@@ -1,5 +1,5 @@
-"""Issue [C]: the generated C controller. The generated project, built by its own
-Makefile, replays the HIL loop's controller (the same C step, issue [F] 4: compiled once
+"""The generated C controller. The generated project, built by its own
+Makefile, replays the HIL loop's controller (the same C step: compiled once
 per model at the tests' flags and called through ctypes) on the loop's recorded
 measurements (relative error <= 1e-6; one, two and five channels), the same under
 AddressSanitizer and UndefinedBehaviorSanitizer, warning-free builds with gcc and clang
@@ -16,10 +16,12 @@ import numpy as np
 import pytest
 
 from hilmpc.cli import main
-from hilmpc.codegen.project import build, controller_scenario, generate
-from hilmpc.codegen.sil import c_controller_factory, record
 from hilmpc.config.loader import load_scenario
-from hilmpc.hil.cosim import IDENTIFIED_SIGNALS, run_hil
+from hilmpc.controller.project import build, controller_scenario, generate
+from hilmpc.controller.sil import c_controller_factory
+from hilmpc.hil.cosim import IDENTIFIED_SIGNALS
+from hilmpc.hil.record import record
+from hilmpc.hil.runner import run_mode
 from tests.conftest import CHECK_CFLAGS, ROOT
 
 KALMAN = {"hil.estimator": "kalman", "hil.mpc_solver": "qp-daqp",
@@ -61,7 +63,7 @@ def torsion(tmp_path_factory):
 
 
 def test_the_public_header_stands_alone(torsion, tmp_path):
-    """Issue [I]: a program that includes hilmpc.h compiles with the project's include/
+    """A program that includes hilmpc.h compiles with the project's include/
     alone (the sizes are public; the generated functions stay in src/)."""
     _, project, _ = torsion
     user = tmp_path / "user.c"
@@ -110,7 +112,7 @@ def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, s
     san = sanitized
     c = _sanitized_replay(san, rec)
     assert _relative_error(c, np.array(rec.outputs)) <= 1e-6
-    # the real-time loop (issue [I] 2) under the sanitizers: its setpoints are the replay's
+    # the real-time loop under the sanitizers: its setpoints are the replay's
     build(san, cflags=SANITIZE, target="hilmpc_rt",
           extra_env={"LDFLAGS": "-fsanitize=address,undefined"})
     env = {**os.environ, **SANITIZER_ENV}
@@ -126,11 +128,11 @@ def test_equivalence_under_address_and_undefined_behaviour_sanitizers(torsion, s
 
 def test_the_fmu_wrapper_under_address_and_undefined_behaviour_sanitizers(torsion, sanitized,
                                                                           tmp_path):
-    """Issue [I] 1: the FMU's C (the FMI functions around hilmpc_step) linked into a
+    """The FMU's C (the FMI functions around hilmpc_step) linked into a
     program with ASan and UBSan, driven as a master would (instantiate, a parameter, 500
     steps of the recorded measurements, an FMU state got and set back, free): no report,
     and its commands are the replay's."""
-    from hilmpc.codegen.fmu import build_fmu
+    from hilmpc.controller.fmu import build_fmu
 
     sc, project, rec = torsion
     build_fmu(project, sc)
@@ -202,7 +204,7 @@ def _config_value(project: Path, name: str) -> int:
 
 
 def test_fuzz_rig_datagram_path_under_sanitizers(torsion, sanitized, tmp_path):
-    """Issue [J], keep it found: the rig's datagram path (rig_handle, hilmpc_step behind
+    """The rig's datagram path (rig_handle, hilmpc_step behind
     it) under ASan and UBSan, fed the reproducers of every hostile case of the issue
     (tests/fuzz/corpus.py) and seeded mutations of them (tests/fuzz/fuzz_rig.c): no
     sanitizer report, every setpoint finite, within the limit and within one rate step of
@@ -257,12 +259,12 @@ def _equivalence(tmp_path, name: str, channels: int, **extra) -> float:
                                                      ("hil_axial_phases", 2, 1.0),
                                                      ("hil_lateral_phases", 5, 0.2)])
 def test_equivalence_with_the_limits_binding(tmp_path, name, channels, duration):
-    """Issue [F]: with the drive limits at 5 % (bench --tight 0.05) the MPC solves its QP
+    """With the drive limits at 5 % (bench --tight 0.05) the MPC solves its QP
     (DAQP on its blocks, warm-started; five channels: three blocks) in most steps
     (measured: 998 of 1000, 998 of 1000, 157 of 200): the project's replay equals the
     loop to 1e-6, no QP fails (status 0 on every step, in the loop and the replay)."""
-    from hilmpc.codegen.bench import tightened
-    from hilmpc.hil.predictive import PredictiveController
+    from hilmpc.bench import tightened
+    from hilmpc.controller.predictive import PredictiveController
 
     sc = tightened(_scenario(name, **{"simulation.duration": duration,
                                       "simulation.analysis_start": duration / 2}), 0.05)
@@ -295,7 +297,7 @@ def test_the_projects_library_in_the_loop_gives_the_loops_run(torsion):
     library reports it (hilmpc_identified)."""
     sc, project, rec = torsion
     build(project, cflags="-O2", target="libhilmpc.so")
-    c_run = run_hil(sc, controller_factory=c_controller_factory(project))
+    c_run = run_mode(sc, controller_factory=c_controller_factory(project))
     py_run, _ = record(sc)
     assert c_run.stable and c_run.info["safe_mode"] is False
     for key in ("bit_speed", "interface_torque", "actuator_torque", *IDENTIFIED_SIGNALS):
@@ -348,7 +350,7 @@ def test_codegen_cli_and_bad_input(tmp_path, capsys):
                  "--set", "hil.estimator=particle"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "hil.estimator" in err and not (tmp_path / "s").exists()
-    # the FMU is a build (issue [I] 1)
+    # the FMU is a build
     code = main(["codegen", str(s), "--out", str(tmp_path / "t"), "--no-build", "--fmu"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "--fmu" in err
@@ -371,7 +373,7 @@ def test_bench_command_runs(capsys):
 
 
 def test_constrained_bench_reports_the_qp_and_the_parts(capsys):
-    """Issue [F]: with the drive limits scaled down (--tight) the MPC solves its QP in most
+    """With the drive limits scaled down (--tight) the MPC solves its QP in most
     steps; the bench says how many, and times the step's parts on the thread CPU clock."""
     import json
 
@@ -403,14 +405,14 @@ def test_bench_with_flags_the_compiler_refuses_fails_in_one_line(capsys):
 
 
 def test_the_real_time_loop_runs_the_step_on_the_clock(torsion, tmp_path):
-    """Issue [I] 2: hilmpc_rt paces hilmpc_step by absolute clock_nanosleep, one record of
+    """Hilmpc_rt paces hilmpc_step by absolute clock_nanosleep, one record of
     the replay file per control period. Its setpoints are the replay's up to the first
     period it missed (an overrun: the drive held, the controller told by hilmpc_miss), all
     finite and within the drive's limit; the summary reports the wake-up latency
     quantiles, matching the histogram it writes. Run without privileges (as root: under
     setpriv as nobody), SCHED_FIFO is refused and said, in the summary and on stderr, and
     the loop runs anyway. Bad input: one line, exit 2."""
-    from hilmpc.codegen.bench import rt_loop
+    from hilmpc.bench import rt_loop
 
     sc, project, rec = torsion
     replayed = _replay(project, rec)
@@ -494,7 +496,7 @@ def _udp_run(sc, project, faults=None, timeout_s=0.5):
     proc, port = _rig(project)
     link = UdpLink(sc, ("127.0.0.1", port), faults, timeout_s=timeout_s)
     try:
-        result = run_hil(sc, controller_factory=lambda *_: link)
+        result = run_mode(sc, controller_factory=lambda *_: link)
     finally:
         link.close(bye=True)
     out, _ = proc.communicate(timeout=10)
@@ -505,7 +507,7 @@ def test_udp_rig_link_gives_the_in_process_result(torsion):
     """The rig program over loopback UDP, nothing lost: the in-process C result."""
     sc, project, _ = torsion
     udp, counters, rig = _udp_run(sc, project)
-    local = run_hil(sc, controller_factory=c_controller_factory(project))
+    local = run_mode(sc, controller_factory=c_controller_factory(project))
     assert udp.stable and counters.missing_periods == 0 and rig["malformed"] == 0
     assert rig["received"] == 2000 and rig["gaps"] == 0
     for key in ("bit_speed", "interface_torque", "actuator_torque"):
@@ -523,7 +525,7 @@ def test_udp_rig_link_with_lost_and_corrupted_datagrams(torsion):
     faults = LinkFaults(drop_measurement=0.05, corrupt_measurement=0.01,
                         resend_old_measurement=0.02, drop_setpoint=0.02, seed=7)
     lossy, c, rig = _udp_run(sc, project, faults, timeout_s=0.05)
-    clean = run_hil(sc, controller_factory=c_controller_factory(project))
+    clean = run_mode(sc, controller_factory=c_controller_factory(project))
     assert lossy.stable and not lossy.info["safe_mode"]
     assert c.dropped_measurements > 50 and c.corrupted_measurements > 5
     assert rig["malformed"] == c.corrupted_measurements  # the CRC caught every one
@@ -605,7 +607,7 @@ def test_retuning_rewrites_only_the_parameters(torsion, tmp_path, capsys):
 
 
 def test_parameters_of_another_model_are_refused(torsion, tmp_path):
-    """Issue [I]: a parameter set carries the hash of the model it was generated for; the
+    """A parameter set carries the hash of the model it was generated for; the
     parameters of another stand model with the same sizes (one controller substep instead
     of two) compile into the project but hilmpc_init refuses them, in one line."""
     sc, project, _ = torsion
@@ -647,7 +649,7 @@ def test_run_with_the_fmu_gives_the_metrics_of_the_step(tmp_path):
             "--quiet"]
     s = str(ROOT / "scenarios/hil_phases.toml")
     assert main(["run", s, "--out", str(tmp_path / "c"), *args]) == 0
-    # issue [I] 1: --controller fmu, the FMU of the same C through FMPy
+    #: --controller fmu, the FMU of the same C through FMPy
     assert main(["run", s, "--controller", "fmu", "--out", str(tmp_path / "f"), *args]) == 0
     c = json.loads((tmp_path / "c" / "metrics.json").read_text())
     fmu = json.loads((tmp_path / "f" / "metrics.json").read_text())
@@ -659,7 +661,7 @@ def test_run_with_the_fmu_gives_the_metrics_of_the_step(tmp_path):
                 assert fmu["runs"][name]["global"][key]["J2"] == pytest.approx(
                     value["J2"], rel=1e-9, abs=1e-12), (name, key)
     assert c["controller"] == "c" and not (tmp_path / "c" / "c_controller_4_predictive").exists()
-    # issue [H]: a HIL run writes its time series as .mat too, a struct per run
+    # A HIL run writes its time series as .mat too, a struct per run
     import scipy.io
 
     mat = scipy.io.loadmat(tmp_path / "c" / "timeseries.mat")
@@ -687,7 +689,7 @@ def _largest_difference(a, b) -> float:
 
 @pytest.mark.parametrize("name", ["hil_phases", "hil_axial_phases"])
 def test_the_fmu_in_the_loop_gives_the_sil_run(torsion, tmp_path, name):
-    """Issue [I] 1: the controller as an FMI 2.0 co-simulation FMU. FMPy's validation finds
+    """The controller as an FMI 2.0 co-simulation FMU. FMPy's validation finds
     no problem in it; in the HIL loop (through FMPy) every signal equals the SIL run of
     the same C to 1e-9 (torsion with the rock identification, and two channels), the
     identified law too; only the fmi2 functions are exported. A parameter set before
@@ -697,7 +699,7 @@ def test_the_fmu_in_the_loop_gives_the_sil_run(torsion, tmp_path, name):
     from fmpy.fmi2 import FMU2Slave
     from fmpy.validation import validate_fmu
 
-    from hilmpc.codegen.fmu import build_fmu, fmu_controller_factory
+    from hilmpc.controller.fmu import build_fmu, fmu_controller_factory
 
     if name == "hil_phases":
         sc, project, _ = torsion
@@ -707,14 +709,14 @@ def test_the_fmu_in_the_loop_gives_the_sil_run(torsion, tmp_path, name):
         build(project, cflags=CHECK_CFLAGS, target="libhilmpc.so")
     fmu = build_fmu(project, sc, cflags="-O2 -Werror")  # warning-free, -Wall -Wextra
     assert validate_fmu(str(fmu)) == []
-    sil = run_hil(sc, controller_factory=c_controller_factory(project))
+    sil = run_mode(sc, controller_factory=c_controller_factory(project))
     box = {}
 
     def factory(*args):
         box["c"] = fmu_controller_factory(fmu)(*args)
         return box["c"]
 
-    in_loop = run_hil(sc, controller_factory=factory)
+    in_loop = run_mode(sc, controller_factory=factory)
     assert sil.stable and in_loop.stable and len(box["c"].status) == len(sil.t)
     assert _largest_difference(sil, in_loop) <= 1e-9
     exported = subprocess.run(["nm", "-D", "--defined-only", str(project / "fmu" / "hilmpc.so")],
@@ -775,7 +777,7 @@ def test_cmake_build(torsion, tmp_path):
     assert (tmp_path / "build" / "hilmpc_rig").is_file()
     assert (tmp_path / "build" / "hilmpc_rt").is_file()
     assert (tmp_path / "build" / "libhilmpc.a").is_file()
-    # Issue [I]: installed as a CMake package, a user's project finds and links it
+    # Installed as a CMake package, a user's project finds and links it
     inst, user = tmp_path / "installed", tmp_path / "user"
     user.mkdir()
     (user / "CMakeLists.txt").write_text(
@@ -839,7 +841,7 @@ def test_lateral_channel_equivalence_and_rig_link(tmp_path):
 
 
 def test_rock_identification_replays_under_sanitizers(tmp_path):
-    """Issue [E]: on a rock the controller was not told of (the issue's combined case:
+    """On a rock the controller was not told of (the issue's combined case:
     static friction +20 %, kinetic -20 %, decay x2), MHE estimator, over the first
     breakaway (2.5 s): the bit law's parameters are run-time inputs of the generated
     functions; the identification (hm_rock_update) finds the static friction (0.96) and
@@ -875,7 +877,7 @@ def _hello(sock, port: int, token: int):
 
 
 def test_rig_survives_forged_and_jumping_sequences(torsion):
-    """Issue [J]: one valid measurement with seq 0xFFFFFFFF made the rig step 4.3e9
+    """One valid measurement with seq 0xFFFFFFFF made the rig step 4.3e9
     missing periods (it stopped answering), and a future seq, once adopted, made every
     later measurement a duplicate. A jump beyond max_gap is now taken only when the next
     measurement follows it: a stray one is dropped and counted; a real jump (10^6
@@ -926,7 +928,7 @@ def test_rig_survives_forged_and_jumping_sequences(torsion):
 
 
 def test_rig_session_refuses_third_processes_and_takes_a_restarted_stand(torsion):
-    """Issue [J]: a bye from any third process ended the rig, and a second stand got
+    """A bye from any third process ended the rig, and a second stand got
     nothing from a rig that was not told bye. Now the session's token and address are
     checked: a third process's bye and measurements are foreign (counted, dropped, the
     loop goes on); a second stand is refused while the first is live, and takes the
@@ -978,7 +980,7 @@ def test_rig_session_refuses_third_processes_and_takes_a_restarted_stand(torsion
 
 
 def test_the_stand_takes_a_restarted_rig_back_at_the_next_period(torsion):
-    """Issue [I] 4: a restarted rig controller knows no session and dropped the stand's
+    """A restarted rig controller knows no session and dropped the stand's
     measurements as foreign until the stand's watchdog stopped the run. After a period
     without a setpoint the stand now says hello again with its token: the restarted rig
     takes the session (its controller afresh) and the loop is in lock-step at the next
@@ -1046,7 +1048,7 @@ def test_the_stand_takes_a_restarted_rig_back_at_the_next_period(torsion):
 
 
 def test_codegen_no_build_needs_no_compiler(tmp_path, monkeypatch, capsys):
-    """Issue [H] 14: `codegen --no-build` (a project generated for another machine) ran the
+    """`codegen --no-build` (a project generated for another machine) ran the
     C compiler to find the unused parameters to mark; they are now found by reading the
     generated definitions, so it runs with nothing on the PATH (the projects every other
     test builds with -Wall -Wextra -Werror carry those marks). Building there fails in one
@@ -1064,7 +1066,7 @@ def test_codegen_no_build_needs_no_compiler(tmp_path, monkeypatch, capsys):
 
 
 def test_emulate_without_a_rig_fails_in_one_line(capsys):
-    """Issue [J]: with no rig listening `hilmpc emulate` exited 0; now one line, exit 1."""
+    """With no rig listening `hilmpc emulate` exited 0; now one line, exit 1."""
     port = _free_port()
     code = main(["emulate", str(ROOT / "scenarios/hil_phases.toml"), "--udp",
                  f"127.0.0.1:{port}", "--timeout-ms", "2", "--set",
@@ -1074,7 +1076,7 @@ def test_emulate_without_a_rig_fails_in_one_line(capsys):
 
 
 def test_stand_rejects_setpoints_beyond_the_drive_limits():
-    """Issue [J]: a forged setpoint of 1e12 N*m was accepted (only finiteness checked):
+    """A forged setpoint of 1e12 N*m was accepted (only finiteness checked):
     the stand now rejects and counts it, holding the last setpoint."""
     from hilmpc.rig.udp import UdpLink
 
@@ -1124,7 +1126,7 @@ int main(int argc, char **argv) {
 
 
 def test_two_prefixed_controllers_link_into_one_program(tmp_path, capsys):
-    """Issue [I]: `hilmpc codegen --prefix`: the torsional and the two-channel controller,
+    """`hilmpc codegen --prefix`: the torsional and the two-channel controller,
     generated under the prefixes ctla and ctlb, link into one program (each library holds
     DAQP: the linker takes one copy) and each steps exactly as its own replay program;
     a bad prefix is refused in one line."""
@@ -1164,7 +1166,7 @@ def test_the_c_scanner_blanks_what_is_not_code(tmp_path):
     preprocessor line runs on to the next), string and character literals and continued
     macros are blanked to the same length with their line breaks kept; the brackets left
     pair up, and only the truly unused parameter is marked."""
-    from hilmpc.codegen.project import _code_only, silence_unused_parameters
+    from hilmpc.controller.project import _code_only, silence_unused_parameters
 
     text = ('#define A 1 /* two\n   lines ( { */\n#define B(x) \\\n  { (x) \\\n }\n'
             'static int f(int a, int b) {\n  const char *s = "}{(\\"";\n  char c = \'{\';'

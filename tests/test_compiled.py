@@ -1,24 +1,24 @@
-"""Issue [F] 4: the loop's controller is the compiled step, its parameters set from
+"""The loop's controller is the compiled step, its parameters set from
 Python at run time, its library built once per model and kept in a cache
-(:mod:`hilmpc.codegen.compiled`)."""
+(:mod:`hilmpc.controller.compiled`)."""
 
 import re
 
 import numpy as np
 import pytest
 
-from hilmpc.codegen.compiled import controller_library
-from hilmpc.codegen.params import FIELDS
-from hilmpc.codegen.project import (
+from hilmpc.config.loader import load_scenario
+from hilmpc.controller.compiled import controller_library
+from hilmpc.controller.params import FIELDS
+from hilmpc.controller.project import (
     TEMPLATES,
     build,
     build_controller,
     controller_scenario,
     generate,
 )
-from hilmpc.codegen.sil import c_controller_factory
-from hilmpc.config.loader import load_scenario
-from hilmpc.hil.cosim import run_hil
+from hilmpc.controller.sil import c_controller_factory
+from hilmpc.hil.runner import run_mode
 from tests.conftest import CHECK_CFLAGS, ROOT
 
 SHORT = {"hil.estimator": "kalman", "simulation.duration": 1.0,
@@ -31,7 +31,7 @@ def _scenario(**extra):
 
 
 def test_the_parameter_list_is_the_struct():
-    """The one list of fields (hilmpc.codegen.params.FIELDS) names the fields of
+    """The one list of fields (hilmpc.controller.params.FIELDS) names the fields of
     hilmpc_params in hilmpc.h, in their order: the defaults and the run-time table are
     written from it."""
     header = (TEMPLATES / "hilmpc.h").read_text()
@@ -51,7 +51,7 @@ def _entries(cache) -> list:
 
 def _runs(tmp_path, monkeypatch, *scenarios):
     monkeypatch.setenv("HILMPC_CACHE", str(tmp_path))
-    return [run_hil(sc) for sc in scenarios]
+    return [run_mode(sc) for sc in scenarios]
 
 
 def test_a_retuned_scenario_runs_the_cached_library(tmp_path, monkeypatch):
@@ -65,7 +65,7 @@ def test_a_retuned_scenario_runs_the_cached_library(tmp_path, monkeypatch):
     project = tmp_path / "retuned"
     generate(retuned, project)
     build(project, cflags=CHECK_CFLAGS, target="libhilmpc.so")
-    own = run_hil(retuned, controller_factory=c_controller_factory(project))
+    own = run_mode(retuned, controller_factory=c_controller_factory(project))
     torque = own.signals["actuator_torque"]
     assert np.array_equal(b.signals["actuator_torque"], torque)
     assert np.max(np.abs(a.signals["actuator_torque"] - torque)) > 1e-3 * np.abs(torque).max()
@@ -75,7 +75,7 @@ def test_a_retuned_scenario_runs_the_cached_library(tmp_path, monkeypatch):
 
 
 def test_parameters_of_another_model_are_refused(tmp_path, monkeypatch):
-    from hilmpc.codegen.sil import CController
+    from hilmpc.controller.sil import CController
 
     monkeypatch.setenv("HILMPC_CACHE", str(tmp_path))
     sc = _scenario()

@@ -1,4 +1,4 @@
-"""The dynamic string in a surveyed hole (issue [G] 4): the model's ``well.survey``, its
+"""The dynamic string in a surveyed hole: the model's ``well.survey``, its
 static state against the stiff string's and the soft string's, straight surveys against
 the straight holes, the surface torque, bad well input."""
 
@@ -11,6 +11,9 @@ import pytest
 
 from hilmpc.config.loader import load_model, load_scenario
 from hilmpc.config.schema import Operation
+from hilmpc.config.survey import read_survey
+from hilmpc.drag.stiff_string import stiff_string
+from hilmpc.drag.torque_drag import StringLoads, torque_drag
 from hilmpc.errors import InputError
 from hilmpc.physics.contact import wall_contacts
 from hilmpc.physics.fe import assemble, rayleigh_coefficients
@@ -18,9 +21,6 @@ from hilmpc.physics.sections import pipe_properties
 from hilmpc.sim.loads import operating_loads
 from hilmpc.sim.newmark import Port, build_step
 from hilmpc.sim.simulate import build_model, simulate
-from hilmpc.well.stiff_string import stiff_string
-from hilmpc.well.survey import read_survey
-from hilmpc.well.torque_drag import StringLoads, torque_drag
 from tests.conftest import ROOT
 from tests.test_bad_input import check_error
 
@@ -334,14 +334,15 @@ def test_a_pipe_on_the_wall_rolls_then_slides_under_a_ramped_torque(tmp_path, do
 
 
 def test_the_hil_on_the_j_well_string():
-    """Issue [G] 5: the virtual string in the J-well (torsion, sliding and sticking on its
+    """The virtual string in the J-well (torsion, sliding and sticking on its
     static wall), the BHA on the straight stand, through the first breakaway (0-6.5 s):
     the ideal coupling within 1 % of the reference (measured 0.4 % over 12 s), the
     predictive one across 20 ms within the floor of 3 % (0.7 %), stable. Two mistakes
     this catches (measured before their fixes, ideal 6.2 % / 7.8 %): the wall's friction
     computed before a port's input, and the wall lumped onto the port's own node."""
-    from hilmpc.hil.cosim import run_hil, run_reference
+    from hilmpc.hil.cosim import run_reference
     from hilmpc.hil.fidelity import fidelity
+    from hilmpc.hil.runner import run_mode
 
     short = {"simulation.duration": 6.5, "simulation.analysis_start": 3.0}
     sc = load_scenario(ROOT / "scenarios/hil_j_well_phases.toml", short)
@@ -351,7 +352,7 @@ def test_the_hil_on_the_j_well_string():
             ("ideal", {}, 0.01),
             ("predictive", {"hil.stand.delays.sensor": 0.01,
                             "hil.stand.delays.actuator": 0.009}, 0.03)):
-        run = run_hil(load_scenario(ROOT / "scenarios/hil_j_well_phases.toml",
+        run = run_mode(load_scenario(ROOT / "scenarios/hil_j_well_phases.toml",
                                     {**short, "hil.mode": mode, **extra}))
         f = fidelity(run, reference, 3.0)
         assert f["stable"], mode

@@ -1,4 +1,4 @@
-"""Damping and the bit's chatter (issue [H] 2): the undamped M0 against an exact solution
+"""Damping and the bit's chatter: the undamped M0 against an exact solution
 of the wave equation (method of characteristics, :mod:`tests.characteristics`), and modal
 damping against its closed form."""
 

@@ -8,8 +8,9 @@ import pytest
 
 from hilmpc.config.loader import load_scenario
 from hilmpc.hil import stability
-from hilmpc.hil.cosim import run_hil, run_reference
+from hilmpc.hil.cosim import run_reference
 from hilmpc.hil.fidelity import fidelity
+from hilmpc.hil.runner import run_mode
 from hilmpc.physics.sections import polar_moment
 from tests.conftest import ROOT
 
@@ -33,30 +34,30 @@ def reference_tc():
 
 @pytest.mark.parametrize("causality", ["torque", "speed"])
 def test_ideal_coupling_reproduces_the_reference(reference_tc, causality):
-    """Issue [B]: ideal coupling (exact interface, no stand, no delay), J2 <= 1 % against
+    """Ideal coupling (exact interface, no stand, no delay), J2 <= 1 % against
     the reference at the coupling's own step T_c, in both causalities (like with like:
     the reference that judges the HIL runs steps at T_c / 4, and its convergence is
     tested in test_rock.py)."""
     sc = phases(**{"hil.mode": "ideal", "hil.causality": causality, "hil.phases": []})
-    f = fidelity(run_hil(sc), reference_tc, 2.0)
+    f = fidelity(run_mode(sc), reference_tc, 2.0)
     assert f["stable"]
     for key in ("bit_speed", "interface_speed", "interface_torque"):
         assert f["global"][key]["J2"] <= 0.01, key
 
 
 def test_stand_elasticity_distorts_and_delay_diverges(reference):
-    naive = fidelity(run_hil(phases(**{"hil.mode": "naive"})), reference, 2.0)
+    naive = fidelity(run_mode(phases(**{"hil.mode": "naive"})), reference, 2.0)
     assert naive["stable"]
     assert naive["global"]["bit_speed"]["J2"] > 0.03  # visibly distorted
     sc = phases(**{"hil.mode": "naive", "hil.stand.delays.actuator": 0.06,
                    "simulation.duration": 8.0})
-    r = run_hil(sc)
+    r = run_mode(sc)
     assert not r.stable and r.stopped_at < 8.0  # detected, then stopped
 
 
 def test_speed_command_needs_hardware_softer_than_software():
     """|Z_hw| > |Z_sw| at high frequency (BHA inertia against the pipe): the uncompensated
-    speed command is unstable for any delay, as DESIGN.md §3 states."""
+    speed command is unstable for any delay, as docs/physics.md states."""
     r = stability.critical_delay(phases(), "ideal", "speed", points=3000)
     assert r["unstable_for_any_delay"]
 
@@ -80,7 +81,7 @@ def test_critical_delay_closed_form():
     ("torque", [0.002, 0.003, 0.004, 0.005, 0.006, 0.008]),
     ("speed", [0.0, 0.0005, 0.001, 0.0015, 0.002, 0.0025, 0.003])])
 def test_analysis_agrees_with_simulation(causality, delays):
-    """Issue [B]: the naive critical delay from analysis and from simulation within 20 %
+    """The naive critical delay from analysis and from simulation within 20 %
     (measured 5.31 vs 5.68 ms torque, 2.30 vs 1.96 ms speed command). The speed command's
     crossing lies at 106 Hz, where M1's cut impedance must stay close to M0's."""
     sc = load_scenario(ROOT / "scenarios/hil_steady_slip.toml")
@@ -101,21 +102,21 @@ def test_growth_rate_of_a_known_envelope():
 @pytest.fixture(scope="module")
 def naive_at_20ms(reference):
     """The uncompensated stand's bit-speed J2 at 20 ms total loop delay (over 2-4 s)."""
-    naive = run_hil(phases(**{"hil.mode": "naive", "hil.stand.delays.sensor": 0.01,
+    naive = run_mode(phases(**{"hil.mode": "naive", "hil.stand.delays.sensor": 0.01,
                               "hil.stand.delays.actuator": 0.009}))
     return fidelity(naive, reference, 2.0)["global"]["bit_speed"]["J2"]
 
 
 @pytest.mark.parametrize("mismatch", [0.0, 0.2, -0.2])
 def test_predictive_restores_fidelity_at_20ms(reference, naive_at_20ms, mismatch):
-    """Issue [B]: with the stand elasticity present and 20 ms total loop delay, the
+    """With the stand elasticity present and 20 ms total loop delay, the
     predictive coupling is stable with J2 <= 5 % (here over 0-4 s; stand stiffness and
     actuator inertia off by +-20 % from what the controller knows)."""
     sc = phases(**{"hil.mode": "predictive", "hil.stand.delays.sensor": 0.01,
                    "hil.stand.delays.actuator": 0.009,
                    "hil.mismatch.coupling_stiffness": mismatch,
                    "hil.mismatch.actuator_inertia": -mismatch})
-    f = fidelity(run_hil(sc), reference, 2.0)
+    f = fidelity(run_mode(sc), reference, 2.0)
     assert f["stable"]
     assert f["global"]["bit_speed"]["J2"] <= 0.05
     assert f["global"]["interface_torque"]["J2"] <= 0.05
@@ -123,8 +124,8 @@ def test_predictive_restores_fidelity_at_20ms(reference, naive_at_20ms, mismatch
 
 
 def test_predictive_holds_the_last_command_on_a_non_finite_measurement():
-    from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.predictive import PredictiveController
+    from hilmpc.controller.predictive import PredictiveController
+    from hilmpc.stand.emulator import emulator, software_string
 
     sc = phases(**{"hil.mode": "predictive"})
     sw, _ = software_string(sc)
@@ -141,11 +142,11 @@ def test_predictive_holds_the_last_command_on_a_non_finite_measurement():
 
 
 def test_garbage_samples_are_outliers_and_never_enter_the_estimate():
-    """Issue [J]: a sample a million times off (its NIS beyond the gate) and a load-cell
+    """A sample a million times off (its NIS beyond the gate) and a load-cell
     reading beyond its range are rejected and counted; outliers for longer than
     blind_time are running blind: safe mode."""
-    from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.predictive import PredictiveController
+    from hilmpc.controller.predictive import PredictiveController
+    from hilmpc.stand.emulator import emulator, software_string
 
     sc = phases(**{"hil.mode": "predictive"})
     sw, _ = software_string(sc)
@@ -176,19 +177,19 @@ def test_garbage_samples_are_outliers_and_never_enter_the_estimate():
 
 
 def test_every_loop_controller_satisfies_one_interface():
-    """Issue [E] item 5: the loop's controller (its design's parts O3, O1, O2 separate),
+    """The loop's controller (its design's parts O3, O1, O2 separate),
     the recorder around it and the UDP link satisfy :class:`StandController`; the
     controller module does not import the loop (no import circle)."""
     import subprocess
     import sys
 
-    from hilmpc.codegen.sil import Recorder
-    from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.interface import StandController
-    from hilmpc.hil.observer import StandObserver
-    from hilmpc.hil.prediction import DelayPredictor
-    from hilmpc.hil.predictive import PredictiveController
+    from hilmpc.controller.observer import StandObserver
+    from hilmpc.controller.prediction import DelayPredictor
+    from hilmpc.controller.predictive import PredictiveController
+    from hilmpc.hil.record import Recorder
     from hilmpc.rig.udp import UdpLink
+    from hilmpc.stand.emulator import emulator, software_string
+    from hilmpc.stand.interface import StandController
 
     sc = phases(**{"hil.mode": "predictive"})
     sw, _ = software_string(sc)
@@ -204,12 +205,12 @@ def test_every_loop_controller_satisfies_one_interface():
     law, breakaways = Recorder(ctl).identified_law()
     np.testing.assert_array_equal(law, ctl.design.o3.identifier.theta0)
     assert breakaways == 0 and link.identified_law() is None
-    code = "import sys, hilmpc.hil.predictive; sys.exit('hilmpc.hil.cosim' in sys.modules)"
+    code = "import sys, hilmpc.controller.predictive; sys.exit('hilmpc.hil.cosim' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
 def test_predictive_needs_torque_command():
-    """Refused when the scenario is loaded (issue [H]), naming the file and the phase."""
+    """Refused when the scenario is loaded, naming the file and the phase."""
     from hilmpc.errors import InputError
 
     with pytest.raises(InputError, match=r"hil_phases.toml: hil.phases\[4\].causality: phase "
@@ -221,8 +222,8 @@ def test_estimator_divergence_ramps_to_a_safe_setpoint():
     """Measurements that contradict the model (a broken torque sensor reading +5 kN m):
     the innovation test trips, the controller leaves the loop and ramps the torque to
     zero at the drive's rate limit, without a jump."""
-    from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.predictive import NIS_WINDOW, PredictiveController
+    from hilmpc.controller.predictive import NIS_WINDOW, PredictiveController
+    from hilmpc.stand.emulator import emulator, software_string
 
     sc = phases(**{"hil.mode": "predictive"})
     sw, _ = software_string(sc)
@@ -244,7 +245,7 @@ def test_estimator_divergence_ramps_to_a_safe_setpoint():
 def test_consistent_measurements_do_not_trip_the_innovation_test(reference):
     sc = phases(**{"hil.mode": "predictive", "hil.stand.delays.sensor": 0.01,
                    "hil.stand.delays.actuator": 0.009})
-    r = run_hil(sc)
+    r = run_mode(sc)
     assert r.stable and r.info.get("safe_mode") is False
 
 
@@ -255,7 +256,7 @@ def test_predictive_with_jitter_and_a_fractional_delay(reference, estimator):
     sc = phases(**{"hil.mode": "predictive", "hil.estimator": estimator,
                    "hil.stand.delays.sensor": 0.0105, "hil.stand.delays.jitter": 0.002,
                    "hil.stand.delays.actuator": 0.009})
-    r = run_hil(sc)
+    r = run_mode(sc)
     f = fidelity(r, reference, 2.0)
     assert r.stable and r.info["safe_mode"] is False
     assert f["global"]["bit_speed"]["J2"] <= 0.05
@@ -267,7 +268,7 @@ def test_the_substepped_string_is_its_steps_with_the_cut_speed_ramped():
     the input (1e-12), and a cut speed that changes within the period moves the string
     closer to a fine step's answer than one step of T_c does (a 3 rad/s step of the cut
     speed, the cut torque over 50 ms against 32 substeps)."""
-    from hilmpc.hil.cosim import software_string
+    from hilmpc.stand.emulator import software_string
 
     sc = phases(**{"hil.mode": "predictive"})
     sw4, _ = software_string(sc)
@@ -303,8 +304,8 @@ def test_the_linearised_free_response_is_the_nonlinear_one_to_first_order():
     the rest its linearisation at the initial steady state, whose error from the
     nonlinear rollout grows as the square of the state's distance from it (first-order
     exact), on the bit's slipping branch."""
-    from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.design import ControllerDesign
+    from hilmpc.controller.design import ControllerDesign
+    from hilmpc.stand.emulator import emulator, software_string
 
     def controller(n):
         sc = phases(**{"hil.mode": "predictive", "hil.free_response_nonlinear": n})

@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from hilmpc.config.loader import load_scenario
-from hilmpc.hil.cosim import emulator, interface_preload, run_hil, run_reference
+from hilmpc.hil.cosim import run_reference
 from hilmpc.hil.fidelity import fidelity
+from hilmpc.hil.runner import run_mode
 from hilmpc.physics.sections import area
+from hilmpc.stand.emulator import emulator, interface_preload
 from tests.conftest import ROOT
 
 SHORT = {"simulation.duration": 3.0, "simulation.analysis_start": 1.5}
@@ -105,7 +107,7 @@ def test_wob_builds_while_the_bit_sticks(reference):
 
 def test_ideal_two_channel_coupling_reproduces_the_reference():
     """The exact interface against the reference at its own step T_c (as in test_hil.py)."""
-    f = fidelity(run_hil(axial(**{"hil.mode": "ideal"})), run_reference(axial(), substeps=1),
+    f = fidelity(run_mode(axial(**{"hil.mode": "ideal"})), run_reference(axial(), substeps=1),
                  1.5)
     g = f["global"]
     assert f["stable"]
@@ -116,15 +118,15 @@ def test_ideal_two_channel_coupling_reproduces_the_reference():
 
 
 def test_uncompensated_delay_diverges_axially_and_is_stopped():
-    r = run_hil(axial(**{"hil.mode": "naive", "hil.stand.delays.sensor": 0.01,
+    r = run_mode(axial(**{"hil.mode": "naive", "hil.stand.delays.sensor": 0.01,
                          "hil.stand.delays.actuator": 0.009}))
     assert not r.stable and r.stopped_at < 3.0
 
 
 def test_predictive_two_channels_at_20ms(reference):
-    """Issue [B] figure with the axial channel: 10 ms sensor + 9 ms actuator + 1 ms
+    """The predictive figure with the axial channel: 10 ms sensor + 9 ms actuator + 1 ms
     exchange, both channels compensated by one MPC."""
-    r = run_hil(axial(**{"hil.mode": "predictive", "hil.stand.delays.sensor": 0.01,
+    r = run_mode(axial(**{"hil.mode": "predictive", "hil.stand.delays.sensor": 0.01,
                          "hil.stand.delays.actuator": 0.009}))
     f = fidelity(r, reference, 1.5)
     g = f["global"]

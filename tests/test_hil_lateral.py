@@ -9,11 +9,12 @@ the 89 deg shock; the load cell's readings reach the model, a bad one does not."
 import numpy as np
 import pytest
 
-from hilmpc.hil.channels import interface_dofs
-from hilmpc.hil.cosim import run_hil, run_reference
+from hilmpc.config.phases import hil_phases
+from hilmpc.hil.cosim import run_reference
 from hilmpc.hil.fidelity import fidelity
-from hilmpc.hil.runner import _phases
+from hilmpc.hil.runner import run_mode
 from hilmpc.runner import load
+from hilmpc.stand.channels import interface_dofs
 from tests.conftest import ROOT
 
 SHORT = {"simulation.duration": 2.5, "simulation.analysis_start": 1.5}
@@ -22,7 +23,7 @@ SHORT = {"simulation.duration": 2.5, "simulation.analysis_start": 1.5}
 @pytest.fixture(scope="module")
 def lateral():
     sc, _ = load(ROOT / "scenarios/hil_lateral_phases.toml", SHORT)
-    return sc, dict(_phases(sc)), run_reference(sc)
+    return sc, dict(hil_phases(sc)), run_reference(sc)
 
 
 def test_channels():
@@ -35,7 +36,7 @@ def test_ideal_coupling_reproduces_the_lateral_reference(lateral):
     below 1 % (measured 4e-4), bit speed below 1 %, against the reference at the
     coupling's own step T_c (as in test_hil.py)."""
     sc, phases, ref = lateral
-    res = run_hil(phases["1_ideal"])
+    res = run_mode(phases["1_ideal"])
     f = fidelity(res, run_reference(sc, substeps=1), 1.5)
     assert res.stable
     assert f["whole_run"]["lateral_cut"]["J2_vector"] < 0.01
@@ -49,7 +50,7 @@ def test_naive_and_predictive_lateral_couplings_run_stable(lateral):
     0-2.45 s, the uncompensated stand without delay 0.35, the predictive without the load
     cell 0.32)."""
     sc, phases, ref = lateral
-    from hilmpc.hil.predictive import PredictiveController
+    from hilmpc.controller.predictive import PredictiveController
 
     j2, box = {}, {}
 
@@ -60,7 +61,7 @@ def test_naive_and_predictive_lateral_couplings_run_stable(lateral):
     for name in ("2_stand_elasticity", "4_predictive"):
         s = phases[name].model_copy(deep=True)
         s.hil.estimator = "kalman"
-        res = run_hil(s, controller_factory=factory)
+        res = run_mode(s, controller_factory=factory)
         f = fidelity(res, ref, 1.5)
         assert res.stable, name
         assert not res.info["safe_mode"], name
@@ -96,7 +97,7 @@ def test_in_an_inclined_hole_the_split_starts_from_the_string_on_the_wall():
     the predictive coupling over 20 ms runs stable and follows the lateral displacement
     at the cut (measured over 6 s: bit 1.28 %, lateral J2 0.059 over the first cycle and
     the whole run, where the vertical hole's neutral side gives 0.13-0.25)."""
-    from hilmpc.hil.cosim import interface_preload
+    from hilmpc.stand.emulator import interface_preload
 
     sc, _ = load(ROOT / "scenarios/hil_lateral_phases.toml",
                  {"simulation.duration": 1.5, "simulation.analysis_start": 1.0,
@@ -105,8 +106,8 @@ def test_in_an_inclined_hole_the_split_starts_from_the_string_on_the_wall():
     assert interface_preload(sc)[0] == pytest.approx(interface_preload(torsion_only)[0],
                                                      rel=1e-9)
     ref = run_reference(sc)
-    phases = dict(_phases(sc))
-    res = run_hil(phases["4_predictive"])
+    phases = dict(hil_phases(sc))
+    res = run_mode(phases["4_predictive"])
     f = fidelity(res, ref, 1.0)
     assert res.stable and not res.info["safe_mode"]
     start = np.hypot(res.signals["interface_lateral_y"][0] - ref.signals["y_cut"][0],

@@ -216,7 +216,7 @@ def test_m1_lateral_modes_and_admittance():
 
 
 def test_bha_span_frequencies_are_the_fe_beam_between_the_stabilisers():
-    """Issue [H] 7: the lateral frequencies marked on the formation scenario's spectrum,
+    """The lateral frequencies marked on the formation scenario's spectrum,
     its BHA span between the two stabilisers (17 m of collar, pinned-pinned under the WOB's
     compression), against the FE model of that span alone."""
     from hilmpc.analysis.modes import bha_span_frequencies

@@ -60,7 +60,7 @@ def test_steady_rotation():
 
 
 def test_hil_plot_titles_state_the_fidelity():
-    """Issue [H] 5: each run's title in hil.png states its bit-speed J2 and stick-slip
+    """Each run's title in hil.png states its bit-speed J2 and stick-slip
     errors (in %), and says nothing it does not have."""
     from hilmpc.hil.runner import _fidelity_label
 
@@ -73,7 +73,7 @@ def test_hil_plot_titles_state_the_fidelity():
 
 
 def test_the_start_chooses_the_stick_slip_cycle():
-    """Issue [H] 1: `stick_slip` (1000 m, 100 kN, 60 rpm) from the steady rotation settles
+    """`stick_slip` (1000 m, 100 kN, 60 rpm) from the steady rotation settles
     on a cycle near the second torsional mode (period x f1 near f1 / f2 = 0.33, 0.516 s),
     from rest on one of the first mode (period x f1 above 1: 2.06 s); the run from rest
     starts with the string at rest below the constant-speed rig."""
@@ -103,7 +103,7 @@ def test_the_start_chooses_the_stick_slip_cycle():
 
 
 def test_a_run_restarts_from_the_state_another_ended_in(tmp_path, capsys):
-    """Issue [H] 1: `hilmpc run` writes its final state (final_state.npz); a run started
+    """`hilmpc run` writes its final state (final_state.npz); a run started
     from it goes on exactly as the uninterrupted run (2 s + 2 s against 4 s, M1 torsion:
     every signal equal to 1e-9), and a state of another structure is refused in one line
     naming what differs."""

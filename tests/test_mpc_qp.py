@@ -1,4 +1,4 @@
-"""Issue [F]: the O2 QP by DAQP on its independent blocks (hilmpc.control.stand_mpc,
+"""The O2 QP by DAQP on its independent blocks (hilmpc.control.stand_mpc,
 solved in the C step), against an independent solution of the whole QP (OSQP at 1e-11
 with polishing) on seeded instances whose amplitude and rate limits bind."""
 
@@ -47,11 +47,11 @@ def test_the_steps_qp_equals_the_whole_qp_with_the_limits_binding():
     5 %: three blocks, torsion and each lateral plane's force and moment) for 60 seeded
     free-response errors and previous commands: the commands of the whole QP within 1e-7
     of each limit, the limits held, no fallback; the QP solved in most instances."""
-    from hilmpc.codegen.bench import tightened
-    from hilmpc.codegen.project import controller_scenario
+    from hilmpc.bench import tightened
     from hilmpc.config.loader import load_scenario
-    from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.predictive import PredictiveController
+    from hilmpc.controller.predictive import PredictiveController
+    from hilmpc.controller.project import controller_scenario
+    from hilmpc.stand.emulator import emulator, software_string
     from tests.conftest import ROOT
 
     sc = tightened(controller_scenario(load_scenario(
@@ -85,10 +85,10 @@ def test_the_mhe_window_qp_is_optimal_within_the_bounds():
     and two-channel windows, but on a small well-conditioned window (the 4-state seeded
     system of tests/test_estimation.py, 5 steps, noise bounds 0.01) it reported success
     with the bounds violated by up to 200 times their size on 9 of 200 instances."""
-    from hilmpc.codegen.project import controller_scenario
     from hilmpc.config.loader import load_scenario
-    from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.predictive import PredictiveController
+    from hilmpc.controller.predictive import PredictiveController
+    from hilmpc.controller.project import controller_scenario
+    from hilmpc.stand.emulator import emulator, software_string
     from tests.conftest import ROOT
 
     sc = controller_scenario(load_scenario(ROOT / "scenarios/hil_phases.toml", {

@@ -1,4 +1,4 @@
-"""Issue [E], the rock is unknown: the true rock and the controller's belief are separate,
+"""The true rock and the controller's belief are separate,
 the rock load cell measures torque and weight on bit, the controller identifies the law
 online, and the predictive coupling stays faithful on a rock it was not told about."""
 
@@ -10,12 +10,13 @@ import pytest
 from hilmpc.config.loader import load_scenario
 from hilmpc.config.schema import FallingFriction
 from hilmpc.control.rock_identification import MEMORY, RockIdentifier
-from hilmpc.hil.channels import rock_readings
-from hilmpc.hil.cosim import initial_readings, run_hil, run_reference
+from hilmpc.controller.predictive import PredictiveController
+from hilmpc.hil.cosim import initial_readings, run_reference
 from hilmpc.hil.fidelity import fidelity
-from hilmpc.hil.predictive import PredictiveController
-from hilmpc.hil.rock import prior_friction, true_rock
+from hilmpc.hil.runner import run_mode
 from hilmpc.physics.bitrock import friction_coefficient
+from hilmpc.stand.channels import rock_readings
+from hilmpc.stand.rock import prior_friction, true_rock
 from tests.conftest import ROOT
 
 # the issue's hardest combination: static +20 %, kinetic -20 %, decay x2
@@ -55,7 +56,7 @@ def test_true_rock_and_belief_are_separate():
                                reference_speed=3.0)
     sc2 = predictive(**COMBINED)
     sc2.hil.rock_prior = believed
-    from hilmpc.hil.cosim import emulator, software_string
+    from hilmpc.stand.emulator import emulator, software_string
 
     ctl = PredictiveController(sc2, software_string(sc2)[0], emulator)
     np.testing.assert_array_equal(ctl.design.o3.law, [0.7, 0.45, 1.2])
@@ -75,7 +76,7 @@ def test_rock_load_cell_readings_and_their_bad_input():
             seen.append(np.array(loads))
             return super().step(t_k, t_s, efforts, speeds, loads)
 
-    res = run_hil(sc, controller_factory=Recording)
+    res = run_mode(sc, controller_factory=Recording)
     loads = np.array(seen)
     assert loads.shape == (100, 2)
     s = sc.hil.stand.sensors
@@ -85,7 +86,7 @@ def test_rock_load_cell_readings_and_their_bad_input():
     assert 0.5 * s.wob_noise < np.std(wob_error) < 2.0 * s.wob_noise
     assert res.info["controller_faults"] == 0
     # bad readings, on a controller built for the scenario
-    from hilmpc.hil.cosim import emulator, software_string
+    from hilmpc.stand.emulator import emulator, software_string
 
     ctl = PredictiveController(sc, software_string(sc)[0], emulator)
     y = ctl.design.nominal.output(ctl.design.o3.x)
@@ -321,11 +322,11 @@ def test_predictive_coupling_on_an_unknown_rock():
     (121 % without it, over 12 s) and better than the uncompensated stand without delay;
     the identified static and kinetic friction end within 5 % of the truth."""
     ref = run_reference(predictive(**COMBINED))
-    on = run_hil(predictive(**COMBINED))
+    on = run_mode(predictive(**COMBINED))
     f_on = fidelity(on, ref, 2.5)
-    off = fidelity(run_hil(predictive(**COMBINED, **{"hil.rock_identification": "off"})),
+    off = fidelity(run_mode(predictive(**COMBINED, **{"hil.rock_identification": "off"})),
                    ref, 2.5)
-    naive = fidelity(run_hil(predictive(**COMBINED, **{
+    naive = fidelity(run_mode(predictive(**COMBINED, **{
         "hil.mode": "naive", "hil.stand.delays.sensor": 0.0,
         "hil.stand.delays.actuator": 0.0})), ref, 2.5)
     assert f_on["stable"] and not on.info["safe_mode"]
@@ -342,13 +343,13 @@ def test_two_channels_on_the_combined_rock_meet_their_floors():
     """The issue's two-channel figure: the combined mismatch on hil_axial_phases's
     predictive coupling at 20 ms, over the reference's first stick-slip cycle (to 4.6 s):
     bit-speed J2 within 3 % and interface-force J2 (dynamic) within 5 % (measured 1.23 %
-    and 4.3 %; before the hold while stuck, session 10: 2.70 % and 5.3 %)."""
+    and 4.3 %)."""
     sc = load_scenario(ROOT / "scenarios/hil_axial_phases.toml", {
         "simulation.duration": 5.5, "simulation.analysis_start": 2.75,
         "hil.mode": "predictive", "hil.phases": [], "hil.stand.delays.sensor": 0.010,
         "hil.stand.delays.actuator": 0.009, **COMBINED})
     ref = run_reference(sc)
-    res = run_hil(sc)
+    res = run_mode(sc)
     f = fidelity(res, ref, sc.simulation.analysis_start)
     assert f["stable"] and not res.info["safe_mode"]
     assert f["global"]["window_s"][1] < 5.5  # the whole first cycle is in the window

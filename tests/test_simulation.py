@@ -105,7 +105,7 @@ def test_karnopp_invariants(reference_runs):
 
 
 def test_m1_reproduces_m0_stick_slip(reference_runs):
-    """Issue [A]: stick-slip period and severity of M1 within 2 % of M0."""
+    """Stick-slip period and severity of M1 within 2 % of M0."""
     sc, runs = reference_runs
     start = sc.simulation.analysis_start
     feats = {}
@@ -190,14 +190,14 @@ def test_constant_torque_drive_comes_to_rest_against_static_friction():
     assert np.all(np.abs(s["omega_bit"][end]) < 1e-9)
     assert np.abs(s["omega_rig"][end]).max() < 0.02  # the drive's mode rings down slowly
     assert s["torque_bit"][-1] == pytest.approx(0.55, rel=1e-3)
-    # issue [H]: a bit stuck for good is "stuck", its severity undefined (not the ratio
+    # A bit stuck for good is "stuck", its severity undefined (not the ratio
     # of round-off that the mean speed is)
     ss = stick_slip_metrics(r.t, s["omega_bit"], s["torque_bit"], s["stick"], 30.0)
     assert ss["state"] == "stuck" and ss["severity"] is None and ss["period_s"] is None
 
 
 def test_a_constant_torque_drive_with_its_own_damping_settles_where_the_torques_balance():
-    """Issue [H] 3: a constant-torque motor (2.9 N m) with its own loss to ground
+    """A constant-torque motor (2.9 N m) with its own loss to ground
     (top_drive.damping 0.3 N m s/rad), started at 20 rpm, speeds up and settles at the
     speed w where T = (c_drive + c_disc) w + WOB R mu(w) (closed form: the string turns
     rigidly, the coupling's damping acts on the twist only; Rayleigh off). Without the

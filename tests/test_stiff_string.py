@@ -1,4 +1,4 @@
-"""Issue [G] 3: the stiff string's static state in a surveyed hole (hilmpc.well.
+"""The stiff string's static state in a surveyed hole (hilmpc.well.
 stiff_string) against closed forms and the soft string."""
 
 import math
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from hilmpc.config.loader import load_model
-from hilmpc.well.stiff_string import stiff_string
-from hilmpc.well.survey import checked_survey, read_survey
-from hilmpc.well.torque_drag import OPERATIONS, StringLoads, torque_drag
+from hilmpc.config.survey import checked_survey, read_survey
+from hilmpc.drag.stiff_string import stiff_string
+from hilmpc.drag.torque_drag import OPERATIONS, StringLoads, torque_drag
 from tests.conftest import ROOT
 
 MODEL = ROOT / "models/reference_string.toml"
@@ -54,8 +54,7 @@ def test_a_straight_inclined_hole_against_the_soft_string():
 
 
 def test_the_stiff_string_on_the_j_well_agrees_with_the_soft_string():
-    """The J-well of 3 deg/30 m (issue [G] floor: hook load and surface torque within 3 %
-    of the soft string); measured: hook loads within 0.45 %, torques 2.0 % (off bottom)
+    """The J-well of 3 deg/30 m; measured: hook loads within 0.45 %, torques 2.0 % (off bottom)
     and 1.1 % (on bottom) lower, for the reason of the straight hole. Converged in the
     element: 10 m and 5 m within 0.5 %."""
     model = load_model(MODEL)
@@ -86,9 +85,9 @@ def test_the_stiff_string_on_the_j_well_agrees_with_the_soft_string():
 def test_a_state_not_found_is_reported(monkeypatch):
     """Where Newton's method does not reach the static state (here: allowed one step),
     the torque_drag scenario reports the reason per operation instead of a figure."""
-    import hilmpc.well.stiff_string as ss
+    import hilmpc.drag.stiff_string as ss
     from hilmpc.config.loader import load_scenario
-    from hilmpc.well.study import DragCase, stiff_states, stiff_summary
+    from hilmpc.drag.study import DragCase, stiff_states, stiff_summary
 
     monkeypatch.setattr(ss, "NEWTON_STEPS", 1)
     sc = load_scenario(ROOT / "scenarios/j_well_torque_drag.toml")

@@ -37,7 +37,7 @@ def test_bad_quantities(value, dim, fragment):
 
 
 def test_figure_titles_state_the_physics_in_engineering_units():
-    """Issue [H] 4: a figure's title says the string's length, the rig speed in rpm, the
+    """A figure's title says the string's length, the rig speed in rpm, the
     WOB in kN and the rock (for a HIL scenario the true rock on the stand, beside the
     controller's prior when they differ; a formation by its layers), not only the file."""
     from hilmpc.analysis.titles import physics_title
@@ -69,7 +69,7 @@ def test_figure_titles_state_the_physics_in_engineering_units():
 
 
 def test_sweep_axes_are_readable_and_constant_panels_dropped(tmp_path):
-    """Issue [H] 6: sweep plots name parameters and metrics in words and engineering
+    """Sweep plots name parameters and metrics in words and engineering
     units (a mismatch in %, J2 in %, the peak torque in kN m), and leave out a metric that
     does not vary over the sweep (nor one varying by round-off)."""
     from hilmpc.analysis import plots

@@ -1,4 +1,4 @@
-"""Issue [G], the well path: minimum curvature against closed forms (a constant build is a
+"""Minimum curvature against closed forms (a constant build is a
 circular arc) and an independent integration of the path's tangent; the surveys shipped;
 bad surveys refused with one line."""
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from hilmpc.cli import main
+from hilmpc.config.survey import checked_survey, read_survey
 from hilmpc.well.path import WellPath, tangent
-from hilmpc.well.survey import checked_survey, read_survey
 from tests.conftest import ROOT
 from tests.test_bad_input import check_error
 
@@ -58,7 +58,7 @@ def _integrated(well: WellPath, md: np.ndarray, n: int = 400) -> np.ndarray:
 
 def test_minimum_curvature_against_an_independent_integration():
     """A seeded 3-D survey (build, turn, drop, a horizontal stretch): every station within
-    1e-6 m of the quadrature of its tangent (issue [G]'s figure)."""
+    1e-6 m of the quadrature of its tangent."""
     rng = np.random.default_rng(11)
     md = np.concatenate([[0.0], np.cumsum(rng.uniform(10.0, 95.0, 40))])
     inc = np.clip(np.cumsum(rng.normal(0.0, math.radians(2.0), md.size)), 0.0, math.pi / 2)
@@ -122,7 +122,7 @@ def test_bad_toml_survey(tmp_path, capsys):
 
 
 def _string(length: float, weight: float = 300.0, radius: float = 0.0635):
-    from hilmpc.well.torque_drag import StringLoads
+    from hilmpc.drag.torque_drag import StringLoads
 
     return StringLoads(np.array([length]), np.array([weight]), np.array([radius]))
 
@@ -131,7 +131,7 @@ def _string(length: float, weight: float = 300.0, radius: float = 0.0635):
                                             ("rotate_off_bottom", 0)])
 def test_straight_inclined_hole_closed_form(operation, sign):
     """F = w L (cos I + sign mu sin I); rotating, T = mu w sin I r L."""
-    from hilmpc.well.torque_drag import torque_drag
+    from hilmpc.drag.torque_drag import torque_drag
 
     inc, L, mu, w, r = math.radians(35.0), 1500.0, 0.28, 310.0, 0.0635
     well = checked_survey(None, [0.0, L], [inc, inc], [0.4, 0.4])
@@ -144,7 +144,7 @@ def test_straight_inclined_hole_closed_form(operation, sign):
 
 def test_vertical_hole_and_weight_on_bit():
     """Vertical: no wall contact, any friction; on bottom F = w L - WOB, T = TOB."""
-    from hilmpc.well.torque_drag import torque_drag
+    from hilmpc.drag.torque_drag import torque_drag
 
     well = checked_survey(None, [0.0, 2000.0], [0.0, 0.0], [0.0, 0.0])
     p = torque_drag(well, _string(2000.0), 2000.0, "rotate_on_bottom", wob=1e5,
@@ -157,7 +157,7 @@ def test_vertical_hole_and_weight_on_bit():
 @pytest.mark.parametrize("operation,sign", [("trip_out", 1), ("trip_in", -1)])
 def test_weightless_arc_is_the_capstan(operation, sign):
     """A weightless string pulled through a 90 deg build: F = F_bit exp(sign mu pi / 2)."""
-    from hilmpc.well.torque_drag import torque_drag
+    from hilmpc.drag.torque_drag import torque_drag
 
     md = [0.0, 100.0] + [100.0 + 30.0 * k for k in range(1, 11)] + [500.0]
     inc = [0.0, 0.0] + [math.radians(9.0 * k) for k in range(1, 11)] + [math.pi / 2]
@@ -174,7 +174,7 @@ def test_soft_string_against_an_independent_integration():
     central differences of the path's inclination and azimuth: within 1e-6."""
     from scipy.integrate import solve_ivp
 
-    from hilmpc.well.torque_drag import StringLoads, torque_drag
+    from hilmpc.drag.torque_drag import StringLoads, torque_drag
 
     rng = np.random.default_rng(5)
     md = np.concatenate([[0.0], np.cumsum(rng.uniform(30.0, 90.0, 30))])
@@ -217,7 +217,7 @@ def test_drag_command_and_the_rotating_hook_load(tmp_path, capsys):
     load is the buoyed weight of each section times its true vertical height (any mu);
     the plots are written."""
     from hilmpc.config.loader import load_model
-    from hilmpc.well.torque_drag import StringLoads
+    from hilmpc.drag.torque_drag import StringLoads
 
     survey, model = ROOT / "models/wells/j_well.csv", ROOT / "models/reference_string.toml"
     assert main(["drag", str(survey), str(model), "--shoe", "1000", "--wob", "100",
@@ -257,7 +257,7 @@ def test_torque_drag_scenarios(tmp_path, capsys, name):
     import csv
 
     from hilmpc.config.loader import load_scenario
-    from hilmpc.well.torque_drag import OPERATIONS, StringLoads
+    from hilmpc.drag.torque_drag import OPERATIONS, StringLoads
 
     out = tmp_path / name
     assert main(["run", name, "--out", str(out), "--quiet"]) == 0

@@ -1,4 +1,4 @@
-"""Metrics of a run through a formation and of the lateral motion (issue [D]).
+"""Metrics of a run through a formation and of the lateral motion.
 
 * phases: each sample is in a layer (the face in one rock) or in the transition into
   layer j (the face in two rocks, top_j +- R / tan(alpha_j) of bit depth);

@@ -7,6 +7,7 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from hilmpc.analysis.figures import figure, subplots
@@ -41,6 +42,14 @@ METRIC_DISPLAY = {
     "whole_run_J2_lateral_cut": ("lateral J2 at the cut, whole run [-]", 1.0),
     "period_times_f1": ("stick-slip period x f1 [-] (1: first mode, f1/f2: second)", 1.0),
 }
+
+
+
+def _finish(fig: Figure, path: Path | None, dpi: int) -> Figure:
+    """Save ``fig`` to ``path`` (PNG, ``dpi``) when one is given; return the figure."""
+    if path is not None:
+        fig.savefig(path, dpi=dpi)
+    return fig
 
 
 def display(key: str) -> tuple[str, float]:
@@ -79,8 +88,8 @@ def _varying(table: list[dict], metrics: list[str], tolerance: float = 1e-3) -> 
     return [m for m in metrics if varies(m)] or metrics
 
 
-def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
-                          window: tuple[float, float] | None = None) -> None:
+def stick_slip_timeseries(t, signals: dict, path: Path | None, title: str,
+                          window: tuple[float, float] | None = None) -> Figure:
     """Angular speed at rig, cut (top of BHA) and bit; torque at bit and at the cut (and
     the surface torque where a constant-speed drive holds the rig); with
     the axial DOFs the weight on bit and the compression through the cut [kN], and the
@@ -126,10 +135,10 @@ def stick_slip_timeseries(t, signals: dict, path: Path, title: str,
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return _finish(fig, path, 110)
 
 
-def reduction_admittance(omega, y0, y1, path: Path, title: str) -> None:
+def reduction_admittance(omega, y0, y1, path: Path | None, title: str) -> Figure:
     f = omega / (2 * np.pi)
     fig, axes = subplots(2, 1, figsize=(8, 6), sharex=True)
     axes[0].loglog(f, np.abs(y0), label="M0", lw=2)
@@ -143,11 +152,11 @@ def reduction_admittance(omega, y0, y1, path: Path, title: str) -> None:
     axes[1].set_xlabel("frequency [Hz]")
     axes[1].grid(alpha=0.3, which="both")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return _finish(fig, path, 110)
 
 
-def frequency_vs_length(lengths, freqs, path: Path, specimen_hz: float | None,
-                        title: str) -> None:
+def frequency_vs_length(lengths, freqs, path: Path | None, specimen_hz: float | None,
+                        title: str) -> Figure:
     fig, ax = subplots(figsize=(7.5, 5))
     freqs = np.asarray(freqs)
     for k in range(freqs.shape[1]):
@@ -161,10 +170,10 @@ def frequency_vs_length(lengths, freqs, path: Path, specimen_hz: float | None,
     ax.legend(fontsize=8)
     ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return _finish(fig, path, 110)
 
 
-def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> None:
+def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path | None) -> Figure:
     """Metrics against one parameter (constant metrics left out), in engineering units."""
     label, factor = display(key)
     metrics = _varying(table, metrics)
@@ -187,11 +196,11 @@ def sweep_lines(table: list[dict], key: str, metrics: list[str], path: Path) -> 
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel(label)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return _finish(fig, path, 110)
 
 
 def sweep_lines_by(table: list[dict], key: str, group: str, metrics: list[str],
-                   path: Path) -> None:
+                   path: Path | None) -> Figure:
     """Metrics against a parameter, one line per value of a categorical one (constant
     metrics left out); a categorical parameter (files, names) on the axis by its values
     in their order."""
@@ -220,10 +229,11 @@ def sweep_lines_by(table: list[dict], key: str, group: str, metrics: list[str],
     axes[0].legend(fontsize=8, title=display(group)[0])
     axes[-1].set_xlabel(label)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return _finish(fig, path, 110)
 
 
-def sweep_scatter(table: list[dict], keys: list[str], metrics: list[str], path: Path) -> None:
+def sweep_scatter(table: list[dict], keys: list[str], metrics: list[str],
+                  path: Path | None) -> Figure:
     """Monte-Carlo study: each metric against each sampled parameter (constant metrics
     left out)."""
     metrics = _varying(table, metrics)
@@ -240,10 +250,10 @@ def sweep_scatter(table: list[dict], keys: list[str], metrics: list[str], path: 
                 axes[i, j].set_xlabel(label, fontsize=8)
         axes[i, 0].set_ylabel(name, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    return _finish(fig, path, 100)
 
 
-def rock_sweep(table: list[dict], path: Path, floor: float = 0.03) -> None:
+def rock_sweep(table: list[dict], path: Path | None, floor: float = 0.03) -> Figure:
     """A rock-mismatch study: per point the predictive coupling's bit-speed J2 beside the
     uncompensated stand's on the same rock, and the identified static and kinetic
     friction against the true ones."""
@@ -278,10 +288,10 @@ def rock_sweep(table: list[dict], path: Path, floor: float = 0.03) -> None:
     ax_id.legend(fontsize=8)
     ax_id.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    return _finish(fig, path, 100)
 
 
-def sweep_overlay(series: list[tuple], path: Path) -> None:
+def sweep_overlay(series: list[tuple], path: Path | None) -> Figure:
     """Per sweep point (label, t, bit speed [rad/s], torque on bit [N m] or None) a row:
     the bit speed [rpm] and beside it the torque on bit [kN m], as the source study's
     Fig. 3 shows stick-slip growing with the string's length."""
@@ -302,7 +312,7 @@ def sweep_overlay(series: list[tuple], path: Path) -> None:
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    return _finish(fig, path, 100)
 
 
 def _grid(table: list[dict], kx: str, ky: str, metric: str):
@@ -318,8 +328,8 @@ def _grid(table: list[dict], kx: str, ky: str, metric: str):
     return xs, ys, Z
 
 
-def regime_map(table: list[dict], kx: str, ky: str, start: str, path: Path,
-               differ: float = 0.2) -> None:
+def regime_map(table: list[dict], kx: str, ky: str, start: str, path: Path | None,
+               differ: float = 0.2) -> Figure:
     """The stick-slip regime over a two-parameter grid (WOB x rpm) from each initial state
     (``start``: the sweep's categorical key, simulation.initial_state): per cell the
     period in units of the first torsional mode's, period x f1 (near 1 or above: the cycle
@@ -369,10 +379,10 @@ def regime_map(table: list[dict], kx: str, ky: str, start: str, path: Path,
                  label="stick-slip period x f1 [-] (1: first mode, f1/f2: second)")
     fig.suptitle("which torsional mode the stick-slip rides (colour) and its severity "
                  "(number);\nred: the two starts settle on different cycles", fontsize=10)
-    fig.savefig(path, dpi=110)
+    return _finish(fig, path, 110)
 
 
-def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> None:
+def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path | None) -> Figure:
     (lx, fx), (ly, fy) = display(kx), display(ky)
     xs, ys, Z = _grid(table, kx, ky, metric)
     name, scale = display(metric)
@@ -390,7 +400,7 @@ def sweep_map(table: list[dict], kx: str, ky: str, metric: str, path: Path) -> N
     ax.set_ylabel(ly)
     ax.set_title(f"{name.split(' [')[0]} map")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return _finish(fig, path, 110)
 
 
 def _edges(v):
@@ -411,7 +421,8 @@ def _shade_phases(ax, spans: list[dict]) -> None:
         ax.axvspan(s["t_start_s"], s["t_end_s"], color=colour, alpha=0.08, lw=0)
 
 
-def drilling_timeseries(t, signals: dict, spans: list[dict], path: Path, title: str) -> None:
+def drilling_timeseries(t, signals: dict, spans: list[dict], path: Path | None,
+                        title: str) -> Figure:
     """A run through a formation: torque at the bit, speeds at bit and rig, bending
     moment at the bit and lateral displacement at the actuator position (the cut), with
     the soft / transition / hard phases shaded."""
@@ -447,11 +458,11 @@ def drilling_timeseries(t, signals: dict, spans: list[dict], path: Path, title: 
     axes[0].legend(handles, names, loc="upper left", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return _finish(fig, path, 110)
 
 
-def lateral_spectrum(t, signals: dict, spans: list[dict], path: Path, title: str,
-                     natural=()) -> None:
+def lateral_spectrum(t, signals: dict, spans: list[dict], path: Path | None, title: str,
+                     natural=()) -> Figure:
     """Amplitude spectra of the lateral displacement at the cut, one line per phase: Welch
     averages (Hann segments of 4 s, or the phase's length if shorter, half overlapping) of
     both planes, as the RMS amplitude per frequency bin [mm] (sqrt of the power spectrum,
@@ -499,10 +510,10 @@ def lateral_spectrum(t, signals: dict, spans: list[dict], path: Path, title: str
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return _finish(fig, path, 110)
 
 
-def well_path_figure(well, path: Path, title: str, step: float = 5.0) -> None:
+def well_path_figure(well, path: Path | None, title: str, step: float = 5.0) -> Figure:
     """A well path (:class:`hilmpc.well.path.WellPath`) as drilling engineers read it:
     vertical section and plan view (m), dogleg severity against measured depth
     (deg/30 m), and a 3-D view (TVD down), the stations marked."""
@@ -537,14 +548,14 @@ def well_path_figure(well, path: Path, title: str, step: float = 5.0) -> None:
     ax.invert_zaxis()
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    return _finish(fig, path, 100)
 
 
-def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str,
-                        stiff: dict | None = None) -> None:
+def torque_drag_figures(profiles: dict, broomstick: dict, out: Path | None, title: str,
+                        stiff: dict | None = None) -> tuple[Figure, Figure]:
     """``profiles.png``: effective axial force [kN] and torque [kN*m] along the string per
-    operation (name -> :class:`hilmpc.well.torque_drag.TorqueDragProfile`), with the stiff
-    string's (name -> :class:`hilmpc.well.stiff_string.StiffStringState`) dashed and its
+    operation (name -> :class:`hilmpc.drag.torque_drag.TorqueDragProfile`), with the stiff
+    string's (name -> :class:`hilmpc.drag.stiff_string.StiffStringState`) dashed and its
     bending moment [kN*m] in a third panel;
     ``broomstick.png``: hook load [kN] against bit depth [m] per operation and friction
     factor ((operation, mu) -> (bit depths, hook loads [N]))."""
@@ -572,7 +583,7 @@ def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str,
     a1.legend(fontsize=8)
     fig.suptitle(wide, fontsize=10)
     fig.tight_layout()
-    fig.savefig(out / "profiles.png", dpi=100)
+    first = _finish(fig, None if out is None else out / "profiles.png", 100)
     fig, ax = subplots(figsize=(7, 8))
     styles = {"trip_out": "-", "trip_in": "--", "rotate_off_bottom": ":"}
     mus = sorted({mu for _, mu in broomstick})
@@ -589,4 +600,4 @@ def torque_drag_figures(profiles: dict, broomstick: dict, out: Path, title: str,
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "broomstick.png", dpi=100)
+    return first, _finish(fig, None if out is None else out / "broomstick.png", 100)

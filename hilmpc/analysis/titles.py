@@ -18,7 +18,7 @@ def _law(f: FallingFriction) -> str:
 def rock_description(scenario: Scenario) -> str:
     """The rock drilled: the formation's layers (top to bottom) or the bit law; for a HIL
     scenario the true rock on the stand (``hil.rock_mismatch`` applied)."""
-    from hilmpc.hil.rock import prior_friction, true_rock
+    from hilmpc.stand.rock import prior_friction, true_rock
 
     sc = true_rock(scenario) if scenario.hil is not None else scenario
     if sc.formation is not None and sc.formation.layers:

@@ -16,29 +16,14 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from hilmpc.config.schema import ModelDescription, Scenario, TestStand
+from hilmpc.config.survey import cached_survey
+from hilmpc.config.toml_files import read_toml
 from hilmpc.errors import InputError
 
 _UNION_TAGS = {"drill_pipe", "heavy_weight_pipe", "collar", "shaft", "pipe", "spring"}
 _KEY_IN_MESSAGE = re.compile(r"^([A-Za-z_][\w\[\]\.]*): (.+)$")
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; malformed TOML or a missing file is an InputError."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(str(path), None, "file not found")
-    try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(str(path), None, f"malformed TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise InputError(str(path), None, "not a UTF-8 text file") from None
-    except RecursionError:
-        raise InputError(str(path), None, "malformed TOML: arrays or tables nested too "
-                         "deep") from None
-    except OSError as exc:
-        raise InputError(str(path), None, f"cannot read: {exc.strerror or exc}") from None
 
 
 def _loc_to_key(loc: tuple) -> str:
@@ -203,9 +188,24 @@ def load_model(path: str | Path, overrides: dict[str, Any] | None = None) -> Mod
         doc = apply_overrides(doc, overrides, str(path))
     _resolve_survey(doc, Path(path), str(path), "well.survey")
     try:
-        return ModelDescription.model_validate(doc)
+        model = ModelDescription.model_validate(doc)
     except ValidationError as exc:
         raise validation_to_input_error(exc, ModelDescription, str(path)) from None
+    check_survey_reach(model, str(path), "well.survey")
+    return model
+
+
+def check_survey_reach(model: ModelDescription, file: str, key: str) -> None:
+    """A surveyed well must reach the bit: the string's length (the sum of its sections)
+    may not pass the survey's last station (its measured depth), which the survey file
+    gives; an InputError naming ``file`` and ``key`` otherwise."""
+    if model.well.survey is None:
+        return
+    last = float(cached_survey(model.well.survey).md[-1])
+    total = model.total_length
+    if total > last + 1e-6:
+        raise InputError(file, key, f"the string reaches {total:g} m, below the last station "
+                         f"of {model.well.survey} at {last:g} m MD")
 
 
 def _include(doc: dict, path: list[str], scenario_path: Path, required: bool
@@ -331,9 +331,13 @@ def load_scenario_document(
 
 def validate_scenario(doc: dict, file: str, origins: dict[str, str] | None = None) -> Scenario:
     try:
-        return Scenario.model_validate(doc)
+        scenario = Scenario.model_validate(doc)
     except ValidationError as exc:
         raise validation_to_input_error(exc, Scenario, file, origins) from None
+    model_file = (origins or {}).get("model")
+    check_survey_reach(scenario.model, model_file or file,
+                       "well.survey" if model_file else "model.well.survey")
+    return scenario
 
 
 def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:

@@ -2,11 +2,25 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Annotated
 
 from pydantic import BeforeValidator, Field
 
-from hilmpc.units import parse_quantity
+from hilmpc.units import SI_UNIT, parse_quantity
+
+
+@dataclass(frozen=True)
+class Unit:
+    """The physical dimension of a quantity field, kept in its metadata: the files'
+    reference (:mod:`hilmpc.config.reference`) gives each key its SI unit from it."""
+
+    dimension: str
+
+    @property
+    def symbol(self) -> str:
+        """The SI unit's symbol (``"N*m"``)."""
+        return SI_UNIT[self.dimension]
 
 
 def quantity(dimension: str, **constraints: float):
@@ -15,6 +29,7 @@ def quantity(dimension: str, **constraints: float):
         float,
         BeforeValidator(lambda v, _d=dimension: parse_quantity(v, _d)),
         Field(**constraints),
+        Unit(dimension),
     ]
 
 

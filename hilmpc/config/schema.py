@@ -90,9 +90,15 @@ class SpringSection(Strict):
     axial_stiffness: quantity("stiffness", gt=0) = 1e12
     torsional_damping: NonNegTorsionalDamping = 0.0
     axial_damping: NonNegDamping = 0.0
-    lateral_stiffness: quantity("stiffness", ge=0) = 0.0  # shear spring, both planes
+    lateral_stiffness: quantity("stiffness", ge=0) = Field(
+        default=0.0,
+        description="shear spring, both planes",
+    )
     lateral_damping: NonNegDamping = 0.0
-    bending_stiffness: NonNegTorsionalStiffness = 0.0  # between the slopes [N*m/rad]
+    bending_stiffness: NonNegTorsionalStiffness = Field(
+        default=0.0,
+        description="between the slopes [N*m/rad]",
+    )
     bending_damping: NonNegTorsionalDamping = 0.0
     bha: StrictBool = False
 
@@ -107,8 +113,14 @@ class Lumped(Strict):
     at: NonNegLength
     inertia: NonNegInertia = 0.0
     mass: NonNegMass = 0.0
-    lateral_mass: NonNegMass | None = None  # lateral DOFs (None: the same as mass)
-    tilt_inertia: NonNegInertia = 0.0  # on the lateral slopes (tilt about y and z)
+    lateral_mass: NonNegMass | None = Field(
+        default=None,
+        description="lateral DOFs (None: the same as mass)",
+    )
+    tilt_inertia: NonNegInertia = Field(
+        default=0.0,
+        description="on the lateral slopes (tilt about y and z)",
+    )
     torsional_stiffness_to_ground: NonNegTorsionalStiffness = 0.0
     axial_stiffness_to_ground: NonNegStiffness = 0.0
     torsional_damping_to_ground: NonNegTorsionalDamping = 0.0
@@ -134,7 +146,7 @@ class Stabiliser(Strict):
 
 
 class FallingFriction(Strict):
-    """mu(w) = mu_c + (mu_s - mu_c) exp(-decay |w| / reference_speed) (DESIGN.md §3)."""
+    """mu(w) = mu_c + (mu_s - mu_c) exp(-decay |w| / reference_speed) (docs/physics.md)."""
 
     static_friction: PositiveDimensionless
     kinetic_friction: PositiveDimensionless
@@ -208,7 +220,7 @@ class Damping(Strict):
     relative motion; dense and non-local, so a simulation's torque through the cut leaves
     it out and a HIL scenario refuses it).
 
-    Which to choose (issue [H] 2, ``tests/test_damping.py``): without damping of the
+    Which to choose: without damping of the
     BHA's own torsional modes the falling bit law makes them chatter (the reference
     string's collars free-free at c / 2 L = 45 and 91 Hz); an exact solution of the
     undamped wave equation does the same, so the chatter is the model's physics, not the
@@ -257,7 +269,7 @@ class Well(Strict):
     ``lateral_top``/``lateral_bottom`` (``fixed``: displacement and slope held,
     ``pinned``: displacement held, ``free``).
 
-    ``survey``: a survey file (CSV or TOML, :mod:`hilmpc.well.survey`; relative to the
+    ``survey``: a survey file (CSV or TOML, :mod:`hilmpc.config.survey`; relative to the
     file that names it) for a curved hole in place of the straight one: the string
     follows its minimum-curvature path from the rig (measured depth 0) down, with
     gravity, the hole's curvature and the wall in the frame of
@@ -271,7 +283,10 @@ class Well(Strict):
 
     inclination: quantity("angle", ge=0.0, le=math.pi / 2) = 0.0
     survey: str | None = None
-    hole_diameter: PositiveLength | None = None  # default: the bit diameter
+    hole_diameter: PositiveLength | None = Field(
+        default=None,
+        description="default: the bit diameter",
+    )
     wall_stiffness: quantity("stiffness_per_length", gt=0) = 4e6
     wall_damping: quantity("damping_per_length", ge=0) = 2e3
     wall_friction: NonNegDimensionless = 0.3
@@ -371,13 +386,6 @@ class ModelDescription(Strict):
             if st.at > total + 1e-9:
                 raise ValueError(
                     f"stabilisers[{i}].at: {st.at:g} m is beyond the bit ({total:g} m)")
-        if self.well.survey is not None:
-            from hilmpc.well.survey import cached_survey  # numpy-level, read once
-
-            last = float(cached_survey(self.well.survey).md[-1])
-            if total > last + 1e-6:
-                raise ValueError(f"well.survey: the string reaches {total:g} m, below the "
-                                 f"last station of {self.well.survey} at {last:g} m MD")
         hole = self.hole_diameter
         top = 0.0
         for i, s in enumerate(self.sections):
@@ -419,19 +427,32 @@ class Actuator(Strict):
     bandwidth: PositiveFrequency = 200.0
     torque_limit: quantity("torque", gt=0) = 50e3
     torque_rate_limit: quantity("torque_rate", gt=0) = 5e6
-    speed_kp: quantity("torsional_damping", gt=0) = 2000.0  # inner speed loop (speed command)
+    speed_kp: quantity("torsional_damping", gt=0) = Field(
+        default=2000.0,
+        description="inner speed loop (speed command)",
+    )
     speed_ki: quantity("torsional_stiffness", ge=0) = 2e4
-    mass: quantity("mass", gt=0) | None = None  # axial channel
+    mass: quantity("mass", gt=0) | None = Field(default=None, description="axial channel")
     force_bandwidth: PositiveFrequency = 200.0
     force_limit: quantity("force", gt=0) = 500e3
     force_rate_limit: quantity("force_rate", gt=0) = 50e6
-    axial_speed_kp: quantity("damping", gt=0) = 2e5  # axial speed loop (speed command)
+    axial_speed_kp: quantity("damping", gt=0) = Field(
+        default=2e5,
+        description="axial speed loop (speed command)",
+    )
     axial_speed_ki: quantity("stiffness", ge=0) = 2e6
-    # lateral channel (simulation.dofs has "lateral"): per lateral axis a force drive
-    # pushing the specimen top sideways and a moment drive tilting it (the bending moment
-    # of the string at the cut), one loop each
-    lateral_mass: quantity("mass", gt=0) | None = None
-    tilt_inertia: quantity("inertia", gt=0) | None = None  # of the tilting head
+    lateral_mass: quantity("mass", gt=0) | None = Field(
+        default=None,
+        description=(
+            "lateral channel (simulation.dofs has \"lateral\"): per lateral axis a force drive "
+            "pushing the specimen top sideways and a moment drive tilting it (the bending moment "
+            "of the string at the cut), one loop each"
+        ),
+    )
+    tilt_inertia: quantity("inertia", gt=0) | None = Field(
+        default=None,
+        description="of the tilting head",
+    )
     lateral_moment_bandwidth: PositiveFrequency = 100.0
     lateral_moment_limit: quantity("torque", gt=0) = 20e3
     lateral_moment_rate_limit: quantity("torque_rate", gt=0) = 2e6
@@ -440,7 +461,10 @@ class Actuator(Strict):
     lateral_force_bandwidth: PositiveFrequency = 100.0
     lateral_force_limit: quantity("force", gt=0) = 50e3
     lateral_force_rate_limit: quantity("force_rate", gt=0) = 5e6
-    lateral_speed_kp: quantity("damping", gt=0) = 2e4  # lateral speed loop (speed command)
+    lateral_speed_kp: quantity("damping", gt=0) = Field(
+        default=2e4,
+        description="lateral speed loop (speed command)",
+    )
     lateral_speed_ki: quantity("stiffness", ge=0) = 2e5
 
 
@@ -449,47 +473,77 @@ class Coupling(Strict):
 
     torsional_stiffness: quantity("torsional_stiffness", gt=0)
     torsional_damping: NonNegTorsionalDamping = 0.0
-    axial_stiffness: quantity("stiffness", gt=0) | None = None  # axial channel
+    axial_stiffness: quantity("stiffness", gt=0) | None = Field(
+        default=None,
+        description="axial channel",
+    )
     axial_damping: NonNegDamping = 0.0
-    lateral_stiffness: quantity("stiffness", gt=0) | None = None  # lateral channel
+    lateral_stiffness: quantity("stiffness", gt=0) | None = Field(
+        default=None,
+        description="lateral channel",
+    )
     lateral_damping: NonNegDamping = 0.0
-    bending_stiffness: quantity("torsional_stiffness", gt=0) | None = None  # tilt
+    bending_stiffness: quantity("torsional_stiffness", gt=0) | None = Field(
+        default=None,
+        description="tilt",
+    )
     bending_damping: NonNegTorsionalDamping = 0.0
 
 
 class Sensors(Strict):
-    torque_noise: quantity("torque", ge=0) = 0.0  # standard deviation
+    torque_noise: quantity("torque", ge=0) = Field(default=0.0, description="standard deviation")
     speed_noise: quantity("angular_velocity", ge=0) = 0.0
-    torque_resolution: quantity("torque", ge=0) = 0.0  # quantisation step (0: none)
+    torque_resolution: quantity("torque", ge=0) = Field(
+        default=0.0,
+        description="quantisation step (0: none)",
+    )
     speed_resolution: quantity("angular_velocity", ge=0) = 0.0
-    force_noise: quantity("force", ge=0) = 0.0  # axial channel
+    force_noise: quantity("force", ge=0) = Field(default=0.0, description="axial channel")
     axial_speed_noise: quantity("velocity", ge=0) = 0.0
     force_resolution: quantity("force", ge=0) = 0.0
     axial_speed_resolution: quantity("velocity", ge=0) = 0.0
-    lateral_force_noise: quantity("force", ge=0) = 0.0  # lateral channel, each axis
+    lateral_force_noise: quantity("force", ge=0) = Field(
+        default=0.0,
+        description="lateral channel, each axis",
+    )
     lateral_speed_noise: quantity("velocity", ge=0) = 0.0
     lateral_force_resolution: quantity("force", ge=0) = 0.0
     lateral_speed_resolution: quantity("velocity", ge=0) = 0.0
-    moment_noise: quantity("torque", ge=0) = 0.0  # lateral channel, bending moment
+    moment_noise: quantity("torque", ge=0) = Field(
+        default=0.0,
+        description="lateral channel, bending moment",
+    )
     tilt_rate_noise: quantity("angular_velocity", ge=0) = 0.0
     moment_resolution: quantity("torque", ge=0) = 0.0
     tilt_rate_resolution: quantity("angular_velocity", ge=0) = 0.0
-    # the rock sample on a load cell (lateral channel): the bending moments the rock exerts
-    # on the bit, both lateral axes, are measured (with the sensor delay) and go to the
-    # predictive controller, whose model holds them as known loads
-    rock_load_cell: bool = False
+    rock_load_cell: bool = Field(
+        default=False,
+        description=(
+            "the rock sample on a load cell (lateral channel): the bending moments the rock "
+            "exerts on the bit, both lateral axes, are measured (with the sensor delay) and go to "
+            "the predictive controller, whose model holds them as known loads"
+        ),
+    )
     bit_moment_noise: quantity("torque", ge=0) = 0.0
     bit_moment_resolution: quantity("torque", ge=0) = 0.0
-    # the same load cell measures the torque and the weight on bit (the rock's reaction),
-    # sampled with the other measurements: the predictive controller identifies the
-    # bit-rock law from them (:mod:`hilmpc.control.rock_identification`)
-    bit_torque_noise: quantity("torque", ge=0) = 0.0
+    bit_torque_noise: quantity("torque", ge=0) = Field(
+        default=0.0,
+        description=(
+            "the same load cell measures the torque and the weight on bit (the rock's reaction), "
+            "sampled with the other measurements: the predictive controller identifies the "
+            "bit-rock law from them (:mod:`hilmpc.control.rock_identification`)"
+        ),
+    )
     bit_torque_resolution: quantity("torque", ge=0) = 0.0
     wob_noise: quantity("force", ge=0) = 0.0
     wob_resolution: quantity("force", ge=0) = 0.0
-    # optional near-bit speed sensor (an encoder on the bit sub), sampled with the others;
-    # without it the identification takes the observer's estimate of the bit speed
-    bit_speed_sensor: bool = False
+    bit_speed_sensor: bool = Field(
+        default=False,
+        description=(
+            "optional near-bit speed sensor (an encoder on the bit sub), sampled with the others; "
+            "without it the identification takes the observer's estimate of the bit speed"
+        ),
+    )
     bit_speed_noise: quantity("angular_velocity", ge=0) = 0.0
     bit_speed_resolution: quantity("angular_velocity", ge=0) = 0.0
 
@@ -497,7 +551,7 @@ class Sensors(Strict):
 class Delays(Strict):
     sensor: NonNegTime = 0.0
     actuator: NonNegTime = 0.0
-    jitter: NonNegTime = 0.0  # uniform extra sensor delay in [0, jitter]
+    jitter: NonNegTime = Field(default=0.0, description="uniform extra sensor delay in [0, jitter]")
 
 
 class TestStand(Strict):
@@ -556,7 +610,7 @@ class Formation(Strict):
     bit's position at t = 0 (``start_depth`` puts the bit elsewhere at t = 0).
 
     ``torque_weighting``: the friction torque of each rock weighted by its share of the
-    bit-face ``area`` (DESIGN.md §3) or by its share of the WOB (``load``, consistent
+    bit-face ``area`` (docs/physics.md) or by its share of the WOB (``load``, consistent
     with the pressure that gives the bending moment).
     """
 
@@ -607,25 +661,42 @@ class Simulation(Strict):
     dofs: list[Dof] = Field(default_factory=lambda: ["torsion", "axial"], min_length=1)
     element_length: PositiveLength | None = None
     reduction_cutoff: PositiveFrequency = 50.0
-    # M1's lateral modes: fixed-interface modes below this [Hz]; and M1's wall contact, at
-    # the stabilisers, the cut and nodes about contact_spacing apart. Measured on
-    # formation_89 against M0 (lateral amplitude at the cut, RMS / peak / RMS above 5 Hz in
-    # the transition): 5 Hz, 100 m: -0.5 / +3 / +1 %; 2 Hz, 250 m: -6 / +17 / +28 %;
-    # 1 Hz, 1000 m misses the wall between the rig and the cut and whirls (wrong)
-    lateral_cutoff: PositiveFrequency = 5.0
+    lateral_cutoff: PositiveFrequency = Field(
+        default=5.0,
+        description=(
+            "M1's lateral modes: fixed-interface modes below this [Hz]; and M1's wall contact, at "
+            "the stabilisers, the cut and nodes about contact_spacing apart. Measured on "
+            "formation_89 against M0 (lateral amplitude at the cut, RMS / peak / RMS above 5 Hz "
+            "in the transition): 5 Hz, 100 m: -0.5 / +3 / +1 %; 2 Hz, 250 m: -6 / +17 / +28 %; 1 "
+            "Hz, 1000 m misses the wall between the rig and the cut and whirls (wrong)"
+        ),
+    )
     contact_spacing: PositiveLength = 100.0
     analysis_start: NonNegTime | None = None
-    # where a simulation run starts (hilmpc.sim.initial): the string turning steadily at
-    # the rig speed, at rest (the same case can settle on another stick-slip cycle), or
-    # the state a run ended in (a .npz file, hilmpc run's final_state.npz; relative to the
-    # scenario file)
-    initial_state: str = "steady_rotation"
-    jit: StrictBool = False  # compile the step function to C first (pays off on long runs)
-    # passes of the wall's friction with the other contacts' forces in each node's slip
-    # (hilmpc.sim.newmark.WALL_FRICTION_PASSES): 0 stops each node's slip alone, which
-    # lets a string lying on the wall along many nodes creep; taken where the contacts
-    # are coupled, with lateral DOFs
-    wall_friction_passes: int = Field(default=3, ge=0, le=20)
+    initial_state: str = Field(
+        default="steady_rotation",
+        description=(
+            "where a simulation run starts (hilmpc.sim.initial): the string turning steadily at "
+            "the rig speed, at rest (the same case can settle on another stick-slip cycle), or "
+            "the state a run ended in (a .npz file, hilmpc run's final_state.npz; relative to the "
+            "scenario file)"
+        ),
+    )
+    jit: StrictBool = Field(
+        default=False,
+        description="compile the step function to C first (pays off on long runs)",
+    )
+    wall_friction_passes: int = Field(
+        default=3,
+        ge=0,
+        le=20,
+        description=(
+            "passes of the wall's friction with the other contacts' forces in each node's slip "
+            "(hilmpc.sim.newmark.WALL_FRICTION_PASSES): 0 stops each node's slip alone, which "
+            "lets a string lying on the wall along many nodes creep; taken where the contacts are "
+            "coupled, with lateral DOFs"
+        ),
+    )
 
     @field_validator("initial_state")
     @classmethod
@@ -703,7 +774,7 @@ class SweepParameter(Strict):
 class Sweep(Strict):
     parameters: list[SweepParameter] = Field(min_length=1)
     overlay: str | None = "omega_bit"
-    samples: int | None = Field(default=None, ge=1)  # Monte-Carlo study: number of runs
+    samples: int | None = Field(default=None, ge=1, description="Monte-Carlo study: number of runs")
     seed: int = 0
 
     @model_validator(mode="after")
@@ -728,9 +799,9 @@ class FrequencyStudy(Strict):
 
 class TorqueDragStudy(Strict):
     """Soft-string torque and drag of the model's string in a surveyed well
-    (``kind = "torque_drag"``; :mod:`hilmpc.well.torque_drag`).
+    (``kind = "torque_drag"``; :mod:`hilmpc.drag.torque_drag`).
 
-    ``survey``: the survey file (CSV or TOML, :mod:`hilmpc.well.survey`), relative to the
+    ``survey``: the survey file (CSV or TOML, :mod:`hilmpc.config.survey`), relative to the
     scenario file; ``bit_depth``: the bit's measured depth (default: the survey's last
     station); friction factors of the cased hole above ``shoe`` [m MD] and of the open
     hole below; ``torque_on_bit`` on bottom (default: the bit law's at the rig speed,
@@ -748,9 +819,13 @@ class TorqueDragStudy(Strict):
         default_factory=lambda: [0.0, 0.1, 0.2, 0.3, 0.4], min_length=1, max_length=10)
     broomstick_depths: int = Field(default=10, ge=2, le=200)
     step: PositiveLength = 10.0
-    # the stiff string's static state too (hilmpc.well.stiff_string), beside the soft
-    # string's, with this element length (default the model's mesh)
-    stiff_string: StrictBool = True
+    stiff_string: StrictBool = Field(
+        default=True,
+        description=(
+            "the stiff string's static state too (hilmpc.drag.stiff_string), beside the soft "
+            "string's, with this element length (default the model's mesh)"
+        ),
+    )
     element_length: PositiveLength | None = None
 
 
@@ -760,13 +835,29 @@ class Mismatch(Strict):
     actuator_inertia: float = Field(default=0.0, gt=-0.9, le=10.0)
     coupling_stiffness: float = Field(default=0.0, gt=-0.9, le=10.0)
     coupling_damping: float = Field(default=0.0, gt=-1.0, le=10.0)
-    actuator_mass: float = Field(default=0.0, gt=-0.9, le=10.0)  # axial channel (its inertia)
-    # relative error of the axial drive's weight compensation, calibrated on the stand
-    # against the true moving mass (0: exact)
-    weight_compensation: float = Field(default=0.0, gt=-1.0, le=10.0)
+    actuator_mass: float = Field(
+        default=0.0,
+        gt=-0.9,
+        le=10.0,
+        description="axial channel (its inertia)",
+    )
+    weight_compensation: float = Field(
+        default=0.0,
+        gt=-1.0,
+        le=10.0,
+        description=(
+            "relative error of the axial drive's weight compensation, calibrated on the stand "
+            "against the true moving mass (0: exact)"
+        ),
+    )
     coupling_axial_stiffness: float = Field(default=0.0, gt=-0.9, le=10.0)
     coupling_axial_damping: float = Field(default=0.0, gt=-1.0, le=10.0)
-    actuator_lateral_mass: float = Field(default=0.0, gt=-0.9, le=10.0)  # lateral channel
+    actuator_lateral_mass: float = Field(
+        default=0.0,
+        gt=-0.9,
+        le=10.0,
+        description="lateral channel",
+    )
     coupling_lateral_stiffness: float = Field(default=0.0, gt=-0.9, le=10.0)
     coupling_lateral_damping: float = Field(default=0.0, gt=-1.0, le=10.0)
     actuator_tilt_inertia: float = Field(default=0.0, gt=-0.9, le=10.0)
@@ -781,7 +872,7 @@ class RockMismatch(Strict):
 
     static_friction: float = Field(default=0.0, gt=-0.9, le=10.0)
     kinetic_friction: float = Field(default=0.0, gt=-0.9, le=10.0)
-    decay: float = Field(default=0.0, gt=-0.9, le=10.0)  # -0.5: x0.5, 1.0: x2
+    decay: float = Field(default=0.0, gt=-0.9, le=10.0, description="-0.5: x0.5, 1.0: x2")
 
     def apply(self, law: FallingFriction) -> FallingFriction:
         """The true law: every parameter of ``law`` scaled by its relative mismatch (not
@@ -793,14 +884,17 @@ class RockMismatch(Strict):
 
 
 class HilPhase(Strict):
-    """One configuration of a phased HIL figure (DESIGN.md §1)."""
+    """One configuration of a phased HIL figure (docs/hil.md)."""
 
     name: str
     mode: Literal["ideal", "naive", "predictive"]
     causality: Literal["torque", "speed"] | None = None
     actuator_delay: NonNegTime | None = None
     sensor_delay: NonNegTime | None = None
-    rock_identification: Literal["on", "off"] | None = None  # predictive: see Hil
+    rock_identification: Literal["on", "off"] | None = Field(
+        default=None,
+        description="predictive: see Hil",
+    )
 
 
 class Hil(Strict):
@@ -811,79 +905,138 @@ class Hil(Strict):
     causality: Literal["torque", "speed"] = "speed"
     controller_rate: quantity("frequency", gt=0) = 1000.0
     emulator_substeps: int = Field(default=4, ge=1, le=64)
-    # the predictive controller's own stand model: steps per control period (None: as the
-    # emulator). Measured on hil_phases / hil_axial_phases at 20 ms (global J2 bit speed):
-    # 4: 1.12 / 1.07 %, 2: 0.98 / 0.92 %, 1: 0.79 / 1.83 % (the 140 Hz axial stand mode
-    # needs two); the C step time is about proportional to it
-    controller_substeps: int | None = Field(default=2, ge=1, le=64)
-    # the virtual string's steps per control period (its cut speed ramped between the
-    # samples, :func:`hilmpc.sim.newmark.substepped`)
-    string_substeps: int = Field(default=4, ge=1, le=64)
+    controller_substeps: int | None = Field(
+        default=2,
+        ge=1,
+        le=64,
+        description=(
+            "the predictive controller's own stand model: steps per control period (None: as the "
+            "emulator). The 140 Hz axial stand mode needs two; the C step's time is about "
+            "proportional to it"
+        ),
+    )
+    string_substeps: int = Field(
+        default=4,
+        ge=1,
+        le=64,
+        description=(
+            "the virtual string's steps per control period (its cut speed ramped between the "
+            "samples, :func:`hilmpc.sim.newmark.substepped`)"
+        ),
+    )
     compute_delay: NonNegTime = 0.0
     seed: int = 0
     mismatch: Mismatch = Field(default_factory=Mismatch)
-    # the rock: the true one relative to its description (stand and reference), and the
-    # predictive controller's prior belief of the bit law (default: the model's bit law)
-    rock_mismatch: RockMismatch = Field(default_factory=RockMismatch)
+    rock_mismatch: RockMismatch = Field(
+        default_factory=RockMismatch,
+        description=(
+            "the rock: the true one relative to its description (stand and reference), and the "
+            "predictive controller's prior belief of the bit law (default: the model's bit law)"
+        ),
+    )
     rock_prior: FallingFriction | None = None
-    # online identification of the bit-rock law from the rock load cell (torque and WOB
-    # on bit): "on" (default when the stand measures them) or "off" (the prior is kept)
-    rock_identification: Literal["on", "off"] = "on"
-    # the reference's own sensitivity to its rock, reported beside the fidelity figures
-    # (hilmpc.hil.sensitivity): the reference run again with the true static friction
-    # scaled by 1 +- this (0: not run). 1e-3 is the rock load cell's noise (100 N of WOB
-    # at 100 kN): a HIL run cannot be judged closer to the reference than that
-    reference_sensitivity: float = Field(default=1e-3, ge=0.0, le=0.1)
-    divergence_speed: PositiveAngularVelocity = 100.0  # |w| above this: unstable, stop
-    divergence_axial_speed: quantity("velocity", gt=0) = 1.0  # |v_bit| above: unstable
-    divergence_lateral_speed: quantity("velocity", gt=0) = 5.0  # |lateral speed at cut|
-    mpc_horizon: int = Field(default=20, ge=1, le=200)  # control periods
-    # the MPC's free response: the nonlinear block over its first this many periods, the
-    # block linearised at the initial steady state (with the prior law) over the rest of
-    # the horizon (None: nonlinear over all of it). The five-channel block is 15 000
-    # operations, twenty of them half the step (issue [F]). Measured on hil_lateral_phases
-    # at 20 ms, bit-speed J2 / lateral J2 at the cut through the shock / whole run:
-    # nonlinear 1.319 % / 0.0230 / 0.181; 2: 1.318 % / 0.0238 / 0.169; 1: 1.301 % / 0.0253
-    # / 0.149; 0 (all linear): 1.373 % / 0.0264 / 0.126. On hil_phases all linear gives
-    # 0.589 % for 0.553 %, and a wrong prior law would be linearised too: nonlinear there
-    free_response_nonlinear: int | None = Field(default=None, ge=0, le=200)
-    mpc_move_weight: float = Field(default=1e-2, ge=0.0)  # r on (u_i - u_{i-1})^2
-    # the lateral channels' (force and moment, limit-scaled like the others): the virtual
-    # string's lateral cut is stiff at the control rate, and a compensation as eager as
-    # the torsional one drives the lateral loop unstable at any delay (measured at 0 ms on
-    # hil_lateral_phases: 1e-2 and 1 diverge). At 20 ms with the rock load cell, J2 at the
-    # cut through the shock / whole 6 s run: 3: 0.94 / 1.9, 10: 0.39 / 0.50, 20: 0.024 /
-    # 0.17, 30: 0.025 / 0.10, 50: 0.028 / 0.17, 100: 0.035 / 0.35 (the cliff below 15).
-    # Session 10 (converged reference, substepped string, batch identification): 12:
-    # 0.044 / 0.88, 16: 0.022 / 0.103, 20: 0.023 / 0.124, 30: 0.022 / 0.163, 45: 0.025 /
-    # 0.211 (30 kept: twice the cliff's weight)
-    mpc_move_weight_lateral: float = Field(default=30.0, ge=0.0)
-    # the lateral channels' position correction of the virtual string's cut, v = v_hat +
-    # (q_top - q_cut) / lateral_position_time (0: none). Measured on hil_lateral_phases at
-    # 20 ms (3 s, Kalman): none 1.39, 20 ms 0.34, 5 ms 0.34 (J2 of the lateral displacement)
-    lateral_position_time: NonNegTime = 0.01
-    # "qp-daqp": torque and rate limits as constraints, the QP by DAQP on its independent
-    # blocks (hilmpc.control.stand_mpc); "unconstrained": closed form, clipped. On the
-    # controller's constrained QPs (limits at 5 %, C, CPU p99): DAQP 6.2 us (torsion) /
-    # 14.9 us (two channels), CasADi's qrqp 566 us / 5.25 ms (session 15's comparison;
-    # the step, written once in C, has DAQP alone since issue [F] 4)
-    mpc_solver: Literal["unconstrained", "qp-daqp"] = "qp-daqp"
-    observer_bit_torque_noise: quantity("torque", gt=0) = 2000.0  # O3 process noise
-    observer_bit_force_noise: quantity("force", gt=0) = 5000.0  # axial channel
-    # O3 offset states (unmodelled constant efforts at the actuator: weight compensation
-    # error, bearing friction): standard deviation of their change per control period
-    observer_offset_torque_noise: quantity("torque", gt=0) = 1.0
+    rock_identification: Literal["on", "off"] = Field(
+        default="on",
+        description=(
+            "online identification of the bit-rock law from the rock load cell (torque and WOB on "
+            "bit): \"on\" (default when the stand measures them) or \"off\" (the prior is kept)"
+        ),
+    )
+    reference_sensitivity: float = Field(
+        default=1e-3,
+        ge=0.0,
+        le=0.1,
+        description=(
+            "the reference's own sensitivity to its rock, reported beside the fidelity figures "
+            "(hilmpc.hil.sensitivity): the reference run again with the true static friction "
+            "scaled by 1 +- this (0: not run). 1e-3 is the rock load cell's noise (100 N of WOB "
+            "at 100 kN): a HIL run cannot be judged closer to the reference than that"
+        ),
+    )
+    divergence_speed: PositiveAngularVelocity = Field(
+        default=100.0,
+        description="|w| above this: unstable, stop",
+    )
+    divergence_axial_speed: quantity("velocity", gt=0) = Field(
+        default=1.0,
+        description="|v_bit| above: unstable",
+    )
+    divergence_lateral_speed: quantity("velocity", gt=0) = Field(
+        default=5.0,
+        description="|lateral speed at cut|",
+    )
+    mpc_horizon: int = Field(default=20, ge=1, le=200, description="control periods")
+    free_response_nonlinear: int | None = Field(
+        default=None,
+        ge=0,
+        le=200,
+        description=(
+            "the MPC's free response: the nonlinear block over its first this many periods, the "
+            "block linearised at the initial steady state (with the prior law) over the rest of "
+            "the horizon (None: nonlinear over all of it, the default: a wrong prior law would be "
+            "linearised too). The five-channel block is about 16 000 operations a period"
+        ),
+    )
+    mpc_move_weight: float = Field(default=1e-2, ge=0.0, description="r on (u_i - u_{i-1})^2")
+    mpc_move_weight_lateral: float = Field(
+        default=30.0,
+        ge=0.0,
+        description=(
+            "the lateral channels' (force and moment, limit-scaled like the others): the virtual "
+            "string's lateral cut is stiff at the control rate, and a compensation as eager as "
+            "the torsional one drives the lateral loop unstable at any delay (1e-2 and 1 diverge "
+            "on hil_lateral_phases). Below about 15 the lateral tracking falls off a cliff; 30 is "
+            "twice that weight"
+        ),
+    )
+    lateral_position_time: NonNegTime = Field(
+        default=0.01,
+        description=(
+            "the lateral channels' position correction of the virtual string's cut, v = v_hat + "
+            "(q_top - q_cut) / lateral_position_time (0: none: the cut then drifts from the top)"
+        ),
+    )
+    mpc_solver: Literal["unconstrained", "qp-daqp"] = Field(
+        default="qp-daqp",
+        description=(
+            "\"qp-daqp\": torque and rate limits as constraints, the QP by DAQP on its independent "
+            "blocks (hilmpc.control.stand_mpc); \"unconstrained\": closed form, clipped"
+        ),
+    )
+    observer_bit_torque_noise: quantity("torque", gt=0) = Field(
+        default=2000.0,
+        description="O3 process noise",
+    )
+    observer_bit_force_noise: quantity("force", gt=0) = Field(
+        default=5000.0,
+        description="axial channel",
+    )
+    observer_offset_torque_noise: quantity("torque", gt=0) = Field(
+        default=1.0,
+        description=(
+            "O3 offset states (unmodelled constant efforts at the actuator: weight compensation "
+            "error, bearing friction): standard deviation of their change per control period"
+        ),
+    )
     observer_offset_force_noise: quantity("force", gt=0) = 10.0
-    # lateral channel: O3's process noise, the unknown lateral loads on the specimen (a
-    # force at its top, the bending moment at the bit), and the offsets
-    observer_lateral_force_noise: quantity("force", gt=0) = 100.0
+    observer_lateral_force_noise: quantity("force", gt=0) = Field(
+        default=100.0,
+        description=(
+            "lateral channel: O3's process noise, the unknown lateral loads on the specimen (a "
+            "force at its top, the bending moment at the bit), and the offsets"
+        ),
+    )
     observer_bit_moment_noise: quantity("torque", gt=0) = 500.0
     observer_offset_lateral_noise: quantity("force", gt=0) = 1.0
-    # the predictive controller runs blind when no good sample (finite, in time) has come
-    # for this long: it enters safe mode (ramps every command to zero, latched)
-    blind_time: quantity("time", gt=0) = 0.1
-    estimator: Literal["kalman", "mhe"] = "mhe"  # O3
-    mhe_horizon: int = Field(default=5, ge=1, le=100)  # control periods in the window
+    blind_time: quantity("time", gt=0) = Field(
+        default=0.1,
+        description=(
+            "the predictive controller runs blind when no good sample (finite, in time) has come "
+            "for this long: it enters safe mode (ramps every command to zero, latched)"
+        ),
+    )
+    estimator: Literal["kalman", "mhe"] = Field(default="mhe", description="O3")
+    mhe_horizon: int = Field(default=5, ge=1, le=100, description="control periods in the window")
     phases: list[HilPhase] = Field(default_factory=list)
 
 

@@ -112,7 +112,7 @@ class MovingHorizonEstimator:
             lo[nx:], hi[nx:] = w_bounds
         self.lo, self.hi = lo, hi
         # the regular window (a sample on the grid every period): z = K_prior d_prior +
-        # K_r r, the gain the generated C uses too (hilmpc.codegen.functions.mhe_parameters)
+        # K_r r, the gain the generated C uses too (hilmpc.controller.functions.mhe_parameters)
         self.K_prior, self.K_r = self._gains(rows)
 
     def _gains(self, rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -1,6 +1,6 @@
 """Online identification of the bit-rock law from the rock sample's load cell (O3).
 
-The law's shape is the project's falling friction (DESIGN.md §3),
+The law's shape is the project's falling friction (docs/physics.md),
 
     mu(w) = mu_c + (mu_s - mu_c) exp(-gamma |w| / nu_f),
 

@@ -32,7 +32,7 @@ def daqp_iterations(n: int) -> int:
     """DAQP's iteration cap on a block of n variables (2 n constraints): each iteration
     adds or removes one constraint of the working set, which holds at most n; 4 n + 10
     leaves room to remove some again. The most measured on the controller's constrained
-    QPs (limits at 5 %, session 15): 52 at n = 20, 65 at n = 40; ``hilmpc bench --tight``
+    QPs (limits at 5 %): 52 at n = 20, 65 at n = 40; ``hilmpc bench --tight``
     prints the most of a run."""
     return 4 * n + 10
 

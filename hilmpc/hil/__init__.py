@@ -1,1 +1,3 @@
-"""Virtual HIL: the string above the cut in software, the BHA on an emulated test stand."""
+"""The closed loop of a virtual HIL run: the co-simulation of the virtual string and the
+emulated stand through measurements and setpoints, its phases, fidelity against the
+all-software reference, stability, sensitivity, and recording a run."""

@@ -1,4 +1,4 @@
-"""Fidelity of a HIL run (DESIGN.md §5).
+"""Fidelity of a HIL run (docs/hil.md).
 
 Tracking at the cut (real-time hybrid simulation benchmark, Silva et al. 2020): between
 the command the virtual side issues and what the stand does there, J1 = the lag that

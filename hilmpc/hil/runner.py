@@ -10,36 +10,27 @@ from pathlib import Path
 import numpy as np
 import scipy.io
 
-from hilmpc import __version__
 from hilmpc.analysis.figures import subplots
 from hilmpc.analysis.titles import physics_title
+from hilmpc.config.phases import hil_phases
 from hilmpc.config.schema import Scenario
+from hilmpc.controller.predictive import PredictiveController
 from hilmpc.hil.cosim import run_hil, run_reference
 from hilmpc.hil.fidelity import fidelity
 from hilmpc.hil.sensitivity import reference_sensitivity
 from hilmpc.results import write_csv
 from hilmpc.units import in_unit
+from hilmpc.version import __version__
 
 
-def _phases(scenario: Scenario) -> list[tuple[str, Scenario]]:
-    hil = scenario.hil
-    if not hil.phases:
-        return [(hil.mode, scenario)]
-    out = []
-    for ph in hil.phases:
-        sc = scenario.model_copy(deep=True)
-        sc.hil.mode = ph.mode
-        if ph.causality:
-            sc.hil.causality = ph.causality
-        if ph.rock_identification:
-            sc.hil.rock_identification = ph.rock_identification
-        if sc.hil.stand is not None:
-            if ph.actuator_delay is not None:
-                sc.hil.stand.delays.actuator = ph.actuator_delay
-            if ph.sensor_delay is not None:
-                sc.hil.stand.delays.sensor = ph.sensor_delay
-        out.append((ph.name, sc))
-    return out
+def run_mode(scenario: Scenario, controller_factory=None, progress: bool | str = False):
+    """One HIL run of ``scenario.hil.mode`` (:func:`hilmpc.hil.cosim.run_hil`), the
+    predictive mode with the loop's controller unless ``controller_factory`` gives another:
+    the compiled C step (:class:`hilmpc.controller.predictive.PredictiveController`)."""
+    factory = controller_factory
+    if factory is None and scenario.hil.mode == "predictive":
+        factory = PredictiveController
+    return run_hil(scenario, progress=progress, controller_factory=factory)
 
 
 def _mat_name(text: str) -> str:
@@ -50,9 +41,9 @@ def _mat_name(text: str) -> str:
 def hil_run(scenario: Scenario, out: Path, controller: str = "c",
             progress: bool = False) -> dict:
     """Every phase against the reference. The predictive phases run the controller's step
-    (:class:`hilmpc.hil.predictive.PredictiveController`: the C step, compiled once per
+    (:class:`hilmpc.controller.predictive.PredictiveController`: the C step, compiled once per
     model); ``controller = "fmu"``: through the FMU of the C controller generated for the
-    phase (:mod:`hilmpc.codegen.fmu`, through FMPy; the project written to
+    phase (:mod:`hilmpc.controller.fmu`, through FMPy; the project written to
     ``out/c_controller_<phase>/``)."""
     start = scenario.simulation.analysis_start or 0.5 * scenario.simulation.duration
     ref = run_reference(scenario)
@@ -63,11 +54,11 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "c",
             scenario, ref, scenario.hil.reference_sensitivity)
     panels = []
     mat: dict[str, dict[str, np.ndarray]] = {}  # timeseries.mat: one struct per run
-    for name, sc in _phases(scenario):
-        factory = None
+    for name, sc in hil_phases(scenario):
+        factory = PredictiveController
         if controller == "fmu" and sc.hil.mode == "predictive":
-            from hilmpc.codegen.fmu import build_fmu, fmu_controller_factory
-            from hilmpc.codegen.project import generate
+            from hilmpc.controller.fmu import build_fmu, fmu_controller_factory
+            from hilmpc.controller.project import generate
 
             project = out / f"c_controller_{name}"
             generate(sc, project)
@@ -101,8 +92,8 @@ def _true_laws(scenario: Scenario) -> list[tuple[str, tuple[float, float, float]
     """(label, (mu_s, mu_c, decay)) of the true rock: the bit law, or per formation layer
     the law the load cell sees, mu + cutting torque / (WOB R) (the cutting torque is a
     constant at constant ROP and WOB: it shifts both friction coefficients)."""
-    from hilmpc.hil.rock import true_rock
     from hilmpc.physics.bitrock import BitRockLaw
+    from hilmpc.stand.rock import true_rock
 
     sc = true_rock(scenario)
     if sc.formation is None:
@@ -174,7 +165,17 @@ def _fidelity_label(fid: dict | None) -> str:
     return "\n" + ", ".join(parts) if parts else ""
 
 
-def _plot(panels, ref, path: Path, title: str, fidelities: dict | None = None) -> None:
+def hil_figure(scenario: Scenario, name: str, result, reference,
+               fidelity_figures: dict | None = None):
+    """The figure of one HIL run (``result``, a :class:`hilmpc.hil.cosim.HilResult`)
+    against its reference (:func:`_plot`'s panels, one row)."""
+    fig = _plot([(name, result)], reference, None, physics_title(scenario),
+                {name: fidelity_figures} if fidelity_figures else None)
+    fig.set_label("hil")
+    return fig
+
+
+def _plot(panels, ref, path: Path | None, title: str, fidelities: dict | None = None):
     """One row per run: bit and cut speed [rpm] against the reference, the run's fidelity
     in its title (a diverged run with an inset of its growth up to where it was stopped);
     a column with the torque on bit and at the cut [kN m] against the reference's; with
@@ -248,7 +249,9 @@ def _plot(panels, ref, path: Path, title: str, fidelities: dict | None = None) -
         ax.set_xlabel("time [s]")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    if path is not None:
+        fig.savefig(path, dpi=100)
+    return fig
 
 
 def _growth_inset(ax, res, rpm: float) -> None:

@@ -12,7 +12,7 @@ law). With Y_sw the virtual string's cut admittance (w/T) and, on the stand,
 the closed loop is 1 + L = 0. For an open-loop stable L0 the critical total loop delay is
 min over gain crossovers w_i of (pi + arg L0(j w_i)) / w_i (the phase margin turned into
 delay; python-control's ``stability_margins`` on an FRD); where |L0| > 1 up to the
-controller's Nyquist frequency no delay is safe. DESIGN.md §3: a non-reflecting pipe
+controller's Nyquist frequency no delay is safe. docs/physics.md: a non-reflecting pipe
 (zeta = rho J_p c) on a pure inertia J gives tau_cr = pi J / (2 zeta).
 """
 
@@ -26,9 +26,9 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from hilmpc.config.schema import Scenario
-from hilmpc.hil.actuator import drive_channels
-from hilmpc.hil.plant import hardware_model, split_at_cut
 from hilmpc.physics.fe import assemble
+from hilmpc.stand.actuator import drive_channels
+from hilmpc.stand.plant import hardware_model, split_at_cut
 
 FMIN_HZ = 0.01
 

@@ -1,4 +1,4 @@
-"""Bit-rock interaction: falling (velocity-weakening) friction, DESIGN.md §3.
+"""Bit-rock interaction: falling (velocity-weakening) friction, docs/physics.md.
 
     T_bit = WOB * R_bit * mu(w),  mu(w) = mu_c + (mu_s - mu_c) exp(-gamma |w| / nu_f)
 

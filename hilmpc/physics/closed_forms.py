@@ -1,4 +1,4 @@
-"""Closed-form natural frequencies of DESIGN.md §3 (independent of the FE code).
+"""Closed-form natural frequencies of docs/physics.md (independent of the FE code).
 
 * uniform pipe clamped at the rig with a lumped inertia J_B at the free end:
   beta tan beta = rho J_p L / J_B,  f_n = beta_n c / (2 pi L);
@@ -59,7 +59,7 @@ def clamped_free_uniform(length: float, wave_speed: float, count: int = 3) -> li
 
 def pinned_pinned_lateral(length: float, ei: float, mass_per_length: float, tension: float,
                           count: int = 3) -> np.ndarray:
-    """f_n [Hz] of a pinned-pinned beam under the axial tension T [N] (DESIGN.md §3):
+    """f_n [Hz] of a pinned-pinned beam under the axial tension T [N] (docs/physics.md):
     w_n = (n pi / L)^2 sqrt(EI / (rho A)) sqrt(1 + T L^2 / (n^2 pi^2 EI))."""
     n = np.arange(1, count + 1)
     w = (n * math.pi / length) ** 2 * math.sqrt(ei / mass_per_length) * np.sqrt(

@@ -59,10 +59,10 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from hilmpc.config.schema import ModelDescription, PipeSection, SpringSection
+from hilmpc.config.survey import cached_survey
 from hilmpc.errors import InputError
 from hilmpc.physics.sections import buoyancy_factor, pipe_properties
 from hilmpc.well.geometry import HoleGeometry, straight_hole, surveyed_hole
-from hilmpc.well.survey import cached_survey
 
 # Per-node DOF names of each family, in the order they appear in the global vector.
 DOF_FAMILIES: dict[str, tuple[str, ...]] = {"torsion": ("theta",), "axial": ("u",),

@@ -1,6 +1,6 @@
 """Formations: rock layers with inclined planar interfaces, as the bit face sees them.
 
-Geometry (DESIGN.md §3). The bit face is a disc of radius R normal to the hole axis. An
+Geometry (docs/physics.md). The bit face is a disc of radius R normal to the hole axis. An
 interface that crosses the axis at depth z_i at the angle alpha to the axis lies, at the
 offset s along its azimuth direction n = (cos a, sin a) in the bit plane, at the depth
 z_i + s / tan(alpha). At bit depth z the part of the face with s < s_c, where

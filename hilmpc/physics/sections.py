@@ -42,7 +42,7 @@ def axial_wave_speed(mat: Material) -> float:
 
 
 def torsional_impedance(section: PipeSection, mat: Material) -> float:
-    """zeta = rho J_p c_t [N*m*s/rad] of a non-reflecting pipe (DESIGN.md §3)."""
+    """zeta = rho J_p c_t [N*m*s/rad] of a non-reflecting pipe (docs/physics.md)."""
     jp = polar_moment(section.outer_diameter, section.inner_diameter)
     return mat.density * jp * torsional_wave_speed(mat)
 

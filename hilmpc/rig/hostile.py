@@ -1,4 +1,4 @@
-"""Hostile timing and input for the rig path (issue [J]): variants of a recorded run's
+"""Hostile timing and input for the rig path: variants of a recorded run's
 controller inputs that a real stand can produce (an outage, a clock that jumps, runs
 backwards or stops, lost and garbage samples, non-finite clocks), shared by the tests
 (:mod:`tests.test_adversarial`: safe on the Python and the C controller alike) and the

@@ -162,14 +162,14 @@ class LinkCounters:
 
 
 class UdpLink:
-    """The rig controller seen from the stand, a :class:`hilmpc.hil.interface.
+    """The rig controller seen from the stand, a :class:`hilmpc.stand.interface.
     StandController` (for ``run_hil``)."""
 
     def __init__(self, scenario, address: tuple[str, int], faults: LinkFaults | None = None,
                  timeout_s: float = 0.02, watchdog_s: float = 0.02, realtime: bool = False):
-        from hilmpc.hil.actuator import drive_channels
-        from hilmpc.hil.channels import held_loads, interface_dofs, rock_readings
-        from hilmpc.hil.cosim import interface_preload
+        from hilmpc.stand.actuator import drive_channels
+        from hilmpc.stand.channels import held_loads, interface_dofs, rock_readings
+        from hilmpc.stand.emulator import interface_preload
 
         hil = scenario.hil
         self.Tc = 1.0 / hil.controller_rate

@@ -13,7 +13,7 @@ the axial and lateral state stays the static one (hanging, the WOB on); on a cur
 hole's static wall the pipe lies unrolled (turning, it has rolled up to the friction
 angle), with the rolling plane its centre at the bottom of its pendulum (turning, where
 mu N holds it). The same scenario can settle on different stick-slip cycles from the two
-starts (issue [H] 1).
+starts.
 A state file (``.npz``, written by ``hilmpc run`` as ``final_state.npz``) starts a run
 where another ended: its state vector, taken only by a step of the same structure (the
 :func:`state_signature` it carries: the model file's content, the DOFs, M0 or M1 and the

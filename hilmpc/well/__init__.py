@@ -1,1 +1,2 @@
-"""Well paths: surveys and the minimum-curvature method (issue [G])."""
+"""Well paths: the hole's axis from survey stations by minimum curvature, and its geometry
+(the wall's position and curvature along the string)."""

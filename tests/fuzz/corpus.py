@@ -1,4 +1,4 @@
-"""The fuzz corpus of ``fuzz_rig.c``: the reproducers of issue [J], as record sequences.
+"""The fuzz corpus of ``fuzz_rig.c``: the reproducers of, as record sequences.
 
 ``python -m tests.fuzz.corpus DIR NC NL TC`` writes them (NC channels, NL load-cell
 readings, control period TC [s]: the generated project's ``HILMPC_NC``, ``HILMPC_NL`` and
@@ -62,7 +62,7 @@ class Stand:
 
 
 def reproducers(nc: int, nl: int, tc: float) -> dict[str, bytes]:
-    """Each hostile case of issue [J] as one input (a session opened first)."""
+    """Each hostile case (hilmpc.rig.hostile) as one input (a session opened first)."""
     s = Stand(nc, nl, tc)
     start = hello() + s.run(range(20))
     rng = np.random.default_rng(2026)

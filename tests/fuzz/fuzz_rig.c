@@ -1,5 +1,5 @@
 /* Fuzz harness of the rig program's datagram path (rig_handle of hilmpc_rig.c, with
- * hilmpc_step behind it), issue [J]. Built against a generated project:
+ * hilmpc_step behind it). Built against a generated project:
  *
  *   cc -DHILMPC_RIG_NO_MAIN -Iinclude -Isrc -include programs/hilmpc_rig.c
  *      fuzz_rig.c libhilmpc.a -lm                      (the driver below: main)

@@ -1,10 +1,10 @@
 """Torque and drag of a model's string in a surveyed well as one study: the soft-string
-profile of every operation (:func:`hilmpc.well.torque_drag.torque_drag`), the broomstick
+profile of every operation (:func:`hilmpc.drag.torque_drag.torque_drag`), the broomstick
 plot's hook loads, their summary in engineers' units and the figures. The ``hilmpc drag``
 command and the ``kind = "torque_drag"`` scenarios both run it.
 
 Rotating on bottom the torque on bit, unless given, is the bit law's at the rig speed,
-T = WOB R mu(W), mu the model's falling friction (DESIGN.md §3), R the bit's radius.
+T = WOB R mu(W), mu the model's falling friction (docs/physics.md), R the bit's radius.
 """
 
 from __future__ import annotations
@@ -15,16 +15,16 @@ from pathlib import Path
 import numpy as np
 
 from hilmpc.config.schema import ModelDescription, Scenario
-from hilmpc.physics.bitrock import friction_coefficient
-from hilmpc.units import in_unit
-from hilmpc.well.path import WellPath
-from hilmpc.well.torque_drag import (
+from hilmpc.drag.torque_drag import (
     OPERATIONS,
     StringLoads,
     TorqueDragProfile,
     broomstick,
     torque_drag,
 )
+from hilmpc.physics.bitrock import friction_coefficient
+from hilmpc.units import in_unit
+from hilmpc.well.path import WellPath
 
 
 @dataclass(frozen=True)
@@ -74,10 +74,10 @@ def scenario_study(scenario: Scenario, out: Path) -> dict:
     """A ``kind = "torque_drag"`` scenario (:class:`hilmpc.config.schema.TorqueDragStudy`)
     into ``out``: ``profiles.png``, ``broomstick.png``, ``broomstick.csv``; returns the
     metrics."""
-    from hilmpc import __version__
     from hilmpc.analysis.plots import torque_drag_figures
+    from hilmpc.config.survey import read_survey
     from hilmpc.results import write_table
-    from hilmpc.well.survey import read_survey
+    from hilmpc.version import __version__
 
     td, op = scenario.torque_drag, scenario.operation
     well = read_survey(td.survey)
@@ -122,11 +122,11 @@ def scenario_study(scenario: Scenario, out: Path) -> dict:
 
 def stiff_states(well: WellPath, scenario: Scenario, case: DragCase,
                  soft: dict[str, TorqueDragProfile]) -> dict:
-    """The stiff string's static state (:func:`hilmpc.well.stiff_string.stiff_string`)
+    """The stiff string's static state (:func:`hilmpc.drag.stiff_string.stiff_string`)
     per operation, or the reason it was not found (a string, with the compression the
     soft string's profile ``soft[op]`` shows there)."""
+    from hilmpc.drag.stiff_string import stiff_string
     from hilmpc.errors import RunFailure
-    from hilmpc.well.stiff_string import stiff_string
 
     out: dict = {}
     for op in OPERATIONS:

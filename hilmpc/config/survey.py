@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hilmpc.config.toml_files import read_toml
 from hilmpc.errors import InputError
 from hilmpc.units import parse_quantity
 from hilmpc.well.path import WellPath
@@ -121,8 +122,6 @@ def _read_csv(path: Path) -> tuple[list[float], list[float], list[float]]:
 
 
 def _read_toml(path: Path) -> tuple[list[float], list[float], list[float]]:
-    from hilmpc.config.loader import read_toml
-
     doc = read_toml(path)
     stations = doc.get("station")
     if not isinstance(stations, list):

@@ -3,7 +3,7 @@
 The generated project of the scenario's predictive controller is built with ``cflags``
 (default ``-O2``, the generated Makefile's portable default; ``hilmpc bench --cflags``) and
 ``-DHILMPC_PROFILE``, and runs the scenario in the HIL loop (through ctypes,
-:class:`hilmpc.codegen.sil.CController`: the step the loop always runs, written once),
+:class:`hilmpc.controller.sil.CController`: the step the loop always runs, written once),
 each step's measurements recorded; then ``hilmpc_bench`` replays that recording from the
 start (after ``hilmpc_reset``) until at least ``steps`` steps have run, timing each
 ``hilmpc_step`` with the monotonic clock (wall) and the thread's CPU clock (what the step
@@ -44,9 +44,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hilmpc.codegen.project import build, controller_scenario, generate
-from hilmpc.codegen.sil import c_controller_factory, record
 from hilmpc.config.schema import Scenario
+from hilmpc.controller.project import build, controller_scenario, generate
+from hilmpc.controller.sil import c_controller_factory
+from hilmpc.hil.record import record
 
 
 def c_step_times(project: Path, recording: Path, steps: int) -> dict[str, float]:
@@ -92,9 +93,9 @@ def rt_loop(project: Path, recording: Path, periods: int | None = None,
 def tightened(scenario: Scenario, factor: float) -> Scenario:
     """A copy of ``scenario`` whose stand drive limits (amplitude and rate, every channel)
     are scaled by ``factor``, the amplitude at least 1.05 x the static interface effort."""
-    from hilmpc.hil.actuator import DRIVE_FIELDS
-    from hilmpc.hil.channels import interface_dofs
-    from hilmpc.hil.cosim import interface_preload
+    from hilmpc.stand.actuator import DRIVE_FIELDS
+    from hilmpc.stand.channels import interface_dofs
+    from hilmpc.stand.emulator import interface_preload
 
     sc = scenario.model_copy(deep=True)
     act = sc.hil.stand.actuator

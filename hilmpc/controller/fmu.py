@@ -18,7 +18,7 @@ is the source, ``DIR/fmu/`` its wrapper, headers and model description).
 One ``fmi2DoStep(t, h)`` is one control period, h the control period: the inputs set
 before it are the measurements sampled at ``t_sample`` (a repeated ``t_sample`` is no new
 sample), the outputs after it the setpoints computed at ``t_k = t`` (SIL's
-:class:`hilmpc.codegen.sil.CController` steps the same C with the same inputs).
+:class:`hilmpc.controller.sil.CController` steps the same C with the same inputs).
 """
 
 from __future__ import annotations
@@ -37,8 +37,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from hilmpc.codegen.prefix import DEFAULT, rename_text, renamed
 from hilmpc.config.schema import Scenario
+from hilmpc.controller.prefix import DEFAULT, rename_text, renamed
 from hilmpc.errors import RunFailure
 
 TEMPLATES = Path(__file__).with_name("c")
@@ -71,7 +71,7 @@ class FmuVariable:
 def fmu_variables(scenario: Scenario, params: dict) -> list[FmuVariable]:
     """The FMU's variables for the controller of ``scenario`` (its predictive phase) with
     the default run-time parameters ``params`` (:func:`default_parameters`)."""
-    from hilmpc.hil.channels import (
+    from hilmpc.stand.channels import (
         CHANNEL_SIGNALS,
         EFFORT,
         LOAD_SIGNALS,
@@ -232,9 +232,9 @@ def build_fmu(project: Path, scenario: Scenario, prefix: str = DEFAULT,
     """Build ``project/P.fmu`` from the generated project (``generate(scenario,
     project, prefix=P)``); returns its path. Written atomically (a temporary file renamed
     when complete)."""
-    from hilmpc import __version__
-    from hilmpc.codegen.functions import default_parameters
-    from hilmpc.codegen.project import build_controller, controller_scenario
+    from hilmpc.controller.functions import default_parameters
+    from hilmpc.controller.project import build_controller, controller_scenario
+    from hilmpc.version import __version__
 
     headers = _fmi_headers()
     binaries, suffix = _platform()
@@ -295,8 +295,8 @@ def build_fmu(project: Path, scenario: Scenario, prefix: str = DEFAULT,
 
 class FmuController:
     """The controller FMU in the loop, through FMPy's FMU 2.0 slave: a
-    :class:`hilmpc.hil.interface.StandController` like
-    :class:`hilmpc.codegen.sil.CController` (each step sets the inputs, one ``doStep``
+    :class:`hilmpc.stand.interface.StandController` like
+    :class:`hilmpc.controller.sil.CController` (each step sets the inputs, one ``doStep``
     of one control period at t_k, and reads the outputs)."""
 
     def __init__(self, fmu: Path, nc: int, held: tuple[str, ...] = (),
@@ -374,7 +374,7 @@ def _close(slave, directory: str) -> None:
 def fmu_controller_factory(fmu: Path):
     """A ``run_hil`` controller factory that runs the controller FMU."""
     def factory(scenario, software_step, emulator):
-        from hilmpc.hil.channels import held_loads, interface_dofs, rock_readings
+        from hilmpc.stand.channels import held_loads, interface_dofs, rock_readings
 
         return FmuController(fmu, len(interface_dofs(scenario)), held_loads(scenario),
                              rock_readings(scenario))

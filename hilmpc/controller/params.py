@@ -1,11 +1,11 @@
 """The run-time parameters of the generated controller (``hilmpc_params`` in ``hilmpc.h``):
 one list of their fields, from which both the C of the defaults (``hilmpc_params.c``: the
 initialiser and the field table ``hilmpc_param_fields``) and the values a foreign caller
-writes into the struct at run time (:class:`hilmpc.codegen.sil.CController`) are made, so
+writes into the struct at run time (:class:`hilmpc.controller.sil.CController`) are made, so
 that a retuned controller runs the compiled step without compiling it again.
 
 A matrix is flattened row-major (``"C"``) or column-major (``"F"``), as the C step reads
-it; the values come from :func:`hilmpc.codegen.functions.default_parameters`.
+it; the values come from :func:`hilmpc.controller.functions.default_parameters`.
 """
 
 from __future__ import annotations

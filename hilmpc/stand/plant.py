@@ -20,7 +20,7 @@ from hilmpc.config.schema import (
     TestStand,
     TopDrive,
 )
-from hilmpc.well.survey import cached_survey
+from hilmpc.config.survey import cached_survey
 
 COUPLING_LENGTH = 0.1  # [m] nominal length of the stand's coupling (massless spring)
 

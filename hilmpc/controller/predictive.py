@@ -30,11 +30,11 @@ periods make the controller leave the loop for good (``safe_mode``) and ramp eve
 command to zero at the drive's rate limit: no jump, no NaN. Every command sent is limited
 to the drive's rate and amplitude limits from the last one.
 
-**The step is written once** (issue [F] 4): in C, ``hilmpc/codegen/c/hilmpc_controller.c``,
+**The step is written once**: in C, ``hilmpc/controller/c/hilmpc_controller.c``,
 the controller that runs on the rig. :class:`PredictiveController` runs that step in the
-loop through ctypes: its design (:class:`hilmpc.hil.design.ControllerDesign`) computed in
+loop through ctypes: its design (:class:`hilmpc.controller.design.ControllerDesign`) computed in
 Python from the scenario, the generated functions compiled once per model
-(:mod:`hilmpc.codegen.compiled`, the library cached), the design's matrices and tuning
+(:mod:`hilmpc.controller.compiled`, the library cached), the design's matrices and tuning
 written into its parameters. A change to the step is made in the C alone, and the loop,
 the notebooks, the sweeps and the rig run the same code.
 """
@@ -43,10 +43,10 @@ from __future__ import annotations
 
 import os
 
-from hilmpc.codegen.sil import CController
 from hilmpc.config.schema import Scenario
-from hilmpc.hil.design import HELD_LIMIT, MAX_TICKS, ControllerDesign
-from hilmpc.hil.observer import NIS_WINDOW
+from hilmpc.controller.design import HELD_LIMIT, MAX_TICKS, ControllerDesign
+from hilmpc.controller.observer import NIS_WINDOW
+from hilmpc.controller.sil import CController
 
 __all__ = ["HELD_LIMIT", "MAX_TICKS", "NIS_WINDOW", "PredictiveController", "loop_cflags",
            "loop_compiler"]
@@ -70,13 +70,13 @@ def loop_compiler() -> str:
 
 class PredictiveController(CController):
     """The predictive controller of the HIL loop (module docstring), a
-    :class:`hilmpc.hil.interface.StandController`: the compiled step of ``scenario``'s
+    :class:`hilmpc.stand.interface.StandController`: the compiled step of ``scenario``'s
     model with its design's parameters; ``design`` holds the parts (``nominal``, ``o3``,
     ``o1``, ``o2``)."""
 
     def __init__(self, scenario: Scenario, software_step, emulator_builder,
                  cflags: str | None = None):
-        from hilmpc.codegen.compiled import controller_library
+        from hilmpc.controller.compiled import controller_library
 
         self.design = ControllerDesign(scenario, software_step, emulator_builder)
         library, params = controller_library(scenario, self.design,

@@ -1,8 +1,8 @@
 """O3: the state of the stand and the bit-rock law, estimated at the sample times: the
-observer's design (the step that runs it is the C step, :mod:`hilmpc.hil.predictive`).
+observer's design (the step that runs it is the C step, :mod:`hilmpc.controller.predictive`).
 
 The observer runs on the controller's nominal copy of the stand
-(:class:`hilmpc.hil.nominal.NominalStand`), linearised at steady slip for its gain, with
+(:class:`hilmpc.stand.nominal.NominalStand`), linearised at steady slip for its gain, with
 the unknown bit loads (bit torque, bit axial force, the lateral loads) as process noise
 and the sensor noise as R; the bit's non-smooth law stays in the (nonlinear) propagation.
 It is kept at the sample grid j Tc: each new sample's period it is advanced to with the
@@ -41,9 +41,9 @@ import numpy as np
 from hilmpc.config.schema import Scenario
 from hilmpc.control.estimation import MovingHorizonEstimator, steady_kalman
 from hilmpc.control.rock_identification import MAX_FRICTION, RockIdentifier
-from hilmpc.hil.channels import rock_readings, sensor_noise
-from hilmpc.hil.nominal import NominalStand
-from hilmpc.hil.rock import prior_friction
+from hilmpc.stand.channels import rock_readings, sensor_noise
+from hilmpc.stand.nominal import NominalStand
+from hilmpc.stand.rock import prior_friction
 
 # per channel: the unknown bit load O3 treats as process noise
 # (the lateral loads, wall contact and the bit's bending moment, as a force at the

@@ -1,8 +1,8 @@
 """O1: the prediction across the loop delay, the virtual string's step on it, and the
 MPC's free response.
 
-The estimate at the observer time j Tc (:class:`hilmpc.hil.observer.StandObserver`) is
-propagated along the nominal stand (:class:`hilmpc.hil.nominal.NominalStand`) with the
+The estimate at the observer time j Tc (:class:`hilmpc.controller.observer.StandObserver`) is
+propagated along the nominal stand (:class:`hilmpc.stand.nominal.NominalStand`) with the
 commands already sent, across the whole loop delay tau_s + tau_a, to the time
 t_k + tau_a at which the command computed now lands. From the predicted state, with the
 commands held at the last one sent (T_prev), the free response over the MPC horizon gives
@@ -24,9 +24,9 @@ import casadi as ca
 import numpy as np
 
 from hilmpc.config.schema import Scenario
-from hilmpc.hil.channels import LATERAL_CHANNELS
-from hilmpc.hil.nominal import NominalStand
 from hilmpc.sim.newmark import ROCK_INPUTS
+from hilmpc.stand.channels import LATERAL_CHANNELS
+from hilmpc.stand.nominal import NominalStand
 
 
 class DelayPredictor:

@@ -1,11 +1,11 @@
 """The controller interface of the HIL loop: what :func:`hilmpc.hil.cosim.run_hil` (and
 the recorder, the benchmarks, the rig link) ask of a controller.
 
-The implementations: the loop's predictive controller (:class:`hilmpc.hil.predictive.
+The implementations: the loop's predictive controller (:class:`hilmpc.controller.predictive.
 PredictiveController`, the generated C step compiled once per model), a built project's
-library through ctypes (:class:`hilmpc.codegen.sil.CController`, which the first is), the
-FMU (:mod:`hilmpc.codegen.fmu`), the recorder around any of them
-(:class:`hilmpc.codegen.sil.Recorder`) and the UDP link to a rig controller
+library through ctypes (:class:`hilmpc.controller.sil.CController`, which the first is), the
+FMU (:mod:`hilmpc.controller.fmu`), the recorder around any of them
+(:class:`hilmpc.controller.sil.Recorder`) and the UDP link to a rig controller
 (:class:`hilmpc.rig.udp.UdpLink`).
 """
 

@@ -5,10 +5,10 @@ own build files).
 DIR/
   include/hilmpc.h           the C API (init with a parameter struct, step, reset, status)
   src/hilmpc_controller.c    the step logic (hand-written, shipped with the package)
-  src/hilmpc_model.c/.h      the CasADi-generated functions (hilmpc.codegen.functions)
+  src/hilmpc_model.c/.h      the CasADi-generated functions (hilmpc.controller.functions)
   include/hilmpc_config.h    sizes, fixed at generation (public: hilmpc.h needs only include/)
   include/daqp/, external/daqp/  DAQP (the O2 QP's solver): headers, static library and
-                             licence, from the installed casadi (hilmpc.codegen.daqp)
+                             licence, from the installed casadi (hilmpc.controller.daqp)
   src/hilmpc_qp.c/.h         the O2 QP's blocks solved by DAQP, its workspace in the struct
   src/hilmpc_params.c        the default run-time parameters (tuning, initial state)
   programs/                  hilmpc_replay (recorded measurements in, setpoints out),
@@ -30,22 +30,22 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from hilmpc.codegen.daqp import copy_daqp
-from hilmpc.codegen.functions import (
+from hilmpc.config.schema import Scenario
+from hilmpc.control.estimation import mhe_iterations
+from hilmpc.control.rock_identification import MEMORY
+from hilmpc.control.stand_mpc import daqp_iterations
+from hilmpc.controller.daqp import copy_daqp
+from hilmpc.controller.design import HELD_LIMIT, MAX_TICKS
+from hilmpc.controller.functions import (
     BIG,
     controller_functions,
     default_parameters,
     work_sizes,
 )
-from hilmpc.codegen.params import params_source
-from hilmpc.codegen.prefix import DEFAULT, apply_prefix, check_prefix, renamed
-from hilmpc.config.schema import Scenario
-from hilmpc.control.estimation import mhe_iterations
-from hilmpc.control.rock_identification import MEMORY
-from hilmpc.control.stand_mpc import daqp_iterations
+from hilmpc.controller.observer import NIS_WINDOW
+from hilmpc.controller.params import params_source
+from hilmpc.controller.prefix import DEFAULT, apply_prefix, check_prefix, renamed
 from hilmpc.errors import InputError
-from hilmpc.hil.design import HELD_LIMIT, MAX_TICKS
-from hilmpc.hil.observer import NIS_WINDOW
 
 TEMPLATES = Path(__file__).with_name("c")
 
@@ -53,11 +53,11 @@ TEMPLATES = Path(__file__).with_name("c")
 def controller_scenario(scenario: Scenario) -> Scenario:
     """The scenario of the controller to generate: itself if ``hil.mode = "predictive"``,
     else its first predictive phase."""
-    from hilmpc.hil.runner import _phases
+    from hilmpc.config.phases import hil_phases
 
     if scenario.kind != "hil" or scenario.hil is None or scenario.hil.stand is None:
         raise InputError(None, "kind", "codegen needs a hil scenario with a stand")
-    for _, sc in _phases(scenario):
+    for _, sc in hil_phases(scenario):
         if sc.hil.mode == "predictive":
             return sc
     raise InputError(None, "hil.mode", "codegen needs a predictive controller "
@@ -66,9 +66,9 @@ def controller_scenario(scenario: Scenario) -> Scenario:
 
 def build_controller(scenario: Scenario):
     """The design of the scenario's predictive controller
-    (:class:`hilmpc.hil.design.ControllerDesign`), from which the project is generated."""
-    from hilmpc.hil.cosim import emulator, software_string
-    from hilmpc.hil.design import ControllerDesign
+    (:class:`hilmpc.controller.design.ControllerDesign`), from which the project is generated."""
+    from hilmpc.controller.design import ControllerDesign
+    from hilmpc.stand.emulator import emulator, software_string
 
     sw, _ = software_string(scenario)
     return ControllerDesign(scenario, sw, emulator)
@@ -217,11 +217,10 @@ def generate(scenario: Scenario, out: Path, params_only: bool = False,
     resolved scenario and README) change, after checking that the generated functions and
     sizes are those already in ``out`` (same stand, string, horizon and delays).
     ``prefix``: the C names, files, libraries and programs under another prefix
-    (:mod:`hilmpc.codegen.prefix`), so that two controllers link into one program.
+    (:mod:`hilmpc.controller.prefix`), so that two controllers link into one program.
     ``controller``: the design of the scenario's predictive phase, when the caller has
     built it already (:func:`build_controller`); the summary's ``model_hash`` is the one
     the parameters must carry."""
-    from hilmpc import __version__
     from hilmpc.config.loader import resolved_document
     from hilmpc.results import (
         check_output_directory,
@@ -229,6 +228,7 @@ def generate(scenario: Scenario, out: Path, params_only: bool = False,
         replace_directory,
         write_toml,
     )
+    from hilmpc.version import __version__
 
     check_prefix(prefix)
     sc = controller_scenario(scenario)

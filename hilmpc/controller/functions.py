@@ -1,11 +1,11 @@
 """The numeric parts of the predictive controller as CasADi functions for code generation.
 
-They are built from the controller's design (:class:`hilmpc.hil.design.
+They are built from the controller's design (:class:`hilmpc.controller.design.
 ControllerDesign`): the same model block, virtual-string step, Kalman matrices and MPC
 data, so that nothing is modelled twice. The branching logic of a controller step (stale
 or bad samples, the innovation monitor, the unconstrained MPC shortcut, the fallbacks) is
 ``c/hilmpc_controller.c``, the one implementation of the step, which the loop runs too
-(:class:`hilmpc.hil.predictive.PredictiveController`). The O2 QP is not a CasADi
+(:class:`hilmpc.controller.predictive.PredictiveController`). The O2 QP is not a CasADi
 function: ``c/hilmpc_qp.c`` solves its blocks with DAQP.
 
 Functions (prefix ``hm_``; nx: observer state with the offset states and the held bit

@@ -22,7 +22,7 @@ and neglects the coupling of the two planes through the path's torsion in a 3-D 
 The axial force and torque follow from the normal forces N_i at the nodes, from the bit
 up as in the soft string: across each element F grows by w h t_z, across a node in
 contact by sigma mu N_i, and the torque by rho mu N_i r_i (sigma, rho and mu per
-operation and hole section as in :mod:`hilmpc.well.torque_drag`; r_i the contact
+operation and hole section as in :mod:`hilmpc.drag.torque_drag`; r_i the contact
 radius). As the lateral state depends on F (its load F t' and its geometric stiffness),
 lateral state and axial force are iterated to a fixed point, starting from the soft
 string's F.
@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hilmpc.config.schema import ModelDescription, PipeSection
+from hilmpc.drag.torque_drag import ON_BOTTOM, OPERATIONS, StringLoads, torque_drag
 from hilmpc.errors import InputError, RunFailure
 from hilmpc.physics.contact import wall_contacts
 from hilmpc.physics.fe import assemble
@@ -43,7 +44,6 @@ from hilmpc.sim.loads import hole_curvature_loads
 from hilmpc.sim.wall_static import resting_normal_forces, wall_equilibrium
 from hilmpc.well.geometry import HoleGeometry, surveyed_hole
 from hilmpc.well.path import WellPath
-from hilmpc.well.torque_drag import ON_BOTTOM, OPERATIONS, StringLoads, torque_drag
 
 NEWTON_STEPS = 2000  # the most Newton steps of one lateral static state
 
@@ -96,8 +96,8 @@ def stiff_string(well: WellPath, model: ModelDescription, bit_depth: float, oper
                  element_length: float | None = None, tolerance: float = 1e-7,
                  max_iterations: int = 60) -> StiffStringState:
     """The stiff string's static state of ``operation`` (one of
-    :data:`hilmpc.well.torque_drag.OPERATIONS`) with the bit at ``bit_depth`` (module
-    docstring); arguments as :func:`hilmpc.well.torque_drag.torque_drag`. Converged when
+    :data:`hilmpc.drag.torque_drag.OPERATIONS`) with the bit at ``bit_depth`` (module
+    docstring); arguments as :func:`hilmpc.drag.torque_drag.torque_drag`. Converged when
     the axial force changes by less than ``tolerance`` times its largest magnitude."""
     if operation not in OPERATIONS:
         raise ValueError(f"unknown operation {operation!r} ({', '.join(OPERATIONS)})")

@@ -1,7 +1,7 @@
 """The compiled controller in Python: ctypes over ``libhilmpc.so`` of a generated
-project, a :class:`hilmpc.hil.interface.StandController`, so that the emulator runs it in
-the loop (the loop's own controller, :class:`hilmpc.hil.predictive.PredictiveController`,
-is one); its run-time parameters set from Python (:mod:`hilmpc.codegen.params`), so that
+project, a :class:`hilmpc.stand.interface.StandController`, so that the emulator runs it in
+the loop (the loop's own controller, :class:`hilmpc.controller.predictive.PredictiveController`,
+is one); its run-time parameters set from Python (:mod:`hilmpc.controller.params`), so that
 one compiled library serves every tuning of its model; and a recorder of a controller's
 inputs and outputs for replay (equivalence, benchmarks), itself a controller."""
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hilmpc.codegen.params import TYPE_CODES, flat_parameters
+from hilmpc.controller.params import TYPE_CODES, flat_parameters
 
 _D = ctypes.POINTER(ctypes.c_double)
 # the numpy type of each HILMPC_PARAM_* code (hilmpc.h)
@@ -42,7 +42,7 @@ def parameter_fields(lib: ctypes.CDLL) -> dict[str, tuple[int, int, int]]:
 
 def parameter_block(lib: ctypes.CDLL, params: dict) -> ctypes.Array:
     """A ``hilmpc_params`` of ``lib`` holding ``params`` (the keys of
-    :func:`hilmpc.codegen.functions.default_parameters` and ``model_hash``): every field of
+    :func:`hilmpc.controller.functions.default_parameters` and ``model_hash``): every field of
     the library's table must be given, with the element count and type it has there (a
     parameter set made for another model is refused here, by its shape, or by
     ``hilmpc_init``, by its ``model_hash``)."""
@@ -70,7 +70,7 @@ def parameter_block(lib: ctypes.CDLL, params: dict) -> ctypes.Array:
 class CController:
     """The generated controller: ``library`` is its ``libhilmpc.so`` or a built project
     holding one. Initialised with the library's default parameters, or with ``params``
-    (:func:`parameter_block`; :func:`hilmpc.codegen.compiled.controller_library` gives
+    (:func:`parameter_block`; :func:`hilmpc.controller.compiled.controller_library` gives
     both for a scenario)."""
 
     def __init__(self, library: Path, nc: int, held: tuple[str, ...] = (),
@@ -182,57 +182,10 @@ class CController:
 def c_controller_factory(project: Path):
     """A ``run_hil`` controller factory that runs the compiled controller."""
     def factory(scenario, software_step, emulator):
-        from hilmpc.hil.channels import held_loads, interface_dofs, rock_readings
+        from hilmpc.stand.channels import held_loads, interface_dofs, rock_readings
 
         return CController(project, len(interface_dofs(scenario)), held_loads(scenario),
                            rock_readings(scenario))
     return factory
 
 
-class Recorder:
-    """Wraps a controller; keeps each step's inputs (t_k, t_sample, efforts, speeds[,
-    loads]) and outputs (commands, predicted speeds, desired efforts)."""
-
-    def __init__(self, inner):
-        self.inner = inner
-        self.held, self.rock_signals = inner.held, inner.rock_signals
-        self.inputs: list[np.ndarray] = []
-        self.outputs: list[np.ndarray] = []
-
-    def step(self, t_k, t_sample, efforts, speeds, loads=None):
-        out = self.inner.step(t_k, t_sample, efforts, speeds, loads)
-        self.inputs.append(np.concatenate([[t_k, t_sample], np.atleast_1d(efforts),
-                                           np.atleast_1d(speeds),
-                                           [] if loads is None else np.atleast_1d(loads)]))
-        self.outputs.append(np.concatenate([np.atleast_1d(v) for v in out]))
-        return out
-
-    @property
-    def faults(self) -> int:
-        return self.inner.faults
-
-    @property
-    def safe_mode(self) -> bool:
-        return self.inner.safe_mode
-
-    def identified_law(self) -> tuple[np.ndarray, int] | None:
-        return self.inner.identified_law()
-
-    def write_inputs(self, path: Path) -> None:
-        np.savetxt(path, np.array(self.inputs), fmt="%.17g")
-
-
-def record(scenario, controller_factory=None):
-    """Run the scenario with the loop's controller (or the given one's) under a recorder:
-    (HilResult, Recorder)."""
-    from hilmpc.hil.cosim import run_hil
-    from hilmpc.hil.predictive import PredictiveController
-
-    box = {}
-
-    def factory(sc, sw, emu):
-        box["r"] = Recorder((controller_factory or PredictiveController)(sc, sw, emu))
-        return box["r"]
-
-    result = run_hil(scenario, controller_factory=factory)
-    return result, box["r"]

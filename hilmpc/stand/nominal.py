@@ -26,8 +26,8 @@ import casadi as ca
 import numpy as np
 
 from hilmpc.config.schema import Scenario
-from hilmpc.hil.channels import CUT_SIGNALS, reference_speeds
 from hilmpc.sim.newmark import ROCK_INPUTS, Port, cut_rows
+from hilmpc.stand.channels import CUT_SIGNALS, reference_speeds
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 /* hilmpc rig controller: the logic of one control step around the generated functions
  * (hilmpc_model.c), the one implementation of the step: the Python HIL loop runs this
- * file too (hilmpc.hil.predictive.PredictiveController, through ctypes); see README.md. */
+ * file too (hilmpc.controller.predictive.PredictiveController, through ctypes); see README.md. */
 #if defined(HILMPC_PROFILE) && !defined(_POSIX_C_SOURCE)
 #define _POSIX_C_SOURCE 200112L
 #endif

@@ -3,22 +3,22 @@ scenario before the first period, and the constants of the step's door and last 
 
 :class:`ControllerDesign` builds the controller's nominal copy of the hardware (M2
 actuator + M3 coupling + specimen with the believed bit law; the *same* FE model and step
-function as the emulator, with nominal parameters: :class:`hilmpc.hil.nominal.
+function as the emulator, with nominal parameters: :class:`hilmpc.stand.nominal.
 NominalStand`) and on it the three parts of the step:
 
-* O3 (:class:`hilmpc.hil.observer.StandObserver`): the observer's model, its
+* O3 (:class:`hilmpc.controller.observer.StandObserver`): the observer's model, its
   linearisation at the initial steady state with the prior law, the Kalman gain and
   covariances, the MHE's window matrices, the bit-rock law's identifier;
-* O1 (:class:`hilmpc.hil.prediction.DelayPredictor`): the prediction across the loop
+* O1 (:class:`hilmpc.controller.prediction.DelayPredictor`): the prediction across the loop
   delay, the virtual string's step on the predicted motion and the MPC's free response,
   as CasADi functions;
 * O2 (:class:`hilmpc.control.stand_mpc.StandCompensator`): the MPC's impulse response,
   Hessian, unconstrained gain and the QP's independent blocks.
 
-The step itself (the door, O3, O1, O2, the last line: :mod:`hilmpc.hil.predictive`) is
-written once, in C (``hilmpc/codegen/c/hilmpc_controller.c``); the design's CasADi
+The step itself (the door, O3, O1, O2, the last line: :mod:`hilmpc.controller.predictive`) is
+written once, in C (``hilmpc/controller/c/hilmpc_controller.c``); the design's CasADi
 functions become its generated functions and its matrices its run-time parameters
-(:mod:`hilmpc.codegen.functions`).
+(:mod:`hilmpc.controller.functions`).
 """
 
 from __future__ import annotations
@@ -29,16 +29,16 @@ import numpy as np
 
 from hilmpc.config.schema import Scenario
 from hilmpc.control.stand_mpc import StandCompensator, move_response
+from hilmpc.controller.observer import StandObserver
+from hilmpc.controller.prediction import DelayPredictor
 from hilmpc.errors import InputError
-from hilmpc.hil.actuator import drive_channels
-from hilmpc.hil.channels import LATERAL_CHANNELS
-from hilmpc.hil.nominal import NominalStand
-from hilmpc.hil.observer import StandObserver
-from hilmpc.hil.prediction import DelayPredictor
+from hilmpc.stand.actuator import drive_channels
+from hilmpc.stand.channels import LATERAL_CHANNELS
+from hilmpc.stand.nominal import NominalStand
 
 __all__ = ["HELD_LIMIT", "MAX_TICKS", "ControllerDesign"]
 
-# the door and the wedges (issue [J]): a clock beyond this many periods is not a clock; a
+# the door and the wedges: a clock beyond this many periods is not a clock; a
 # result held (non-finite) for longer than HELD_LIMIT periods in a row enters safe mode
 MAX_TICKS = 1e12
 HELD_LIMIT = 20

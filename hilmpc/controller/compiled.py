@@ -5,8 +5,8 @@ must see (the generated functions, the sizes, the step, DAQP) and the run-time p
 (``src/hilmpc_params.c``: tuning, limits, the initial state). The cache key is a hash of
 the first part and of the compiler and its flags; the library built for a key serves every
 scenario with that model, its parameters written into the struct from Python
-(:class:`hilmpc.codegen.sil.CController`; the loop's controller,
-:class:`hilmpc.hil.predictive.PredictiveController`, is one). Retuning the move weights,
+(:class:`hilmpc.controller.sil.CController`; the loop's controller,
+:class:`hilmpc.controller.predictive.PredictiveController`, is one). Retuning the move weights,
 the observer's noise, the drive limits or the monitor's limits therefore runs the C step
 without compiling it again; a change of stand, string, horizon, delays, blind time or the
 rock's prior (the linearisation's point) is another model, another key, one build.
@@ -27,9 +27,9 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from hilmpc.codegen.functions import default_parameters
-from hilmpc.codegen.project import build, generate
 from hilmpc.config.schema import Scenario
+from hilmpc.controller.functions import default_parameters
+from hilmpc.controller.project import build, generate
 
 # the project's files that do not reach the compiled library's code: the parameters (set
 # at run time), the documentation, the resolved scenario, the marker
@@ -124,7 +124,7 @@ def controller_library(scenario: Scenario, design, cflags: str = "-O2",
                        cc: str = "cc") -> tuple[Path, dict]:
     """(the compiled library's cache entry, the run-time parameters) of the predictive
     controller of ``scenario`` (a predictive HIL scenario, or phase) with its ``design``
-    (:class:`hilmpc.hil.design.ControllerDesign`): the library built on the first use of
+    (:class:`hilmpc.controller.design.ControllerDesign`): the library built on the first use of
     its model, the parameters this scenario's, with the model hash its generated project
     carries."""
     work = Path(tempfile.mkdtemp(prefix=".generate-", dir=controllers_dir()))

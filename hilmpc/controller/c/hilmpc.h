@@ -89,7 +89,7 @@ typedef struct {
 extern const hilmpc_params hilmpc_default_params;
 
 /* The parameters' fields, for callers that set them at run time through a foreign-function
- * interface (Python ctypes, hilmpc.codegen.sil): each field's name, byte offset in
+ * interface (Python ctypes, hilmpc.controller.sil): each field's name, byte offset in
  * hilmpc_params, element count and type. Generated in hilmpc_params.c from the list that
  * writes the defaults; the table ends with a NULL name. */
 #define HILMPC_PARAM_DOUBLE 0
