@@ -64,7 +64,7 @@ def main() -> None:
     print("== M1 against M0 (stick-slip features over 30-60 s)")
     f0, f1 = report["m0"]["features"], report["m1"]["features"]
     acc = {}
-    for key in ("period_s", "severity", "stick_time_fraction", "torque_bit_mean_Nm"):
+    for key in ("period_s", "severity", "stick_time_fraction", "bit_torque_mean_Nm"):
         acc[key] = {"m0": f0[key], "m1": f1[key], "relative_error": (f1[key] - f0[key]) / f0[key]}
         print(f"  {key:22s} M0 {f0[key]:10.4f}  M1 {f1[key]:10.4f}  "
               f"error {100 * acc[key]['relative_error']:+.3f} %")

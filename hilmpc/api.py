@@ -27,7 +27,7 @@ from hilmpc.hil.fidelity import fidelity as _fidelity
 from hilmpc.hil.runner import run_mode
 from hilmpc.results import atomic_directory, write_csv, write_json, write_toml
 from hilmpc.shipped import resolve
-from hilmpc.signals import public, unit_of
+from hilmpc.signals import column, public, unit_of
 from hilmpc.version import __version__
 
 ScenarioLike = str | Path | Scenario
@@ -142,7 +142,7 @@ class Result:
         out = Path(directory)
         with atomic_directory(out) as tmp:
             cols = {"t_s": self.t}
-            cols.update({f"{k}_{_unit_tag(self.units[k])}": v for k, v in self.signals.items()})
+            cols.update({column(k): v for k, v in self.signals.items()})
             write_csv(tmp / "timeseries.csv", cols)
             from hilmpc.config.loader import resolved_document
 
@@ -159,10 +159,6 @@ def _reference(scenario: Scenario) -> Result:
     the true BHA and bit) as a Result."""
     raw = run_reference(scenario)
     return Result(scenario, raw.t, public(raw.signals), {}, "reference", raw)
-
-
-def _unit_tag(unit: str) -> str:
-    return {"rad/s": "rad_s", "N*m": "Nm", "m/s": "m_s"}.get(unit, unit)
 
 
 def simulate(scenario: ScenarioLike, model: str | None = None, progress: bool = False,

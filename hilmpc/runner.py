@@ -27,6 +27,7 @@ from hilmpc.errors import InputError
 from hilmpc.physics.fe import assemble
 from hilmpc.physics.structure import StructuralModel
 from hilmpc.results import atomic_directory, write_csv, write_json, write_table, write_toml
+from hilmpc.signals import column, public
 from hilmpc.sim.initial import write_state
 from hilmpc.sim.simulate import SimulationResult, build_model, simulate
 from hilmpc.version import __version__
@@ -121,15 +122,12 @@ def simulation_metrics(scenario: Scenario, result: SimulationResult, wall: float
 
 
 def write_timeseries(result: SimulationResult, out: Path) -> None:
+    """``timeseries.csv`` and ``timeseries.mat``: every signal in the public vocabulary with
+    its SI unit in the column's name (:func:`hilmpc.signals.column`); the .mat also holds
+    the twist field."""
     cols = {"t_s": result.t}
-    units = {"omega_rig": "rad_s", "omega_cut": "rad_s", "omega_bit": "rad_s",
-             "torque_bit": "Nm", "torque_cut": "Nm", "wob": "N", "stick": "1",
-             "u_bit": "m", "v_bit": "m_s", "force_cut": "N", "v_cut": "m_s", "hook_load": "N",
-             "torque_rig": "Nm",
-             "depth": "m", "moment_bit_y": "Nm", "moment_bit_z": "Nm", "y_cut": "m",
-             "z_cut": "m", "contact_force_max": "N", "contact_nodes": "1"}
-    for k, v in result.signals.items():
-        cols[f"{k}_{units.get(k, 'SI')}"] = v
+    for k, v in public(result.signals).items():
+        cols[column(k)] = v
     write_csv(out / "timeseries.csv", cols)
     mat = {k: np.asarray(v) for k, v in cols.items()}
     mat.update(field_t_s=result.field_t, twist_rad=result.twist, node_x_m=result.node_x)

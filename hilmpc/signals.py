@@ -78,6 +78,16 @@ def public(signals: dict) -> dict:
     return {(_RENAMED[k].name if k in _RENAMED else k): v for k, v in signals.items()}
 
 
+_TAGS = {"rad/s": "rad_s", "N*m": "Nm", "m/s": "m_s"}
+
+
+def column(name: str) -> str:
+    """A public signal's column name in a result file: its name and SI unit,
+    ``bit_speed_rad_s``, ``bit_torque_Nm``, ``wob_N``, ``stick_1``."""
+    unit = unit_of(name)
+    return f"{name}_{_TAGS.get(unit, unit)}"
+
+
 def vocabulary() -> list[Signal]:
     """Every signal a simulation can give, in its public name."""
     return list(_RENAMED.values())

@@ -52,8 +52,8 @@ from hilmpc.results import (
 from hilmpc.threads import single_blas_thread
 from hilmpc.version import __version__
 
-TABLE_METRICS = ("severity", "stick_time_fraction", "period_s", "torque_bit_mean_Nm",
-                 "torque_bit_peak_Nm", "omega_bit_max_rad_s", "limit_cycle",
+TABLE_METRICS = ("severity", "stick_time_fraction", "period_s", "bit_torque_mean_Nm",
+                 "bit_torque_peak_Nm", "bit_speed_max_rad_s", "limit_cycle",
                  "f1_torsion_hz", "f2_torsion_hz", "period_times_f1", "torque_rig_mean_Nm")
 
 
@@ -97,8 +97,7 @@ def _load_point(out: Path) -> dict:
     metrics = json.loads((out / "metrics.json").read_text())
     hil = "runs" in metrics
     series = next(out.glob("timeseries_*.csv")).name if hil else "timeseries.csv"
-    speed, torque = ("bit_speed", "bit_torque") if hil else ("omega_bit_rad_s",
-                                                             "torque_bit_Nm")
+    speed, torque = "bit_speed_rad_s", "bit_torque_Nm"
     data = np.loadtxt(out / series, delimiter=",", skiprows=1, ndmin=2)
     header = (out / series).read_text().splitlines()[0].split(",")
     return {"metrics": metrics, "t": data[::10, 0],
@@ -142,7 +141,7 @@ def row_metrics(metrics: dict) -> dict:
                 "tracking_J1_s": r["tracking"]["interface_speed"]["J1_s"],
                 **{k: r.get("features", {}).get(k) for k in (
                     "period_s_relative_error", "severity_relative_error",
-                    "torque_bit_peak_Nm_relative_error")},
+                    "bit_torque_peak_Nm_relative_error")},
                 # the features judge a limit cycle (docs/hil.md): whether the reference's
                 # window holds one, and how many whole cycles it holds
                 **{f"reference_{k}": r.get("features", {}).get("reference", {}).get(k)
@@ -362,7 +361,7 @@ def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool
 
 def _sweep_plots(table, keys, results, out: Path, overlay: str | None,
                  monte_carlo: bool = False) -> None:
-    numeric = (("severity", "stick_time_fraction", "period_s", "torque_bit_peak_Nm")
+    numeric = (("severity", "stick_time_fraction", "period_s", "bit_torque_peak_Nm")
                + (("torque_rig_mean_Nm",) if table[0].get("torque_rig_mean_Nm") is not None
                   else ())
                if "severity" in table[0] else

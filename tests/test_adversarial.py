@@ -18,6 +18,9 @@ from hilmpc.hil.record import record
 from hilmpc.rig.hostile import CASES, hostile_inputs
 from tests.conftest import CHECK_CFLAGS, ROOT
 
+# the generated C step is built (the loop's controller, a project, a harness)
+pytestmark = pytest.mark.compiler
+
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):

@@ -15,6 +15,7 @@ SHORT = ["--set", "simulation.duration=6", "--set", "simulation.analysis_start=3
          "--set", "outputs.field_interval=0.05"]
 
 
+@pytest.mark.slow
 def test_run_writes_a_complete_directory(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["run", str(ROOT / "scenarios/stick_slip.toml"), "--out", str(out),
@@ -25,8 +26,8 @@ def test_run_writes_a_complete_directory(tmp_path, capsys):
         assert (out / name).is_file(), name
     m = json.loads((out / "metrics.json").read_text())
     ss = m["stick_slip"]
-    for key in ("severity", "stick_time_fraction", "period_s", "torque_bit_mean_Nm",
-                "torque_bit_peak_Nm", "limit_cycle"):
+    for key in ("severity", "stick_time_fraction", "period_s", "bit_torque_mean_Nm",
+                "bit_torque_peak_Nm", "limit_cycle"):
         assert key in ss
     assert ss["state"] == "stick-slip"
     # The string's first two torsional modes beside the cycle (the two-section
@@ -52,11 +53,12 @@ def test_run_writes_a_complete_directory(tmp_path, capsys):
     csv = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
     assert csv.shape == (6000, 14)  # t, nine signals, axial cut force and speed, hook, rig
     mat = scipy.io.loadmat(out / "timeseries.mat")
-    np.testing.assert_allclose(mat["omega_bit_rad_s"].ravel(), csv[:, 3])
+    np.testing.assert_allclose(mat["bit_speed_rad_s"].ravel(), csv[:, 3])
     assert mat["twist_rad"].shape[1] == mat["node_x_m"].size
     assert not list(tmp_path.glob(".run.partial-*"))
 
 
+@pytest.mark.slow
 def test_resolved_scenario_reproduces_the_run(tmp_path):
     """The written scenario.resolved.toml is self-contained and gives identical results."""
     a, b = tmp_path / "a", tmp_path / "b"
@@ -82,6 +84,7 @@ def test_failed_run_leaves_no_directory(tmp_path, monkeypatch):
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_rerun_replaces_only_a_previous_result(tmp_path):
     out = tmp_path / "run"
     args = ["run", str(ROOT / "scenarios/stick_slip.toml"), "--out", str(out), "--quiet",
@@ -112,6 +115,7 @@ def test_sweep_local_processes(tmp_path, capsys):
     capsys.readouterr()
 
 
+@pytest.mark.slow
 def test_sweep_on_a_local_dask_cluster(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     out_d, out_p = tmp_path / "dask", tmp_path / "proc"
@@ -209,6 +213,7 @@ def test_console_script_entry_point():
     assert proc.returncode == 0 and "hilmpc" in proc.stdout
 
 
+@pytest.mark.compiler
 def test_monte_carlo_sweep_is_seeded_and_reproducible(tmp_path, capsys):
     args = ["--set", "simulation.duration=3", "--set", "simulation.analysis_start=1.5",
             "--set", "sweep.samples=2", "--quiet"]
@@ -233,6 +238,7 @@ def test_monte_carlo_cannot_mix_with_grid(tmp_path, capsys):
     assert "sweep.parameters" in capsys.readouterr().err
 
 
+@pytest.mark.compiler
 def test_delay_study_over_modes(tmp_path, capsys):
     """A mode x delay sweep: one line per mode; predictive beats naive at 20 ms."""
     out = tmp_path / "delay"
@@ -292,6 +298,7 @@ def test_every_option_is_documented_with_its_default(capsys):
         "  ", " ")
 
 
+@pytest.mark.slow
 def test_shipped_examples_by_name_and_copied(tmp_path):
     """The scenarios and models ship with the package: a command outside the
     checkout takes a shipped name (``stick_slip``, ``models/wells/j_well.csv``);
@@ -326,6 +333,7 @@ def test_shipped_examples_by_name_and_copied(tmp_path):
     assert proc.returncode == 0, proc.stderr  # the copy's model paths resolve in the copy
 
 
+@pytest.mark.slow
 def test_the_wheel_carries_the_examples(tmp_path):
     """A ``pip install`` user gets the examples: the built wheel holds every shipped file."""
     import subprocess

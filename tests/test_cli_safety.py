@@ -225,6 +225,7 @@ def slow_sweep(tmp_path) -> Path:
     return p
 
 
+@pytest.mark.slow
 def test_sigterm_keeps_completed_points_and_resume_finishes(tmp_path, slow_sweep):
     out = tmp_path / "sw"
     work = tmp_path / ".sw.partial"

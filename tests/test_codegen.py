@@ -24,6 +24,9 @@ from hilmpc.hil.record import record
 from hilmpc.hil.runner import run_mode
 from tests.conftest import CHECK_CFLAGS, ROOT
 
+# the generated C step is built (the loop's controller, a project, a harness)
+pytestmark = pytest.mark.compiler
+
 KALMAN = {"hil.estimator": "kalman", "hil.mpc_solver": "qp-daqp",
           "simulation.duration": 2.0, "simulation.analysis_start": 1.0}
 SANITIZE = "-O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined " \
@@ -668,7 +671,7 @@ def test_run_with_the_fmu_gives_the_metrics_of_the_step(tmp_path):
     assert {f"phase_{name}" for name in c["runs"]} | {"reference"} <= set(mat)
     csv = np.loadtxt(tmp_path / "c" / "timeseries_4_predictive.csv", delimiter=",",
                      skiprows=1)
-    np.testing.assert_allclose(mat["phase_4_predictive"]["bit_speed"][0, 0].ravel(),
+    np.testing.assert_allclose(mat["phase_4_predictive"]["bit_speed_rad_s"][0, 0].ravel(),
                                csv[:, 3], rtol=1e-8)
     # the Python step is gone: asking for it is refused in one line (exit 2)
     with pytest.raises(SystemExit) as exc:

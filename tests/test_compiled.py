@@ -21,6 +21,9 @@ from hilmpc.controller.sil import c_controller_factory
 from hilmpc.hil.runner import run_mode
 from tests.conftest import CHECK_CFLAGS, ROOT
 
+# the generated C step is built (the loop's controller, a project, a harness)
+pytestmark = pytest.mark.compiler
+
 SHORT = {"hil.estimator": "kalman", "simulation.duration": 1.0,
          "simulation.analysis_start": 0.5}
 

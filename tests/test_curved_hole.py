@@ -278,6 +278,7 @@ def _rolling_chain_angle(fe, nodes, normal, radius, clearance, friction: float,
     return float(res.x[-1])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dofs", [("torsion", "axial"), ("torsion", "axial", "rolling"), DOFS])
 def test_a_pipe_on_the_wall_rolls_then_slides_under_a_ramped_torque(tmp_path, dofs):
     """A 300 m string lying on the low side of a straight 45 deg hole, top held, the
@@ -333,6 +334,7 @@ def test_a_pipe_on_the_wall_rolls_then_slides_under_a_ramped_torque(tmp_path, do
     assert expected > 2.0 * rigid
 
 
+@pytest.mark.compiler
 def test_the_hil_on_the_j_well_string():
     """The virtual string in the J-well (torsion, sliding and sticking on its
     static wall), the BHA on the straight stand, through the first breakaway (0-6.5 s):

@@ -115,6 +115,7 @@ def test_torque_and_moment_laws(weighting):
     assert plain.bending_moment(wob) == (0.0, 0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["formation_45", "formation_89"])
 def test_formation_scenarios_run_from_the_cli(tmp_path, capsys, name):
     """Both inclination scenarios, shortened and with the interface moved to 1 s: plots

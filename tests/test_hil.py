@@ -14,6 +14,9 @@ from hilmpc.hil.runner import run_mode
 from hilmpc.physics.sections import polar_moment
 from tests.conftest import ROOT
 
+# the generated C step is built (the loop's controller, a project, a harness)
+pytestmark = pytest.mark.compiler
+
 SHORT = {"simulation.duration": 4.0, "simulation.analysis_start": 2.0}
 
 

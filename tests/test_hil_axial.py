@@ -15,6 +15,9 @@ from hilmpc.physics.sections import area
 from hilmpc.stand.emulator import emulator, interface_preload
 from tests.conftest import ROOT
 
+# the generated C step is built (the loop's controller, a project, a harness)
+pytestmark = pytest.mark.compiler
+
 SHORT = {"simulation.duration": 3.0, "simulation.analysis_start": 1.5}
 
 

@@ -17,6 +17,9 @@ from hilmpc.runner import load
 from hilmpc.stand.channels import interface_dofs
 from tests.conftest import ROOT
 
+# the generated C step is built (the loop's controller, a project, a harness)
+pytestmark = pytest.mark.compiler
+
 SHORT = {"simulation.duration": 2.5, "simulation.analysis_start": 1.5}
 
 

@@ -26,7 +26,7 @@ def test_known_features():
     assert m["period_s"] == pytest.approx(2.0, rel=1e-3)
     assert m["stick_time_fraction"] == pytest.approx(0.25, abs=2e-3)
     mean = 15.0 * 2 / np.pi * 0.75  # mean of the half sine over the slip share
-    assert m["omega_bit_mean_rad_s"] == pytest.approx(mean, rel=2e-3)
+    assert m["bit_speed_mean_rad_s"] == pytest.approx(mean, rel=2e-3)
     assert m["severity"] == pytest.approx(15.0 / (2 * mean), rel=2e-3)
     assert m["limit_cycle"] and m["periodic"]
     assert m["state"] == "stick-slip"

@@ -4,9 +4,13 @@ with polishing) on seeded instances whose amplitude and rate limits bind."""
 
 import numpy as np
 import osqp
+import pytest
 import scipy.sparse as sp
 
 from hilmpc.control.stand_mpc import block_variables, qp_blocks
+
+# the generated C step is built (the loop's controller, a project, a harness)
+pytestmark = pytest.mark.compiler
 
 
 def _coupled(nc: int, N: int, pairs: list[tuple[int, int]]) -> np.ndarray:

@@ -25,6 +25,7 @@ def _inject_parameters(nb, source: str) -> None:
     nb.cells.insert(tagged[0] + 1, cell)
 
 
+@pytest.mark.notebook
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
 def test_notebook_executes(path: Path):
     nb = nbformat.read(path, as_version=4)

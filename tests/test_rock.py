@@ -19,6 +19,9 @@ from hilmpc.stand.channels import rock_readings
 from hilmpc.stand.rock import prior_friction, true_rock
 from tests.conftest import ROOT
 
+# the generated C step is built (the loop's controller, a project, a harness)
+pytestmark = pytest.mark.compiler
+
 # the hardest combination: static +20 %, kinetic -20 %, decay x2
 COMBINED = {"hil.rock_mismatch.static_friction": 0.2,
             "hil.rock_mismatch.kinetic_friction": -0.2, "hil.rock_mismatch.decay": 1.0}

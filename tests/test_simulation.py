@@ -71,7 +71,7 @@ def test_one_dof_stick_slip_closed_form(write, k, J, W):
     cf = one_dof_closed_form(k, J, W, Ts=100 * 0.1 * 0.8, Tk=100 * 0.1 * 0.5)
     assert m["period_s"] == pytest.approx(cf["period"], rel=3e-3)
     assert m["stick_time_fraction"] == pytest.approx(cf["stick_fraction"], abs=5e-3)
-    assert m["omega_bit_max_rad_s"] == pytest.approx(cf["peak"], rel=5e-3)
+    assert m["bit_speed_max_rad_s"] == pytest.approx(cf["peak"], rel=5e-3)
     assert m["periodic"]
 
 
@@ -113,7 +113,7 @@ def test_m1_reproduces_m0_stick_slip(reference_runs):
         s = r.signals
         feats[which] = stick_slip_metrics(r.t, s["omega_bit"], s["torque_bit"], s["stick"],
                                           start)
-    for key in ("period_s", "severity", "stick_time_fraction", "torque_bit_mean_Nm"):
+    for key in ("period_s", "severity", "stick_time_fraction", "bit_torque_mean_Nm"):
         assert feats["m1"][key] == pytest.approx(feats["m0"][key], rel=0.02), key
     assert feats["m0"]["state"] == "stick-slip"
 

@@ -78,11 +78,11 @@ def test_sweep_axes_are_readable_and_constant_panels_dropped(tmp_path):
         "rock static friction mismatch [%]", 100.0)
     assert plots.display("model.sections[0].length") == ("section 0 length [m]", 1.0)
     assert plots.display("global_J2_bit_speed") == ("bit-speed J2 [%]", 100.0)
-    assert plots.display("torque_bit_peak_Nm")[1] == pytest.approx(1e-3)
+    assert plots.display("bit_torque_peak_Nm")[1] == pytest.approx(1e-3)
     table = [{"k": float(i), "severity": 1.0 + 0.1 * i, "period_s": 0.5,
-              "torque_bit_peak_Nm": 8635.4 + 1e-3 * i} for i in range(3)]
-    assert plots._varying(table, ["severity", "period_s", "torque_bit_peak_Nm"]) == [
+              "bit_torque_peak_Nm": 8635.4 + 1e-3 * i} for i in range(3)]
+    assert plots._varying(table, ["severity", "period_s", "bit_torque_peak_Nm"]) == [
         "severity"]
-    plots.sweep_lines(table, "k", ["severity", "period_s", "torque_bit_peak_Nm"],
+    plots.sweep_lines(table, "k", ["severity", "period_s", "bit_torque_peak_Nm"],
                       tmp_path / "lines.png")
     assert (tmp_path / "lines.png").stat().st_size > 0

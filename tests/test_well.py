@@ -247,6 +247,7 @@ def test_drag_bad_input(tmp_path, capsys):
 
 @pytest.mark.parametrize("name", ["j_well_torque_drag", "s_well_torque_drag",
                                   "horizontal_torque_drag"])
+@pytest.mark.slow
 def test_torque_drag_scenarios(tmp_path, capsys, name):
     """The shipped ``kind = "torque_drag"`` scenarios from the CLI, by name: figures,
     broomstick table and metrics. Closed forms: without friction (the broomstick's

@@ -53,13 +53,13 @@ def stick_slip_metrics(t: np.ndarray, omega_bit: np.ndarray, torque_bit: np.ndar
     out = {
         "window_start_s": float(start),
         "window_end_s": float(tw[-1]),
-        "omega_bit_mean_rad_s": mean,
-        "omega_bit_max_rad_s": float(w.max()),
-        "omega_bit_min_rad_s": float(w.min()),
+        "bit_speed_mean_rad_s": mean,
+        "bit_speed_max_rad_s": float(w.max()),
+        "bit_speed_min_rad_s": float(w.min()),
         "severity": severity,
         "stick_time_fraction": float(np.mean(sw > 0.5)) if sw is not None else 0.0,
-        "torque_bit_mean_Nm": float(np.mean(tq)),
-        "torque_bit_peak_Nm": float(np.max(np.abs(tq))),
+        "bit_torque_mean_Nm": float(np.mean(tq)),
+        "bit_torque_peak_Nm": float(np.max(np.abs(tq))),
         "period_s": None,
         "period_spread": None,
         "peak_spread": None,
@@ -82,7 +82,7 @@ def stick_slip_metrics(t: np.ndarray, omega_bit: np.ndarray, torque_bit: np.ndar
     # runs of the same cycle in another phase)
     whole = (tw >= starts[0]) & (tw < starts[-1])
     mean = float(np.mean(w[whole]))
-    out["omega_bit_mean_rad_s"] = mean
+    out["bit_speed_mean_rad_s"] = mean
     out["severity"] = float((w.max() - w.min()) / (2 * mean))
     periods = np.diff(starts)
     peaks = np.array([w[(tw >= a) & (tw < b)].max() for a, b in zip(starts[:-1], starts[1:],

@@ -1,6 +1,6 @@
 """The reference of the description and scenario files, generated from the schema: every
 key with its type, SI unit, default and description (``Field(description=...)``). The docs
-build renders it as ``reference.md`` (``docs/hooks.py``); nothing in it is written by hand.
+build renders it as ``reference.md`` (``mkdocs_hooks.py``); nothing in it is written by hand.
 """
 
 from __future__ import annotations

@@ -48,9 +48,9 @@ class Strict(BaseModel):
 
 
 class Material(Strict):
-    youngs_modulus: Pressure
-    shear_modulus: Pressure
-    density: Density
+    youngs_modulus: Pressure = Field(description="Young's modulus E")
+    shear_modulus: Pressure = Field(description="shear modulus G")
+    density: Density = Field(description="density rho")
 
 
 STEEL = Material(youngs_modulus=210e9, shear_modulus=79.3e9, density=7850.0)
@@ -59,16 +59,37 @@ STEEL = Material(youngs_modulus=210e9, shear_modulus=79.3e9, density=7850.0)
 class PipeSection(Strict):
     """A uniform tubular section (drill pipe, heavy-weight pipe, collar, shaft)."""
 
-    kind: Literal["drill_pipe", "heavy_weight_pipe", "collar", "shaft", "pipe"]
-    name: str = ""
-    length: PositiveLength
-    outer_diameter: PositiveLength
-    inner_diameter: NonNegLength = 0.0
-    material: str | Material = "steel"
-    bha: StrictBool = False
-    tool_joint_mass: NonNegMass = 0.0
-    tool_joint_spacing: PositiveLength = 9.144
-    tool_joint_outer_diameter: NonNegLength = 0.0
+    kind: Literal["drill_pipe", "heavy_weight_pipe", "collar", "shaft", "pipe"] = Field(
+        description="what the section is (all are uniform tubes)",
+    )
+    name: str = Field(default="", description="a label for plots and messages")
+    length: PositiveLength = Field(description="length along the string")
+    outer_diameter: PositiveLength = Field(description="outer diameter")
+    inner_diameter: NonNegLength = Field(default=0.0, description="inner diameter (0: solid)")
+    material: str | Material = Field(
+        default="steel",
+        description="\"steel\", the name of a [materials] entry, or a Material table",
+    )
+    bha: StrictBool = Field(
+        default=False,
+        description=(
+            "part of the bottom hole assembly (below the cut when no cut_position is given)"
+        ),
+    )
+    tool_joint_mass: NonNegMass = Field(
+        default=0.0,
+        description="mass of one tool joint, lumped every tool_joint_spacing",
+    )
+    tool_joint_spacing: PositiveLength = Field(
+        default=9.144,
+        description="distance between tool joints (30 ft pipe)",
+    )
+    tool_joint_outer_diameter: NonNegLength = Field(
+        default=0.0,
+        description=(
+            "the tool joints' outer diameter (0: the pipe's), where the pipe meets the wall"
+        ),
+    )
 
     @model_validator(mode="after")
     def _check_geometry(self) -> PipeSection:
@@ -109,10 +130,10 @@ Section = Annotated[PipeSection | SpringSection, Field(discriminator="kind")]
 class Lumped(Strict):
     """Lumped inertia, mass, and springs / dampers to ground at a position from the rig."""
 
-    name: str = ""
-    at: NonNegLength
-    inertia: NonNegInertia = 0.0
-    mass: NonNegMass = 0.0
+    name: str = Field(default="", description="a label")
+    at: NonNegLength = Field(description="position from the rig")
+    inertia: NonNegInertia = Field(default=0.0, description="polar mass moment of inertia")
+    mass: NonNegMass = Field(default=0.0, description="mass")
     lateral_mass: NonNegMass | None = Field(
         default=None,
         description="lateral DOFs (None: the same as mass)",
@@ -121,10 +142,22 @@ class Lumped(Strict):
         default=0.0,
         description="on the lateral slopes (tilt about y and z)",
     )
-    torsional_stiffness_to_ground: NonNegTorsionalStiffness = 0.0
-    axial_stiffness_to_ground: NonNegStiffness = 0.0
-    torsional_damping_to_ground: NonNegTorsionalDamping = 0.0
-    axial_damping_to_ground: NonNegDamping = 0.0
+    torsional_stiffness_to_ground: NonNegTorsionalStiffness = Field(
+        default=0.0,
+        description="torsional spring to the ground",
+    )
+    axial_stiffness_to_ground: NonNegStiffness = Field(
+        default=0.0,
+        description="axial spring to the ground",
+    )
+    torsional_damping_to_ground: NonNegTorsionalDamping = Field(
+        default=0.0,
+        description="torsional damper to the ground",
+    )
+    axial_damping_to_ground: NonNegDamping = Field(
+        default=0.0,
+        description="axial damper to the ground",
+    )
 
     @model_validator(mode="after")
     def _not_empty(self) -> Lumped:
@@ -139,10 +172,10 @@ class Lumped(Strict):
 class Stabiliser(Strict):
     """A stabiliser on the BHA: its mass and inertia are added at its position."""
 
-    at: NonNegLength
-    blade_diameter: PositiveLength
-    mass: NonNegMass = 0.0
-    inertia: NonNegInertia = 0.0
+    at: NonNegLength = Field(description="position from the rig")
+    blade_diameter: PositiveLength = Field(description="the blades' diameter (the wall contact)")
+    mass: NonNegMass = Field(default=0.0, description="added mass")
+    inertia: NonNegInertia = Field(default=0.0, description="added polar inertia")
 
 
 class FallingFriction(Strict):
@@ -173,13 +206,24 @@ class Bit(Strict):
     WOB builds up (axial-torsional coupling through the cutting process).
     """
 
-    diameter: PositiveLength
-    mass: NonNegMass = 0.0
-    inertia: NonNegInertia = 0.0
-    friction: FallingFriction
-    rock_stiffness: quantity("stiffness", gt=0) = 5e8
-    rock_damping: NonNegDamping = 2e5
-    cutting: Literal["none", "rotation"] = "none"
+    diameter: PositiveLength = Field(description="bit diameter (the gauge hole's)")
+    mass: NonNegMass = Field(default=0.0, description="added mass at the bit")
+    inertia: NonNegInertia = Field(default=0.0, description="added polar inertia at the bit")
+    friction: FallingFriction = Field(description="the bit-rock law (falling friction)")
+    rock_stiffness: quantity("stiffness", gt=0) = Field(
+        default=5e8,
+        description=(
+            "stiffness of the rock under the bit (unilateral contact, wob_mode = \"axial\")"
+        ),
+    )
+    rock_damping: NonNegDamping = Field(default=2e5, description="damping of the rock contact")
+    cutting: Literal["none", "rotation"] = Field(
+        default="none",
+        description=(
+            "\"rotation\": the depth of cut follows the bit's rotation (regenerative cutting); "
+            "\"none\": friction only"
+        ),
+    )
 
 
 class TopDrive(Strict):
@@ -191,12 +235,18 @@ class TopDrive(Strict):
     use for it (its speed is prescribed: a loss there changes only the torque it
     supplies)."""
 
-    kind: Literal["constant_speed", "constant_torque", "pi_speed"] = "constant_speed"
-    inertia: NonNegInertia = 0.0
-    kp: NonNegTorsionalDamping = 0.0
-    ki: NonNegTorsionalStiffness = 0.0
-    torque: Torque = 0.0
-    damping: NonNegTorsionalDamping = 0.0
+    kind: Literal["constant_speed", "constant_torque", "pi_speed"] = Field(
+        default="constant_speed",
+        description="constant_speed, constant_torque or pi_speed (the class docstring)",
+    )
+    inertia: NonNegInertia = Field(default=0.0, description="the drive's inertia")
+    kp: NonNegTorsionalDamping = Field(default=0.0, description="pi_speed: proportional gain")
+    ki: NonNegTorsionalStiffness = Field(default=0.0, description="pi_speed: integral gain")
+    torque: Torque = Field(default=0.0, description="constant_torque: the motor torque")
+    damping: NonNegTorsionalDamping = Field(
+        default=0.0,
+        description="the drive's loss to the ground",
+    )
 
     @model_validator(mode="after")
     def _needs(self) -> TopDrive:
@@ -244,15 +294,24 @@ class Damping(Strict):
 class Mesh(Strict):
     """Largest element length; ``consistent`` or ``lumped`` (diagonal) mass matrices."""
 
-    element_length: PositiveLength = 5.0
-    mass: Literal["consistent", "lumped"] = "consistent"
+    element_length: PositiveLength = Field(default=5.0, description="largest finite-element length")
+    mass: Literal["consistent", "lumped"] = Field(
+        default="consistent",
+        description="consistent or lumped (diagonal) mass matrices",
+    )
 
 
 class Boundary(Strict):
     """Boundary conditions used by the modal analysis (``hilmpc modes``)."""
 
-    top: Literal["clamped", "free"] = "clamped"
-    bottom: Literal["clamped", "free"] = "free"
+    top: Literal["clamped", "free"] = Field(
+        default="clamped",
+        description="the rig end in hilmpc modes",
+    )
+    bottom: Literal["clamped", "free"] = Field(
+        default="free",
+        description="the bit end in hilmpc modes",
+    )
 
 
 class Well(Strict):
@@ -281,20 +340,52 @@ class Well(Strict):
     friction ``wall_friction_cased`` (default ``wall_friction``); below it the open hole.
     """
 
-    inclination: quantity("angle", ge=0.0, le=math.pi / 2) = 0.0
-    survey: str | None = None
+    inclination: quantity("angle", ge=0.0, le=math.pi / 2) = Field(
+        default=0.0,
+        description="a straight hole's inclination from vertical (or give a survey)",
+    )
+    survey: str | None = Field(
+        default=None,
+        description=(
+            "a survey file (CSV or TOML: md, inclination, azimuth), relative to the model file"
+        ),
+    )
     hole_diameter: PositiveLength | None = Field(
         default=None,
         description="default: the bit diameter",
     )
-    wall_stiffness: quantity("stiffness_per_length", gt=0) = 4e6
-    wall_damping: quantity("damping_per_length", ge=0) = 2e3
-    wall_friction: NonNegDimensionless = 0.3
-    shoe: NonNegLength | None = None
-    casing_inner_diameter: PositiveLength | None = None
-    wall_friction_cased: NonNegDimensionless | None = None
-    lateral_top: Literal["fixed", "pinned", "free"] = "fixed"
-    lateral_bottom: Literal["fixed", "pinned", "free"] = "pinned"
+    wall_stiffness: quantity("stiffness_per_length", gt=0) = Field(
+        default=4e6,
+        description="the wall's contact stiffness per length of pipe",
+    )
+    wall_damping: quantity("damping_per_length", ge=0) = Field(
+        default=2e3,
+        description="the wall's contact damping per length",
+    )
+    wall_friction: NonNegDimensionless = Field(
+        default=0.3,
+        description="the wall's Coulomb friction coefficient (open hole)",
+    )
+    shoe: NonNegLength | None = Field(
+        default=None,
+        description="the casing shoe's measured depth (cased above)",
+    )
+    casing_inner_diameter: PositiveLength | None = Field(
+        default=None,
+        description="the casing's inner diameter (the wall above the shoe)",
+    )
+    wall_friction_cased: NonNegDimensionless | None = Field(
+        default=None,
+        description="the friction coefficient in the casing (default: wall_friction)",
+    )
+    lateral_top: Literal["fixed", "pinned", "free"] = Field(
+        default="fixed",
+        description="the string's lateral support at the rig",
+    )
+    lateral_bottom: Literal["fixed", "pinned", "free"] = Field(
+        default="pinned",
+        description="the lateral support at the bit",
+    )
 
     @model_validator(mode="after")
     def _one_hole(self) -> Well:
@@ -313,21 +404,48 @@ class Well(Strict):
 
 
 class ModelDescription(Strict):
-    name: str
-    description: str = ""
-    materials: dict[str, Material] = Field(default_factory=dict)
-    sections: list[Section] = Field(min_length=1)
-    lumped: list[Lumped] = Field(default_factory=list)
-    stabilisers: list[Stabiliser] = Field(default_factory=list)
-    bit: Bit
-    top_drive: TopDrive = Field(default_factory=TopDrive)
-    damping: Damping = Field(default_factory=Damping)
-    mesh: Mesh = Field(default_factory=Mesh)
-    boundary: Boundary = Field(default_factory=Boundary)
-    cut_position: NonNegLength | None = None
-    well: Well = Field(default_factory=Well)
-    gravity: quantity("acceleration", ge=0) = 9.81
-    mud_density: quantity("density", ge=0) = 0.0
+    name: str = Field(description="the model's name (in titles and results)")
+    description: str = Field(default="", description="free text")
+    materials: dict[str, Material] = Field(
+        default_factory=dict,
+        description="named materials that sections refer to",
+    )
+    sections: list[Section] = Field(
+        min_length=1,
+        description="the string from the rig down: pipe sections and springs",
+    )
+    lumped: list[Lumped] = Field(
+        default_factory=list,
+        description="lumped inertias, masses, springs and dampers to the ground",
+    )
+    stabilisers: list[Stabiliser] = Field(
+        default_factory=list,
+        description="stabilisers on the BHA (wall contact with their blades)",
+    )
+    bit: Bit = Field(description="the bit and the rock under it")
+    top_drive: TopDrive = Field(default_factory=TopDrive, description="the rig's drive")
+    damping: Damping = Field(default_factory=Damping, description="structural and mud damping")
+    mesh: Mesh = Field(default_factory=Mesh, description="finite-element mesh")
+    boundary: Boundary = Field(
+        default_factory=Boundary,
+        description="boundary conditions of the modal analysis",
+    )
+    cut_position: NonNegLength | None = Field(
+        default=None,
+        description=(
+            "where the stand's actuator sits (the top of the BHA specimen), from the rig; default "
+            "the top of the BHA sections"
+        ),
+    )
+    well: Well = Field(default_factory=Well, description="the borehole")
+    gravity: quantity("acceleration", ge=0) = Field(
+        default=9.81,
+        description="gravitational acceleration",
+    )
+    mud_density: quantity("density", ge=0) = Field(
+        default=0.0,
+        description="drilling fluid's density (buoyancy; 0: in air)",
+    )
 
     @property
     def total_length(self) -> float:
@@ -549,18 +667,21 @@ class Sensors(Strict):
 
 
 class Delays(Strict):
-    sensor: NonNegTime = 0.0
-    actuator: NonNegTime = 0.0
+    sensor: NonNegTime = Field(default=0.0, description="from the measurement to the controller")
+    actuator: NonNegTime = Field(default=0.0, description="from the setpoint to the drive")
     jitter: NonNegTime = Field(default=0.0, description="uniform extra sensor delay in [0, jitter]")
 
 
 class TestStand(Strict):
-    name: str
-    description: str = ""
-    actuator: Actuator
-    coupling: Coupling
-    sensors: Sensors = Field(default_factory=Sensors)
-    delays: Delays = Field(default_factory=Delays)
+    name: str = Field(description="the stand's name")
+    description: str = Field(default="", description="free text")
+    actuator: Actuator = Field(description="the actuator drives (M2)")
+    coupling: Coupling = Field(description="the elastic coupling to the specimen (M3)")
+    sensors: Sensors = Field(
+        default_factory=Sensors,
+        description="noise and resolution of the measurements",
+    )
+    delays: Delays = Field(default_factory=Delays, description="sensor and actuator delays")
 
 
 # ------------------------------------------------------------------------ scenario files
@@ -648,19 +769,47 @@ class Formation(Strict):
 
 
 class Operation(Strict):
-    rig_speed: AngularVelocity = 2 * math.pi
-    weight_on_bit: PositiveForce = 100e3
-    rate_of_penetration: NonNegVelocity = 10.0 / 3600.0
-    wob_mode: Literal["constant", "axial"] = "constant"
+    rig_speed: AngularVelocity = Field(default=2 * math.pi, description="the rig's rotary speed")
+    weight_on_bit: PositiveForce = Field(
+        default=100e3,
+        description=(
+            "weight on bit (wob_mode = \"constant\"), or the hook's set point from which the axial "
+            "dynamics give it"
+        ),
+    )
+    rate_of_penetration: NonNegVelocity = Field(
+        default=10.0 / 3600.0,
+        description="rate of penetration (the hook's descent)",
+    )
+    wob_mode: Literal["constant", "axial"] = Field(
+        default="constant",
+        description=(
+            "\"constant\": a constant force on the bit; \"axial\": from the axial dynamics and the "
+            "rock contact"
+        ),
+    )
 
 
 class Simulation(Strict):
-    duration: PositiveTime = 60.0
-    time_step: PositiveTime = 1e-3
-    model: Literal["m0", "m1"] = "m0"
-    dofs: list[Dof] = Field(default_factory=lambda: ["torsion", "axial"], min_length=1)
-    element_length: PositiveLength | None = None
-    reduction_cutoff: PositiveFrequency = 50.0
+    duration: PositiveTime = Field(default=60.0, description="simulated time")
+    time_step: PositiveTime = Field(default=1e-3, description="integration step")
+    model: Literal["m0", "m1"] = Field(
+        default="m0",
+        description="m0 (the finite elements) or m1 (the reduction)",
+    )
+    dofs: list[Dof] = Field(
+        default_factory=lambda: ["torsion", "axial"],
+        min_length=1,
+        description="the DOF families: torsion, axial, lateral (two planes) or rolling",
+    )
+    element_length: PositiveLength | None = Field(
+        default=None,
+        description="overrides mesh.element_length",
+    )
+    reduction_cutoff: PositiveFrequency = Field(
+        default=50.0,
+        description="M1 keeps the fixed-interface modes below this",
+    )
     lateral_cutoff: PositiveFrequency = Field(
         default=5.0,
         description=(
@@ -671,8 +820,14 @@ class Simulation(Strict):
             "Hz, 1000 m misses the wall between the rig and the cut and whirls (wrong)"
         ),
     )
-    contact_spacing: PositiveLength = 100.0
-    analysis_start: NonNegTime | None = None
+    contact_spacing: PositiveLength = Field(
+        default=100.0,
+        description="M1's wall-contact nodes about this far apart",
+    )
+    analysis_start: NonNegTime | None = Field(
+        default=None,
+        description="the metrics' window starts here (default: half the duration)",
+    )
     initial_state: str = Field(
         default="steady_rotation",
         description=(
@@ -723,10 +878,16 @@ class Simulation(Strict):
 
 
 class Outputs(Strict):
-    plots: StrictBool = True
-    animation: StrictBool = False
-    animation_frames: int = Field(default=40, ge=2, le=400)
-    field_interval: PositiveTime = 0.02
+    plots: StrictBool = Field(default=True, description="write the PNG plots")
+    animation: StrictBool = Field(
+        default=False,
+        description="write twist.gif (the twist along the string through one cycle)",
+    )
+    animation_frames: int = Field(default=40, ge=2, le=400, description="frames of twist.gif")
+    field_interval: PositiveTime = Field(
+        default=0.02,
+        description="time between the twist field's snapshots",
+    )
 
 
 class SweepParameter(Strict):
@@ -1052,19 +1213,45 @@ STAND_NEEDS = {
 
 
 class Scenario(Strict):
-    hilmpc_version: str | None = None
-    name: str
-    description: str = ""
-    kind: Literal["simulation", "frequency_vs_length", "hil", "torque_drag"] = "simulation"
-    model: ModelDescription
-    operation: Operation = Field(default_factory=Operation)
-    simulation: Simulation = Field(default_factory=Simulation)
-    outputs: Outputs = Field(default_factory=Outputs)
-    sweep: Sweep | None = None
-    study: FrequencyStudy | None = None
-    hil: Hil | None = None
-    formation: Formation | None = None
-    torque_drag: TorqueDragStudy | None = None
+    hilmpc_version: str | None = Field(
+        default=None,
+        description="the version that wrote a resolved scenario",
+    )
+    name: str = Field(description="the scenario's name (the default result directory)")
+    description: str = Field(default="", description="free text")
+    kind: Literal["simulation", "frequency_vs_length", "hil", "torque_drag"] = Field(
+        default="simulation",
+        description=(
+            "what runs: a simulation, first frequencies against length, a HIL run, or torque and "
+            "drag"
+        ),
+    )
+    model: ModelDescription = Field(
+        description="the model: a file (model = \"../models/x.toml\") or a table inline",
+    )
+    operation: Operation = Field(default_factory=Operation, description="the operating point")
+    simulation: Simulation = Field(
+        default_factory=Simulation,
+        description="the run's length, step and model",
+    )
+    outputs: Outputs = Field(default_factory=Outputs, description="plots and animation")
+    sweep: Sweep | None = Field(default=None, description="the parameter grid of hilmpc sweep")
+    study: FrequencyStudy | None = Field(
+        default=None,
+        description="kind = \"frequency_vs_length\": the lengths",
+    )
+    hil: Hil | None = Field(
+        default=None,
+        description="kind = \"hil\": the stand, its delays and the controller",
+    )
+    formation: Formation | None = Field(
+        default=None,
+        description="rock layers and their interfaces",
+    )
+    torque_drag: TorqueDragStudy | None = Field(
+        default=None,
+        description="kind = \"torque_drag\": the study",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> Scenario:

@@ -116,15 +116,11 @@ class IdentifierSettings:
     prior_spread: float = 0.3  # relative std of the prior
     # relative margin above a stick's peak (see the docstring): the torque a stuck bit
     # holds rises by up to 8 % across the 30 ms from its measurement to the prediction's
-    # end (the combined rock, 20 ms loop); measured there (bit-speed J2 over the first
-    # cycle): 0.01 2.0 %, 0.1 1.4 %, 1.0 1.4 %
+    # end (the combined rock, 20 ms loop); 0.1 covers it, and a larger margin gains nothing
     hold_margin: float = 0.1
-    # the standard deviations of mu_s added to it while the bit sticks (docstring).
-    # Measured, rock sweeps (30 rocks each, bit-speed J2 <= 3 %, median): torsional 0:
-    # 30/30, 0.66 %; 1: 29/30, 0.68 % (point 25, whose reference moves 11 % with its own
-    # static friction x(1 +- 0.001), 1.6 -> 4.5 %); two channels 0: 28/30, 0.71 %; 1:
-    # 27/30, 0.93 % (17 3.07 -> 3.57 %, 22 2.46 -> 3.13 %, 15 33 -> 8.3 %); the combined
-    # rock 2.70 / 5.3 % -> 1.23 / 4.3 % (bit / force, whose floors are 3 / 5 %)
+    # the standard deviations of mu_s added to it while the bit sticks (docstring): one
+    # lets a stuck bit hold what the law may still hold; on the combined rock it brings
+    # the two-channel figures within their floors, at a small cost on the rock sweeps
     hold_sigmas: float = 1.0
     min_wob_fraction: float = 0.05  # samples with WOB below this x nominal are skipped
     # one sample moves theta at most this many standard deviations of its predicted spread
@@ -133,10 +129,9 @@ class IdentifierSettings:
     breakaway_drop: float = 0.2  # relative torque drop from the peak that still is one
     min_stick_samples: int = 20  # a stick this long held at its peak broke away (docstring)
     batch_samples: int = 32  # the first slip samples fitted as one batch (docstring)
-    # the batch's samples dropped at a stick's onset (docstring of RockIdentifier._batch).
-    # Measured (bit-speed J2 over the first cycle, rock sweep points 18 / 13 / 11 and the
-    # issue's combined rock): 0: 1.39 / 2.24 / 2.30 / 1.38 %, 3: 0.79 / 1.41 / 2.34 /
-    # 1.47 %, 5: 1.06 / 1.43 / 2.54 / 1.37 %
+    # the batch's samples dropped at a stick's onset (docstring of RockIdentifier._batch):
+    # the estimated bit speed lags the stick by a few periods, and those samples' torque is
+    # already a reaction
     batch_drop: int = 3
 
 

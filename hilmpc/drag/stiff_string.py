@@ -10,9 +10,9 @@ the hole's, kappa = (t' . e1, t' . e2), plus v'', and its bending energy
 1/2 EI int (kappa + v'')^2 ds gives, element by element (kappa at its middle), the nodal
 moments EI kappa (+1 at its upper node, -1 at its lower one) of the hole's curvature
 forcing a straight string into it; the element's own bending and geometric stiffness
-act on v. The distributed lateral load is the soft string's (Johancsik et al.; DESIGN.md
-§1): the buoyed weight's component across the hole, w e_z . e_i, and the axial force
-pulling the string to the centre of the bend, F t' . e_i, lumped at the nodes by their
+act on v. The distributed lateral load is the soft string's (Johancsik et al.;
+docs/physics.md): the buoyed weight's component across the hole, w e_z . e_i, and the
+axial force pulling the string to the centre of the bend, F t' . e_i, lumped at the nodes by their
 tributary lengths (the curvature's loads are the dynamics':
 :func:`hilmpc.sim.loads.hole_curvature_loads`). The wall is the dynamics' penalty spring
 at every node (:func:`hilmpc.physics.contact.wall_contacts`); the static state against it

@@ -149,7 +149,7 @@ def fidelity(hil, ref, analysis_start: float) -> dict:
         f_r = stick_slip_metrics(ref.t, ref.signals["omega_bit"], ref.signals["torque_bit"],
                                  ref.signals["stick"], analysis_start)
         out["features"] = {"hil": f_h, "reference": f_r}
-        for key in ("period_s", "severity", "torque_bit_peak_Nm"):
+        for key in ("period_s", "severity", "bit_torque_peak_Nm"):
             a, b = f_h.get(key), f_r.get(key)
             out["features"][f"{key}_relative_error"] = (a - b) / b if a and b else None
     return out

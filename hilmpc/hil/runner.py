@@ -19,6 +19,7 @@ from hilmpc.hil.cosim import run_hil, run_reference
 from hilmpc.hil.fidelity import fidelity
 from hilmpc.hil.sensitivity import reference_sensitivity
 from hilmpc.results import write_csv
+from hilmpc.signals import column, public
 from hilmpc.units import in_unit
 from hilmpc.version import __version__
 
@@ -72,10 +73,10 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "c",
                    wall_time_s=wall)
         metrics["runs"][name] = fid
         panels.append((name, res))
-        cols = {"t_s": res.t, **{f"{k}": v for k, v in res.signals.items()}}
+        cols = {"t_s": res.t, **{column(k): v for k, v in res.signals.items()}}
         write_csv(out / f"timeseries_{name}.csv", cols)
         mat[_mat_name(f"phase_{name}")] = {k: np.asarray(v, float) for k, v in cols.items()}
-    ref_cols = {"t_s": ref.t, **{k: v for k, v in ref.signals.items()}}
+    ref_cols = {"t_s": ref.t, **{column(k): v for k, v in public(ref.signals).items()}}
     write_csv(out / "timeseries_reference.csv", ref_cols)
     mat["reference"] = {k: np.asarray(v, float) for k, v in ref_cols.items()}
     scipy.io.savemat(out / "timeseries.mat", mat, do_compression=True)

@@ -32,13 +32,10 @@ Within a step the boundary forces (wall contact and its friction, ports and thei
 constraints, the bit) are kept pending on the free step
 (:class:`hilmpc.sim.linear_step.PendingState`): in modal coordinates each part reads the
 state through the numbers s D(r) and the state is formed once at the end, one column per
-loaded DOF; in physical ones (M0) it is formed when read. Measured (operations per step,
-before -> after): hil_lateral_phases' virtual string 87 949 -> 75 607, the controller's
-five-channel period block 17 227 -> 16 227; formation_45 M1 100 398 -> 89 341, with three
-wall-friction passes 175 101 -> 128 766; M0 90 190, the same. On random states of those
-steps the outputs equal the formed-each-time step's to 7e-14 of each output's scale and
-the next state to 3e-15 of its norm (M0 bit for bit; the string's speed constraints held
-to 8e-14 m/s).
+loaded DOF; in physical ones (M0) it is formed when read. A DOF loaded by several parts
+(a contact node's normal force and friction, a port) so costs one column, not one per
+part; the outputs equal those of a step that forms the state after every part to
+rounding (``tests/test_pending.py``).
 """
 
 from __future__ import annotations

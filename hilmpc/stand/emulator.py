@@ -176,10 +176,8 @@ def emulator(scenario: Scenario, nominal: bool = False) -> EmulatorBlock:
     if nominal and "y" in dofs:
         # the controller's copy meets the wall where M1 does (the stabilisers, the cut and
         # every contact_spacing): each contact node costs a read and an impulse over the
-        # whole state per substep. Measured on hil_lateral_phases at 20 ms (bit-speed J2,
-        # lateral J2 at the cut through the shock / whole run): every node 1.320 % /
-        # 0.0230 / 0.182, M1's 4 nodes 1.319 % / 0.0230 / 0.181; the block's operations
-        # 28 871 -> 15 249
+        # whole state per substep, and M1's few nodes track the lateral HIL as well as
+        # every node does at half the operations
         model = replace(model, contact_nodes=contact_nodes(model.fe,
                                                            scenario.simulation.contact_spacing))
     fe = model.fe
