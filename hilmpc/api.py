@@ -137,8 +137,8 @@ class Result:
     def save(self, directory: str | Path) -> Path:
         """Write ``metrics.json``, ``timeseries.csv`` (SI units in the column names),
         ``scenario.resolved.toml`` and the plots into ``directory``. The directory appears
-        only when complete, and only an earlier hilmpc result or an empty directory is
-        replaced (anything else is refused, never deleted)."""
+        only when complete; an earlier result is replaced only while it holds nothing but
+        what hilmpc wrote (anything else is refused, never deleted)."""
         out = Path(directory)
         with atomic_directory(out) as tmp:
             cols = {"t_s": self.t}

@@ -19,7 +19,7 @@ package (``stick_slip``, ``scenarios/hil_phases.toml``, ``models/wells/j_well.cs
 Bad input exits with code 2 and one line naming the file, the key and the problem;
 a numerical failure exits with code 3, a run that could not finish otherwise (a sweep
 worker killed) with 1; Ctrl-C with 130 and SIGTERM with 143, leaving no result
-directory half-written. ``--out`` replaces only a previous hilmpc result.
+directory half-written. ``--out`` replaces only what hilmpc wrote there.
 """
 
 from __future__ import annotations
@@ -580,7 +580,8 @@ def build_parser() -> argparse.ArgumentParser:
     cg = sub.add_parser("codegen", help="the predictive controller as a C99 project")
     cg.add_argument("scenario", type=resolve_file,
                     help="scenario file, or the name of a shipped one (hilmpc examples)")
-    cg.add_argument("--out", required=True, help="project directory (replaced)")
+    cg.add_argument("--out", required=True, help="project directory (a previous project is "
+                    "replaced; a file of yours in it is refused, user/ carried over)")
     cg.add_argument("--set", action="append", metavar="KEY=VALUE")
     cg.add_argument("--no-build", action="store_true", help="write the sources only")
     cg.add_argument("--params-only", action="store_true",

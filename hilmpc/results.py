@@ -16,7 +16,10 @@ import tomli_w
 
 from hilmpc.errors import InputError
 
-MARKER = ".hilmpc-result"  # in every directory hilmpc writes: only those are replaced
+MARKER = ".hilmpc-result"  # in every directory hilmpc writes: the list of what it wrote
+_HEADER = ("# written by hilmpc: the files below are its output. The next run with the same\n"
+           "# --out replaces them; it refuses to run while anything else is in here.\n")
+KEEP = "user"  # a generated project's folder for the user's own files, carried over
 
 
 def is_hilmpc_result(path: Path) -> bool:
@@ -38,13 +41,49 @@ def is_hilmpc_result(path: Path) -> bool:
     return False
 
 
+def _entries(directory: Path) -> list[str]:
+    """Every file, link and folder under ``directory`` (relative, POSIX), the marker and
+    the user's folder (:data:`KEEP`) left out."""
+    out = []
+    for p in sorted(directory.rglob("*")):
+        rel = p.relative_to(directory).as_posix()
+        if rel in (MARKER, KEEP) or rel.startswith(KEEP + "/"):
+            continue
+        out.append(rel + ("/" if p.is_dir() and not p.is_symlink() else ""))
+    return out
+
+
+def written_files(directory: Path) -> set[str] | None:
+    """What hilmpc wrote into ``directory``, from its marker; None when it kept no list
+    (a result of an older version)."""
+    try:
+        text = (Path(directory) / MARKER).read_text()
+    except (OSError, UnicodeDecodeError):
+        return None
+    if not text.startswith(_HEADER):
+        return None
+    return {ln for ln in text[len(_HEADER):].splitlines() if ln}
+
+
+def foreign_entries(directory: Path) -> list[str]:
+    """The entries of a hilmpc result that hilmpc did not write (all of them when it kept
+    no list)."""
+    present = _entries(directory)
+    listed = written_files(directory)
+    if listed is None:
+        return present
+    return [e for e in present if e not in listed]
+
+
 def check_output_directory(final: Path) -> None:
     """Refuse (one-line :class:`InputError`) an output path that hilmpc may not replace.
 
     Replaced are only a missing path, an empty directory and a previous hilmpc result
-    (:func:`is_hilmpc_result`); a file, a symbolic link or a directory holding anything
-    else is a user's and is never deleted nor renamed. The parent must be a directory
-    (or not exist yet, and then nothing on its way may be a file)."""
+    that holds nothing but what hilmpc wrote into it (its marker lists it; a generated
+    project's ``user/`` folder is the user's and is carried over). A file, a symbolic
+    link, a directory holding anything else, or a file put into a result afterwards is
+    the user's and is never deleted nor renamed. The parent must be a directory (or not
+    exist yet, and then nothing on its way may be a file)."""
     final = Path(final)
     for parent in final.parents:
         if parent.exists() and not parent.is_dir():
@@ -52,20 +91,33 @@ def check_output_directory(final: Path) -> None:
     if final.is_symlink() or (final.exists() and not final.is_dir()):
         raise InputError(str(final), "--out", "is a file, not a hilmpc result directory: "
                          "refusing to replace it (choose another --out)")
-    if final.is_dir() and any(final.iterdir()) and not is_hilmpc_result(final):
+    if not final.is_dir() or not any(final.iterdir()):
+        return
+    if not is_hilmpc_result(final):
         raise InputError(str(final), "--out", "holds files that are not a hilmpc result: "
                          "refusing to replace them (choose another --out)")
+    if written_files(final) is None:
+        raise InputError(str(final), "--out", "is the result of an older hilmpc, which kept "
+                         "no list of its files: move it away or choose another --out")
+    foreign = foreign_entries(final)
+    if foreign:
+        raise InputError(str(final / foreign[0].rstrip("/")), "--out",
+                         f"is not a hilmpc output ({len(foreign)} such in {final}); move it "
+                         "or choose another --out")
 
 
 def replace_directory(tmp: Path, final: Path) -> None:
     """Rename the complete ``tmp`` to ``final``, replacing a previous hilmpc result.
 
-    ``final`` is checked again (:func:`check_output_directory`) just before it is
-    replaced, so that files put there while the run went on are never deleted."""
-    (tmp / MARKER).write_text("written by hilmpc; this directory is replaced by the next "
-                              "run with the same --out\n")
+    ``tmp``'s marker lists every entry in it. ``final`` is checked again
+    (:func:`check_output_directory`) just before it is replaced, so that files put there
+    while the run went on are never deleted; a generated project's ``user/`` folder is
+    moved into the new one."""
+    (tmp / MARKER).write_text(_HEADER + "".join(e + "\n" for e in _entries(tmp)))
     check_output_directory(final)
     if final.exists():
+        if (final / KEEP).exists() and not (tmp / KEEP).exists():
+            (final / KEEP).rename(tmp / KEEP)
         old = final.with_name(f".{final.name}.old-{tmp.name[-8:]}")
         final.rename(old)
         tmp.rename(final)

@@ -85,16 +85,29 @@ def test_failed_run_leaves_no_directory(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_rerun_replaces_only_a_previous_result(tmp_path):
+def test_rerun_replaces_only_what_hilmpc_wrote(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["run", str(ROOT / "scenarios/stick_slip.toml"), "--out", str(out), "--quiet",
             "--model", "m1", *SHORT]
     assert main(args) == 0
-    (out / "stale.txt").write_text("old")  # inside a previous hilmpc result: replaced
+    first = (out / "metrics.json").stat().st_mtime_ns
+    assert main(args) == 0  # its own result: replaced
+    assert (out / "metrics.json").stat().st_mtime_ns != first
+    (out / "notes.txt").write_text("mine")  # a user's file inside the result: refused
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "notes.txt" in err and "is not a hilmpc output" in err
+    assert (out / "notes.txt").read_text() == "mine" and (out / "metrics.json").exists()
+    (out / "notes.txt").unlink()
+    (out / "user").mkdir()  # the user's folder in an output is carried over
+    (out / "user" / "io.c").write_text("/* mine */")
     assert main(args) == 0
-    assert not (out / "stale.txt").exists()
-    assert (out / "metrics.json").exists()
+    assert (out / "user" / "io.c").read_text() == "/* mine */"
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    # a result of an older version kept no list of its files: never replaced
+    (out / ".hilmpc-result").write_text("written by hilmpc\n")
+    assert main(args) == 2
+    assert "older hilmpc" in capsys.readouterr().err
 
 
 SWEEP = ["--set", "simulation.duration=6", "--set", "simulation.analysis_start=3",

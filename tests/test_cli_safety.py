@@ -163,6 +163,23 @@ def test_out_refuses_what_is_not_a_hilmpc_result(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "notes.txt", "thesis"]
 
 
+def test_a_generated_project_keeps_the_rig_engineer_s_files(tmp_path, capsys):
+    """A file of the user's in a generated project stops the next generation (one line,
+    nothing deleted); the project's user/ folder, where the README says the rig's own
+    files go, is carried over into the new project."""
+    project = tmp_path / "ctl"
+    argv = ["codegen", HIL, "--no-build", "--out", str(project)]
+    assert main(argv) == 0
+    (project / "programs" / "rig_io.c").write_text("/* the rig's I/O */")
+    one_line_error(capsys, argv, "rig_io.c", "is not a hilmpc output")
+    assert (project / "programs" / "rig_io.c").read_text() == "/* the rig's I/O */"
+    (project / "user").mkdir()
+    (project / "programs" / "rig_io.c").rename(project / "user" / "rig_io.c")
+    assert main(argv) == 0
+    assert (project / "user" / "rig_io.c").read_text() == "/* the rig's I/O */"
+    assert "user/" in (project / "README.md").read_text()
+
+
 def test_out_accepts_an_empty_directory_and_marks_its_results(tmp_path, capsys):
     out = tmp_path / "empty"
     out.mkdir()

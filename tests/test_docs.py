@@ -57,6 +57,7 @@ def test_the_reference_has_every_key_with_its_unit():
             continue  # not reachable from a file (an internal model)
         for name, field in cls.model_fields.items():
             assert name in rows, (cls.__name__, name)
+            assert field.description, f"{cls.__name__}.{name} has no description"
             unit = next((m.symbol for m in field.metadata if isinstance(m, Unit)), None)
             if unit:
                 assert re.search(rf"\| `{name}` \|[^|]*\| {re.escape(unit)} \|", page), name

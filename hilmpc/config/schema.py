@@ -104,24 +104,35 @@ class PipeSection(Strict):
 class SpringSection(Strict):
     """A massless spring (and damper) in series with the string: lab demonstrators."""
 
-    kind: Literal["spring"]
-    name: str = ""
-    length: PositiveLength
-    torsional_stiffness: quantity("torsional_stiffness", gt=0)
-    axial_stiffness: quantity("stiffness", gt=0) = 1e12
-    torsional_damping: NonNegTorsionalDamping = 0.0
-    axial_damping: NonNegDamping = 0.0
+    kind: Literal["spring"] = Field(description="a massless spring (and damper) in series")
+    name: str = Field(default="", description="a label")
+    length: PositiveLength = Field(description="the length it spans along the string (no mass)")
+    torsional_stiffness: quantity("torsional_stiffness", gt=0) = Field(
+        description="torsional stiffness",
+    )
+    axial_stiffness: quantity("stiffness", gt=0) = Field(
+        default=1e12,
+        description="axial stiffness (default: nearly rigid)",
+    )
+    torsional_damping: NonNegTorsionalDamping = Field(
+        default=0.0,
+        description="torsional damper in parallel",
+    )
+    axial_damping: NonNegDamping = Field(default=0.0, description="axial damper in parallel")
     lateral_stiffness: quantity("stiffness", ge=0) = Field(
         default=0.0,
         description="shear spring, both planes",
     )
-    lateral_damping: NonNegDamping = 0.0
+    lateral_damping: NonNegDamping = Field(default=0.0, description="lateral damper in parallel")
     bending_stiffness: NonNegTorsionalStiffness = Field(
         default=0.0,
         description="between the slopes [N*m/rad]",
     )
-    bending_damping: NonNegTorsionalDamping = 0.0
-    bha: StrictBool = False
+    bending_damping: NonNegTorsionalDamping = Field(
+        default=0.0,
+        description="bending damper in parallel",
+    )
+    bha: StrictBool = Field(default=False, description="part of the bottom hole assembly")
 
 
 Section = Annotated[PipeSection | SpringSection, Field(discriminator="kind")]
@@ -181,10 +192,20 @@ class Stabiliser(Strict):
 class FallingFriction(Strict):
     """mu(w) = mu_c + (mu_s - mu_c) exp(-decay |w| / reference_speed) (docs/physics.md)."""
 
-    static_friction: PositiveDimensionless
-    kinetic_friction: PositiveDimensionless
-    decay: PositiveDimensionless = 0.9
-    reference_speed: PositiveAngularVelocity = 1.0
+    static_friction: PositiveDimensionless = Field(
+        description="mu_s, the friction coefficient at rest (the breakaway)",
+    )
+    kinetic_friction: PositiveDimensionless = Field(
+        description="mu_c, the friction coefficient at high speed",
+    )
+    decay: PositiveDimensionless = Field(
+        default=0.9,
+        description="gamma, how fast mu falls from mu_s to mu_c with the speed",
+    )
+    reference_speed: PositiveAngularVelocity = Field(
+        default=1.0,
+        description="nu_f, the speed that scales the decay",
+    )
 
     @model_validator(mode="after")
     def _falling(self) -> FallingFriction:
@@ -277,11 +298,28 @@ class Damping(Strict):
     integrator's. The stiffness-proportional part of Rayleigh damping, or a modal ratio,
     damps them; mass-proportional damping and mud drag, falling as 1 / f, do not."""
 
-    rayleigh_ratio: NonNegDimensionless = 0.0
-    rayleigh_frequencies: tuple[PositiveFrequency, PositiveFrequency] = (0.5, 50.0)
-    torsional_viscous: quantity("torsional_damping_per_length", ge=0) = 0.0
-    axial_viscous: quantity("damping_per_length", ge=0) = 0.0
-    modal_ratio: float = Field(default=0.0, ge=0.0, lt=1.0)
+    rayleigh_ratio: NonNegDimensionless = Field(
+        default=0.0,
+        description="Rayleigh damping: the damping ratio at both rayleigh_frequencies (0: none)",
+    )
+    rayleigh_frequencies: tuple[PositiveFrequency, PositiveFrequency] = Field(
+        default=(0.5, 50.0),
+        description="the two frequencies at which the Rayleigh damping has rayleigh_ratio",
+    )
+    torsional_viscous: quantity("torsional_damping_per_length", ge=0) = Field(
+        default=0.0,
+        description="the mud's viscous drag on the rotation, per length",
+    )
+    axial_viscous: quantity("damping_per_length", ge=0) = Field(
+        default=0.0,
+        description="the mud's viscous drag on the axial motion, per length",
+    )
+    modal_ratio: float = Field(
+        default=0.0,
+        ge=0.0,
+        lt=1.0,
+        description="every mode damped by this ratio (simulations only)",
+    )
 
     @model_validator(mode="after")
     def _order(self) -> Damping:
@@ -541,24 +579,50 @@ class Actuator(Strict):
     compensated by the drive with the nominal mass (the stand frame carries it).
     """
 
-    inertia: quantity("inertia", gt=0)
-    bandwidth: PositiveFrequency = 200.0
-    torque_limit: quantity("torque", gt=0) = 50e3
-    torque_rate_limit: quantity("torque_rate", gt=0) = 5e6
+    inertia: quantity("inertia", gt=0) = Field(
+        description="the drive's inertia at the output shaft (M2)",
+    )
+    bandwidth: PositiveFrequency = Field(
+        default=200.0,
+        description="the torque loop's bandwidth (a first-order lag)",
+    )
+    torque_limit: quantity("torque", gt=0) = Field(
+        default=50e3,
+        description="the largest torque the drive applies",
+    )
+    torque_rate_limit: quantity("torque_rate", gt=0) = Field(
+        default=5e6,
+        description="the largest rate of change of its torque",
+    )
     speed_kp: quantity("torsional_damping", gt=0) = Field(
         default=2000.0,
         description="inner speed loop (speed command)",
     )
-    speed_ki: quantity("torsional_stiffness", ge=0) = 2e4
+    speed_ki: quantity("torsional_stiffness", ge=0) = Field(
+        default=2e4,
+        description="inner speed loop's integral gain (speed command)",
+    )
     mass: quantity("mass", gt=0) | None = Field(default=None, description="axial channel")
-    force_bandwidth: PositiveFrequency = 200.0
-    force_limit: quantity("force", gt=0) = 500e3
-    force_rate_limit: quantity("force_rate", gt=0) = 50e6
+    force_bandwidth: PositiveFrequency = Field(
+        default=200.0,
+        description="axial: the force loop's bandwidth",
+    )
+    force_limit: quantity("force", gt=0) = Field(
+        default=500e3,
+        description="axial: the largest force",
+    )
+    force_rate_limit: quantity("force_rate", gt=0) = Field(
+        default=50e6,
+        description="axial: the largest rate of change of the force",
+    )
     axial_speed_kp: quantity("damping", gt=0) = Field(
         default=2e5,
         description="axial speed loop (speed command)",
     )
-    axial_speed_ki: quantity("stiffness", ge=0) = 2e6
+    axial_speed_ki: quantity("stiffness", ge=0) = Field(
+        default=2e6,
+        description="axial speed loop's integral gain (speed command)",
+    )
     lateral_mass: quantity("mass", gt=0) | None = Field(
         default=None,
         description=(
@@ -571,69 +635,137 @@ class Actuator(Strict):
         default=None,
         description="of the tilting head",
     )
-    lateral_moment_bandwidth: PositiveFrequency = 100.0
-    lateral_moment_limit: quantity("torque", gt=0) = 20e3
-    lateral_moment_rate_limit: quantity("torque_rate", gt=0) = 2e6
-    tilt_speed_kp: quantity("torsional_damping", gt=0) = 2000.0
-    tilt_speed_ki: quantity("torsional_stiffness", ge=0) = 2e4
-    lateral_force_bandwidth: PositiveFrequency = 100.0
-    lateral_force_limit: quantity("force", gt=0) = 50e3
-    lateral_force_rate_limit: quantity("force_rate", gt=0) = 5e6
+    lateral_moment_bandwidth: PositiveFrequency = Field(
+        default=100.0,
+        description="lateral: the moment drive's bandwidth",
+    )
+    lateral_moment_limit: quantity("torque", gt=0) = Field(
+        default=20e3,
+        description="lateral: the largest bending moment",
+    )
+    lateral_moment_rate_limit: quantity("torque_rate", gt=0) = Field(
+        default=2e6,
+        description="lateral: the largest rate of change of the moment",
+    )
+    tilt_speed_kp: quantity("torsional_damping", gt=0) = Field(
+        default=2000.0,
+        description="lateral: the tilt speed loop's proportional gain",
+    )
+    tilt_speed_ki: quantity("torsional_stiffness", ge=0) = Field(
+        default=2e4,
+        description="lateral: the tilt speed loop's integral gain",
+    )
+    lateral_force_bandwidth: PositiveFrequency = Field(
+        default=100.0,
+        description="lateral: the force drive's bandwidth",
+    )
+    lateral_force_limit: quantity("force", gt=0) = Field(
+        default=50e3,
+        description="lateral: the largest lateral force",
+    )
+    lateral_force_rate_limit: quantity("force_rate", gt=0) = Field(
+        default=5e6,
+        description="lateral: the largest rate of change of the lateral force",
+    )
     lateral_speed_kp: quantity("damping", gt=0) = Field(
         default=2e4,
         description="lateral speed loop (speed command)",
     )
-    lateral_speed_ki: quantity("stiffness", ge=0) = 2e5
+    lateral_speed_ki: quantity("stiffness", ge=0) = Field(
+        default=2e5,
+        description="lateral: the speed loop's integral gain",
+    )
 
 
 class Coupling(Strict):
     """M3: stand elasticity between actuator and specimen top."""
 
-    torsional_stiffness: quantity("torsional_stiffness", gt=0)
-    torsional_damping: NonNegTorsionalDamping = 0.0
+    torsional_stiffness: quantity("torsional_stiffness", gt=0) = Field(
+        description="torsional stiffness between the actuator and the specimen's top (M3)",
+    )
+    torsional_damping: NonNegTorsionalDamping = Field(default=0.0, description="its damping")
     axial_stiffness: quantity("stiffness", gt=0) | None = Field(
         default=None,
         description="axial channel",
     )
-    axial_damping: NonNegDamping = 0.0
+    axial_damping: NonNegDamping = Field(default=0.0, description="the axial coupling's damping")
     lateral_stiffness: quantity("stiffness", gt=0) | None = Field(
         default=None,
         description="lateral channel",
     )
-    lateral_damping: NonNegDamping = 0.0
+    lateral_damping: NonNegDamping = Field(
+        default=0.0,
+        description="the lateral coupling's damping",
+    )
     bending_stiffness: quantity("torsional_stiffness", gt=0) | None = Field(
         default=None,
         description="tilt",
     )
-    bending_damping: NonNegTorsionalDamping = 0.0
+    bending_damping: NonNegTorsionalDamping = Field(
+        default=0.0,
+        description="the tilt coupling's damping",
+    )
 
 
 class Sensors(Strict):
     torque_noise: quantity("torque", ge=0) = Field(default=0.0, description="standard deviation")
-    speed_noise: quantity("angular_velocity", ge=0) = 0.0
+    speed_noise: quantity("angular_velocity", ge=0) = Field(
+        default=0.0,
+        description="standard deviation of the noise on the interface speed",
+    )
     torque_resolution: quantity("torque", ge=0) = Field(
         default=0.0,
         description="quantisation step (0: none)",
     )
-    speed_resolution: quantity("angular_velocity", ge=0) = 0.0
+    speed_resolution: quantity("angular_velocity", ge=0) = Field(
+        default=0.0,
+        description="quantisation step of the interface speed (0: none)",
+    )
     force_noise: quantity("force", ge=0) = Field(default=0.0, description="axial channel")
-    axial_speed_noise: quantity("velocity", ge=0) = 0.0
-    force_resolution: quantity("force", ge=0) = 0.0
-    axial_speed_resolution: quantity("velocity", ge=0) = 0.0
+    axial_speed_noise: quantity("velocity", ge=0) = Field(
+        default=0.0,
+        description="standard deviation of the noise on the interface axial speed",
+    )
+    force_resolution: quantity("force", ge=0) = Field(
+        default=0.0,
+        description="quantisation step of the interface axial force (0: none)",
+    )
+    axial_speed_resolution: quantity("velocity", ge=0) = Field(
+        default=0.0,
+        description="quantisation step of the interface axial speed (0: none)",
+    )
     lateral_force_noise: quantity("force", ge=0) = Field(
         default=0.0,
         description="lateral channel, each axis",
     )
-    lateral_speed_noise: quantity("velocity", ge=0) = 0.0
-    lateral_force_resolution: quantity("force", ge=0) = 0.0
-    lateral_speed_resolution: quantity("velocity", ge=0) = 0.0
+    lateral_speed_noise: quantity("velocity", ge=0) = Field(
+        default=0.0,
+        description="standard deviation of the noise on each lateral interface speed",
+    )
+    lateral_force_resolution: quantity("force", ge=0) = Field(
+        default=0.0,
+        description="quantisation step of each lateral interface force (0: none)",
+    )
+    lateral_speed_resolution: quantity("velocity", ge=0) = Field(
+        default=0.0,
+        description="quantisation step of each lateral interface speed (0: none)",
+    )
     moment_noise: quantity("torque", ge=0) = Field(
         default=0.0,
         description="lateral channel, bending moment",
     )
-    tilt_rate_noise: quantity("angular_velocity", ge=0) = 0.0
-    moment_resolution: quantity("torque", ge=0) = 0.0
-    tilt_rate_resolution: quantity("angular_velocity", ge=0) = 0.0
+    tilt_rate_noise: quantity("angular_velocity", ge=0) = Field(
+        default=0.0,
+        description="standard deviation of the noise on each interface tilt rate",
+    )
+    moment_resolution: quantity("torque", ge=0) = Field(
+        default=0.0,
+        description="quantisation step of each interface bending moment (0: none)",
+    )
+    tilt_rate_resolution: quantity("angular_velocity", ge=0) = Field(
+        default=0.0,
+        description="quantisation step of each interface tilt rate (0: none)",
+    )
     rock_load_cell: bool = Field(
         default=False,
         description=(
@@ -642,8 +774,14 @@ class Sensors(Strict):
             "the predictive controller, whose model holds them as known loads"
         ),
     )
-    bit_moment_noise: quantity("torque", ge=0) = 0.0
-    bit_moment_resolution: quantity("torque", ge=0) = 0.0
+    bit_moment_noise: quantity("torque", ge=0) = Field(
+        default=0.0,
+        description="standard deviation of the noise on the rock load cell's bending moments",
+    )
+    bit_moment_resolution: quantity("torque", ge=0) = Field(
+        default=0.0,
+        description="quantisation step of the rock load cell's bending moments (0: none)",
+    )
     bit_torque_noise: quantity("torque", ge=0) = Field(
         default=0.0,
         description=(
@@ -652,9 +790,18 @@ class Sensors(Strict):
             "bit-rock law from them (:mod:`hilmpc.control.rock_identification`)"
         ),
     )
-    bit_torque_resolution: quantity("torque", ge=0) = 0.0
-    wob_noise: quantity("force", ge=0) = 0.0
-    wob_resolution: quantity("force", ge=0) = 0.0
+    bit_torque_resolution: quantity("torque", ge=0) = Field(
+        default=0.0,
+        description="quantisation step of the rock load cell's torque on bit (0: none)",
+    )
+    wob_noise: quantity("force", ge=0) = Field(
+        default=0.0,
+        description="standard deviation of the noise on the rock load cell's weight on bit",
+    )
+    wob_resolution: quantity("force", ge=0) = Field(
+        default=0.0,
+        description="quantisation step of the rock load cell's weight on bit (0: none)",
+    )
     bit_speed_sensor: bool = Field(
         default=False,
         description=(
@@ -662,8 +809,14 @@ class Sensors(Strict):
             "without it the identification takes the observer's estimate of the bit speed"
         ),
     )
-    bit_speed_noise: quantity("angular_velocity", ge=0) = 0.0
-    bit_speed_resolution: quantity("angular_velocity", ge=0) = 0.0
+    bit_speed_noise: quantity("angular_velocity", ge=0) = Field(
+        default=0.0,
+        description="standard deviation of the noise on the bit speed sensor",
+    )
+    bit_speed_resolution: quantity("angular_velocity", ge=0) = Field(
+        default=0.0,
+        description="quantisation step of the bit speed sensor (0: none)",
+    )
 
 
 class Delays(Strict):
@@ -708,13 +861,31 @@ class RockLayer(Strict):
     delta = 2 pi ROP / W (Detournay & Defourny 1992; 0: friction only).
     """
 
-    name: str = ""
-    top: quantity("length") | None = None
-    interface_angle: quantity("angle") | None = None
-    azimuth: quantity("angle") = 0.0
-    friction: FallingFriction
-    contact_stiffness: quantity("stiffness", gt=0) = 5e8
-    strength: quantity("pressure", ge=0) = 0.0
+    name: str = Field(default="", description="a label")
+    top: quantity("length") | None = Field(
+        default=None,
+        description=(
+            "depth at which the layer's upper interface crosses the hole's axis (not for the "
+            "first layer)"
+        ),
+    )
+    interface_angle: quantity("angle") | None = Field(
+        default=None,
+        description="alpha, the interface's angle to the hole's axis, in (0, 90] deg",
+    )
+    azimuth: quantity("angle") = Field(
+        default=0.0,
+        description="the direction in the bit plane in which the interface dips",
+    )
+    friction: FallingFriction = Field(description="the rock's falling friction law")
+    contact_stiffness: quantity("stiffness", gt=0) = Field(
+        default=5e8,
+        description="the rock's axial stiffness under the whole bit face",
+    )
+    strength: quantity("pressure", ge=0) = Field(
+        default=0.0,
+        description="intrinsic specific energy (the cutting torque's scale)",
+    )
 
     @model_validator(mode="after")
     def _angle(self) -> RockLayer:
@@ -735,9 +906,12 @@ class Formation(Strict):
     with the pressure that gives the bending moment).
     """
 
-    start_depth: quantity("length") = 0.0
-    torque_weighting: Literal["area", "load"] = "area"
-    layers: list[RockLayer] = Field(min_length=1)
+    start_depth: quantity("length") = Field(default=0.0, description="the bit's depth at t = 0")
+    torque_weighting: Literal["area", "load"] = Field(
+        default="area",
+        description="area or load: how the rocks' torques are weighted",
+    )
+    layers: list[RockLayer] = Field(min_length=1, description="the rock layers from the top down")
 
     @model_validator(mode="after")
     def _ordered(self) -> Formation:
@@ -894,13 +1068,19 @@ class SweepParameter(Strict):
     """A grid axis (``values`` or ``start``/``stop``/``count``) or, for a Monte-Carlo
     study, a uniformly distributed value in [``low``, ``high``]."""
 
-    key: str
-    values: list[float | str | int] | None = None
-    start: float | None = None
-    stop: float | None = None
-    count: int | None = Field(default=None, ge=1)
-    low: float | None = None
-    high: float | None = None
+    key: str = Field(description="the dotted key to vary (as --set takes it)")
+    values: list[float | str | int] | None = Field(
+        default=None,
+        description="the values (a grid axis)",
+    )
+    start: float | None = Field(default=None, description="the first value of an even grid")
+    stop: float | None = Field(default=None, description="the last value")
+    count: int | None = Field(default=None, ge=1, description="the grid's points")
+    low: float | None = Field(
+        default=None,
+        description="Monte-Carlo: the lower bound of a uniform draw",
+    )
+    high: float | None = Field(default=None, description="Monte-Carlo: the upper bound")
 
     @property
     def random(self) -> bool:
@@ -933,10 +1113,16 @@ class SweepParameter(Strict):
 
 
 class Sweep(Strict):
-    parameters: list[SweepParameter] = Field(min_length=1)
-    overlay: str | None = "omega_bit"
+    parameters: list[SweepParameter] = Field(
+        min_length=1,
+        description="the grid's axes (or Monte-Carlo draws)",
+    )
+    overlay: str | None = Field(
+        default="omega_bit",
+        description="plot every point's bit speed over each other",
+    )
     samples: int | None = Field(default=None, ge=1, description="Monte-Carlo study: number of runs")
-    seed: int = 0
+    seed: int = Field(default=0, description="the Monte-Carlo draws' seed")
 
     @model_validator(mode="after")
     def _monte_carlo(self) -> Sweep:
@@ -952,10 +1138,17 @@ class Sweep(Strict):
 class FrequencyStudy(Strict):
     """First natural frequencies against the length of one section (log-log plot)."""
 
-    section: int = Field(default=0, ge=0)
-    lengths: list[PositiveLength] = Field(min_length=2)
-    specimen: str | None = None
-    count: int = Field(default=3, ge=1, le=20)
+    section: int = Field(
+        default=0,
+        ge=0,
+        description="the index of the section whose length varies",
+    )
+    lengths: list[PositiveLength] = Field(min_length=2, description="its lengths")
+    specimen: str | None = Field(
+        default=None,
+        description="a model file whose first torsional frequency is marked (the BHA specimen)",
+    )
+    count: int = Field(default=3, ge=1, le=20, description="frequencies per length")
 
 
 class TorqueDragStudy(Strict):
@@ -970,16 +1163,37 @@ class TorqueDragStudy(Strict):
     and its number of bit depths; the integration step; the stiff string's state beside
     the soft string's (``stiff_string``, its ``element_length``)."""
 
-    survey: str
-    bit_depth: PositiveLength | None = None
-    friction_cased: NonNegDimensionless = 0.2
-    friction_open: NonNegDimensionless = 0.3
-    shoe: NonNegLength = 0.0
-    torque_on_bit: quantity("torque", ge=0) | None = None
+    survey: str = Field(description="the survey file, relative to the scenario file")
+    bit_depth: PositiveLength | None = Field(
+        default=None,
+        description="the bit's measured depth (default: the survey's last station)",
+    )
+    friction_cased: NonNegDimensionless = Field(
+        default=0.2,
+        description="friction factor above the shoe",
+    )
+    friction_open: NonNegDimensionless = Field(
+        default=0.3,
+        description="friction factor of the open hole",
+    )
+    shoe: NonNegLength = Field(default=0.0, description="the casing shoe's measured depth")
+    torque_on_bit: quantity("torque", ge=0) | None = Field(
+        default=None,
+        description="torque on bit, on bottom (default: the bit law's at the rig speed)",
+    )
     broomstick_frictions: list[NonNegDimensionless] = Field(
-        default_factory=lambda: [0.0, 0.1, 0.2, 0.3, 0.4], min_length=1, max_length=10)
-    broomstick_depths: int = Field(default=10, ge=2, le=200)
-    step: PositiveLength = 10.0
+        default_factory=lambda: [0.0, 0.1, 0.2, 0.3, 0.4],
+        min_length=1,
+        max_length=10,
+        description="the broomstick plot's friction factors",
+    )
+    broomstick_depths: int = Field(
+        default=10,
+        ge=2,
+        le=200,
+        description="the broomstick plot's number of bit depths",
+    )
+    step: PositiveLength = Field(default=10.0, description="the soft string's integration step")
     stiff_string: StrictBool = Field(
         default=True,
         description=(
@@ -987,15 +1201,33 @@ class TorqueDragStudy(Strict):
             "string's, with this element length (default the model's mesh)"
         ),
     )
-    element_length: PositiveLength | None = None
+    element_length: PositiveLength | None = Field(
+        default=None,
+        description="the stiff string's element length",
+    )
 
 
 class Mismatch(Strict):
     """True hardware parameters relative to the controller's nominal ones (0.1 = +10 %)."""
 
-    actuator_inertia: float = Field(default=0.0, gt=-0.9, le=10.0)
-    coupling_stiffness: float = Field(default=0.0, gt=-0.9, le=10.0)
-    coupling_damping: float = Field(default=0.0, gt=-1.0, le=10.0)
+    actuator_inertia: float = Field(
+        default=0.0,
+        gt=-0.9,
+        le=10.0,
+        description="the true actuator inertia relative to the nominal (0.1: +10 %)",
+    )
+    coupling_stiffness: float = Field(
+        default=0.0,
+        gt=-0.9,
+        le=10.0,
+        description="the true torsional coupling stiffness, relative",
+    )
+    coupling_damping: float = Field(
+        default=0.0,
+        gt=-1.0,
+        le=10.0,
+        description="the true torsional coupling damping, relative",
+    )
     actuator_mass: float = Field(
         default=0.0,
         gt=-0.9,
@@ -1011,18 +1243,48 @@ class Mismatch(Strict):
             "against the true moving mass (0: exact)"
         ),
     )
-    coupling_axial_stiffness: float = Field(default=0.0, gt=-0.9, le=10.0)
-    coupling_axial_damping: float = Field(default=0.0, gt=-1.0, le=10.0)
+    coupling_axial_stiffness: float = Field(
+        default=0.0,
+        gt=-0.9,
+        le=10.0,
+        description="axial coupling stiffness, relative",
+    )
+    coupling_axial_damping: float = Field(
+        default=0.0,
+        gt=-1.0,
+        le=10.0,
+        description="axial coupling damping, relative",
+    )
     actuator_lateral_mass: float = Field(
         default=0.0,
         gt=-0.9,
         le=10.0,
         description="lateral channel",
     )
-    coupling_lateral_stiffness: float = Field(default=0.0, gt=-0.9, le=10.0)
-    coupling_lateral_damping: float = Field(default=0.0, gt=-1.0, le=10.0)
-    actuator_tilt_inertia: float = Field(default=0.0, gt=-0.9, le=10.0)
-    coupling_bending_stiffness: float = Field(default=0.0, gt=-0.9, le=10.0)
+    coupling_lateral_stiffness: float = Field(
+        default=0.0,
+        gt=-0.9,
+        le=10.0,
+        description="lateral coupling stiffness, relative",
+    )
+    coupling_lateral_damping: float = Field(
+        default=0.0,
+        gt=-1.0,
+        le=10.0,
+        description="lateral coupling damping, relative",
+    )
+    actuator_tilt_inertia: float = Field(
+        default=0.0,
+        gt=-0.9,
+        le=10.0,
+        description="the tilting head's inertia, relative",
+    )
+    coupling_bending_stiffness: float = Field(
+        default=0.0,
+        gt=-0.9,
+        le=10.0,
+        description="the tilt coupling's stiffness, relative",
+    )
 
 
 class RockMismatch(Strict):
@@ -1031,8 +1293,18 @@ class RockMismatch(Strict):
     reference drill the true rock; the predictive controller starts from its prior
     (``hil.rock_prior``, default the described law) and is told nothing of this."""
 
-    static_friction: float = Field(default=0.0, gt=-0.9, le=10.0)
-    kinetic_friction: float = Field(default=0.0, gt=-0.9, le=10.0)
+    static_friction: float = Field(
+        default=0.0,
+        gt=-0.9,
+        le=10.0,
+        description="the true static friction relative to the described one (0.2: +20 %)",
+    )
+    kinetic_friction: float = Field(
+        default=0.0,
+        gt=-0.9,
+        le=10.0,
+        description="the true kinetic friction, relative",
+    )
     decay: float = Field(default=0.0, gt=-0.9, le=10.0, description="-0.5: x0.5, 1.0: x2")
 
     def apply(self, law: FallingFriction) -> FallingFriction:
@@ -1047,11 +1319,20 @@ class RockMismatch(Strict):
 class HilPhase(Strict):
     """One configuration of a phased HIL figure (docs/hil.md)."""
 
-    name: str
-    mode: Literal["ideal", "naive", "predictive"]
-    causality: Literal["torque", "speed"] | None = None
-    actuator_delay: NonNegTime | None = None
-    sensor_delay: NonNegTime | None = None
+    name: str = Field(description="the phase's name (in plots and metrics)")
+    mode: Literal["ideal", "naive", "predictive"] = Field(description="ideal, naive or predictive")
+    causality: Literal["torque", "speed"] | None = Field(
+        default=None,
+        description="torque or speed command at the cut",
+    )
+    actuator_delay: NonNegTime | None = Field(
+        default=None,
+        description="overrides the stand's actuator delay",
+    )
+    sensor_delay: NonNegTime | None = Field(
+        default=None,
+        description="overrides the stand's sensor delay",
+    )
     rock_identification: Literal["on", "off"] | None = Field(
         default=None,
         description="predictive: see Hil",
@@ -1061,11 +1342,28 @@ class HilPhase(Strict):
 class Hil(Strict):
     """Virtual HIL run: the string above the cut in software, the BHA on the emulated stand."""
 
-    stand: TestStand | None = None
-    mode: Literal["ideal", "naive", "predictive"] = "ideal"
-    causality: Literal["torque", "speed"] = "speed"
-    controller_rate: quantity("frequency", gt=0) = 1000.0
-    emulator_substeps: int = Field(default=4, ge=1, le=64)
+    stand: TestStand | None = Field(
+        default=None,
+        description="the test stand: a file (models/stands/*.toml) or a table",
+    )
+    mode: Literal["ideal", "naive", "predictive"] = Field(
+        default="ideal",
+        description="ideal (no stand, no delay), naive (uncompensated) or predictive",
+    )
+    causality: Literal["torque", "speed"] = Field(
+        default="speed",
+        description="what is commanded at the cut: the actuator's torque or its speed",
+    )
+    controller_rate: quantity("frequency", gt=0) = Field(
+        default=1000.0,
+        description="the control rate (1 / period)",
+    )
+    emulator_substeps: int = Field(
+        default=4,
+        ge=1,
+        le=64,
+        description="the emulated stand's steps per control period",
+    )
     controller_substeps: int | None = Field(
         default=2,
         ge=1,
@@ -1085,9 +1383,15 @@ class Hil(Strict):
             "samples, :func:`hilmpc.sim.newmark.substepped`)"
         ),
     )
-    compute_delay: NonNegTime = 0.0
-    seed: int = 0
-    mismatch: Mismatch = Field(default_factory=Mismatch)
+    compute_delay: NonNegTime = Field(
+        default=0.0,
+        description="the controller's own computing delay, added to the actuator delay",
+    )
+    seed: int = Field(default=0, description="the seed of the sensor noise")
+    mismatch: Mismatch = Field(
+        default_factory=Mismatch,
+        description="the true stand against the controller's nominal one",
+    )
     rock_mismatch: RockMismatch = Field(
         default_factory=RockMismatch,
         description=(
@@ -1095,7 +1399,10 @@ class Hil(Strict):
             "predictive controller's prior belief of the bit law (default: the model's bit law)"
         ),
     )
-    rock_prior: FallingFriction | None = None
+    rock_prior: FallingFriction | None = Field(
+        default=None,
+        description="the controller's prior belief of the bit law (default: the described law)",
+    )
     rock_identification: Literal["on", "off"] = Field(
         default="on",
         description=(
@@ -1179,7 +1486,10 @@ class Hil(Strict):
             "error, bearing friction): standard deviation of their change per control period"
         ),
     )
-    observer_offset_force_noise: quantity("force", gt=0) = 10.0
+    observer_offset_force_noise: quantity("force", gt=0) = Field(
+        default=10.0,
+        description="axial: the offset states' change per period, standard deviation",
+    )
     observer_lateral_force_noise: quantity("force", gt=0) = Field(
         default=100.0,
         description=(
@@ -1187,8 +1497,14 @@ class Hil(Strict):
             "force at its top, the bending moment at the bit), and the offsets"
         ),
     )
-    observer_bit_moment_noise: quantity("torque", gt=0) = 500.0
-    observer_offset_lateral_noise: quantity("force", gt=0) = 1.0
+    observer_bit_moment_noise: quantity("torque", gt=0) = Field(
+        default=500.0,
+        description="lateral: O3's process noise on the bit's bending moment",
+    )
+    observer_offset_lateral_noise: quantity("force", gt=0) = Field(
+        default=1.0,
+        description="lateral: the offset states' change per period",
+    )
     blind_time: quantity("time", gt=0) = Field(
         default=0.1,
         description=(
@@ -1198,7 +1514,10 @@ class Hil(Strict):
     )
     estimator: Literal["kalman", "mhe"] = Field(default="mhe", description="O3")
     mhe_horizon: int = Field(default=5, ge=1, le=100, description="control periods in the window")
-    phases: list[HilPhase] = Field(default_factory=list)
+    phases: list[HilPhase] = Field(
+        default_factory=list,
+        description="the phases of a phased figure, each run against the reference",
+    )
 
 
 # what a HIL channel needs of the stand file: (table, key, what it is)
