@@ -26,7 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # bottom up; a package of the old layout sits where its code went
 LAYERS = ["version", "errors", "units", "results", "shipped", "threads", "signals", "well",
           "config", "physics", "reduction", "sim", "stand", "analysis", "drag", "control",
-          "controller", "codegen", "hil", "runner", "bench", "rig", "sweep", "api", "cli"]
+          "controller", "codegen", "hil", "runner", "bench", "rig", "sweep", "parameter_sweep",
+          "api", "cli"]
 
 
 def layer(path: str) -> int:

@@ -276,7 +276,7 @@ def run(scenario: ScenarioLike, out: str | Path | None = None, progress: bool = 
 
 def sweep(scenario: ScenarioLike, params: Sequence[str] | None = None,
           out: str | Path | None = None, jobs: int = 1, scheduler: str | None = None,
-          resume: bool = False, progress: bool = False) -> dict:
+          resume: bool = False, progress: bool = False, retries: int = 1) -> dict:
     """What ``hilmpc sweep`` does: run every point of a parameter grid.
 
     Parameters
@@ -293,16 +293,19 @@ def sweep(scenario: ScenarioLike, params: Sequence[str] | None = None,
         Local worker processes, or the address of a running Dask scheduler.
     resume
         Run only the points an interrupted sweep has not finished.
+    retries
+        How many more times a point that failed runs before it counts as failed.
 
     Returns
     -------
     dict
         The sweep's summary (``sweep.json``).
     """
-    from hilmpc.sweep import run_sweep
+    from hilmpc.parameter_sweep import run_sweep
 
     return run_sweep(resolve(str(scenario)), out, list(params) if params else None,
-                     jobs=jobs, scheduler=scheduler, progress=progress, resume=resume)
+                     jobs=jobs, scheduler=scheduler, progress=progress, resume=resume,
+                     retries=retries)
 
 
 def generate_controller(scenario: ScenarioLike, out: str | Path, prefix: str = "hilmpc",

@@ -73,6 +73,17 @@ def _positive(kind: type):
 _positive_int, _positive_number = _positive(int), _positive(float)
 
 
+def _count(text: str) -> int:
+    """An argparse type: an integer from 0 to 10."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 0 <= value <= 10:
+        raise argparse.ArgumentTypeError(f"must be from 0 to 10, got {text!r}")
+    return value
+
+
 def _udp_address(text: str) -> tuple[str, int]:
     """``HOST:PORT`` resolved to an IPv4 address (the rig link is IPv4)."""
     import socket
@@ -145,12 +156,14 @@ def cmd_run(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from hilmpc.sweep import run_sweep
+    from hilmpc.parameter_sweep import run_sweep
 
     s = run_sweep(args.scenario, args.out, args.param, _overrides(args.set), args.model,
                   jobs=args.jobs, scheduler=args.scheduler, progress=not args.quiet,
-                  resume=args.resume)
+                  resume=args.resume, retries=args.retries)
     resumed = f", {s['resumed_points']} kept from before" if s["resumed_points"] else ""
+    if s["retried_points"]:
+        resumed += f", {s['retried_points']} retried"
     print(f"{s['scenario']}: {s['points']} points over {', '.join(s['parameters'])} in "
           f"{s['wall_time_s']:.1f} s ({s['executor']}{resumed})")
     print(f"results in {s['_out']}/ (table.csv, sweep.json, plots *.png)")
@@ -515,6 +528,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--model", choices=["m0", "m1"])
     s.add_argument("--jobs", type=_positive_int, default=1, help="local worker processes")
     s.add_argument("--scheduler", help="address of a running Dask scheduler")
+    s.add_argument("--retries", type=_count, default=1,
+                   help="runs more of a point that failed before it counts as failed")
     s.add_argument("--quiet", action="store_true")
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted sweep: run only the points it has not "

@@ -131,7 +131,7 @@ def write_timeseries(result: SimulationResult, out: Path) -> None:
     write_csv(out / "timeseries.csv", cols)
     mat = {k: np.asarray(v) for k, v in cols.items()}
     mat.update(field_t_s=result.field_t, twist_rad=result.twist, node_x_m=result.node_x)
-    scipy.io.savemat(out / "timeseries.mat", mat, do_compression=True)
+    scipy.io.savemat(out / "timeseries.mat", mat, do_compression=True, long_field_names=True)
 
 
 def _in(out: Path | None, name: str) -> Path | None:

@@ -53,21 +53,21 @@ _RENAMED = {
     "wz_cut": Signal("cut_tilt_rate_z", "rad/s", "slope rate at the cut, z"),
 }
 
-# the units of a HIL run's own names, by their words
-_HIL_UNITS = (("speed", "rad/s"), ("torque", "N*m"), ("moment", "N*m"), ("force", "N"),
-              ("wob", "N"), ("lateral", "m"), ("friction", "1"), ("decay", "1"),
-              ("stick", "1"))
+# the units of a HIL run's own names, by their words, the first that matches
+_WORD_UNITS = (("tilt_rate", "rad/s"), ("axial_speed", "m/s"), ("lateral_speed", "m/s"),
+               ("speed", "rad/s"), ("torque", "N*m"), ("moment", "N*m"), ("force", "N"),
+               ("wob", "N"), ("load", "N"), ("lateral", "m"))
 
 
 def unit_of(name: str) -> str:
-    """The SI unit of a public signal name (``"1"``: dimensionless). Axial and lateral
-    speeds are in m/s, tilt rates in rad/s."""
+    """The SI unit of a public signal name (``"1"``: dimensionless: the stick flag, the
+    identified friction coefficients and decay). A HIL run's names say their quantity:
+    ``interface_tilt_rate_y`` [rad/s], ``software_cut_axial_speed`` [m/s],
+    ``actuator_moment_y`` [N*m], ``interface_lateral_y`` [m]."""
     for signal in _RENAMED.values():
         if signal.name == name:
             return signal.unit
-    if "axial_speed" in name or "lateral_speed" in name:
-        return "m/s"
-    for word, unit in _HIL_UNITS:
+    for word, unit in _WORD_UNITS:
         if word in name:
             return unit
     return "1"

@@ -24,6 +24,20 @@ def test_the_package_loads_the_api_only_when_used():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
+def test_no_module_shadows_a_name_of_the_api():
+    """``hilmpc.sweep`` is the API's function even after every module is imported (a
+    module hilmpc/sweep.py would take its place as an attribute of the package)."""
+    import importlib
+    import pkgutil
+
+    modules = {m.name.split(".")[1] for m in pkgutil.iter_modules(hilmpc.__path__,
+                                                                  "hilmpc.")}
+    assert not modules & set(hilmpc._API)
+    for m in pkgutil.walk_packages(hilmpc.__path__, "hilmpc."):
+        importlib.import_module(m.name)
+    assert all(callable(getattr(hilmpc, name)) for name in hilmpc._API)
+
+
 def test_load_scenario_by_name_with_overrides_and_errors(tmp_path):
     sc = hilmpc.load_scenario("stick_slip", operation__weight_on_bit="120 kN")
     assert sc.operation.weight_on_bit == pytest.approx(120e3)
@@ -93,3 +107,19 @@ def test_run_hil_picks_the_predictive_phase_and_judges_it(tmp_path):
     assert hil.reference.kind == "reference" and "bit_speed" in hil.reference.signals
     [fig] = hil.plot()
     assert fig.get_label() == "hil"
+
+
+def test_every_signal_has_its_unit():
+    from hilmpc.signals import column, unit_of
+
+    expected = {"bit_speed": "rad/s", "interface_speed": "rad/s", "interface_torque": "N*m",
+                "interface_axial_speed": "m/s", "software_cut_axial_speed": "m/s",
+                "interface_force": "N", "interface_lateral_force_y": "N",
+                "interface_lateral_speed_z": "m/s", "interface_moment_y": "N*m",
+                "interface_tilt_rate_y": "rad/s", "software_cut_tilt_rate_z": "rad/s",
+                "actuator_torque": "N*m", "actuator_moment_y": "N*m", "actuator_speed": "rad/s",
+                "interface_lateral_y": "m", "contact_force_max": "N", "wob": "N",
+                "stick": "1", "identified_static_friction": "1", "identified_decay": "1",
+                "bit_axial_speed": "m/s", "cut_tilt_rate_y": "rad/s", "hook_load": "N"}
+    assert {n: unit_of(n) for n in expected} == expected
+    assert column("interface_tilt_rate_y") == "interface_tilt_rate_y_rad_s"

@@ -321,12 +321,12 @@ def test_an_input_error_in_a_sweep_worker_reaches_the_parent(tmp_path):
     import pickle
 
     from hilmpc.errors import InputError
-    from hilmpc.sweep import _execute
+    from hilmpc.parameter_sweep import _execute
 
     err = pickle.loads(pickle.dumps(InputError("f.toml", "a.b", "is wrong")))
     assert (err.file, err.key, err.problem, str(err)) == ("f.toml", "a.b", "is wrong",
                                                          "f.toml: a.b: is wrong")
-    point = ({"name": "x"}, "point.toml", {}, str(tmp_path / "p"))
+    point = (0, ({"name": "x"}, "point.toml", {}, {}), tmp_path / "p")
     with pytest.raises(InputError, match="point.toml"):
-        _execute([point, point], jobs=2, scheduler=None, progress=False)
+        _execute([point, point], jobs=2, scheduler=None, progress=False, retries=1)
     assert not (tmp_path / "p").exists()

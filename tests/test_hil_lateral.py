@@ -119,3 +119,23 @@ def test_in_an_inclined_hole_the_split_starts_from_the_string_on_the_wall():
     assert ref.signals["z_cut"][0] < -0.025
     assert f["whole_run"]["lateral_cut"]["J2_vector"] <= 0.10
     assert f["global"]["bit_speed"]["J2"] <= 0.03
+
+
+@pytest.mark.slow
+def test_the_five_channel_run_writes_its_files(tmp_path):
+    """`hilmpc run` of the lateral phases writes every channel's time series with its unit
+    in the column's name, as CSV and as .mat (struct fields past MATLAB's old 31
+    characters: software_cut_lateral_speed_y_m_s)."""
+    import scipy.io
+
+    from hilmpc.cli import main
+
+    out = tmp_path / "lat"
+    assert main(["run", "hil_lateral_phases", "--out", str(out), "--quiet", "--set",
+                 "simulation.duration=0.4", "--set", "simulation.analysis_start=0.2"]) == 0
+    header = (out / "timeseries_4_predictive.csv").read_text().splitlines()[0].split(",")
+    assert {"interface_tilt_rate_y_rad_s", "software_cut_lateral_speed_y_m_s",
+            "interface_moment_z_Nm", "bit_speed_rad_s"} <= set(header)
+    mat = scipy.io.loadmat(out / "timeseries.mat")
+    assert set(header) == set(mat["phase_4_predictive"].dtype.names)
+    assert "bit_speed_rad_s" in mat["reference"].dtype.names

@@ -364,7 +364,7 @@ def test_rock_sweep_table_and_plot(tmp_path):
     """The sweep table's rock columns from a run's metrics (predictive beside the
     uncompensated phase, truth and identified law) and the study's plot."""
     from hilmpc.analysis.plots import rock_sweep
-    from hilmpc.sweep import row_metrics
+    from hilmpc.parameter_sweep import row_metrics
 
     def run(mode, j2):
         return {"mode": mode, "stable": True, "stopped_at_s": None,
@@ -399,7 +399,7 @@ def test_the_sweep_table_has_the_lateral_figures():
     """A run with the lateral channel gives the sweep table the lateral J2 at the cut over
     the first cycle and over the whole run (hil_lateral_seed_sweep); a run without it
     has neither column."""
-    from hilmpc.sweep import row_metrics
+    from hilmpc.parameter_sweep import row_metrics
 
     run = {"mode": "predictive", "stable": True, "stopped_at_s": None,
            "global": {"bit_speed": {"J2": 0.013}, "interface_torque": {"J2": 0.01},

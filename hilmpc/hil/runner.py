@@ -79,7 +79,8 @@ def hil_run(scenario: Scenario, out: Path, controller: str = "c",
     ref_cols = {"t_s": ref.t, **{column(k): v for k, v in public(ref.signals).items()}}
     write_csv(out / "timeseries_reference.csv", ref_cols)
     mat["reference"] = {k: np.asarray(v, float) for k, v in ref_cols.items()}
-    scipy.io.savemat(out / "timeseries.mat", mat, do_compression=True)
+    # struct fields are column names with their unit, up to 63 characters (MATLAB 7.6)
+    scipy.io.savemat(out / "timeseries.mat", mat, do_compression=True, long_field_names=True)
     title = physics_title(scenario)
     _plot(panels, ref, out / "hil.png", title, metrics["runs"])
     identified = [(n, r) for n, r in panels if "identified_static_friction" in r.signals]

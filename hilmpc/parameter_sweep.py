@@ -1,11 +1,14 @@
 """``hilmpc sweep``: a grid of scenario variants, run in parallel, collected in one table.
 
-Points run in local processes (``--jobs N``) or on an existing Dask cluster
-(``--scheduler ADDRESS``, optional extra ``hilmpc[dask]``). Each point writes its own
-complete result directory under ``points/``; the sweep directory appears only when every
-point has finished (see :func:`run_sweep`). An interrupted sweep keeps its completed
-points, and ``hilmpc sweep ... --resume`` runs only the others. Worker processes end with
-their parent.
+Points run in this process, in local processes (``--jobs N``) or on a Dask cluster
+(``--scheduler ADDRESS``, optional extra ``hilmpc[dask]``), always the same way: the
+workers compute and the client writes. A point's task carries its whole document and the
+files it names; it returns its result directory as data, which the client writes as it
+arrives into ``points/NNN/``, so a worker needs nothing of the client's but the
+scheduler's address. The sweep directory appears only when every point has finished (see
+:func:`run_sweep`). A failed point is retried (``--retries``), then reported and the
+others go on; an interrupted sweep keeps its completed points, and ``hilmpc sweep ...
+--resume`` runs only the others. Local worker processes end with their parent.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import os
 import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -71,24 +75,82 @@ def parse_param(text: str) -> SweepParameter:
         raise InputError(None, f"--param {key}", f"cannot read {spec!r}: {exc}") from None
 
 
-def _run_point(doc: dict, file: str, origins: dict, out: str) -> None:
-    """Worker: validate and run one point (top-level so that it pickles) into its own
-    complete result directory ``out`` (a resumed sweep passes only the points not yet
-    complete: :func:`run_sweep`); one BLAS thread, on a Dask worker too."""
+def input_files(doc: Any) -> dict[str, bytes]:
+    """The files a point's document names (a survey, a state file to start from: every
+    string that is the absolute path of an existing file), with their contents: they
+    travel with the point's task, so that a worker needs no file of the client's."""
+    found: dict[str, bytes] = {}
+
+    def walk(node: Any) -> None:
+        if isinstance(node, dict):
+            for v in node.values():
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+        elif isinstance(node, str) and node.startswith("/") and node not in found:
+            path = Path(node)
+            if path.is_file():
+                found[node] = path.read_bytes()
+
+    walk(doc)
+    return found
+
+
+def _renamed(node: Any, mapping: dict[str, str]) -> Any:
+    """``node`` with every string that is a key of ``mapping`` replaced by its value."""
+    if isinstance(node, dict):
+        return {k: _renamed(v, mapping) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_renamed(v, mapping) for v in node]
+    return mapping.get(node, node) if isinstance(node, str) else node
+
+
+def compute_point(doc: dict, file: str, origins: dict,
+                  inputs: dict[str, bytes]) -> dict[str, bytes]:
+    """Worker: validate and run one point; returns its result directory as data, each
+    file's path (relative) and bytes (metrics, time series, final state, plots).
+
+    Top-level so that it pickles. It runs in a temporary directory of the worker's own;
+    the files the point names arrive as ``inputs`` (:func:`input_files`) and are written
+    there, and the names they had on the client are put back into what it returns. One
+    BLAS thread, on a Dask worker too."""
     from hilmpc.runner import simulation_run
 
     single_blas_thread()
-
-    scenario = validate_scenario(doc, file, origins)
-    with atomic_directory(Path(out)) as tmp:
+    with tempfile.TemporaryDirectory(prefix="hilmpc-point-") as scratch:
+        root = Path(scratch)
+        here: dict[str, str] = {}
+        for k, (name, data) in enumerate(sorted(inputs.items())):
+            local = root / "inputs" / str(k) / Path(name).name
+            local.parent.mkdir(parents=True)
+            local.write_bytes(data)
+            here[name] = str(local)
+        back = {v: k for k, v in here.items()}
+        scenario = validate_scenario(_renamed(doc, here), file, origins)
+        out = root / "point"
+        out.mkdir()
         if scenario.kind == "hil":
             from hilmpc.hil.runner import hil_run
 
-            metrics = hil_run(scenario, tmp)
+            metrics = hil_run(scenario, out)
         else:
-            metrics = simulation_run(scenario, tmp, progress=False, plots_enabled=False)
-        write_toml(tmp / "scenario.resolved.toml", resolved_document(scenario, __version__))
-        write_json(tmp / "metrics.json", metrics)
+            metrics = simulation_run(scenario, out, progress=False, plots_enabled=False)
+        write_toml(out / "scenario.resolved.toml",
+                   _renamed(resolved_document(scenario, __version__), back))
+        write_json(out / "metrics.json", _renamed(metrics, back))
+        return {p.relative_to(out).as_posix(): p.read_bytes()
+                for p in sorted(out.rglob("*")) if p.is_file()}
+
+
+def write_point(out: Path, files: dict[str, bytes]) -> None:
+    """The client: a point's files (:func:`compute_point`) into its directory ``out``,
+    which appears only when complete."""
+    with atomic_directory(Path(out)) as tmp:
+        for rel, data in files.items():
+            target = tmp / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
 
 
 def _load_point(out: Path) -> dict:
@@ -164,7 +226,7 @@ def row_metrics(metrics: dict) -> dict:
 def run_sweep(path: str | Path, out: str | Path | None = None,
               params: list[str] | None = None, overrides: dict | None = None,
               model: str | None = None, jobs: int = 1, scheduler: str | None = None,
-              progress: bool = True, resume: bool = False) -> dict:
+              progress: bool = True, resume: bool = False, retries: int = 1) -> dict:
     """Run every point of the sweep (``[sweep]`` of the scenario, or ``params``) into
     ``out`` (default ``results/<name>_sweep``): ``points/NNN/`` each a complete run,
     ``table.csv``, ``sweep.json`` and the plots.
@@ -172,6 +234,14 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
     The points are written into ``.<out>.partial`` beside ``out``, which becomes ``out``
     when all are done. An interrupted or failed sweep keeps its completed points there;
     ``resume=True`` runs only the others if the plan (the points' documents) is the same.
+
+    Workers compute, the client writes: each point's task carries its whole document and
+    the files it names (:func:`input_files`), and returns its result as data
+    (:func:`compute_point`), which the client writes as it arrives (:func:`write_point`).
+    A worker needs no file, directory or disk of the client's. A point that fails is
+    retried ``retries`` times (on a Dask cluster, where another worker takes it); one that
+    still fails is a line of the table and of the log, the others go on, and the sweep
+    then ends with a RunFailure, its completed points kept for ``--resume``.
     """
     overrides = dict(overrides or {})
     if model is not None:
@@ -221,8 +291,9 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
     t0 = time.perf_counter()
     work = _working_directory(out_dir, plan, resume, str(path))
     outs = [work / "points" / f"{i:03d}" for i in range(len(grid))]
-    args = [(d, str(path), origins, str(o)) for d, o in zip(point_docs, outs, strict=True)]
-    todo = [a for a, o in zip(args, outs, strict=True) if not (o / "metrics.json").is_file()]
+    todo = [(i, (d, str(path), origins, input_files(d)), o)
+            for i, (d, o) in enumerate(zip(point_docs, outs, strict=True))
+            if not (o / "metrics.json").is_file()]
     def keep_or_remove() -> None:
         done = sum((o / "metrics.json").is_file() for o in outs)
         if done:
@@ -233,23 +304,33 @@ def run_sweep(path: str | Path, out: str | Path | None = None,
 
     try:
         with on_abort(keep_or_remove):
-            _execute(todo, jobs, scheduler, progress)
+            run = _execute(todo, jobs, scheduler, progress, retries)
     except BaseException:
         keep_or_remove()
         raise
-    results = [_load_point(o) for o in outs]
+    failed = run["failed"]
+    results = [None if i in failed else _load_point(o) for i, o in enumerate(outs)]
     table = []
     for i, (values, res) in enumerate(zip(si_values, results, strict=True)):
         row: dict[str, Any] = {"point": i}
         row.update({k: _number(v) for k, v in zip(keys, values, strict=True)})
-        row.update(row_metrics(res["metrics"]))
+        if res is None:
+            row["failed"] = failed[i]
+        else:
+            row.update(row_metrics(res["metrics"]))
         table.append(row)
     write_table(work / "table.csv", table)
+    if failed:
+        for i, message in sorted(failed.items()):
+            print(f"hilmpc: sweep point {i:03d} failed: {message}", file=sys.stderr)
+        keep_or_remove()
+        raise RunFailure(f"{len(failed)} of {len(outs)} sweep points failed (table.csv in "
+                         f"{work} says which); --resume runs them again")
     _sweep_plots(table, keys, results, work, base.sweep.overlay if base.sweep else None,
                  monte_carlo)
     summary = {"scenario": base.name, "hilmpc_version": __version__, "parameters": keys,
                "points": len(grid), "resumed_points": len(grid) - len(todo),
-               "wall_time_s": time.perf_counter() - t0,
+               "retried_points": run["retried"], "wall_time_s": time.perf_counter() - t0,
                "executor": f"dask:{scheduler}" if scheduler else f"processes:{jobs}",
                "table": table}
     write_json(work / "sweep.json", summary)
@@ -317,28 +398,71 @@ def _worker_init(parent: int) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool) -> None:
-    """Run ``_run_point`` for each argument tuple: in this process, in ``jobs`` local
-    worker processes, or on a Dask cluster. A worker that dies is one
-    :class:`~hilmpc.errors.RunFailure`; on any failure or interrupt the others are ended."""
+def _suspicious(dask_scheduler, keys: list) -> int:
+    """On the scheduler: how many times the workers running these tasks died."""
+    tasks = dask_scheduler.tasks
+    return sum(getattr(tasks[k], "suspicious", 0) for k in keys if k in tasks)
+
+
+def _execute(tasks: list[tuple], jobs: int, scheduler: str | None, progress: bool,
+             retries: int) -> dict:
+    """Compute each task ``(index, arguments of compute_point, directory)`` in this
+    process, in ``jobs`` local worker processes or on a Dask cluster, and write each
+    result as it arrives. Returns ``{"failed": {index: message}, "retried": count}``.
+
+    A point that raises is submitted again up to ``retries`` times, then recorded as
+    failed; bad input (InputError) and interrupts end the sweep. A local worker that dies
+    is one :class:`~hilmpc.errors.RunFailure` (the pool cannot go on); on a Dask cluster
+    the scheduler gives the point to another worker (counted as retried)."""
     from tqdm import tqdm
 
-    if scheduler:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise InputError(None, "--scheduler",
-                             "dask is not installed (pip install 'hilmpc[dask]')") from None
-        with Client(scheduler) as client:
-            futures = client.map(_run_point, *zip(*args, strict=True), pure=False)
-            client.gather(futures)
-        return
-    if jobs <= 1:
-        for a in tqdm(args, disable=not progress, desc="sweep"):
-            _run_point(*a)
-        return
+    failed: dict[int, str] = {}
+    retried = 0
+    bar = tqdm(total=len(tasks), disable=not progress, desc="sweep", unit="point",
+               postfix={"failed": 0})
+
+    def done(index: int, out: Path, files: dict | None, error: BaseException | None,
+             tries: int) -> bool:
+        """Record one finished attempt; True when the point needs another."""
+        nonlocal retried
+        if error is None:
+            write_point(out, files)
+        elif isinstance(error, (InputError, KeyboardInterrupt)):
+            raise error
+        elif tries <= retries:
+            retried += 1
+            return True
+        else:
+            failed[index] = f"{type(error).__name__}: {error}".replace("\n", " ")
+        bar.update(1)
+        bar.set_postfix(failed=len(failed))
+        return False
+
+    try:
+        if scheduler:
+            retried += _execute_dask(tasks, scheduler, done)
+        elif jobs <= 1:
+            for index, args, out in tasks:
+                tries = 0
+                while True:
+                    tries += 1
+                    try:
+                        files, error = compute_point(*args), None
+                    except Exception as exc:  # a failed point; done() sorts it out
+                        files, error = None, exc
+                    if not done(index, out, files, error, tries):
+                        break
+        else:
+            _execute_pool(tasks, jobs, done)
+    finally:
+        bar.close()
+    return {"failed": failed, "retried": retried}
+
+
+def _execute_pool(tasks: list[tuple], jobs: int, done) -> None:
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init,
                                initargs=(os.getpid(),))
+
     def kill_workers() -> None:
         for proc in list((getattr(pool, "_processes", None) or {}).values()):
             proc.kill()
@@ -346,10 +470,17 @@ def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool
     finished = False
     try:
         with on_abort(kill_workers):
-            futures = [pool.submit(_run_point, *a) for a in args]
-            for f in tqdm(as_completed(futures), total=len(futures), disable=not progress,
-                          desc="sweep"):
-                f.result()
+            pending = {pool.submit(compute_point, *args): (index, args, out, 1)
+                       for index, args, out in tasks}
+            while pending:
+                future = next(as_completed(pending))
+                index, args, out, tries = pending.pop(future)
+                error = future.exception()
+                if isinstance(error, BrokenProcessPool):
+                    raise error
+                if done(index, out, None if error else future.result(), error, tries):
+                    pending[pool.submit(compute_point, *args)] = (index, args, out,
+                                                                  tries + 1)
         finished = True
     except BrokenProcessPool:
         raise RunFailure("a sweep worker process died (killed, or out of memory)") from None
@@ -357,6 +488,36 @@ def _execute(args: list[tuple], jobs: int, scheduler: str | None, progress: bool
         if not finished:
             kill_workers()
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _execute_dask(tasks: list[tuple], scheduler: str, done) -> int:
+    """The tasks on the Dask cluster at ``scheduler``; results streamed back as they
+    complete and released once written. Returns how many times a worker died under a
+    point (the scheduler gave it to another)."""
+    try:
+        from distributed import Client
+        from distributed import as_completed as dask_completed
+    except ImportError:
+        raise InputError(None, "--scheduler",
+                         "dask is not installed (pip install 'hilmpc[dask]')") from None
+    lost = 0
+    with Client(scheduler) as client:
+        def submit(args):
+            return client.submit(compute_point, *args, pure=False)
+
+        pending = {submit(args): (index, args, out, 1) for index, args, out in tasks}
+        stream = dask_completed(list(pending))
+        for future in stream:
+            index, args, out, tries = pending.pop(future)
+            lost += client.run_on_scheduler(_suspicious, keys=[future.key])
+            error = future.exception() if future.status == "error" else None
+            files = None if error else future.result()
+            future.release()
+            if done(index, out, files, error, tries):
+                again = submit(args)
+                pending[again] = (index, args, out, tries + 1)
+                stream.add(again)
+    return lost
 
 
 def _sweep_plots(table, keys, results, out: Path, overlay: str | None,
