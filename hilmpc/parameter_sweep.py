@@ -419,11 +419,12 @@ def _execute(tasks: list[tuple], jobs: int, scheduler: str | None, progress: boo
     failed: dict[int, str] = {}
     retried = 0
     bar = tqdm(total=len(tasks), disable=not progress, desc="sweep", unit="point",
-               postfix={"failed": 0})
+               postfix={"failed": 0, "running": 0})
 
     def done(index: int, out: Path, files: dict | None, error: BaseException | None,
-             tries: int) -> bool:
-        """Record one finished attempt; True when the point needs another."""
+             tries: int, running: int) -> bool:
+        """Record one finished attempt (``running``: the points still in hand); True when
+        the point needs another."""
         nonlocal retried
         if error is None:
             write_point(out, files)
@@ -435,7 +436,7 @@ def _execute(tasks: list[tuple], jobs: int, scheduler: str | None, progress: boo
         else:
             failed[index] = f"{type(error).__name__}: {error}".replace("\n", " ")
         bar.update(1)
-        bar.set_postfix(failed=len(failed))
+        bar.set_postfix(failed=len(failed), running=running)
         return False
 
     try:
@@ -450,7 +451,7 @@ def _execute(tasks: list[tuple], jobs: int, scheduler: str | None, progress: boo
                         files, error = compute_point(*args), None
                     except Exception as exc:  # a failed point; done() sorts it out
                         files, error = None, exc
-                    if not done(index, out, files, error, tries):
+                    if not done(index, out, files, error, tries, 0):
                         break
         else:
             _execute_pool(tasks, jobs, done)
@@ -478,7 +479,8 @@ def _execute_pool(tasks: list[tuple], jobs: int, done) -> None:
                 error = future.exception()
                 if isinstance(error, BrokenProcessPool):
                     raise error
-                if done(index, out, None if error else future.result(), error, tries):
+                if done(index, out, None if error else future.result(), error, tries,
+                        min(jobs, len(pending))):
                     pending[pool.submit(compute_point, *args)] = (index, args, out,
                                                                   tries + 1)
         finished = True
@@ -502,6 +504,8 @@ def _execute_dask(tasks: list[tuple], scheduler: str, done) -> int:
                          "dask is not installed (pip install 'hilmpc[dask]')") from None
     lost = 0
     with Client(scheduler) as client:
+        slots = max(1, sum(w.get("nthreads", 1)
+                           for w in client.scheduler_info()["workers"].values()))
         def submit(args):
             return client.submit(compute_point, *args, pure=False)
 
@@ -513,7 +517,7 @@ def _execute_dask(tasks: list[tuple], scheduler: str, done) -> int:
             error = future.exception() if future.status == "error" else None
             files = None if error else future.result()
             future.release()
-            if done(index, out, files, error, tries):
+            if done(index, out, files, error, tries, min(slots, len(pending))):
                 again = submit(args)
                 pending[again] = (index, args, out, tries + 1)
                 stream.add(again)
