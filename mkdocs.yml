@@ -6,6 +6,7 @@ site_dir: site
 strict: true
 theme:
   name: material
+  font: false  # system fonts: the docs read offline too
   features:
     - navigation.sections
     - content.code.copy
@@ -16,11 +17,7 @@ markdown_extensions:
   - admonition
   - toc:
       permalink: true
-  - pymdownx.arithmatex:
-      generic: true
   - pymdownx.superfences
-extra_javascript:
-  - https://unpkg.com/mathjax@3/es5/tex-mml-chtml.js
 hooks:
   - mkdocs_hooks.py
 plugins:
