@@ -31,9 +31,13 @@ def _run(cmd: list[str], cwd: Path, stdout: str = "log.txt") -> Path:
     """Run ``cmd`` in ``cwd``, its standard output into ``cwd/stdout`` (returned), its
     errors into ``cwd/errors.txt``."""
     out = cwd / stdout
-    with out.open("w") as fh, (cwd / "errors.txt").open("a") as err:
-        subprocess.run(cmd, cwd=cwd, check=True, stdout=fh, stderr=err,
-                       env={**os.environ, "MPLBACKEND": "Agg"})
+    with out.open("w") as fh, (cwd / "errors.txt").open("w") as err:
+        done = subprocess.run(cmd, cwd=cwd, stdout=fh, stderr=err,
+                              env={**os.environ, "MPLBACKEND": "Agg"})
+    if done.returncode != 0:
+        tail = (cwd / "errors.txt").read_text().strip().splitlines()[-5:]
+        sys.exit(f"results: `{' '.join(cmd[2:])}` failed (exit {done.returncode}):\n"
+                 + "\n".join(tail))
     return out
 
 
@@ -49,8 +53,8 @@ def stick_slip(work: Path) -> list[tuple[str, str, str]]:
 
 
 def hil(work: Path, name: str, label: str) -> list[tuple[str, str, str]]:
-    _run([*HILMPC, "run", name, "--out", name], work)
-    runs = json.loads((work / name / "metrics.json").read_text())["runs"]
+    _run([*HILMPC, "run", name, "--out", f"{name}_run"], work)
+    runs = json.loads((work / f"{name}_run" / "metrics.json").read_text())["runs"]
     pred = next(r for r in runs.values() if r["mode"] == "predictive")
     out = [(f"{label}: predictive across the loop delay, global bit-speed J2",
             _pct(pred["global"]["bit_speed"]["J2"]), f"hilmpc run {name}")]

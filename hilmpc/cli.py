@@ -182,6 +182,9 @@ def _report(args, summary: dict, json_name: str, write, text: str) -> None:
     print(json.dumps(summary, indent=2) if args.json else text)
 
 
+MAX_PATH_POINTS = 1e6  # the well path written every --step metres: 1 m over 1000 km
+
+
 def cmd_well(args) -> int:
     """A survey's minimum-curvature well path: summary, and with ``--out`` the plots and
     the path every ``--step`` metres (CSV)."""
@@ -189,6 +192,11 @@ def cmd_well(args) -> int:
     from hilmpc.config.survey import read_survey
 
     well = read_survey(args.survey, max_dls=args.max_dls)
+    points = (well.md[-1] - well.md[0]) / args.step
+    if args.out and points > MAX_PATH_POINTS:
+        raise InputError(None, "--step", f"{args.step:g} m gives {points:.3g} points along "
+                         f"the {well.md[-1] - well.md[0]:g} m well: at most "
+                         f"{MAX_PATH_POINTS:.0e} (a larger step)")
     st = well.stations
     k = int(np.argmax(well.dogleg_severity))
     summary = {"survey": str(args.survey), "stations": int(well.md.size),

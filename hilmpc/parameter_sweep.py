@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from hilmpc.analysis import plots
 from hilmpc.config.budget import check_sweep_points
@@ -71,6 +72,10 @@ def parse_param(text: str) -> SweepParameter:
             a, b, n = spec.split(":")
             return SweepParameter(key=key, start=float(a), stop=float(b), count=int(n))
         return SweepParameter(key=key, values=[parse_set_value(v) for v in spec.split(",")])
+    except ValidationError as exc:
+        problem = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'value'}: {e['msg']}"
+                            for e in exc.errors())
+        raise InputError(None, f"--param {key}", f"{spec!r}: {problem}") from None
     except (ValueError, TypeError) as exc:
         raise InputError(None, f"--param {key}", f"cannot read {spec!r}: {exc}") from None
 

@@ -2,7 +2,8 @@
 and ``models/`` with ``stands/``, ``formations/``, ``wells/``), found by name from any
 directory and copied for a user to edit (``hilmpc examples DIR``).
 
-A command's file argument is taken as it is when it exists; otherwise, as a path inside
+A command's file argument is taken as it is when it is a file; otherwise (a directory of
+the same name, a result say, does not count), as a path inside
 the examples (``scenarios/hil_phases.toml``, ``models/wells/j_well.csv``) or as the name of
 a shipped scenario (``stick_slip`` or ``stick_slip.toml``). The checkout's ``scenarios``
 and ``models`` are links to the same files, so the README's commands run in it unchanged.
@@ -34,7 +35,7 @@ def resolve(argument: str) -> str:
     """A command's file argument (module docstring): an existing path as it is, else the
     shipped file it names, else as it is (the loader then reports it missing)."""
     path = Path(argument)
-    if path.exists() or path.is_absolute():
+    if path.is_file() or path.is_absolute():
         return argument
     root = examples_root()
     name = path.name if path.suffix else path.name + ".toml"

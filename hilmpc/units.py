@@ -85,7 +85,11 @@ def parse_quantity(value: object, dimension: str) -> float:
     if isinstance(value, bool):
         raise ValueError(f"expected a {dimension.replace('_', ' ')} value, got a boolean")
     if isinstance(value, (int, float)):
-        out = float(value)
+        try:
+            out = float(value)
+        except OverflowError:
+            raise ValueError(f"{str(value)[:12]}... ({len(str(value))} digits) is too large "
+                             f"for a {dimension.replace('_', ' ')}") from None
     elif isinstance(value, str):
         match = _QUANTITY.match(value)
         if not match:

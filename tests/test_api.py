@@ -123,3 +123,15 @@ def test_every_signal_has_its_unit():
                 "bit_axial_speed": "m/s", "cut_tilt_rate_y": "rad/s", "hook_load": "N"}
     assert {n: unit_of(n) for n in expected} == expected
     assert column("interface_tilt_rate_y") == "interface_tilt_rate_y_rad_s"
+
+
+def test_a_directory_named_like_a_scenario_does_not_hide_it(tmp_path, monkeypatch):
+    """A result directory called ``hil_phases`` in the working directory (hilmpc run
+    hil_phases --out hil_phases) leaves ``hilmpc bench hil_phases`` the shipped scenario."""
+    from hilmpc.shipped import resolve
+
+    (tmp_path / "hil_phases").mkdir()
+    (tmp_path / "mine.toml").write_text("name = 'x'\n")
+    monkeypatch.chdir(tmp_path)
+    assert resolve("hil_phases").endswith("scenarios/hil_phases.toml")
+    assert resolve("mine.toml") == "mine.toml"  # a file of the user's is taken as it is

@@ -330,3 +330,53 @@ def test_an_input_error_in_a_sweep_worker_reaches_the_parent(tmp_path):
     with pytest.raises(InputError, match="point.toml"):
         _execute([point, point], jobs=2, scheduler=None, progress=False, retries=1)
     assert not (tmp_path / "p").exists()
+
+
+IMPLAUSIBLE = [
+    # (--set or --param, the key the line names, its problem)
+    (["--set", "model.mesh.element_length=1e308"], "mesh.element_length",
+     "longer than the string"),
+    (["--set", "model.mesh.element_length=1e-5"], "mesh.element_length", "must be >= 0.001"),
+    (["--set", f"simulation.duration={10**400}"], "simulation.duration",
+     "(401 digits) is too large for a time"),
+    (["--set", "simulation.duration=1e8"], "simulation.duration", "steps"),
+    (["--set", "operation.weight_on_bit=1e308"], "operation.weight_on_bit",
+     "must be <= 10000000.0"),
+]
+
+
+@pytest.mark.parametrize("extra,key,problem", IMPLAUSIBLE,
+                         ids=[c[1] + ": " + c[2][:20] for c in IMPLAUSIBLE])
+def test_an_implausible_value_is_one_line(capsys, tmp_path, extra, key, problem):
+    # the model's keys are named in the model's file
+    file = "reference_string.toml" if key.startswith("mesh") else "stick_slip.toml"
+    check_error(capsys, ["run", str(ROOT / "scenarios/stick_slip.toml"), *extra, "--out",
+                         str(tmp_path / "o")], file, key, problem)
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_sweep_grid_of_no_points_is_one_line(capsys, tmp_path):
+    check_error(capsys, ["sweep", str(ROOT / "scenarios/stick_slip.toml"), "--param",
+                         "operation.rig_speed=1:2:0", "--out", str(tmp_path / "o")],
+                "--param", "operation.rig_speed", "greater than or equal to 1")
+
+
+@pytest.mark.parametrize("content,key,problem", [
+    (b"\x7fELF\x02\x01\x01\xd0\xff binary", None, "not a UTF-8 text file"),
+    (b"md [m],inclination [deg],azimuth [deg]\n-100,0,0\n500,10,0\n", "station[0].md",
+     "-100 m is outside 0-20000 m"),
+    (b"md [m],inclination [deg],azimuth [deg]\n0,0,0\n1e300,10,0\n", "station[1].md",
+     "is outside 0-20000 m"),
+], ids=["binary", "negative md", "md 1e300"])
+def test_a_survey_out_of_this_world_is_one_line(capsys, tmp_path, content, key, problem):
+    survey = tmp_path / "s.csv"
+    survey.write_bytes(content)
+    check_error(capsys, ["well", str(survey)], "s.csv", key, problem)
+
+
+def test_a_well_path_step_that_would_fill_the_disk_is_one_line(capsys, tmp_path):
+    survey = tmp_path / "s.csv"
+    survey.write_text("md [m],inclination [deg],azimuth [deg]\n0,0,0\n500,10,0\n")
+    check_error(capsys, ["well", str(survey), "--step", "1e-9", "--out",
+                         str(tmp_path / "o")], "--step", None, "5e+11 points")
+    assert not (tmp_path / "o").exists()

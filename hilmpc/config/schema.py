@@ -332,7 +332,8 @@ class Damping(Strict):
 class Mesh(Strict):
     """Largest element length; ``consistent`` or ``lumped`` (diagonal) mass matrices."""
 
-    element_length: PositiveLength = Field(default=5.0, description="largest finite-element length")
+    element_length: PositiveLength = Field(
+        default=5.0, ge=1e-3, description="largest finite-element length (at least 1 mm)")
     mass: Literal["consistent", "lumped"] = Field(
         default="consistent",
         description="consistent or lumped (diagonal) mass matrices",
@@ -528,6 +529,9 @@ class ModelDescription(Strict):
     @model_validator(mode="after")
     def _check(self) -> ModelDescription:
         total = self.total_length
+        if "element_length" in self.mesh.model_fields_set and self.mesh.element_length > total:
+            raise ValueError(f"mesh.element_length: {self.mesh.element_length:g} m is longer "
+                             f"than the string ({total:g} m)")
         for i, s in enumerate(self.sections):
             if (isinstance(s, PipeSection) and isinstance(s.material, str)
                     and s.material not in self.materials and s.material != "steel"):
@@ -946,7 +950,9 @@ class Operation(Strict):
     rig_speed: AngularVelocity = Field(default=2 * math.pi, description="the rig's rotary speed")
     weight_on_bit: PositiveForce = Field(
         default=100e3,
+        le=1e7,
         description=(
+            "at most 10 MN; "
             "weight on bit (wob_mode = \"constant\"), or the hook's set point from which the axial "
             "dynamics give it"
         ),
@@ -965,7 +971,8 @@ class Operation(Strict):
 
 
 class Simulation(Strict):
-    duration: PositiveTime = Field(default=60.0, description="simulated time")
+    duration: PositiveTime = Field(
+        default=60.0, description="simulated time (its steps are bounded: hilmpc.config.budget)")
     time_step: PositiveTime = Field(default=1e-3, description="integration step")
     model: Literal["m0", "m1"] = Field(
         default="m0",
@@ -978,7 +985,8 @@ class Simulation(Strict):
     )
     element_length: PositiveLength | None = Field(
         default=None,
-        description="overrides mesh.element_length",
+        ge=1e-3,
+        description="overrides mesh.element_length (at least 1 mm)",
     )
     reduction_cutoff: PositiveFrequency = Field(
         default=50.0,

@@ -43,11 +43,20 @@ def read_survey(path: str | Path, max_dls: float = MAX_DLS) -> WellPath:
     path = Path(path)
     if not path.is_file():
         raise InputError(str(path), None, "survey file not found")
-    if path.suffix.lower() == ".toml":
-        md, inc, azi = _read_toml(path)
-    else:
-        md, inc, azi = _read_csv(path)
+    try:
+        if path.suffix.lower() == ".toml":
+            md, inc, azi = _read_toml(path)
+        else:
+            md, inc, azi = _read_csv(path)
+    except UnicodeDecodeError:
+        raise InputError(str(path), None, "not a UTF-8 text file (a survey is CSV or TOML "
+                         "text)") from None
+    except OSError as exc:
+        raise InputError(str(path), None, f"cannot read: {exc.strerror or exc}") from None
     return checked_survey(str(path), md, inc, azi, max_dls)
+
+
+MAX_MD = 20e3  # [m]: no well is deeper (the deepest drilled, 12.3 km)
 
 
 @functools.lru_cache(maxsize=32)
@@ -68,6 +77,11 @@ def checked_survey(file: str | None, md, inclination, azimuth,
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
             raise InputError(file, f"station[{bad[0]}].{name}", "is not finite")
+    out_of_range = np.flatnonzero((md < 0) | (md > MAX_MD))
+    if out_of_range.size:
+        i = int(out_of_range[0])
+        raise InputError(file, f"station[{i}].md", f"{md[i]:g} m is outside 0-{MAX_MD:g} m "
+                         "(a measured depth from the rig floor)")
     step = np.flatnonzero(np.diff(md) <= 0)
     if step.size:
         i = int(step[0]) + 1
