@@ -17,6 +17,7 @@ import csv
 import datetime as dt
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -79,10 +80,10 @@ def rock_sweep(work: Path) -> list[tuple[str, str, str]]:
     _run([*HILMPC, "sweep", "hil_rock_mismatch_sweep", "--jobs", "2", "--out", "rocks"], work)
     with (work / "rocks" / "table.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    j2 = sorted(float(r["global_J2_bit_speed"]) for r in rows if r["global_J2_bit_speed"])
+    j2 = [float(r["global_J2_bit_speed"]) for r in rows if r["global_J2_bit_speed"]]
     within = sum(v <= 0.03 for v in j2)
     return [("30 rocks the controller is not told of: bit-speed J2 <= 3 %",
-             f"{within} of {len(rows)} (median {_pct(j2[len(j2) // 2])})",
+             f"{within} of {len(rows)} (median {_pct(statistics.median(j2))})",
              "hilmpc sweep hil_rock_mismatch_sweep --jobs 2")]
 
 
