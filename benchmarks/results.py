@@ -108,7 +108,8 @@ def main() -> None:
     args = ap.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
                             capture_output=True, text=True).stdout.strip() or "unknown"
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                            f":!{Path(args.out).resolve().relative_to(ROOT)}"], cwd=ROOT,
                            capture_output=True, text=True).stdout.strip()
     rows: list[tuple[str, str, str]] = []
     started = time.perf_counter()
