@@ -32,7 +32,7 @@ test: lint docs
 quick: lint
 	$(BIN)/python -m pytest -n 2 --dist loadgroup -q -m "not slow and not compiler and not notebook"
 
-# the README's figures run again into docs/results.md (about 25 min on 2 cores)
+# the README's figures run again into docs/results.md (about 5 min on 2 cores)
 results: $(STAMP)
 	$(BIN)/python benchmarks/results.py
 

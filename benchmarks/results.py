@@ -108,9 +108,10 @@ def main() -> None:
     args = ap.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
                             capture_output=True, text=True).stdout.strip() or "unknown"
+    page = Path(args.out).resolve()
+    mine = [f":!{page.relative_to(ROOT)}"] if page.is_relative_to(ROOT) else []
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
-                            f":!{Path(args.out).resolve().relative_to(ROOT)}"], cwd=ROOT,
-                           capture_output=True, text=True).stdout.strip()
+                            *mine], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     rows: list[tuple[str, str, str]] = []
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="hilmpc-results-") as tmp:
