@@ -33,6 +33,12 @@ from hilmpc.version import __version__
 ScenarioLike = str | Path | Scenario
 
 
+def dotted(overrides: dict[str, Any]) -> dict[str, Any]:
+    """Keyword overrides as ``--set`` keys: each double underscore a dot
+    (``operation__weight_on_bit`` -> ``operation.weight_on_bit``)."""
+    return {k.replace("__", "."): v for k, v in overrides.items()}
+
+
 def load_scenario(name_or_path: ScenarioLike, **overrides: Any) -> Scenario:
     """A validated scenario, with its model, stand and formation inline, in SI units.
 
@@ -52,7 +58,7 @@ def load_scenario(name_or_path: ScenarioLike, **overrides: Any) -> Scenario:
     hilmpc.errors.InputError
         A missing file, an unknown key or a value out of range, naming the file and key.
     """
-    changes = {k.replace("__", "."): v for k, v in overrides.items()}
+    changes = dotted(overrides)
     if isinstance(name_or_path, Scenario):
         if not changes:
             return name_or_path.model_copy(deep=True)
@@ -270,7 +276,7 @@ def run(scenario: ScenarioLike, out: str | Path | None = None, progress: bool = 
     if path is None:
         raise InputError(scenario.name, None, "hilmpc.run takes a scenario's name or file "
                          "(a loaded scenario: use simulate, run_hil or Result.save)")
-    changes = {k.replace("__", "."): v for k, v in overrides.items()}
+    changes = dotted(overrides)
     return _run(resolve(str(path)), out, changes or None, progress=progress)
 
 
