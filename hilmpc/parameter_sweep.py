@@ -54,6 +54,7 @@ from hilmpc.results import (
     write_table,
     write_toml,
 )
+from hilmpc.signals import column
 from hilmpc.threads import single_blas_thread
 from hilmpc.version import __version__
 
@@ -164,7 +165,7 @@ def _load_point(out: Path) -> dict:
     metrics = json.loads((out / "metrics.json").read_text())
     hil = "runs" in metrics
     series = next(out.glob("timeseries_*.csv")).name if hil else "timeseries.csv"
-    speed, torque = "bit_speed_rad_s", "bit_torque_Nm"
+    speed, torque = column("bit_speed"), column("bit_torque")
     data = np.loadtxt(out / series, delimiter=",", skiprows=1, ndmin=2)
     header = (out / series).read_text().splitlines()[0].split(",")
     return {"metrics": metrics, "t": data[::10, 0],
